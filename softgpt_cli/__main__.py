@@ -1,0 +1,3 @@
+from softgpt_cli.cli import main
+
+main()

@@ -1,0 +1,166 @@
+"""The ``softgpt`` command: a click group whose commands are the pipeline's stages.
+
+Only click is imported here; each command imports what it needs when it runs,
+so ``softgpt --help`` is instant and a bad option fails before anything compiles.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from softgpt_cli import __version__
+from softgpt_cli.errors import UserError
+
+
+class _Group(click.Group):
+    """Turns a UserError anywhere below into one line on stderr and exit code 2."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except UserError as e:
+            click.echo(f"error: {e}", err=True)
+            ctx.exit(2)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="softgpt")
+def cli():
+    """SoftGPT: learn goal-oriented dough manipulation with a pre-trained world model.
+
+    Pipeline: explore -> skeletonise -> pretrain -> finetune -> evaluate
+    (or all of them: softgpt run RECIPE).
+    """
+
+
+# ---------------------------------------------------------------- dataset
+@cli.group()
+def dataset():
+    """Inspect, check and combine SoftGPT data files."""
+
+
+def _composition_table(comp: dict, kind: str):
+    from rich.table import Table
+    from softgpt_cli.world import SHAPES, TABLE1, TOOLS
+
+    table = Table(title="contact samples / paper's count (episodes; all steps)")
+    table.add_column("shape \\ tool")
+    for t in TOOLS:
+        table.add_column(t, justify="right")
+    for s in SHAPES:
+        row = [s]
+        for t in TOOLS:
+            if (t, s) not in TABLE1:
+                row.append("-" if (t, s) not in comp else "?")
+                continue
+            c = comp.get((t, s))
+            row.append(f"0 / {TABLE1[(t, s)]}" if c is None else
+                       f"{c['contact']} / {TABLE1[(t, s)]} ({c['episodes']}; {c['steps']})")
+        table.add_row(*row)
+    return table
+
+
+@dataset.command("info")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
+def dataset_info(file, as_json):
+    """Kind, version, provenance and composition (Table 1 layout) of FILE; metadata only."""
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.world import TABLE1
+
+    with fmt.open_dataset(file) as ds:
+        attrs = ds.attrs
+        comp = ds.composition() if ds.kind in fmt.SCHEMA else {}
+        train, valid = ds.split() if ds.kind in fmt.SCHEMA else ([], [])
+    info = {
+        "file": str(file), "kind": attrs["kind"], "format_version": attrs["format_version"],
+        "softgpt_version": attrs.get("softgpt_version"), "git_commit": attrs.get("git_commit"),
+        "created_utc": attrs.get("created_utc"), "seed": attrs.get("seed"),
+        "recipe_name": json.loads(attrs.get("recipe", "{}")).get("name"),
+        "parents": json.loads(attrs.get("parents", "[]")),
+        "episodes": sum(c["episodes"] for c in comp.values()),
+        "contact_samples": sum(c["contact"] for c in comp.values()),
+        "steps": sum(c["steps"] for c in comp.values()),
+        "split": {"train": len(train), "valid": len(valid)},
+        "cells": [{"a": a, "b": b, **c, "paper": TABLE1.get((a, b))} for (a, b), c in sorted(comp.items())],
+    }
+    for k in ("skeleton_quality", "metrics"):
+        if k in attrs:
+            info[k] = json.loads(attrs[k])
+    if as_json:
+        click.echo(json.dumps(info))
+        return
+    from rich.console import Console
+    con = Console()
+    con.print(f"[bold]{file}[/bold]: {info['kind']} file, format {info['format_version']}, "
+              f"softgpt {info['softgpt_version']} ({info['git_commit'][:10] or 'no git'}), "
+              f"made {info['created_utc']}, recipe {info['recipe_name']!r}, seed {info['seed']}")
+    for p in info["parents"]:
+        con.print(f"  parent {p['path']} sha256 {p['sha256'][:16]}")
+    if info["kind"] in ("interaction", "graph"):
+        con.print(_composition_table(comp, info["kind"]))
+    con.print(f"{info['episodes']} episodes, {info['steps']} steps, {info['contact_samples']} with "
+              f"contact; split {len(train)} train / {len(valid)} valid episodes")
+    for k in ("skeleton_quality", "metrics"):
+        if k in info:
+            con.print(f"{k}: {info[k]}")
+
+
+@dataset.command("validate")
+@click.argument("file", type=click.Path(path_type=Path))
+def dataset_validate(file):
+    """Read every dataset of FILE (checksums) and check schema, shapes, dtypes and values."""
+    from softgpt_cli import dataformat as fmt
+
+    problems = fmt.validate(file)
+    if problems:
+        for p in problems:
+            click.echo(f"{file}: {p}", err=True)
+        click.echo(f"error: {file} is invalid ({len(problems)} problems)", err=True)
+        sys.exit(2)
+    click.echo(f"{file}: valid")
+
+
+@dataset.command("merge")
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path), help="Merged file.")
+def dataset_merge(inputs, output):
+    """Combine shards (same kind and major version) into one file, renumbering episodes."""
+    from softgpt_cli import dataformat as fmt
+
+    if output.exists():
+        raise UserError(f"{str(output)!r} exists; choose another output or remove it first")
+    fmt.merge(list(inputs), output)
+    click.echo(f"merged {len(inputs)} files into {output}")
+
+
+def _register():
+    """Add each built stage command (modules import only click at top level)."""
+    import importlib
+    for module, name in _COMMANDS:
+        try:
+            cmd = getattr(importlib.import_module(module), name)
+        except ModuleNotFoundError as e:
+            if e.name == module:
+                continue  # stage not built in this checkout
+            raise
+        cli.add_command(cmd)
+
+
+_COMMANDS = [
+    ("softgpt_cli.explore.command", "explore"),
+    ("softgpt_cli.skeleton.command", "skeletonise"),
+    ("softgpt_cli.worldmodel.command", "pretrain"),
+    ("softgpt_cli.finetune.command", "finetune"),
+    ("softgpt_cli.evaluate.command", "evaluate"),
+    ("softgpt_cli.evaluate.pipeline_command", "run"),
+    ("softgpt_cli.sim.command", "make_targets"),
+]
+_register()
+
+
+def main():
+    cli(prog_name="softgpt")

@@ -1,0 +1,42 @@
+"""Simulator settings (PlasticineLab's physics; sizes for this machine by default)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    n_particles: int = 3000
+    """Dough particles per scene (10k at paper size)."""
+    grid: int = 64
+    """Grid cells per side on the unit cube (dx = 1/grid)."""
+    dt: float = 1e-4
+    """Substep length in seconds."""
+    substeps: int = 19
+    """MPM substeps per environment step."""
+    E: float = 5e3
+    """Young's modulus."""
+    nu: float = 0.2
+    """Poisson ratio."""
+    yield_stress: float = 50.0
+    """Von Mises yield stress (tasks may override)."""
+    gravity: float = 30.0
+    """Gravity (0, -1, 0) scaled by this factor, as PlasticineLab does."""
+    floor_friction: float = 1.5
+    """Coulomb friction of the floor (>= 10 means sticky)."""
+    tool_friction: float = 0.9
+    """Coulomb friction between tools and dough."""
+    lqt_points: int = 10
+    """Environment steps per agent action: LQT trajectory points between two poses (50 in the paper)."""
+    horizon: int = 8
+    """Agent actions (recorded frames) per episode."""
+    surface_points: int = 512
+    """P: points resampled from the alpha-shape surface."""
+    alpha: float = 0.03
+    """Alpha of the alpha shape, in dough units."""
+    deterministic: bool = False
+    """One CPU thread, so the same seed gives bit-identical states."""
+    threads: int = 0
+    """CPU threads for Taichi (0: all cores; forced to 1 when deterministic)."""
+    randomize: bool = True
+    """Randomise size and placement of the initial shape from the episode seed."""

@@ -1,0 +1,36 @@
+"""SoftGPT pre-training settings (model sizes live in the model's own config)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    hidden: int = 32
+    """Hidden size of the graph encoder and the transformer."""
+    layers: int = 12
+    """Transformer blocks."""
+    heads: int = 4
+    """Attention heads."""
+    window: int = 16
+    """L: frames per training window."""
+    steps: int = 400
+    """Optimiser steps."""
+    batch_size: int = 32
+    """Windows per minibatch."""
+    lr: float = 1e-3
+    """Peak AdamW learning rate."""
+    weight_decay: float = 0.01
+    """AdamW weight decay."""
+    warmup: int = 40
+    """Linear warm-up steps before cosine decay."""
+    grad_clip: float = 1.0
+    """Gradient norm clip."""
+    valid_every: int = 100
+    """Validate every this many steps."""
+    aux_weight: float = 1.0
+    """Weight of the skeleton-decoder loss that keeps embeddings from collapsing."""
+    rollout_horizon: int = 4
+    """H for the open-loop rollout metric."""
+    valid_fraction: float = 0.2
+    """Share of episodes held out (seeded split)."""
