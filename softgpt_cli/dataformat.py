@@ -383,6 +383,14 @@ class DatasetWriter:
         self._settings = self.attrs["settings"]
         self._changed = False
         self._keep_final = False
+        try:
+            self._open_existing(overwrite)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open_existing(self, overwrite: bool) -> None:
+        kind = self.kind
         if overwrite:
             shutil.rmtree(self.parts, ignore_errors=True)
         elif self.path.exists():
@@ -395,7 +403,6 @@ class DatasetWriter:
         if manifest.exists():
             m = json.loads(manifest.read_text())
             if m["kind"] != kind or m["settings"] != self._settings:
-                self.close()
                 raise UserError(self._mismatch(m["kind"], json.loads(m["settings"])))
         else:
             tmp = manifest.with_suffix(".tmp")

@@ -1,0 +1,48 @@
+"""``softgpt explore``: record the interaction dataset with the maximum-exploration agent."""
+from __future__ import annotations
+
+import click
+
+from softgpt_cli.common import stage_options
+from softgpt_cli.errors import UserError
+
+
+def _shard(value: str) -> tuple[int, int]:
+    try:
+        i, n = (int(x) for x in value.split("/"))
+    except ValueError:
+        raise UserError(f"--shard expects I/N such as 0/4, got {value!r}") from None
+    if not (0 <= i < n <= 100):
+        raise UserError(f"--shard {value}: need 0 <= I < N <= 100")
+    return i, n
+
+
+@click.command()
+@click.option("--tool", help="rolling-pin, knife, dual-flats or rolling-ball.")
+@click.option("--shape", help="ball, two-balls, cuboid or random (Table 1's pairs only).")
+@click.option("--all", "all_cells", is_flag=True, help="Every Table 1 cell, with the paper's counts x --scale.")
+@click.option("--samples", type=int, help="Stop each cell at this many contact samples.")
+@click.option("--episodes", type=int, help="Episodes per cell (when --samples is not given).")
+@click.option("--scale", type=float, help="With --all: multiply the paper's counts by this, e.g. 0.01.")
+@click.option("--shard", default="0/1", show_default=True, help="I/N: this process's share, with disjoint seeds.")
+@stage_options(default_output="data.h5")
+def explore(tool, shape, all_cells, samples, episodes, scale, shard, args):
+    """Run the maximum-exploration SAC agent and record point clouds and tool poses."""
+    if not all_cells and not (tool and shape):
+        raise UserError("give --tool and --shape, or --all")
+    for name, v in (("--samples", samples), ("--episodes", episodes)):
+        if v is not None and v < 1:
+            raise UserError(f"{name} must be at least 1, got {v}")
+    if scale is not None and scale <= 0:
+        raise UserError(f"--scale must be positive, got {scale}")
+    from softgpt_cli.world import check_pair
+    if not all_cells:
+        check_pair(tool, shape)
+    recipe = args.recipe()
+    from softgpt_cli.explore.run import explore as run_explore, jobs_for
+
+    ex = recipe.explore
+    jobs = jobs_for(tool, shape, all_cells, samples if samples is not None else ex.samples,
+                    episodes if episodes is not None else ex.episodes, scale if scale is not None else ex.scale)
+    out = run_explore(args.output, jobs, recipe, args.seed, args.device, _shard(shard), args.overwrite)
+    click.echo(f"wrote {out}")

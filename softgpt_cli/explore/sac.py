@@ -1,0 +1,187 @@
+"""Soft actor-critic, written to be read (after CleanRL's sac_continuous_action.py).
+
+Twin Q networks with Polyak-averaged targets, a tanh-squashed Gaussian policy
+with the log-probability correction, and automatic entropy tuning. The whole
+agent state (networks, optimisers, entropy, replay buffer, step, RNG) is one
+dict, so a killed run resumes exactly where its last checkpoint left it.
+Explore uses it as is; finetune extends the losses (learned reward, thinking).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+def mlp(inp: int, out: int, hidden: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, out))
+
+
+class SoftQNetwork(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int):
+        super().__init__()
+        self.net = mlp(obs_dim + act_dim, 1, hidden)
+
+    def forward(self, obs, act):
+        return self.net(torch.cat([obs, act], -1)).squeeze(-1)  # (B,)
+
+
+class Actor(nn.Module):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int):
+        super().__init__()
+        self.trunk = mlp(obs_dim, 2 * act_dim, hidden)
+
+    def forward(self, obs):
+        mean, log_std = self.trunk(obs).chunk(2, -1)
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
+        return mean, log_std
+
+    def sample(self, obs):
+        """Reparameterised action in [-1, 1], its log-probability, and the mean action."""
+        mean, log_std = self(obs)
+        normal = torch.distributions.Normal(mean, log_std.exp())
+        u = normal.rsample()
+        a = torch.tanh(u)
+        # change of variables for the tanh squashing
+        log_prob = (normal.log_prob(u) - torch.log(1 - a.pow(2) + 1e-6)).sum(-1)
+        return a, log_prob, torch.tanh(mean)
+
+
+class ReplayBuffer:
+    """Fixed-capacity ring buffer of (obs, action, reward, next_obs, done) in numpy."""
+
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int):
+        self.obs = np.zeros((capacity, obs_dim), np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
+        self.act = np.zeros((capacity, act_dim), np.float32)
+        self.rew = np.zeros(capacity, np.float32)
+        self.done = np.zeros(capacity, np.float32)
+        self.capacity, self.pos, self.size = capacity, 0, 0
+
+    def add(self, obs, act, rew, next_obs, done) -> None:
+        i = self.pos
+        self.obs[i], self.act[i], self.rew[i], self.next_obs[i], self.done[i] = obs, act, rew, next_obs, done
+        self.pos = (self.pos + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, n: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        idx = rng.integers(0, self.size, n)
+        return {k: torch.as_tensor(getattr(self, k)[idx]) for k in ("obs", "act", "rew", "next_obs", "done")}
+
+    def state_dict(self) -> dict:
+        n = self.size
+        return {"obs": self.obs[:n].copy(), "next_obs": self.next_obs[:n].copy(), "act": self.act[:n].copy(),
+                "rew": self.rew[:n].copy(), "done": self.done[:n].copy(), "pos": self.pos, "size": n}
+
+    def load_state_dict(self, d: dict) -> None:
+        n = d["size"]
+        for k in ("obs", "next_obs", "act", "rew", "done"):
+            getattr(self, k)[:n] = d[k]
+        self.pos, self.size = d["pos"], n
+
+
+class SAC:
+    """The agent: act, update, state_dict/load_state_dict. The trainer owns the loop."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, lr: float = 3e-4,
+                 gamma: float = 0.99, tau: float = 0.005, buffer_size: int = 100_000, seed: int = 0,
+                 device: str = "cpu"):
+        torch.manual_seed(seed)
+        self.device = torch.device(device)
+        self.gamma, self.tau = gamma, tau
+        self.actor = Actor(obs_dim, act_dim, hidden).to(self.device)
+        self.qf1, self.qf2 = SoftQNetwork(obs_dim, act_dim, hidden), SoftQNetwork(obs_dim, act_dim, hidden)
+        self.qf1_target, self.qf2_target = SoftQNetwork(obs_dim, act_dim, hidden), SoftQNetwork(obs_dim, act_dim, hidden)
+        self.qf1_target.load_state_dict(self.qf1.state_dict())
+        self.qf2_target.load_state_dict(self.qf2.state_dict())
+        for m in (self.qf1, self.qf2, self.qf1_target, self.qf2_target):
+            m.to(self.device)
+        self.q_optimizer = torch.optim.Adam([*self.qf1.parameters(), *self.qf2.parameters()], lr=lr)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr)
+        self.target_entropy = -float(act_dim)
+        self.log_alpha = torch.zeros(1, requires_grad=True, device=self.device)
+        self.a_optimizer = torch.optim.Adam([self.log_alpha], lr=lr)
+        self.buffer = ReplayBuffer(obs_dim, act_dim, buffer_size)
+        self.rng = np.random.default_rng(seed)
+        self.act_dim = act_dim
+        self.global_step = 0
+        self.n_updates = 0
+
+    @property
+    def alpha(self) -> float:
+        return float(self.log_alpha.exp())
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)[None]
+        a, _, mean = self.actor.sample(o)
+        return (mean if deterministic else a)[0].cpu().numpy()
+
+    def random_action(self) -> np.ndarray:
+        return self.rng.uniform(-1, 1, self.act_dim).astype(np.float32)
+
+    # ------------------------------------------------------------ losses
+    def q_target(self, batch) -> torch.Tensor:
+        """Soft Bellman target r + gamma (1 - d) (min Q_targ(s', a') - alpha log pi(a'|s'))."""
+        with torch.no_grad():
+            a2, logp2, _ = self.actor.sample(batch["next_obs"])
+            q_next = torch.min(self.qf1_target(batch["next_obs"], a2), self.qf2_target(batch["next_obs"], a2))
+            return batch["rew"] + self.gamma * (1 - batch["done"]) * (q_next - self.alpha * logp2)
+
+    def actor_objective(self, obs) -> tuple[torch.Tensor, torch.Tensor]:
+        """Value the actor maximises, per sample, and log pi (for the entropy tuning)."""
+        a, logp, _ = self.actor.sample(obs)
+        return torch.min(self.qf1(obs, a), self.qf2(obs, a)) - self.alpha * logp, logp
+
+    def update(self, batch_size: int) -> dict[str, float]:
+        """One gradient step of critics, actor and entropy; returns scalars for the log."""
+        batch = {k: v.to(self.device) for k, v in self.buffer.sample(batch_size, self.rng).items()}
+        target = self.q_target(batch)
+        qf1_loss = F.mse_loss(self.qf1(batch["obs"], batch["act"]), target)
+        qf2_loss = F.mse_loss(self.qf2(batch["obs"], batch["act"]), target)
+        self.q_optimizer.zero_grad()
+        (qf1_loss + qf2_loss).backward()
+        self.q_optimizer.step()
+
+        value, logp = self.actor_objective(batch["obs"])
+        actor_loss = -value.mean()
+        self.actor_optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor_optimizer.step()
+
+        alpha_loss = (-self.log_alpha.exp() * (logp.detach() + self.target_entropy)).mean()
+        self.a_optimizer.zero_grad()
+        alpha_loss.backward()
+        self.a_optimizer.step()
+
+        with torch.no_grad():
+            for net, targ in ((self.qf1, self.qf1_target), (self.qf2, self.qf2_target)):
+                for p, tp in zip(net.parameters(), targ.parameters()):
+                    tp.mul_(1 - self.tau).add_(self.tau * p)
+        self.n_updates += 1
+        return {"losses/qf1": qf1_loss.item(), "losses/qf2": qf2_loss.item(),
+                "losses/actor": actor_loss.item(), "losses/alpha": alpha_loss.item(), "losses/alpha_value": self.alpha}
+
+    # ------------------------------------------------------------ state
+    _MODULES = ("actor", "qf1", "qf2", "qf1_target", "qf2_target", "q_optimizer", "actor_optimizer", "a_optimizer")
+
+    def state_dict(self) -> dict:
+        d = {m: getattr(self, m).state_dict() for m in self._MODULES}
+        d.update(log_alpha=self.log_alpha.detach().cpu(), buffer=self.buffer.state_dict(),
+                 rng=self.rng.bit_generator.state, torch_rng=torch.get_rng_state(),
+                 global_step=self.global_step, n_updates=self.n_updates)
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        for m in self._MODULES:
+            getattr(self, m).load_state_dict(d[m])
+        with torch.no_grad():
+            self.log_alpha.copy_(d["log_alpha"])
+        self.buffer.load_state_dict(d["buffer"])
+        self.rng.bit_generator.state = d["rng"]
+        torch.set_rng_state(d["torch_rng"])
+        self.global_step, self.n_updates = d["global_step"], d["n_updates"]
