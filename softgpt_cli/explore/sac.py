@@ -113,7 +113,7 @@ class SAC:
 
     @property
     def alpha(self) -> float:
-        return float(self.log_alpha.exp())
+        return float(self.log_alpha.detach().exp())
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
@@ -140,14 +140,24 @@ class SAC:
     def update(self, batch_size: int) -> dict[str, float]:
         """One gradient step of critics, actor and entropy; returns scalars for the log."""
         batch = {k: v.to(self.device) for k, v in self.buffer.sample(batch_size, self.rng).items()}
-        target = self.q_target(batch)
-        qf1_loss = F.mse_loss(self.qf1(batch["obs"], batch["act"]), target)
-        qf2_loss = F.mse_loss(self.qf2(batch["obs"], batch["act"]), target)
+        info = self.critic_step(batch["obs"], batch["act"], self.q_target(batch))
+        info |= self.actor_step(*self.actor_objective(batch["obs"]))
+        self.soft_update()
+        self.n_updates += 1
+        return info
+
+    # The three phases of update(), shared with subclasses that change the targets (finetune).
+    def critic_step(self, obs, act, target) -> dict[str, float]:
+        """Regress both critics on ``target``; one Adam step."""
+        qf1_loss = F.mse_loss(self.qf1(obs, act), target)
+        qf2_loss = F.mse_loss(self.qf2(obs, act), target)
         self.q_optimizer.zero_grad()
         (qf1_loss + qf2_loss).backward()
         self.q_optimizer.step()
+        return {"losses/qf1": qf1_loss.item(), "losses/qf2": qf2_loss.item()}
 
-        value, logp = self.actor_objective(batch["obs"])
+    def actor_step(self, value, logp) -> dict[str, float]:
+        """Maximise ``value`` (per sample) with the actor, then tune the entropy weight on ``logp``."""
         actor_loss = -value.mean()
         self.actor_optimizer.zero_grad()
         actor_loss.backward()
@@ -157,14 +167,15 @@ class SAC:
         self.a_optimizer.zero_grad()
         alpha_loss.backward()
         self.a_optimizer.step()
+        return {"losses/actor": actor_loss.item(), "losses/alpha": alpha_loss.item(),
+                "losses/alpha_value": self.alpha}
 
+    def soft_update(self) -> None:
+        """Polyak-average the target critics towards the online ones."""
         with torch.no_grad():
             for net, targ in ((self.qf1, self.qf1_target), (self.qf2, self.qf2_target)):
                 for p, tp in zip(net.parameters(), targ.parameters()):
                     tp.mul_(1 - self.tau).add_(self.tau * p)
-        self.n_updates += 1
-        return {"losses/qf1": qf1_loss.item(), "losses/qf2": qf2_loss.item(),
-                "losses/actor": actor_loss.item(), "losses/alpha": alpha_loss.item(), "losses/alpha_value": self.alpha}
 
     # ------------------------------------------------------------ state
     _MODULES = ("actor", "qf1", "qf2", "qf1_target", "qf2_target", "q_optimizer", "actor_optimizer", "a_optimizer")

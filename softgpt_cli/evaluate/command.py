@@ -1,0 +1,55 @@
+"""``softgpt evaluate``: measure a policy on a task, or compare learning curves."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from softgpt_cli.common import log, stage_options
+from softgpt_cli.errors import UserError
+
+
+@click.command()
+@click.option("--task", help="rolling, cutting, gathering or shaping.")
+@click.option("--policy", "policy_path", type=click.Path(path_type=Path),
+              help="A finetuned policy.pt (default: the newest one for the task under runs/).")
+@click.option("--episodes", type=int, help="Test episodes (default: recipe evaluate.episodes).")
+@click.option("--compare", "compare", multiple=True, type=click.Path(path_type=Path),
+              help="Instead: draw learning curves from finetune logs in these runs/folders (repeatable).")
+@click.option("--threshold", type=float, help="With --compare: normalized incremental IoU to reach.")
+@stage_options(default_output="results")
+def evaluate(task, policy_path, episodes, compare, threshold, args):
+    """Run a policy (and the scripted and random references) on fresh test seeds."""
+    recipe = args.recipe()
+    if episodes is not None and episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {episodes}")
+    if compare:
+        from softgpt_cli.evaluate import curves
+        thr = threshold if threshold is not None else recipe.evaluate.threshold
+        cs = curves.collect(list(compare))
+        png = curves.plot(cs, args.output / "learning_curves.png", thr)
+        table = curves.episodes_to_threshold(cs, thr)
+        md = curves.table_markdown(table, thr)
+        (args.output / "learning_curves.md").write_text(md + "\n")
+        click.echo(md)
+        click.echo(f"wrote {png}")
+        return
+    if not task:
+        raise UserError("give --task (rolling, cutting, gathering, shaping) or --compare RUN")
+    from softgpt_cli.world import get_task
+    get_task(task)
+    from softgpt_cli.evaluate.run import evaluate as run_eval, newest_policy, print_table
+
+    if policy_path is None:
+        policy_path = newest_policy(task)
+        if policy_path is None:
+            raise UserError(f"no finetuned policy for {task!r} under runs/; make one with "
+                            f"`softgpt finetune --task {task} --model softgpt.pt -o runs/mine/finetune/"
+                            f"{task}/full/seed0/policy.pt` or `softgpt run recipes/quick.toml`, or pass --policy")
+        log(f"evaluating the newest {task} policy: {policy_path}")
+    elif not policy_path.is_file():
+        raise UserError(f"policy file {str(policy_path)!r} does not exist")
+    summary = run_eval(task, policy_path, args.output, recipe, args.seed, args.device, episodes)
+    if not args.quiet:
+        print_table(summary)
+    click.echo(f"wrote {args.output / (task + '.json')}, {args.output / (task + '.h5')} and {summary['snapshots']}")

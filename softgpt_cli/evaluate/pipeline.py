@@ -1,0 +1,125 @@
+"""``softgpt run RECIPE``: every stage in order, each skipped when already done.
+
+A stage is done when its outputs exist and ``run.json`` records the same key
+for it: the sha256 of its settings and of its input files. A killed run is
+simply rerun: finished stages are skipped, the interrupted one resumes (each
+stage is resumable on its own), the ones after it run.
+
+Layout of RUN_DIR::
+
+    run.json                       stage keys, outputs and timings
+    data/interaction.h5            explore
+    data/graphs.h5, graphs.skel.pt skeletonise (+ the visual model)
+    models/softgpt.pt              pretrain (+ softgpt.metrics.json)
+    finetune/TASK/VARIANT/seedS/   policy.pt + policy.log.jsonl
+    results/TASK/...               evaluate (per policy) + learning curves
+    report.md, figures/            the report
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+from typing import Callable
+
+from softgpt_cli import dataformat as fmt
+from softgpt_cli.common import log
+from softgpt_cli.config import Recipe
+from softgpt_cli.world import TABLE1, cells, get_task
+
+
+class Pipeline:
+    def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str):
+        self.recipe, self.dir, self.seed, self.device = recipe, run_dir, seed, device
+        self.manifest_path = run_dir / "run.json"
+        run_dir.mkdir(parents=True, exist_ok=True)
+        self.manifest = json.loads(self.manifest_path.read_text()) if self.manifest_path.exists() else {"stages": {}}
+
+    def _save(self) -> None:
+        tmp = self.manifest_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.manifest, indent=1))
+        os.replace(tmp, self.manifest_path)
+
+    def stage(self, name: str, settings: dict, inputs: list[Path], outputs: list[Path],
+              fn: Callable[[], None]) -> bool:
+        """Run ``fn`` unless ``outputs`` exist with the same key; returns whether it ran."""
+        blob = json.dumps({"settings": settings, "inputs": [fmt.file_sha256(p) for p in inputs]}, sort_keys=True)
+        key = hashlib.sha256(blob.encode()).hexdigest()
+        rec = self.manifest["stages"].get(name)
+        if rec and rec["key"] == key and all(p.exists() for p in outputs):
+            log(f"[dim]skip {name}: done ({rec['seconds']:.0f} s earlier)[/dim]")
+            return False
+        log(f"[bold]stage {name}[/bold]")
+        t0 = time.perf_counter()
+        fn()
+        prev = rec["seconds"] if rec and rec.get("key") == key else 0.0  # time before a kill is lost
+        self.manifest["stages"][name] = {"key": key, "outputs": [str(p) for p in outputs],
+                                         "seconds": prev + time.perf_counter() - t0}
+        self._save()
+        return True
+
+    # ------------------------------------------------------------ the stages
+    def run(self) -> Path:
+        r, d = self.recipe, self.dir
+        data, graphs = d / "data" / "interaction.h5", d / "data" / "graphs.h5"
+        skel = graphs.with_suffix(".skel.pt")
+        model = d / "models" / "softgpt.pt"
+
+        from softgpt_cli.explore.run import Job, explore
+        jobs = self.explore_jobs()
+        self.stage("explore", {"recipe": r.section_hash("sim", "explore"), "jobs": [j.__dict__ for j in jobs],
+                               "seed": self.seed}, [], [data],
+                   lambda: explore(data, jobs, r, self.seed, self.device))
+
+        from softgpt_cli.skeleton.run import skeletonise_file
+        self.stage("skeletonise", {"recipe": r.section_hash("skeleton"), "seed": self.seed}, [data], [graphs, skel],
+                   lambda: skeletonise_file(data, graphs, r, self.seed, self.device, quiet=True))
+
+        from softgpt_cli.worldmodel.train import pretrain
+        self.stage("pretrain", {"recipe": r.section_hash("pretrain"), "seed": self.seed}, [graphs], [model],
+                   lambda: pretrain([graphs], model, r, self.seed, self.device))
+
+        from softgpt_cli.finetune.run import finetune
+        policies = []
+        for task in r.run.tasks:
+            get_task(task)
+            for variant in r.run.variants:
+                for s in r.run.seeds:
+                    out = d / "finetune" / task / variant / f"seed{s}" / "policy.pt"
+                    policies.append((task, variant, s, out))
+                    self.stage(f"finetune/{task}/{variant}/seed{s}",
+                               {"recipe": r.section_hash("sim", "finetune"), "variant": variant},
+                               [model, skel], [out],
+                               lambda t=task, v=variant, s=s, o=out: finetune(
+                                   t, v, model, skel, o, r, s, self.device))
+
+        from softgpt_cli.evaluate.run import evaluate
+        results = {}
+        for task, variant, s, pol in policies:
+            out = d / "results" / task / f"{variant}_seed{s}"
+            first = (variant, s) == (r.run.variants[0], r.run.seeds[0])
+            self.stage(f"evaluate/{task}/{variant}/seed{s}", {"recipe": r.section_hash("sim", "evaluate"),
+                                                              "references": first},
+                       [pol], [out / f"{task}.json"],
+                       lambda t=task, p=pol, o=out, f=first: evaluate(t, p, o, r, self.seed, self.device,
+                                                                      references=f))
+            results[(task, variant, s)] = json.loads((out / f"{task}.json").read_text())
+
+        from softgpt_cli.evaluate.report import write_report
+        report = d / "report.md"
+        t0 = time.perf_counter()
+        write_report(report, self, data, graphs, model, results)
+        log(f"report: {report} ({time.perf_counter() - t0:.1f} s)")
+        return report
+
+    def explore_jobs(self):
+        from softgpt_cli.explore.run import Job
+        r = self.recipe
+        chosen = [tuple(c.split("/")) for c in r.run.cells] if r.run.cells else cells()
+        for t, s in chosen:
+            if (t, s) not in TABLE1:
+                from softgpt_cli.world import check_pair
+                check_pair(t, s)
+        return [Job(t, s, r.run.explore_samples, r.explore.episodes) for t, s in chosen]

@@ -1,0 +1,104 @@
+"""Point2Skeleton's losses and the skeleton-quality metrics, all L2 (not squared) distances.
+
+Every term is a mean over points and frames, so it is in the dough's units and
+does not depend on P, K or the batch size.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from softgpt_cli.skeleton.ops import nearest, pairwise_dist
+
+_E = 1 / math.sqrt(3)
+CORNERS = torch.tensor([[x, y, z] for x in (_E, -_E) for y in (_E, -_E) for z in (_E, -_E)])
+"""The 8 directions c + r (+-1, +-1, +-1) / sqrt 3 of the sampling loss."""
+
+
+def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Two-sided Chamfer distance between (B, N, 3) and (B, M, 3): mean a->b + mean b->a."""
+    d = pairwise_dist(a, b)  # (B, N, M)
+    return d.min(2).values.mean() + d.min(1).values.mean()
+
+
+def sphere_samples(skeleton: torch.Tensor, radius: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
+    """Points c + r u on every sphere for each direction u of ``dirs`` (U, 3) -> (B, K*U, 3)."""
+    B, K, _ = skeleton.shape
+    s = skeleton.unsqueeze(2) + radius[..., None, None] * dirs.to(skeleton)  # (B, K, U, 3)
+    return s.reshape(B, -1, 3)  # (B, K*U, 3)
+
+
+def sampling_loss(points, skeleton, radius) -> torch.Tensor:
+    """Chamfer between the cloud and 8 points on each skeletal sphere."""
+    return chamfer(sphere_samples(skeleton, radius, CORNERS), points)
+
+
+def point_to_sphere(points, skeleton, radius) -> torch.Tensor:
+    """Mean |distance to the nearest centre - its radius| from the cloud to the spheres."""
+    d, i = nearest(points, skeleton)  # (B, P)
+    return (d - torch.gather(radius, 1, i)).abs().mean()
+
+
+def sphere_to_point(points, skeleton, radius) -> torch.Tensor:
+    """Mean |distance to the nearest cloud point - radius| from each sphere to the cloud."""
+    d, _ = nearest(skeleton, points)  # (B, K)
+    return (d - radius).abs().mean()
+
+
+def skeleton_loss(points, skeleton, radius, w_p2s: float = 0.3, w_radius: float = 0.4):
+    """The main phase: sampling + 0.3 point-to-sphere (both ways) + 0.4 (-mean radius).
+
+    Returns the total and a flat dict of its terms for the logger.
+    """
+    ls = sampling_loss(points, skeleton, radius)
+    lp = point_to_sphere(points, skeleton, radius) + sphere_to_point(points, skeleton, radius)
+    lr = -radius.mean()
+    total = ls + w_p2s * lp + w_radius * lr
+    return total, {"losses/sampling": ls.item(), "losses/point2sphere": lp.item(),
+                   "losses/radius": lr.item(), "losses/total": total.item()}
+
+
+def pretrain_loss(points, skeleton):
+    """The pre-training phase: Chamfer between the skeletal points and the cloud."""
+    loss = chamfer(skeleton, points)
+    return loss, {"losses/chamfer_pre": loss.item()}
+
+
+# ---------------------------------------------------------------- quality
+def fibonacci_sphere(n: int) -> torch.Tensor:
+    """``n`` near-uniform unit directions (n, 3)."""
+    i = torch.arange(n, dtype=torch.float64) + 0.5
+    phi = torch.acos(1 - 2 * i / n)
+    theta = math.pi * (1 + math.sqrt(5)) * i
+    return torch.stack([phi.sin() * theta.cos(), phi.sin() * theta.sin(), phi.cos()], -1).float()
+
+
+def union_surface(skeleton, radius, n_dirs: int = 64):
+    """Samples (B, K*U, 3) on each sphere and a mask (B, K*U) of those on the union's surface
+    (not strictly inside another sphere)."""
+    B, K, _ = skeleton.shape
+    s = sphere_samples(skeleton, radius, fibonacci_sphere(n_dirs))  # (B, K*U, 3)
+    d = pairwise_dist(s, skeleton)  # (B, K*U, K)
+    own = torch.arange(K, device=s.device).repeat_interleave(n_dirs)  # (K*U,)
+    inside = d < radius.unsqueeze(1) * (1 - 1e-3)
+    inside[:, torch.arange(K * n_dirs, device=s.device), own] = False
+    return s, ~inside.any(-1)
+
+
+@torch.no_grad()
+def quality(points, skeleton, radius, n_dirs: int = 64) -> dict[str, torch.Tensor]:
+    """Per-frame metrics (B,), in the dough's units.
+
+    ``point_to_sphere``: mean over cloud points of |distance to the nearest centre - its radius|.
+    ``chamfer``: between the union of the spheres' surfaces and the cloud,
+    (mean surface->cloud + mean cloud->surface) / 2.
+    """
+    d, i = nearest(points, skeleton)  # (B, P)
+    p2s = (d - torch.gather(radius, 1, i)).abs().mean(1)
+    s, keep = union_surface(skeleton, radius, n_dirs)
+    D = pairwise_dist(s, points)  # (B, K*U, P)
+    s2p = (D.min(2).values * keep).sum(1) / keep.sum(1).clamp_min(1)
+    D = D.masked_fill(~keep.unsqueeze(-1), float("inf"))
+    p2surf = D.min(1).values.mean(1)
+    return {"point_to_sphere": p2s, "chamfer": (s2p + p2surf) / 2}

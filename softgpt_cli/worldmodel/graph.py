@@ -1,0 +1,176 @@
+"""The heterogeneous scene graph G(p_{t+1}, s_t, e_t) and the shifted dataset (paper II-A).
+
+Object subgraph: K skeletal nodes (position, radius) with the undirected edges
+{(i, link[i])} + reverses. Manipulator nodes: one per tool plate (dual flats have
+two) with pose features and a one-hot tool type; manipulator-object edges are
+fully connected, so they need no storage. Everything is dense and batched: a
+fixed K makes a (B, K, K) adjacency cheaper than any sparse format.
+
+The shifted dataset pairs the object state s_t with the *next* pose p_{t+1}
+(manipulator nodes shifted right) and asks for s_{t+1}; a window holds L steps,
+so L+1 object frames and L next-poses.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from softgpt_cli.world import TOOL_INDEX, TOOLS
+
+POSE_DIM = max(t.pose_dim for t in TOOLS.values())
+"""Dmax: poses are zero-padded to this (position 3, quaternion 4, gap 1)."""
+MAX_TOOL_NODES = max(t.n_nodes for t in TOOLS.values())
+"""Manipulator node slots per graph; unused slots are masked."""
+TOOL_FEATURES = 3 + 4 + 1 + 1 + len(TOOLS)
+"""Per manipulator node: position, quaternion, gap, plate side (-1/0/+1), one-hot tool type."""
+
+
+# ---------------------------------------------------------------- object subgraph
+def adjacency(link: torch.Tensor) -> torch.Tensor:
+    """Symmetric 0/1 adjacency (..., K, K) from link (..., K): edges (i, link[i]) and reverses."""
+    K = link.shape[-1]
+    A = torch.zeros(*link.shape, K, dtype=torch.float32, device=link.device)  # (..., K, K)
+    A.scatter_(-1, link.long().unsqueeze(-1), 1.0)
+    A = torch.maximum(A, A.transpose(-1, -2))
+    return A * (1 - torch.eye(K, device=link.device))  # a self-link is not an edge
+
+
+def gcn_norm(A: torch.Tensor) -> torch.Tensor:
+    """Kipf-Welling propagation matrix D^-1/2 (A + I) D^-1/2 with D the degrees of A + I."""
+    A_hat = A + torch.eye(A.shape[-1], device=A.device)
+    d = A_hat.sum(-1).rsqrt()  # (..., K)
+    return d.unsqueeze(-1) * A_hat * d.unsqueeze(-2)
+
+
+# ---------------------------------------------------------------- manipulator nodes
+def _plate_axis(quat: torch.Tensor) -> torch.Tensor:
+    """The tool's local x axis R(q) e_x for unit quaternions wxyz (..., 4) -> (..., 3)."""
+    w, x, y, z = quat.unbind(-1)
+    return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
+
+
+def tool_tables(device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per tool id (TOOL_INDEX order): manipulator node count and whether the pose has a gap."""
+    tools = sorted(TOOLS.values(), key=lambda t: TOOL_INDEX[t.name])
+    n_nodes = torch.tensor([t.n_nodes for t in tools], device=device)
+    has_gap = torch.tensor([t.has_gap for t in tools], device=device)
+    return n_nodes, has_gap
+
+
+def manipulator_nodes(pose: torch.Tensor, tool_id: torch.Tensor, pos_mean: torch.Tensor,
+                      pos_std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Manipulator node features (..., M, F) and mask (..., M) from poses (..., Dmax).
+
+    A two-node tool (dual flats) places its plates at centre -/+ gap/2 along the
+    tool's local x axis; positions are normalised like the object nodes so the
+    encoder sees tool and dough in one frame.
+    """
+    n_nodes, has_gap = tool_tables(pose.device)
+    tool_id = tool_id.long()
+    pos, quat, gap = pose[..., :3], pose[..., 3:7], pose[..., 7:8]
+    two = (n_nodes[tool_id] == 2).unsqueeze(-1)  # (..., 1)
+    gap = gap * has_gap[tool_id].unsqueeze(-1)
+    side = torch.tensor([-1.0, 1.0], device=pose.device) * two  # (..., M): 0 for one-node tools
+    centre = pos.unsqueeze(-2) + (side.unsqueeze(-1) * gap.unsqueeze(-1) / 2
+                                  * _plate_axis(quat).unsqueeze(-2))  # (..., M, 3)
+    onehot = torch.nn.functional.one_hot(tool_id, len(TOOLS)).float()  # (..., n_tools)
+    M = MAX_TOOL_NODES
+    feats = torch.cat([
+        (centre - pos_mean) / pos_std,
+        quat.unsqueeze(-2).expand(*quat.shape[:-1], M, 4),
+        (gap / pos_std.mean()).unsqueeze(-2).expand(*gap.shape[:-1], M, 1),
+        side.expand(*pose.shape[:-1], M).unsqueeze(-1),
+        onehot.unsqueeze(-2).expand(*onehot.shape[:-1], M, len(TOOLS)),
+    ], -1)  # (..., M, F)
+    mask = torch.arange(M, device=pose.device) < n_nodes[tool_id].unsqueeze(-1)  # (..., M)
+    return feats, mask.float()
+
+
+# ---------------------------------------------------------------- episodes
+def graph_features(episode: dict, tool: str) -> dict[str, np.ndarray]:
+    """One graph-file episode as the arrays the model reads (pose padded to Dmax)."""
+    pose = np.zeros((len(episode["tool_pose"]), POSE_DIM), np.float32)
+    pose[:, : episode["tool_pose"].shape[1]] = episode["tool_pose"]
+    return {
+        "skeleton": np.asarray(episode["skeleton"], np.float32),  # (T+1, K, 3)
+        "radius": np.asarray(episode["radius"], np.float32),  # (T+1, K)
+        "link": np.asarray(episode["link"], np.int64),  # (T+1, K)
+        "pose": pose,  # (T+1, Dmax)
+        "contact": np.asarray(episode["contact"], bool),  # (T,)
+        "tool": np.int64(TOOL_INDEX[tool]),
+    }
+
+
+def make_batch(skeleton, radius, link, pose, tool, mask=None, contact=None) -> dict[str, torch.Tensor]:
+    """A shifted-dataset batch from sequences of L+1 frames.
+
+    skeleton (B, L+1, K, 3), radius (B, L+1, K), link (B, L+1, K), pose (B, L+1, Dmax or D),
+    tool (B,) ids; mask (B, L) marks real steps (default all). Step t of the batch is the
+    graph G(p_{t+1}, s_t, e_t) with target s_{t+1}.
+    """
+    skeleton = torch.as_tensor(skeleton, dtype=torch.float32)
+    pose = torch.as_tensor(pose, dtype=torch.float32)
+    if pose.shape[-1] < POSE_DIM:
+        pose = torch.nn.functional.pad(pose, (0, POSE_DIM - pose.shape[-1]))
+    B, L1 = skeleton.shape[:2]
+    ones = torch.ones(B, L1 - 1, device=skeleton.device)
+    return {
+        "skeleton": skeleton,
+        "radius": torch.as_tensor(radius, dtype=torch.float32),
+        "link": torch.as_tensor(link).long(),
+        "next_pose": pose[:, 1:],  # (B, L, Dmax): the manipulator shifted right
+        "tool": torch.as_tensor(tool).long(),
+        "mask": ones if mask is None else torch.as_tensor(mask, dtype=torch.float32),
+        "contact": ones if contact is None else torch.as_tensor(contact, dtype=torch.float32),
+    }
+
+
+class ShiftedDataset:
+    """Every window of L consecutive steps of a set of episodes, batched by fancy indexing.
+
+    Episodes are padded to one tensor (E, Tmax+1, ...) once; a window shorter than L
+    (episode end) repeats its last frame and is masked, which is harmless before the
+    causal transformer and excluded from the loss.
+    """
+
+    def __init__(self, episodes: list[dict], window: int, device="cpu"):
+        if not episodes:
+            raise ValueError("no episodes")
+        lengths = np.array([len(e["contact"]) for e in episodes])
+        self.window = int(min(window, lengths.max()))
+        Tmax = int(lengths.max())
+        pad = lambda a: np.concatenate([a, np.repeat(a[-1:], Tmax + 1 - len(a), 0)])  # noqa: E731
+        stack = lambda k: torch.as_tensor(np.stack([pad(e[k]) for e in episodes])).to(device)  # noqa: E731
+        self.skeleton, self.radius = stack("skeleton"), stack("radius")  # (E, Tmax+1, K, 3), (E, Tmax+1, K)
+        self.link, self.pose = stack("link"), stack("pose")  # (E, Tmax+1, K), (E, Tmax+1, Dmax)
+        self.contact = torch.as_tensor(np.stack([np.pad(e["contact"], (0, Tmax - len(e["contact"])))
+                                                 for e in episodes])).float().to(device)  # (E, Tmax)
+        self.tool = torch.as_tensor(np.array([e["tool"] for e in episodes])).to(device)  # (E,)
+        self.lengths = torch.as_tensor(lengths).to(device)
+        starts = [(e, s) for e, T in enumerate(lengths) for s in range(max(1, T - self.window + 1))]
+        self.index = torch.as_tensor(np.array(starts)).to(device)  # (N, 2): episode, start
+        self.n_graphs = int(lengths.sum())
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def batch(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Windows idx (B,) -> a make_batch dict with L+1 frames each."""
+        e, s = self.index[idx].unbind(-1)  # (B,), (B,)
+        L = self.window
+        steps = s.unsqueeze(1) + torch.arange(L, device=s.device)  # (B, L)
+        mask = (steps < self.lengths[e].unsqueeze(1)).float()
+        frames = torch.minimum(s.unsqueeze(1) + torch.arange(L + 1, device=s.device),
+                               self.lengths[e].unsqueeze(1))  # (B, L+1), clamped at the last frame
+        E = e.unsqueeze(1)
+        return make_batch(self.skeleton[E, frames], self.radius[E, frames], self.link[E, frames],
+                          self.pose[E, frames], self.tool[e], mask,
+                          self.contact[E, steps.clamp(max=self.contact.shape[1] - 1)] * mask)
+
+
+def feature_stats(episodes: list[dict]) -> dict[str, torch.Tensor]:
+    """Normalisation of node features from training episodes: per-axis position, radius."""
+    pos = np.concatenate([e["skeleton"].reshape(-1, 3) for e in episodes])
+    rad = np.concatenate([e["radius"].reshape(-1) for e in episodes])
+    return {"pos_mean": torch.tensor(pos.mean(0)), "pos_std": torch.tensor(pos.std(0) + 1e-6),
+            "rad_mean": torch.tensor(rad.mean()), "rad_std": torch.tensor(rad.std() + 1e-6)}

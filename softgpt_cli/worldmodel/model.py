@@ -1,0 +1,317 @@
+"""SoftGPT: heterogeneous graph encoder + bare GPT-2 over the shifted graph sequence (paper II-A).
+
+Reads top-down in the order of the architecture: graph layers -> transformer
+block -> config -> the world model and its verbs -> checkpoint save/load.
+
+The latent state (eps = E(s), what the policy acts on) is one pooled vector of
+size ``hidden`` per frame. The homogeneous GCN layer's node embeddings are
+pooled into it, and the heterogeneous layer always receives node embeddings
+*lifted* back from a latent. So a real state and an imagined one (the
+transformer's prediction) enter the heterogeneous layer the same way, and a
+thinking step eps~_{t+1} = SoftGPT(eps_t, p_{t+1}) skips the homogeneous layer
+exactly as in the paper's encoder figure (right half).
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from softgpt_cli.worldmodel.graph import (MAX_TOOL_NODES, POSE_DIM, TOOL_FEATURES, adjacency,
+                                          gcn_norm, manipulator_nodes)
+from softgpt_cli.world import TOOLS
+
+
+# ---------------------------------------------------------------- graph layers
+class GCNLayer(nn.Module):
+    """Homogeneous GCN layer (Kipf & Welling): relu(P X W + b), P = D^-1/2 (A+I) D^-1/2."""
+
+    def __init__(self, n_in: int, n_out: int):
+        super().__init__()
+        self.lin = nn.Linear(n_in, n_out)
+
+    def forward(self, x, P):
+        # x (N, K, F), P (N, K, K) -> (N, K, H)
+        return F.relu(P @ self.lin(x))
+
+
+class HeteroGCNLayer(nn.Module):
+    """Heterogeneous GCN layer on the scene graph: one weight per edge type, summed per node type.
+
+    Edge types: object-object (skeleton links, Kipf-Welling with self-loops),
+    manipulator->object and object->manipulator (fully connected, normalised by
+    1/sqrt(deg_src deg_dst) = 1/sqrt(K M)), and a manipulator self-loop.
+    """
+
+    def __init__(self, hidden: int, tool_features: int):
+        super().__init__()
+        self.obj_obj = nn.Linear(hidden, hidden)
+        self.tool_obj = nn.Linear(tool_features, hidden, bias=False)
+        self.obj_tool = nn.Linear(hidden, hidden, bias=False)
+        self.tool_self = nn.Linear(tool_features, hidden)
+
+    def forward(self, obj, P, tool, tmask):
+        # obj (N, K, H), P (N, K, K), tool (N, M, Ft), tmask (N, M)
+        K = obj.shape[1]
+        c = (K * tmask.sum(-1, keepdim=True)).rsqrt().unsqueeze(-1)  # (N, 1, 1)
+        from_tools = (self.tool_obj(tool) * tmask.unsqueeze(-1)).sum(1, keepdim=True)  # (N, 1, H)
+        from_objs = self.obj_tool(obj).sum(1, keepdim=True)  # (N, 1, H)
+        obj = F.relu(P @ self.obj_obj(obj) + c * from_tools)  # (N, K, H)
+        tool = F.relu(self.tool_self(tool) + c * from_objs)  # (N, M, H)
+        return obj, tool
+
+
+# ---------------------------------------------------------------- transformer (nanoGPT)
+class CausalSelfAttention(nn.Module):
+    def __init__(self, C: int, n_head: int):
+        super().__init__()
+        assert C % n_head == 0, "hidden must be divisible by heads"
+        self.n_head = n_head
+        self.c_attn = nn.Linear(C, 3 * C)
+        self.c_proj = nn.Linear(C, C)
+
+    def forward(self, x):
+        B, T, C = x.shape
+        q, k, v = self.c_attn(x).split(C, dim=2)
+        q, k, v = (z.view(B, T, self.n_head, C // self.n_head).transpose(1, 2) for z in (q, k, v))  # (B, nh, T, hs)
+        y = F.scaled_dot_product_attention(q, k, v, is_causal=True)  # (B, nh, T, hs)
+        return self.c_proj(y.transpose(1, 2).contiguous().view(B, T, C))  # (B, T, C)
+
+
+class MLP(nn.Module):
+    def __init__(self, C: int):
+        super().__init__()
+        self.c_fc = nn.Linear(C, 4 * C)
+        self.c_proj = nn.Linear(4 * C, C)
+
+    def forward(self, x):
+        return self.c_proj(F.gelu(self.c_fc(x)))
+
+
+class Block(nn.Module):
+    """Pre-norm GPT-2 block."""
+
+    def __init__(self, C: int, n_head: int):
+        super().__init__()
+        self.ln_1 = nn.LayerNorm(C)
+        self.attn = CausalSelfAttention(C, n_head)
+        self.ln_2 = nn.LayerNorm(C)
+        self.mlp = MLP(C)
+
+    def forward(self, x):
+        x = x + self.attn(self.ln_1(x))
+        return x + self.mlp(self.ln_2(x))
+
+
+# ---------------------------------------------------------------- config
+@dataclass
+class SoftGPTConfig:
+    hidden: int = 32
+    """Hidden size of both graph layers, the latent state and the transformer (paper: 32)."""
+    layers: int = 12
+    """Transformer blocks (paper: 12)."""
+    heads: int = 4
+    """Attention heads (paper: 4)."""
+    window: int = 16
+    """Longest sequence of graphs the transformer sees (learned positions)."""
+    n_object_nodes: int = 30
+    """K: skeletal nodes per object subgraph (paper: 30)."""
+    object_features: int = 4
+    """Per object node: position (3) and radius (1)."""
+    tool_features: int = TOOL_FEATURES
+    """Per manipulator node: position, quaternion, gap, plate side, one-hot tool type."""
+    tool_nodes: int = MAX_TOOL_NODES
+    """Manipulator node slots (dual flats: two plates)."""
+    pose_dim: int = POSE_DIM
+    """Dmax of the poses the verbs take (zero-padded)."""
+    n_tools: int = len(TOOLS)
+    """Tool types in the one-hot encoding (world.TOOL_INDEX order)."""
+    decoder_hidden: int = 128
+    """Hidden width of the anti-collapse skeleton decoder."""
+
+
+def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Tensor:
+    """Symmetric Chamfer distance between node sets a (..., K, F) and b (..., K', F) -> (...)."""
+    d = (a.unsqueeze(-2) - b.unsqueeze(-3)).pow(2).sum(-1)  # (..., K, K')
+    if not squared:
+        d = d.clamp_min(1e-12).sqrt()
+    return d.min(-1).values.mean(-1) + d.min(-2).values.mean(-1)
+
+
+# ---------------------------------------------------------------- the world model
+class SoftGPT(nn.Module):
+    """The goal-agnostic world model: encode, think (imagine), decode."""
+
+    def __init__(self, config: SoftGPTConfig):
+        super().__init__()
+        self.config = c = config
+        K, H = c.n_object_nodes, c.hidden
+        # encoder: homogeneous layer -> latent (pool) -> node embeddings (lift) -> heterogeneous layer
+        self.obj_gcn = GCNLayer(c.object_features, H)
+        self.pool_proj = nn.Linear(K * H, H)
+        self.lift_proj = nn.Linear(H, K * H)
+        self.scene_gcn = HeteroGCNLayer(H, c.tool_features)
+        self.scene_readout = nn.Linear(2 * H, H)
+        # bare GPT-2: learned positions, blocks, final norm; no head
+        self.wpe = nn.Embedding(c.window, H)
+        self.h = nn.ModuleList(Block(H, c.heads) for _ in range(c.layers))
+        self.ln_f = nn.LayerNorm(H)
+        # anti-collapse decoder: latent -> skeleton (positions, radii)
+        self.decoder = nn.Sequential(nn.Linear(H, c.decoder_hidden), nn.GELU(),
+                                     nn.Linear(c.decoder_hidden, K * c.object_features))
+        # feature normalisation, set from the training data (set_feature_stats), saved with the weights
+        self.register_buffer("pos_mean", torch.full((3,), 0.5))
+        self.register_buffer("pos_std", torch.full((3,), 0.1))
+        self.register_buffer("rad_mean", torch.tensor(0.05))
+        self.register_buffer("rad_std", torch.tensor(0.02))
+        for mod in [self.wpe, *self.h]:
+            mod.apply(self._init_gpt)
+        for name, p in self.h.named_parameters():
+            if name.endswith("c_proj.weight"):  # GPT-2's scaled init of residual projections
+                nn.init.normal_(p, 0.0, 0.02 / math.sqrt(2 * c.layers))
+
+    @staticmethod
+    def _init_gpt(m):
+        if isinstance(m, (nn.Linear, nn.Embedding)):
+            nn.init.normal_(m.weight, 0.0, 0.02)
+            if getattr(m, "bias", None) is not None:
+                nn.init.zeros_(m.bias)
+
+    def set_feature_stats(self, stats: dict[str, torch.Tensor]) -> None:
+        """Adopt normalisation statistics (graph.feature_stats) of the training data."""
+        for k, v in stats.items():
+            getattr(self, k).copy_(v)
+
+    # -------------------------------------------------------- encoder verbs
+    def object_features(self, skeleton, radius):
+        """Normalised object node features (..., K, 4) from positions (..., K, 3) and radii (..., K)."""
+        return torch.cat([(skeleton - self.pos_mean) / self.pos_std,
+                          ((radius - self.rad_mean) / self.rad_std).unsqueeze(-1)], -1)
+
+    def state_embedding(self, skeleton, radius, link):
+        """eps = E(s) (..., H): the latent state of the object subgraph alone."""
+        lead, K = skeleton.shape[:-2], skeleton.shape[-2]
+        x = self.object_features(skeleton, radius).reshape(-1, K, self.config.object_features)  # (N, K, 4)
+        P = gcn_norm(adjacency(link.reshape(-1, K)))  # (N, K, K)
+        nodes = self.obj_gcn(x, P)  # (N, K, H)
+        eps = F.layer_norm(self.pool_proj(nodes.flatten(1)), (self.config.hidden,))  # (N, H)
+        return eps.view(*lead, -1)
+
+    def lift(self, latent):
+        """Object node embeddings (..., K, H) of a latent (..., H), as the scene layer reads them."""
+        return self.lift_proj(latent).unflatten(-1, (self.config.n_object_nodes, self.config.hidden))
+
+    def encode_objects(self, skeleton, radius, link):
+        """Object embeddings (..., K, H): homogeneous layer, pooled to E(s), lifted back to nodes."""
+        return self.lift(self.state_embedding(skeleton, radius, link))
+
+    def encode_scene(self, obj_emb, link, pose, tool_id):
+        """Graph embedding E(p, s) (..., H) of object embeddings (..., K, H) with tool pose (..., Dmax)."""
+        lead, (K, H) = obj_emb.shape[:-2], obj_emb.shape[-2:]
+        if pose.shape[-1] < self.config.pose_dim:
+            pose = F.pad(pose, (0, self.config.pose_dim - pose.shape[-1]))
+        tool_id = torch.as_tensor(tool_id, device=obj_emb.device).expand(lead)
+        tool, tmask = manipulator_nodes(pose.reshape(-1, pose.shape[-1]), tool_id.reshape(-1),
+                                        self.pos_mean, self.pos_std)  # (N, M, Ft), (N, M)
+        P = gcn_norm(adjacency(link.reshape(-1, K)))  # (N, K, K)
+        obj, tool = self.scene_gcn(obj_emb.reshape(-1, K, H), P, tool, tmask)
+        tool_mean = (tool * tmask.unsqueeze(-1)).sum(1) / tmask.sum(1, keepdim=True)  # (N, H)
+        g = self.scene_readout(torch.cat([obj.mean(1), tool_mean], -1))  # (N, H)
+        return g.view(*lead, H)
+
+    # -------------------------------------------------------- dynamics verbs
+    def next(self, seq):
+        """Predicted next latents eps~_{t+1} (B, T, H) from scene embeddings E(p_{t+1}, s_t) (B, T, H)."""
+        T = seq.shape[1]
+        assert T <= self.config.window, f"sequence of {T} graphs exceeds the window {self.config.window}"
+        x = seq + self.wpe(torch.arange(T, device=seq.device))  # (B, T, H)
+        for block in self.h:
+            x = block(x)
+        return self.ln_f(x)
+
+    def imagine(self, state, link, next_pose, tool_id, history=None):
+        """One thinking step eps~_{t+1} = SoftGPT(eps_t, p_{t+1}), skipping the homogeneous layer.
+
+        state: a latent (B, H) (from state_embedding or a previous imagine) or object
+        embeddings (B, K, H); link (B, K); next_pose (B, D); tool_id (B,) or int;
+        history: scene embeddings of earlier steps (B, T', H) or None.
+        Returns (next latent (B, H), history extended by this step and cropped to the
+        window) so the prediction can be fed straight back in.
+        """
+        obj_emb = self.lift(state) if state.dim() == 2 else state
+        g = self.encode_scene(obj_emb, link, next_pose, tool_id).unsqueeze(1)  # (B, 1, H)
+        seq = g if history is None else torch.cat([history, g], 1)[:, -self.config.window:]  # (B, T'+1, H)
+        return self.next(seq)[:, -1], seq
+
+    def decode(self, latent):
+        """Skeleton (..., K, 3) and radii (..., K) of a latent (..., H), in dough units."""
+        x = self._decode_normalised(latent)
+        return x[..., :3] * self.pos_std + self.pos_mean, x[..., 3] * self.rad_std + self.rad_mean
+
+    def _decode_normalised(self, latent):
+        return self.decoder(latent).unflatten(-1, (self.config.n_object_nodes, self.config.object_features))
+
+    # -------------------------------------------------------- training loss
+    def forward(self, batch, aux_weight: float = 1.0):
+        """World-model loss of a graph.make_batch batch -> (loss, logs of detached scalars).
+
+        latent: MSE of the predicted eps~_{t+1} against E(s_{t+1}) (stop-gradient target);
+        the decoder terms (Chamfer on normalised positions and radii of the decoded
+        E(s_t) and of the prediction) keep the encoder from collapsing to a constant.
+        """
+        c = self.config
+        eps_all = self.state_embedding(batch["skeleton"], batch["radius"], batch["link"])  # (B, L+1, H)
+        eps, target = eps_all[:, :-1], eps_all[:, 1:].detach()
+        g = self.encode_scene(self.lift(eps), batch["link"][:, :-1], batch["next_pose"],
+                              batch["tool"].unsqueeze(1))  # (B, L, H)
+        pred = self.next(g)  # (B, L, H)
+        mask = batch["mask"]  # (B, L)
+        n = mask.sum().clamp_min(1)
+        latent = (((pred - target) ** 2).mean(-1) * mask).sum() / n
+        truth = self.object_features(batch["skeleton"], batch["radius"])  # (B, L+1, K, 4)
+        frame_mask = torch.cat([torch.ones_like(mask[:, :1]), mask], 1)  # (B, L+1)
+        recon = (chamfer(self._decode_normalised(eps_all), truth, squared=True) * frame_mask).sum() \
+            / frame_mask.sum()
+        pred_skel = (chamfer(self._decode_normalised(pred), truth[:, 1:], squared=True) * mask).sum() / n
+        loss = latent + aux_weight * (recon + pred_skel)
+        logs = {"losses/latent": latent, "losses/recon": recon, "losses/pred_skeleton": pred_skel,
+                "losses/total": loss, "stats/latent_std": eps.detach().std(0).mean()}
+        return loss, {k: v.detach() for k, v in logs.items()}
+
+
+# ---------------------------------------------------------------- checkpoint
+def save_checkpoint(path: str | Path, ckpt: dict) -> Path:
+    """Write one checkpoint dict atomically (temp file + os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(ckpt, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
+    """Rebuild the model from a checkpoint's config and weights -> (model in eval mode, ckpt dict)."""
+    from softgpt_cli.errors import UserError
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"SoftGPT checkpoint {str(path)!r} does not exist; run softgpt pretrain first")
+    try:
+        ckpt = torch.load(path, map_location=device, weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
+        raise UserError(f"{str(path)!r} is not a readable SoftGPT checkpoint ({e})") from None
+    if not isinstance(ckpt, dict) or "model_config" not in ckpt:
+        raise UserError(f"{str(path)!r} is not a SoftGPT checkpoint")
+    model = SoftGPT(SoftGPTConfig(**ckpt["model_config"])).to(device)
+    model.load_state_dict(ckpt["model"])
+    return model.eval(), ckpt
+
+
+def model_record(model: SoftGPT) -> dict:
+    """The model part of a checkpoint dict."""
+    return {"model_config": asdict(model.config), "model": model.state_dict()}
