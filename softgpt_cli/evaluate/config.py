@@ -25,4 +25,4 @@ class RunConfig:
     cells: tuple[str, ...] = ()
     """Table 1 cells to explore as 'tool/shape' (empty: every cell)."""
     explore_samples: int = 0
-    """Contact samples per cell (0: use explore.episodes)."""
+    """Contact samples per cell (0: use explore.episodes; -1: Table 1's counts x explore.scale)."""

@@ -67,7 +67,7 @@ class Pipeline:
         skel = graphs.with_suffix(".skel.pt")
         model = d / "models" / "softgpt.pt"
 
-        from softgpt_cli.explore.run import Job, explore
+        from softgpt_cli.explore.run import explore
         jobs = self.explore_jobs()
         self.stage("explore", {"recipe": r.section_hash("sim", "explore"), "jobs": [j.__dict__ for j in jobs],
                                "seed": self.seed}, [], [data],
@@ -122,4 +122,6 @@ class Pipeline:
             if (t, s) not in TABLE1:
                 from softgpt_cli.world import check_pair
                 check_pair(t, s)
+        if r.run.explore_samples < 0:  # Table 1's counts x explore.scale
+            return [Job(t, s, max(1, round(TABLE1[(t, s)] * r.explore.scale)), 0) for t, s in chosen]
         return [Job(t, s, r.run.explore_samples, r.explore.episodes) for t, s in chosen]

@@ -1,0 +1,263 @@
+"""The goal-oriented agent of paper section II-B: SAC on latent states that thinks.
+
+An observation is one flat vector ``[eps (F), E(g) (F), pose (D)]``: the frozen
+encoder's embedding of the dough, the embedding of the task target, and the
+current tool pose (the action is an increment, so the next pose is relative to
+it). On top of explore's :class:`~softgpt_cli.explore.sac.SAC` this agent adds
+
+* a latent goal-oriented reward model eta(eps | E(g)), regressed on the real
+  rewards and added to the Q target and to the policy objective (eq. 1);
+* thinking (eq. 3): from (eps_t, a_t) the world model and the policy alternate for
+  H imagined steps, eps~_{t+1} = SoftGPT(eps_t, p_{t+1}), a_{t+1} = pi(eps~_{t+1}), ...
+  consuming no simulator steps;
+* the thinking value (eq. 2): Q~ = (1 - lambda) Q(eps_t, a_t) + lambda sum_n w_n V_n with
+  V_n the n-step imagined return bootstrapped by Q at eps~_{t+n} and w_n proportional
+  to lambda^(n-1), used for the critic target and the actor objective alike.
+
+Which of these are on is the variant (:data:`VARIANTS`); the trainer owns the loop
+and the world model's own training, so a variant only changes this agent.
+"""
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from typing import Iterable, Protocol
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from softgpt_cli.explore.sac import SAC, ReplayBuffer, mlp
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    reward_model: bool
+    """Learn eta(eps | E(g)) and add it to the targets."""
+    thinking: bool
+    """Mix imagined values into Q (needs a world model)."""
+    pretrained: bool
+    """The world model starts from the pre-trained SoftGPT (else from scratch)."""
+    description: str
+
+
+VARIANTS: dict[str, Variant] = {v.name: v for v in (
+    Variant("sac", False, False, False, "plain SAC on the latent state"),
+    Variant("s", True, False, False, "SAC + learned latent reward"),
+    Variant("sr", True, True, False, "+ thinking with a SoftGPT trained from scratch alongside"),
+    Variant("full", True, True, True, "+ thinking with the pre-trained SoftGPT, fine-tuned"),
+)}
+"""The four curves of the paper's learning-efficiency figure (Fig. 3)."""
+
+
+class LatentDynamics(Protocol):
+    """What thinking needs from the world model (torch in, torch out, differentiable)."""
+
+    def next_pose(self, pose: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """(B, D) pose and (B, A) action in [-1, 1] -> (B, D) next pose, as the env maps it."""
+
+    def imagine(self, eps: torch.Tensor, link: torch.Tensor, next_pose: torch.Tensor) -> torch.Tensor:
+        """(B, F) latent, (B, K) links, (B, D) next pose -> (B, F) predicted next latent."""
+
+    def parameters(self) -> Iterable[nn.Parameter]:
+        ...
+
+
+class RewardModel(nn.Module):
+    """eta(eps | E(g)): the latent goal-oriented reward, an MLP on [eps, E(g)]."""
+
+    def __init__(self, latent_dim: int, hidden: int):
+        super().__init__()
+        self.net = mlp(2 * latent_dim, 1, hidden)
+
+    def forward(self, eps: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([eps, goal], -1)).squeeze(-1)  # (...,)
+
+
+class LatentReplayBuffer(ReplayBuffer):
+    """SAC's ring buffer plus the skeleton links of obs and next_obs (thinking needs the topology)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, n_nodes: int, capacity: int):
+        super().__init__(obs_dim, act_dim, capacity)
+        self.link = np.zeros((capacity, n_nodes), np.int16)
+        self.next_link = np.zeros((capacity, n_nodes), np.int16)
+
+    def add(self, obs, act, rew, next_obs, done, link=None, next_link=None) -> None:
+        i = self.pos
+        if link is not None:
+            self.link[i], self.next_link[i] = link, next_link
+        super().add(obs, act, rew, next_obs, done)
+
+    def sample(self, n: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        idx = rng.integers(0, self.size, n)
+        keys = ("obs", "act", "rew", "next_obs", "done", "link", "next_link")
+        return {k: torch.as_tensor(getattr(self, k)[idx]) for k in keys}
+
+    def state_dict(self) -> dict:
+        d = super().state_dict()
+        d.update(link=self.link[:self.size].copy(), next_link=self.next_link[:self.size].copy())
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        super().load_state_dict(d)
+        self.link[:self.size], self.next_link[:self.size] = d["link"], d["next_link"]
+
+
+@contextlib.contextmanager
+def frozen(*modules):
+    """No parameter gradients for these modules (inputs still carry gradients through them)."""
+    params = [p for m in modules if m is not None for p in m.parameters()]
+    flags = [p.requires_grad for p in params]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, f in zip(params, flags):
+            p.requires_grad_(f)
+
+
+class ThinkingSAC(SAC):
+    """SAC acting on [eps, E(g), pose] with the variant's reward model and thinking."""
+
+    def __init__(self, latent_dim: int, pose_dim: int, act_dim: int, n_nodes: int, variant: str,
+                 hidden: int = 256, lr: float = 3e-4, gamma: float = 0.9, tau: float = 0.005,
+                 buffer_size: int = 100_000, think_horizon: int = 3, lam: float = 0.5,
+                 dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu"):
+        self.variant = VARIANTS[variant]
+        if self.variant.thinking and dynamics is None:
+            raise ValueError(f"variant {variant!r} thinks and needs a world model")
+        obs_dim = 2 * latent_dim + pose_dim
+        super().__init__(obs_dim, act_dim, hidden, lr, gamma, tau, buffer_size=1, seed=seed, device=device)
+        self.buffer = LatentReplayBuffer(obs_dim, act_dim, n_nodes, buffer_size)
+        self.latent_dim, self.pose_dim = latent_dim, pose_dim
+        self.H, self.lam = think_horizon, lam
+        self.dynamics = dynamics if self.variant.thinking else None
+        self.reward_model = self.r_optimizer = None
+        if self.variant.reward_model:
+            self.reward_model = RewardModel(latent_dim, hidden).to(self.device)
+            self.r_optimizer = torch.optim.Adam(self.reward_model.parameters(), lr=lr)
+        self.imagined_steps = 0
+
+    # ------------------------------------------------------------ observation layout
+    def split(self, obs: torch.Tensor):
+        """[..., 2F + D] -> eps (..., F), goal (..., F), pose (..., D)."""
+        F_ = self.latent_dim
+        return obs[..., :F_], obs[..., F_:2 * F_], obs[..., 2 * F_:]
+
+    @staticmethod
+    def join(eps, goal, pose) -> torch.Tensor:
+        return torch.cat([eps, goal, pose], -1)
+
+    def eta(self, eps, goal) -> torch.Tensor:
+        """Learned latent reward (zero for the variants without one)."""
+        if self.reward_model is None:
+            return torch.zeros(eps.shape[:-1], device=eps.device)
+        return self.reward_model(eps, goal)
+
+    # ------------------------------------------------------------ thinking (eq. 3)
+    def think(self, obs: torch.Tensor, link: torch.Tensor, act: torch.Tensor, horizon: int | None = None):
+        """Roll the world model and the policy H steps from (obs, act); no simulator steps.
+
+        Returns obs (B, H, 2F+D) of the imagined states eps~_{t+1..t+H} (with their poses),
+        the policy's actions there (B, H, A) and their log-probabilities (B, H).
+        The link of the starting state is kept: the topology prior of imagined states.
+        """
+        H = self.H if horizon is None else horizon
+        eps, goal, pose = self.split(obs)
+        a, states, actions, logps = act, [], [], []
+        for _ in range(H):
+            pose = self.dynamics.next_pose(pose, a)  # p_{n+1} from p_n and a_n
+            eps = self.dynamics.imagine(eps, link, pose)  # eps~_{n+1} = SoftGPT(eps~_n, p_{n+1})
+            o = self.join(eps, goal, pose)
+            a, logp, _ = self.actor.sample(o)  # a_{n+1} = pi(eps~_{n+1})
+            states.append(o), actions.append(a), logps.append(logp)
+        self.imagined_steps += obs.shape[0] * H
+        return torch.stack(states, 1), torch.stack(actions, 1), torch.stack(logps, 1)
+
+    def values(self, obs, link, act, critics) -> list[torch.Tensor]:
+        """Q~_i(obs, act) for each critic (eq. 2); the plain Q_i when the variant does not think.
+
+        V_n = sum_{k<=n} gamma^(k-1) r~_k + sum_{k<=n} gamma^k (-alpha log pi_k) + gamma^n Q_i(eps~_n, a_n),
+        where an imagined step earns r~ = 2 eta: the real reward is replaced by its model eta
+        and eta itself is added on top, as for real steps.
+        """
+        q_real = [q(obs, act) for q in critics]
+        if self.dynamics is None or self.H == 0:
+            return q_real
+        states, actions, logps = self.think(obs, link, act)
+        B, H = actions.shape[:2]
+        eps, goal, _ = self.split(states)
+        disc = self.gamma ** torch.arange(H, device=obs.device, dtype=torch.float32)  # gamma^(k-1)
+        ret = torch.cumsum(2 * self.eta(eps, goal) * disc, 1)  # (B, H)
+        ret = ret + torch.cumsum(-self.alpha * logps * disc * self.gamma, 1)
+        w = self.lam ** torch.arange(H, device=obs.device, dtype=torch.float32)
+        w = w / w.sum()  # lambda-discounted average over N in [t+1, t+H]
+        flat_s, flat_a = states.reshape(B * H, -1), actions.reshape(B * H, -1)
+        out = []
+        for q, qr in zip(critics, q_real):
+            v = ret + disc * self.gamma * q(flat_s, flat_a).view(B, H)  # (B, H): V_1..V_H
+            out.append((1 - self.lam) * qr + self.lam * (v * w).sum(1))
+        return out
+
+    # ------------------------------------------------------------ losses (eq. 1)
+    def q_target(self, batch) -> torch.Tensor:
+        """r + eta(eps_{t+1} | E(g)) + gamma (1 - d) (min Q~_targ(eps_{t+1}, a') - alpha log pi(a'))."""
+        with torch.no_grad():
+            nxt = batch["next_obs"]
+            a2, logp2, _ = self.actor.sample(nxt)
+            q1, q2 = self.values(nxt, batch["next_link"], a2, (self.qf1_target, self.qf2_target))
+            eps2, goal, _ = self.split(nxt)
+            r = batch["rew"] + self.eta(eps2, goal)
+            return r + self.gamma * (1 - batch["done"]) * (torch.min(q1, q2) - self.alpha * logp2)
+
+    def actor_objective(self, obs, link=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """min Q~(eps_t, a~) + eta(eps_t | E(g)) - alpha log pi(a~), per sample, and log pi.
+
+        eta(eps_t) does not depend on the action (it only shifts the reported loss);
+        the imagined part carries the gradient through the world model into the action.
+        """
+        a, logp, _ = self.actor.sample(obs)
+        q1, q2 = self.values(obs, link, a, (self.qf1, self.qf2))
+        eps, goal, _ = self.split(obs)
+        return torch.min(q1, q2) + self.eta(eps, goal).detach() - self.alpha * logp, logp
+
+    def reward_step(self, batch) -> dict[str, float]:
+        """Regress eta(eps_{t+1} | E(g)) on the real reward r_t."""
+        eps2, goal, _ = self.split(batch["next_obs"])
+        loss = F.mse_loss(self.reward_model(eps2, goal), batch["rew"])
+        self.r_optimizer.zero_grad()
+        loss.backward()
+        self.r_optimizer.step()
+        return {"losses/reward_model": loss.item()}
+
+    def update(self, batch_size: int) -> dict[str, float]:
+        """One gradient step of reward model, critics, actor and entropy."""
+        batch = {k: v.to(self.device) for k, v in self.buffer.sample(batch_size, self.rng).items()}
+        batch["link"], batch["next_link"] = batch["link"].long(), batch["next_link"].long()
+        info = self.reward_step(batch) if self.reward_model is not None else {}
+        with frozen(self.dynamics, self.reward_model):
+            info |= self.critic_step(batch["obs"], batch["act"], self.q_target(batch))
+            with frozen(self.qf1, self.qf2):
+                info |= self.actor_step(*self.actor_objective(batch["obs"], batch["link"]))
+        self.soft_update()
+        self.n_updates += 1
+        info["charts/imagined_steps"] = float(self.imagined_steps)
+        return info
+
+    # ------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        d = super().state_dict()
+        d.update(variant=self.variant.name, imagined_steps=self.imagined_steps,
+                 reward_model=None if self.reward_model is None else self.reward_model.state_dict(),
+                 r_optimizer=None if self.r_optimizer is None else self.r_optimizer.state_dict())
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        super().load_state_dict(d)
+        self.imagined_steps = d["imagined_steps"]
+        if self.reward_model is not None:
+            self.reward_model.load_state_dict(d["reward_model"])
+            self.r_optimizer.load_state_dict(d["r_optimizer"])
