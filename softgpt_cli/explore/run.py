@@ -1,8 +1,9 @@
 """The maximum-exploration stage: SAC rewarded for deforming the dough, recorded to HDF5.
 
 Each episode's own initial state plays the target (paper section III-B): the
-reward is the growth of the shape loss 10 density + 10 SDF against it, minus the
-change of the tool-dough contact loss so the tool is drawn to the dough.
+environment (``DoughEnv(target="initial")``) rewards the growth of the shape loss
+10 density + 10 SDF against it, minus the change of the tool-dough contact loss
+so the tool is drawn to the dough.
 
 Resumable: after each episode the agent's checkpoint (with the finished
 episode inside it) is saved atomically, then the episode is written. A kill at
@@ -25,9 +26,6 @@ from softgpt_cli.common import log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.world import TABLE1, TOOLS, cells, check_pair
 
-SHAPE_WEIGHT = 10.0  # PlasticineLab: loss = 10 density + 10 SDF + 1 contact
-
-
 def features(obs: dict, t: int, horizon: int) -> np.ndarray:
     """What the explorer sees: tool pose, dough centroid/spread/extent, a coarse occupancy, time."""
     pts = obs["points"]
@@ -39,10 +37,6 @@ def features(obs: dict, t: int, horizon: int) -> np.ndarray:
 
 def feature_dim(tool: str) -> int:
     return TOOLS[tool].pose_dim + 12 + 64 + 1
-
-
-def shape_loss(info: dict) -> float:
-    return SHAPE_WEIGHT * (info["density_loss"] + info["sdf_loss"])
 
 
 def episode_seed(seed: int, shard: int, cell: int, episode: int) -> int:
@@ -111,12 +105,11 @@ class CellExplorer:
         for t in range(horizon):
             learning = self.agent.global_step >= ex.learning_starts
             a = self.agent.act(feat) if learning else self.agent.random_action()
-            obs, _, terminated, truncated, info = self.env.step(a)
+            obs, r, terminated, truncated, info = self.env.step(a)
             if info.get("blowup", False):
                 warn(f"{self.job.tool}/{self.job.shape} episode {index}: simulator blew up at step {t}; "
                      f"episode ended, the bad frame is not recorded")
                 break
-            r = (shape_loss(info) - shape_loss(prev)) - (info["contact_loss"] - prev["contact_loss"])
             next_feat = features(obs, t + 1, horizon)
             self.agent.buffer.add(feat, a, r, next_feat, float(terminated))
             self.agent.global_step += 1
@@ -140,7 +133,7 @@ class CellExplorer:
         data["action"] = data["action"].astype(np.float32)
         if particles is not None:
             data["particles"] = np.asarray(particles, np.float32)
-        attrs = {"seed": ep_seed, "final_shape_loss": float(shape_loss(prev)),
+        attrs = {"seed": ep_seed, "final_loss": float(prev["loss"]),
                  "shape_params": json.dumps(getattr(self.env, "shape_params", {}), default=float)}
         return data, attrs
 

@@ -14,13 +14,12 @@ it). On top of explore's :class:`~softgpt_cli.explore.sac.SAC` this agent adds
   V_n the n-step imagined return bootstrapped by Q at eps~_{t+n} and w_n proportional
   to lambda^(n-1), used for the critic target and the actor objective alike.
 
-Which of these are on is the variant (:data:`VARIANTS`); the trainer owns the loop
+Which of these are on is the variant (``variants.VARIANTS``); the trainer owns the loop
 and the world model's own training, so a variant only changes this agent.
 """
 from __future__ import annotations
 
 import contextlib
-from dataclasses import dataclass
 from typing import Iterable, Protocol
 
 import numpy as np
@@ -29,27 +28,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from softgpt_cli.explore.sac import SAC, ReplayBuffer, mlp
-
-
-@dataclass(frozen=True)
-class Variant:
-    name: str
-    reward_model: bool
-    """Learn eta(eps | E(g)) and add it to the targets."""
-    thinking: bool
-    """Mix imagined values into Q (needs a world model)."""
-    pretrained: bool
-    """The world model starts from the pre-trained SoftGPT (else from scratch)."""
-    description: str
-
-
-VARIANTS: dict[str, Variant] = {v.name: v for v in (
-    Variant("sac", False, False, False, "plain SAC on the latent state"),
-    Variant("s", True, False, False, "SAC + learned latent reward"),
-    Variant("sr", True, True, False, "+ thinking with a SoftGPT trained from scratch alongside"),
-    Variant("full", True, True, True, "+ thinking with the pre-trained SoftGPT, fine-tuned"),
-)}
-"""The four curves of the paper's learning-efficiency figure (Fig. 3)."""
+from softgpt_cli.finetune.variants import VARIANTS
 
 
 class LatentDynamics(Protocol):
@@ -58,8 +37,9 @@ class LatentDynamics(Protocol):
     def next_pose(self, pose: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """(B, D) pose and (B, A) action in [-1, 1] -> (B, D) next pose, as the env maps it."""
 
-    def imagine(self, eps: torch.Tensor, link: torch.Tensor, next_pose: torch.Tensor) -> torch.Tensor:
-        """(B, F) latent, (B, K) links, (B, D) next pose -> (B, F) predicted next latent."""
+    def imagine(self, eps: torch.Tensor, link: torch.Tensor, next_pose: torch.Tensor, memory=None):
+        """(B, F) latent, (B, K) links, (B, D) next pose, memory of the rollout so far (None at
+        its start) -> ((B, F) predicted next latent, memory to pass to the next step)."""
 
     def parameters(self) -> Iterable[nn.Parameter]:
         ...
@@ -167,10 +147,10 @@ class ThinkingSAC(SAC):
         """
         H = self.H if horizon is None else horizon
         eps, goal, pose = self.split(obs)
-        a, states, actions, logps = act, [], [], []
+        a, memory, states, actions, logps = act, None, [], [], []
         for _ in range(H):
             pose = self.dynamics.next_pose(pose, a)  # p_{n+1} from p_n and a_n
-            eps = self.dynamics.imagine(eps, link, pose)  # eps~_{n+1} = SoftGPT(eps~_n, p_{n+1})
+            eps, memory = self.dynamics.imagine(eps, link, pose, memory)  # eps~_{n+1} = SoftGPT(eps~_n, p_{n+1})
             o = self.join(eps, goal, pose)
             a, logp, _ = self.actor.sample(o)  # a_{n+1} = pi(eps~_{n+1})
             states.append(o), actions.append(a), logps.append(logp)
@@ -261,3 +241,9 @@ class ThinkingSAC(SAC):
         if self.reward_model is not None:
             self.reward_model.load_state_dict(d["reward_model"])
             self.r_optimizer.load_state_dict(d["r_optimizer"])
+
+
+def load_policy(path, device: str = "cpu"):
+    """The evaluator's entry point (lives in :mod:`softgpt_cli.finetune.policy`)."""
+    from softgpt_cli.finetune.policy import load_policy as _load
+    return _load(path, device)

@@ -40,3 +40,9 @@ class SimConfig:
     """CPU threads for Taichi (0: all cores; forced to 1 when deterministic)."""
     randomize: bool = True
     """Randomise size and placement of the initial shape from the episode seed."""
+    move_scale: float = 0.05
+    """Tool translation per action at |a| = 1 (unit-cube units; the rolling pin's roll moves it this far)."""
+    rotate_scale: float = 0.5
+    """Tool rotation per action at |a| = 1 (radians)."""
+    gap_scale: float = 0.08
+    """Change of the dual flats' gap per action at |a| = 1."""

@@ -1,4 +1,4 @@
-"""Point2Skeleton visual model settings."""
+"""Point2Skeleton visual model settings (the encoder's sizes follow from P; see model.py)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -8,13 +8,23 @@ from dataclasses import dataclass
 class SkeletonConfig:
     n_skeleton: int = 30
     """K: skeletal points per frame."""
-    epochs: int = 6
+    epochs: int = 5
     """Training epochs after the Chamfer pre-training phase."""
-    pretrain_epochs: int = 2
+    pretrain_epochs: int = 1
     """Chamfer pre-training epochs."""
-    batch_size: int = 32
+    batch_size: int = 16
     """Frames per minibatch."""
     lr: float = 1e-3
     """Adam learning rate."""
     valid_fraction: float = 0.2
     """Share of episodes held out for validation (seeded split)."""
+    epoch_frames: int = 640
+    """Frames per epoch, drawn afresh each epoch (seeded; with repeats when the file has
+    fewer); 0 = one pass over all training frames. Consecutive frames are near-duplicates,
+    so a capped epoch loses little and keeps training time independent of the file's size."""
+    w_point2sphere: float = 0.3
+    """Weight of the point-to-sphere loss (paper: 0.3)."""
+    w_radius: float = 0.4
+    """Weight of the radius regulariser -mean(r) (paper: 0.4)."""
+    batch_frames: int = 256
+    """Frames per inference batch when writing the graphs."""

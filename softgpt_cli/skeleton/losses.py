@@ -9,7 +9,7 @@ import math
 
 import torch
 
-from softgpt_cli.skeleton.ops import nearest, pairwise_dist
+from softgpt_cli.skeleton.ops import dist_matrix, nearest, nearest_both
 
 _E = 1 / math.sqrt(3)
 CORNERS = torch.tensor([[x, y, z] for x in (_E, -_E) for y in (_E, -_E) for z in (_E, -_E)])
@@ -18,8 +18,8 @@ CORNERS = torch.tensor([[x, y, z] for x in (_E, -_E) for y in (_E, -_E) for z in
 
 def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Two-sided Chamfer distance between (B, N, 3) and (B, M, 3): mean a->b + mean b->a."""
-    d = pairwise_dist(a, b)  # (B, N, M)
-    return d.min(2).values.mean() + d.min(1).values.mean()
+    da, db = nearest_both(a, b)  # (B, N), (B, M)
+    return da.mean() + db.mean()
 
 
 def sphere_samples(skeleton: torch.Tensor, radius: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
@@ -75,11 +75,14 @@ def fibonacci_sphere(n: int) -> torch.Tensor:
 
 
 def union_surface(skeleton, radius, n_dirs: int = 64):
-    """Samples (B, K*U, 3) on each sphere and a mask (B, K*U) of those on the union's surface
-    (not strictly inside another sphere)."""
+    """Samples (B, K*U, 3) on the spheres and a mask (B, K*U) of those on the union's surface
+    (not strictly inside another sphere). Sphere k takes every K-th of K*U Fibonacci
+    directions, so coincident spheres still sample their common surface densely."""
     B, K, _ = skeleton.shape
-    s = sphere_samples(skeleton, radius, fibonacci_sphere(n_dirs))  # (B, K*U, 3)
-    d = pairwise_dist(s, skeleton)  # (B, K*U, K)
+    dirs = fibonacci_sphere(K * n_dirs).to(skeleton).reshape(n_dirs, K, 3).transpose(0, 1)  # (K, U, 3)
+    s = skeleton.unsqueeze(2) + radius[..., None, None] * dirs  # (B, K, U, 3)
+    s = s.reshape(B, K * n_dirs, 3)  # (B, K*U, 3)
+    d = dist_matrix(s, skeleton)  # (B, K*U, K)
     own = torch.arange(K, device=s.device).repeat_interleave(n_dirs)  # (K*U,)
     inside = d < radius.unsqueeze(1) * (1 - 1e-3)
     inside[:, torch.arange(K * n_dirs, device=s.device), own] = False
@@ -97,7 +100,7 @@ def quality(points, skeleton, radius, n_dirs: int = 64) -> dict[str, torch.Tenso
     d, i = nearest(points, skeleton)  # (B, P)
     p2s = (d - torch.gather(radius, 1, i)).abs().mean(1)
     s, keep = union_surface(skeleton, radius, n_dirs)
-    D = pairwise_dist(s, points)  # (B, K*U, P)
+    D = dist_matrix(s, points)  # (B, K*U, P)
     s2p = (D.min(2).values * keep).sum(1) / keep.sum(1).clamp_min(1)
     D = D.masked_fill(~keep.unsqueeze(-1), float("inf"))
     p2surf = D.min(1).values.mean(1)

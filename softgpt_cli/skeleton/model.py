@@ -25,19 +25,42 @@ def mlp(dims: tuple[int, ...]) -> nn.Sequential:
     """Point-wise Linear + ReLU layers (PointNet's shared MLP; no batch norm, see README)."""
     layers: list[nn.Module] = []
     for a, b in zip(dims[:-1], dims[1:]):
-        layers += [nn.Linear(a, b), nn.ReLU()]
+        layers += [nn.Linear(a, b), nn.ReLU(inplace=True)]
     return nn.Sequential(*layers)
+
+
+class GroupMLP(nn.Module):
+    """PointNet on one scale's groups: shared MLP on (relative xyz / radius, features), max-pooled.
+
+    The first layer on the concatenation [rel, f_j] is split as W_xyz rel + W_f f_j, and
+    W_f f_j is computed once per source point before grouping instead of once per
+    (centre, neighbour) pair: the same function, several times cheaper.
+    """
+
+    def __init__(self, in_dim: int, widths: tuple[int, ...]):
+        super().__init__()
+        self.xyz_proj = nn.Linear(3, widths[0])
+        self.feat_proj = nn.Linear(in_dim, widths[0], bias=False) if in_dim else None
+        self.rest = mlp(widths)
+
+    def forward(self, xyz, centres, feat, group, radius):
+        """(B, N, 3), (B, S, 3), (B, N, C) or None, (B, S, ns) -> (B, S, widths[-1])."""
+        rel = (gather(xyz, group) - centres.unsqueeze(2)) / radius  # (B, S, ns, 3)
+        h = self.xyz_proj(rel)  # (B, S, ns, w0)
+        if self.feat_proj is not None:
+            h = h + gather(self.feat_proj(feat), group)  # (B, S, ns, w0)
+        return self.rest(torch.relu(h)).amax(2)  # (B, S, w_last)
 
 
 class SetAbstractionMSG(nn.Module):
     """PointNet++ set abstraction with multi-scale grouping: FPS centres, one ball query
-    per radius, a shared MLP per scale on (relative xyz / radius, features), max-pooled."""
+    per radius, a :class:`GroupMLP` per scale, features of the scales concatenated."""
 
     def __init__(self, npoint: int, radii: tuple[float, ...], nsample: tuple[int, ...],
                  in_dim: int, mlps: tuple[tuple[int, ...], ...]):
         super().__init__()
         self.npoint, self.radii, self.nsample = npoint, radii, nsample
-        self.mlps = nn.ModuleList(mlp((in_dim + 3, *m)) for m in mlps)
+        self.scales = nn.ModuleList(GroupMLP(in_dim, m) for m in mlps)
         self.out_dim = sum(m[-1] for m in mlps)
 
     def forward(self, xyz: torch.Tensor, feat: torch.Tensor | None):
@@ -45,11 +68,7 @@ class SetAbstractionMSG(nn.Module):
         idx = farthest_point_sample(xyz, self.npoint)  # (B, S)
         centres = gather(xyz, idx)  # (B, S, 3)
         groups = ball_query(centres, xyz, self.radii, self.nsample)
-        out = []
-        for r, g, f in zip(self.radii, groups, self.mlps):
-            rel = (gather(xyz, g) - centres.unsqueeze(2)) / r  # (B, S, ns, 3)
-            h = rel if feat is None else torch.cat([rel, gather(feat, g)], -1)  # (B, S, ns, 3+C)
-            out.append(f(h).amax(2))  # (B, S, C_scale)
+        out = [f(xyz, centres, feat, g, r) for f, g, r in zip(self.scales, groups, self.radii)]
         return centres, torch.cat(out, -1), idx
 
 
@@ -68,16 +87,16 @@ class SkeletonModelConfig:
     """K: skeletal points."""
     npoint: tuple[int, ...] = (128, 64)
     """FPS centres of each set abstraction; the last layer's are the convex-combination basis."""
-    radii: tuple[tuple[float, ...], ...] = ((0.2, 0.4), (0.57, 1.13))
+    radii: tuple[tuple[float, ...], ...] = ((0.198, 0.395), (0.566, 1.131))
     """Ball-query radius of each scale of each layer, in unit-sphere units."""
     nsample: tuple[tuple[int, ...], ...] = ((8, 16), (8, 16))
     """Neighbours grouped per scale."""
-    mlps: tuple[tuple[tuple[int, ...], ...], ...] = (((16, 16, 32), (32, 32, 64)),
-                                                     ((64, 64, 128), (64, 96, 128)))
-    """Shared-MLP widths per scale per layer."""
-    global_dim: int = 256
+    mlps: tuple[tuple[tuple[int, ...], ...], ...] = (((16, 16, 32), (16, 16, 32)),
+                                                     ((32, 32, 64), (32, 32, 64)))
+    """Shared-MLP widths per scale per layer (the original's first two layers)."""
+    global_dim: int = 128
     """Width of the max-pooled global feature every sampled point sees."""
-    head: tuple[int, ...] = (256, 128)
+    head: tuple[int, ...] = (128, 64)
     """Hidden widths of the MLP giving each sampled point's K weight logits."""
 
     def to_dict(self) -> dict:

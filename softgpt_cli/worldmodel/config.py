@@ -30,7 +30,13 @@ class PretrainConfig:
     """Validate every this many steps."""
     aux_weight: float = 1.0
     """Weight of the skeleton-decoder loss that keeps embeddings from collapsing."""
+    node_weight: float = 1.0
+    """Weight of the node-matched term beside Chamfer in the decoder loss (0: Chamfer only)."""
     rollout_horizon: int = 4
     """H for the open-loop rollout metric."""
     valid_fraction: float = 0.2
     """Share of episodes held out (seeded split)."""
+    checkpoint_every: int = 100
+    """Write the resumable checkpoint every this many steps (and at the end)."""
+    eval_episodes: int = 64
+    """Held-out episodes (at most) for validation loss and rollout metrics."""

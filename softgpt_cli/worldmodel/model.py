@@ -136,8 +136,13 @@ class SoftGPTConfig:
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Tensor:
-    """Symmetric Chamfer distance between node sets a (..., K, F) and b (..., K', F) -> (...)."""
-    d = (a.unsqueeze(-2) - b.unsqueeze(-3)).pow(2).sum(-1)  # (..., K, K')
+    """Symmetric Chamfer distance between node sets a (..., K, F) and b (..., K', F) -> (...).
+
+    Mean nearest-neighbour distance both ways; ``squared`` uses squared distances (the
+    smooth training loss), otherwise L2 distances (the metric, in the inputs' units).
+    """
+    d = (a.pow(2).sum(-1).unsqueeze(-1) + b.pow(2).sum(-1).unsqueeze(-2)
+         - 2 * a @ b.transpose(-1, -2)).clamp_min(0)  # (..., K, K'): |a|^2 + |b|^2 - 2ab
     if not squared:
         d = d.clamp_min(1e-12).sqrt()
     return d.min(-1).values.mean(-1) + d.min(-2).values.mean(-1)
@@ -195,16 +200,24 @@ class SoftGPT(nn.Module):
 
     def state_embedding(self, skeleton, radius, link):
         """eps = E(s) (..., H): the latent state of the object subgraph alone."""
+        K = skeleton.shape[-2]
+        return self._embed(skeleton, radius, gcn_norm(adjacency(link.reshape(-1, K))))
+
+    def _embed(self, skeleton, radius, P):
         lead, K = skeleton.shape[:-2], skeleton.shape[-2]
         x = self.object_features(skeleton, radius).reshape(-1, K, self.config.object_features)  # (N, K, 4)
-        P = gcn_norm(adjacency(link.reshape(-1, K)))  # (N, K, K)
         nodes = self.obj_gcn(x, P)  # (N, K, H)
         eps = F.layer_norm(self.pool_proj(nodes.flatten(1)), (self.config.hidden,))  # (N, H)
         return eps.view(*lead, -1)
 
     def lift(self, latent):
-        """Object node embeddings (..., K, H) of a latent (..., H), as the scene layer reads them."""
-        return self.lift_proj(latent).unflatten(-1, (self.config.n_object_nodes, self.config.hidden))
+        """Object node embeddings (..., K, H) of a latent (..., H), as the scene layer reads them.
+
+        Each node gets the latent plus a node-specific part, so the node mean stays close
+        to the latent and the scene embedding can carry it past the graph layer.
+        """
+        nodes = self.lift_proj(latent).unflatten(-1, (self.config.n_object_nodes, self.config.hidden))
+        return latent.unsqueeze(-2) + nodes  # (..., K, H)
 
     def encode_objects(self, skeleton, radius, link):
         """Object embeddings (..., K, H): homogeneous layer, pooled to E(s), lifted back to nodes."""
@@ -212,16 +225,20 @@ class SoftGPT(nn.Module):
 
     def encode_scene(self, obj_emb, link, pose, tool_id):
         """Graph embedding E(p, s) (..., H) of object embeddings (..., K, H) with tool pose (..., Dmax)."""
+        K = obj_emb.shape[-2]
+        return self._scene(obj_emb, gcn_norm(adjacency(link.reshape(-1, K))), pose, tool_id)
+
+    def _scene(self, obj_emb, P, pose, tool_id):
         lead, (K, H) = obj_emb.shape[:-2], obj_emb.shape[-2:]
         if pose.shape[-1] < self.config.pose_dim:
             pose = F.pad(pose, (0, self.config.pose_dim - pose.shape[-1]))
         tool_id = torch.as_tensor(tool_id, device=obj_emb.device).expand(lead)
         tool, tmask = manipulator_nodes(pose.reshape(-1, pose.shape[-1]), tool_id.reshape(-1),
                                         self.pos_mean, self.pos_std)  # (N, M, Ft), (N, M)
-        P = gcn_norm(adjacency(link.reshape(-1, K)))  # (N, K, K)
         obj, tool = self.scene_gcn(obj_emb.reshape(-1, K, H), P, tool, tmask)
         tool_mean = (tool * tmask.unsqueeze(-1)).sum(1) / tmask.sum(1, keepdim=True)  # (N, H)
-        g = self.scene_readout(torch.cat([obj.mean(1), tool_mean], -1))  # (N, H)
+        # readout plus a skip of the object embedding: at init the world model is persistence
+        g = self.scene_readout(torch.cat([obj.mean(1), tool_mean], -1)) + obj_emb.reshape(-1, K, H).mean(1)  # (N, H)
         return g.view(*lead, H)
 
     # -------------------------------------------------------- dynamics verbs
@@ -257,27 +274,35 @@ class SoftGPT(nn.Module):
         return self.decoder(latent).unflatten(-1, (self.config.n_object_nodes, self.config.object_features))
 
     # -------------------------------------------------------- training loss
-    def forward(self, batch, aux_weight: float = 1.0):
+    def forward(self, batch, aux_weight: float = 1.0, node_weight: float = 1.0):
         """World-model loss of a graph.make_batch batch -> (loss, logs of detached scalars).
 
-        latent: MSE of the predicted eps~_{t+1} against E(s_{t+1}) (stop-gradient target);
-        the decoder terms (Chamfer on normalised positions and radii of the decoded
-        E(s_t) and of the prediction) keep the encoder from collapsing to a constant.
+        latent: MSE of the predicted eps~_{t+1} against E(s_{t+1}) (stop-gradient target).
+        recon / pred_skeleton: decoder loss of E(s_t) against s_t and of the prediction
+        against s_{t+1}, on normalised (position, radius) nodes: squared Chamfer plus
+        ``node_weight`` x the node-matched squared error (Point2Skeleton's slots keep their
+        order). These keep the encoder from collapsing to a constant, which would zero
+        the latent term on its own.
         """
-        c = self.config
-        eps_all = self.state_embedding(batch["skeleton"], batch["radius"], batch["link"])  # (B, L+1, H)
+        B, L1, K = batch["link"].shape
+        P = gcn_norm(adjacency(batch["link"].reshape(-1, K))).view(B, L1, K, K)  # once for both layers
+        eps_all = self._embed(batch["skeleton"], batch["radius"], P.flatten(0, 1))  # (B, L+1, H)
         eps, target = eps_all[:, :-1], eps_all[:, 1:].detach()
-        g = self.encode_scene(self.lift(eps), batch["link"][:, :-1], batch["next_pose"],
-                              batch["tool"].unsqueeze(1))  # (B, L, H)
+        g = self._scene(self.lift(eps), P[:, :-1].flatten(0, 1), batch["next_pose"],
+                        batch["tool"].unsqueeze(1))  # (B, L, H)
         pred = self.next(g)  # (B, L, H)
         mask = batch["mask"]  # (B, L)
         n = mask.sum().clamp_min(1)
         latent = (((pred - target) ** 2).mean(-1) * mask).sum() / n
         truth = self.object_features(batch["skeleton"], batch["radius"])  # (B, L+1, K, 4)
+
+        def decoder_loss(latents, true):
+            x = self._decode_normalised(latents)
+            return chamfer(x, true, squared=True) + node_weight * (x - true).pow(2).sum(-1).mean(-1)
+
         frame_mask = torch.cat([torch.ones_like(mask[:, :1]), mask], 1)  # (B, L+1)
-        recon = (chamfer(self._decode_normalised(eps_all), truth, squared=True) * frame_mask).sum() \
-            / frame_mask.sum()
-        pred_skel = (chamfer(self._decode_normalised(pred), truth[:, 1:], squared=True) * mask).sum() / n
+        recon = (decoder_loss(eps_all, truth) * frame_mask).sum() / frame_mask.sum()
+        pred_skel = (decoder_loss(pred, truth[:, 1:]) * mask).sum() / n
         loss = latent + aux_weight * (recon + pred_skel)
         logs = {"losses/latent": latent, "losses/recon": recon, "losses/pred_skeleton": pred_skel,
                 "losses/total": loss, "stats/latent_std": eps.detach().std(0).mean()}

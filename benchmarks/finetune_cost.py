@@ -1,0 +1,111 @@
+"""What thinking costs: milliseconds per agent update for ``sac`` and ``full``, and real
+env steps per second while finetuning, at the default sizes. Prints one JSON line.
+
+    .venv/bin/python benchmarks/finetune_cost.py [--updates 20] [--episodes 3] [--set KEY=VALUE ...]
+
+Models are freshly initialised at their default sizes (SoftGPT hidden 32, 12 layers,
+4 heads; Point2Skeleton for sim.surface_points points): cost does not depend on
+the weights. The env-rate run uses ``finetune.run.finetune`` itself (variant full);
+its first episode includes Taichi's kernel compilation, so the rate is given with
+and without it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def make_models(folder: Path, recipe) -> tuple[Path, Path]:
+    """Default-size SoftGPT and skeleton checkpoints, saved by their own modules."""
+    from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict
+    from softgpt_cli.skeleton.train import save_checkpoint as save_skeleton
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record, save_checkpoint
+
+    torch.manual_seed(0)
+    p = recipe.pretrain
+    model = SoftGPT(SoftGPTConfig(hidden=p.hidden, layers=p.layers, heads=p.heads, window=p.window,
+                                  n_object_nodes=recipe.skeleton.n_skeleton))
+    save_checkpoint(folder / "softgpt.pt", {**model_record(model), "dataset_hashes": []})
+    trainer = SkeletonTrainer(build_model(recipe.sim.surface_points, recipe.skeleton, 0), recipe.skeleton)
+    save_skeleton(folder / "skel.pt", checkpoint_dict(trainer, 0, {}, []))
+    return folder / "softgpt.pt", folder / "skel.pt"
+
+
+def update_ms(variant: str, model_path: Path, recipe, n: int) -> float:
+    """Mean wall time of one ThinkingSAC.update on a full random buffer."""
+    from softgpt_cli.finetune.agent import ThinkingSAC
+    from softgpt_cli.finetune.latent import SoftGPTDynamics, world_model_for
+    from softgpt_cli.finetune.poses import PoseFn
+    from softgpt_cli.finetune.variants import VARIANTS
+    from softgpt_cli.sim.tools import ToolModel
+    from softgpt_cli.worldmodel.model import load_softgpt
+
+    ft = recipe.finetune
+    encoder, _ = load_softgpt(model_path)
+    tm = ToolModel("rolling-pin", 0.0)
+    dyn = SoftGPTDynamics(world_model_for(VARIANTS[variant], encoder, 0), "rolling-pin",
+                          PoseFn(tm, tm.action_scale(recipe.sim.move_scale, recipe.sim.rotate_scale,
+                                                     recipe.sim.gap_scale)))
+    F, K = encoder.config.hidden, encoder.config.n_object_nodes
+    agent = ThinkingSAC(F, 7, 3, K, variant, ft.hidden, ft.lr, ft.gamma, ft.tau, 4096, ft.think_horizon, ft.lam,
+                        dyn if VARIANTS[variant].thinking else None)
+    rng = np.random.default_rng(0)
+    for _ in range(1024):
+        agent.buffer.add(rng.normal(size=2 * F + 7), rng.uniform(-1, 1, 3), rng.normal(), rng.normal(size=2 * F + 7),
+                         0.0, rng.integers(0, K, K), rng.integers(0, K, K))
+    agent.update(ft.batch_size)  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(n):
+        agent.update(ft.batch_size)
+    return 1000 * (time.perf_counter() - t0) / n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--updates", type=int, default=20)
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--set", dest="sets", action="append", default=[])
+    a = ap.parse_args()
+    from softgpt_cli.common import Console
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.run import finetune
+
+    Console.quiet = True
+    recipe = load_recipe(None, a.sets)
+    if recipe.finetune.torch_threads > 0:
+        torch.set_num_threads(recipe.finetune.torch_threads)
+    with tempfile.TemporaryDirectory() as tmp:
+        model, skel = make_models(Path(tmp), recipe)
+        ms = {v: update_ms(v, model, recipe, a.updates) for v in ("sac", "full")}
+        out = Path(tmp) / "policy.pt"
+        t0 = time.perf_counter()
+        finetune("rolling", "full", model, skel, out, recipe, 0, "cpu", episodes=a.episodes, overwrite=True)
+        wall = time.perf_counter() - t0
+        rows = [json.loads(line) for line in (Path(tmp) / "policy.log.jsonl").read_text().splitlines()]
+    steps = rows[-1]["env_steps"]
+    later = rows[-1]["wall_time"] - rows[0]["wall_time"]
+    print(json.dumps({
+        "benchmark": "finetune_cost", "torch_threads": torch.get_num_threads(),
+        "sizes": {"n_particles": recipe.sim.n_particles, "lqt_points": recipe.sim.lqt_points,
+                  "horizon": recipe.sim.horizon, "surface_points": recipe.sim.surface_points,
+                  "softgpt_layers": recipe.pretrain.layers, "softgpt_hidden": recipe.pretrain.hidden,
+                  "agent_hidden": recipe.finetune.hidden, "batch_size": recipe.finetune.batch_size,
+                  "think_horizon": recipe.finetune.think_horizon},
+        "update_ms": {k: round(v, 2) for k, v in ms.items()},
+        "thinking_cost_ratio": round(ms["full"] / ms["sac"], 2),
+        "finetune_full": {"episodes": len(rows), "env_steps": steps, "imagined_steps": rows[-1]["imagined_steps"],
+                          "wall_s": round(wall, 2),
+                          "env_steps_per_s": round(steps / rows[-1]["wall_time"], 3),
+                          "env_steps_per_s_after_first_episode":
+                              round((steps - rows[0]["env_steps"]) / later, 3) if later > 0 else None},
+    }))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,43 @@
+"""``softgpt finetune``: goal-oriented SAC on latent states, thinking with SoftGPT."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from softgpt_cli.common import stage_options
+from softgpt_cli.errors import UserError
+
+
+@click.command()
+@click.option("--task", required=True, help="rolling, cutting, gathering or shaping.")
+@click.option("--model", "model_path", required=True, type=click.Path(path_type=Path),
+              help="Pre-trained SoftGPT checkpoint (softgpt pretrain).")
+@click.option("--skeleton-model", "skeleton_path", type=click.Path(path_type=Path),
+              help="Point2Skeleton visual model [default: the one beside the SoftGPT's graph data].")
+@click.option("--variant", help="full, sac, s or sr (the paper's Fig. 3 curves) [default: recipe, full].")
+@click.option("--episodes", type=int, help="Real training episodes [default: recipe finetune.episodes].")
+@stage_options(default_output="policy.pt")
+def finetune(task, model_path, skeleton_path, variant, episodes, args):
+    """Learn a goal-oriented policy for TASK on the SoftGPT latent state (paper II-B).
+
+    Writes the checkpoint (-o, also the evaluator's policy) and a learning log
+    beside it (NAME.log.jsonl, one row per episode); a rerun resumes it.
+    """
+    from softgpt_cli.finetune.variants import get_variant
+    from softgpt_cli.world import get_task
+
+    get_task(task)
+    recipe = args.recipe()
+    get_variant(variant or recipe.finetune.variant)
+    if episodes is not None and episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {episodes}")
+    if not model_path.is_file():
+        raise UserError(f"SoftGPT checkpoint {str(model_path)!r} does not exist; make one with softgpt pretrain")
+    if skeleton_path is not None and not skeleton_path.is_file():
+        raise UserError(f"skeleton model {str(skeleton_path)!r} does not exist")
+    from softgpt_cli.finetune.run import finetune as run_finetune
+
+    out = run_finetune(task, variant, model_path, skeleton_path, args.output, recipe, args.seed, args.device,
+                       episodes, args.overwrite)
+    click.echo(f"wrote {out}")

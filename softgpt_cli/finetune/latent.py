@@ -1,0 +1,111 @@
+"""The latent side of finetuning: perception into eps = E(s), and SoftGPT as thinking dynamics.
+
+Perception is frozen and shared by every variant: surface cloud -> Point2Skeleton
+(skeleton, radii) -> topology-prior links -> the pre-trained SoftGPT's state
+embedding. The world model the variants think with is a *copy* whose state encoder
+(the homogeneous layer and its pooling) is frozen to the pre-trained one, so an
+imagined latent lives in the same space as eps: ``full`` copies the whole
+pre-trained SoftGPT, ``sr`` keeps only the encoder and learns the rest from scratch.
+"""
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+from softgpt_cli.skeleton.graph import links
+from softgpt_cli.world import TOOL_INDEX
+
+ENCODER_MODULES = ("obj_gcn", "pool_proj")
+"""SoftGPT's state encoder eps = E(s): frozen in every variant."""
+
+
+class Perception:
+    """Surface cloud (P, 3) -> skeleton, radii, links and eps = E(s) (F,)."""
+
+    def __init__(self, skeleton_model, encoder, device="cpu"):
+        self.skeleton_model, self.encoder = skeleton_model.eval(), encoder.eval()
+        self.device = torch.device(device)
+        self.latent_dim = encoder.config.hidden
+        self.n_nodes = encoder.config.n_object_nodes
+
+    @torch.no_grad()
+    def __call__(self, points: np.ndarray) -> dict[str, np.ndarray]:
+        pts = torch.as_tensor(np.asarray(points, np.float32), device=self.device)[None]  # (1, P, 3)
+        skeleton, radius = self.skeleton_model.skeletonise(pts)  # (1, K, 3), (1, K)
+        link = torch.as_tensor(links(skeleton.cpu().numpy()), device=self.device)  # (1, K): topology prior
+        eps = self.encoder.state_embedding(skeleton, radius, link)  # (1, F)
+        return {"eps": eps[0].cpu().numpy(), "skeleton": skeleton[0].cpu().numpy(),
+                "radius": radius[0].cpu().numpy(), "link": link[0].cpu().numpy().astype(np.int16)}
+
+
+def freeze_encoder(model) -> None:
+    for name in ENCODER_MODULES:
+        getattr(model, name).requires_grad_(False)
+
+
+def world_model_for(variant, pretrained, seed: int):
+    """The SoftGPT a variant thinks with: the pre-trained one or one from scratch, encoder frozen."""
+    if variant.pretrained:
+        model = copy.deepcopy(pretrained)
+    else:
+        from softgpt_cli.worldmodel.model import SoftGPT
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            model = SoftGPT(pretrained.config).to(next(pretrained.parameters()).device)
+        for name in ENCODER_MODULES:
+            getattr(model, name).load_state_dict(getattr(pretrained, name).state_dict())
+        for name in ("pos_mean", "pos_std", "rad_mean", "rad_std"):
+            getattr(model, name).copy_(getattr(pretrained, name))
+    freeze_encoder(model)
+    return model.train()
+
+
+class SoftGPTDynamics(nn.Module):
+    """A SoftGPT and the env's action semantics, as the agent's LatentDynamics."""
+
+    def __init__(self, model, tool: str, pose_fn):
+        super().__init__()
+        self.model, self.pose_fn = model, pose_fn
+        self.tool_id = TOOL_INDEX[tool]
+
+    def next_pose(self, pose, action):
+        return self.pose_fn(pose, action)
+
+    def imagine(self, eps, link, next_pose, memory=None):
+        tool = torch.full(eps.shape[:1], self.tool_id, dtype=torch.long, device=eps.device)
+        return self.model.imagine(eps, link, next_pose, tool, history=memory)
+
+
+# ---------------------------------------------------------------- world-model training
+def graph_episode(frames: list[dict], poses: list[np.ndarray], contacts: list[bool], tool: str) -> dict:
+    """One finished real episode in graph.graph_features layout (what ShiftedDataset reads)."""
+    from softgpt_cli.worldmodel.graph import POSE_DIM
+    pose = np.zeros((len(poses), POSE_DIM), np.float32)
+    pose[:, :len(poses[0])] = np.stack(poses)
+    return {"skeleton": np.stack([f["skeleton"] for f in frames]).astype(np.float32),
+            "radius": np.stack([f["radius"] for f in frames]).astype(np.float32),
+            "link": np.stack([f["link"] for f in frames]).astype(np.int64), "pose": pose,
+            "contact": np.asarray(contacts, bool), "tool": np.int64(TOOL_INDEX[tool])}
+
+
+def train_world_model(model, optimizer, episodes: list[dict], steps: int, batch_size: int,
+                      rng: np.random.Generator, aux_weight: float, grad_clip: float) -> dict[str, float]:
+    """``steps`` Adam steps of SoftGPT's own loss on windows of the run's real episodes."""
+    from softgpt_cli.worldmodel.graph import ShiftedDataset
+    device = next(model.parameters()).device
+    data = ShiftedDataset(episodes, model.config.window, device=device)
+    params = [p for p in model.parameters() if p.requires_grad]
+    logs: dict[str, float] = {}
+    model.train()
+    for _ in range(steps):
+        idx = torch.as_tensor(rng.integers(0, len(data), batch_size), device=device)
+        loss, out = model(data.batch(idx), aux_weight=aux_weight)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, grad_clip)
+        optimizer.step()
+        logs = {f"world_model/{k.split('/')[-1]}": float(v) for k, v in out.items()}
+    return logs

@@ -1,0 +1,58 @@
+"""A finetuned policy for evaluation: ``load_policy(path).act(obs) -> action``.
+
+The checkpoint carries everything the policy needs (skeleton model and encoder
+weights, the actor, the encoded goal), so it runs even where the model files it
+was trained from are gone; their paths and hashes stay in it for provenance.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softgpt_cli.errors import UserError
+
+
+class Policy:
+    """Deterministic (mean) action of a finetuned actor on an env observation dict."""
+
+    def __init__(self, ck: dict, device: str = "cpu"):
+        from softgpt_cli.config import recipe_from_dict
+        from softgpt_cli.explore.sac import Actor
+        from softgpt_cli.finetune.envio import skeleton_from_record
+        from softgpt_cli.finetune.latent import Perception
+        from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
+        from softgpt_cli.world import TOOLS, get_task
+
+        self.task, self.variant, self.seed = ck["task"], ck["variant"], ck["seed"]
+        self.recipe = recipe_from_dict(ck["recipe"])
+        self.sim = self.recipe.sim
+        self.episodes = ck["episodes_done"]
+        self.device = torch.device(device)
+        encoder = SoftGPT(SoftGPTConfig(**ck["encoder"]["model_config"])).to(device)
+        encoder.load_state_dict(ck["encoder"]["model"])
+        self.perceive = Perception(skeleton_from_record(ck["skeleton"], device), encoder, device)
+        tool = TOOLS[get_task(self.task).tool]
+        self.actor = Actor(2 * self.perceive.latent_dim + tool.pose_dim, tool.action_dim,
+                           self.recipe.finetune.hidden).to(device)
+        self.actor.load_state_dict(ck["agent"]["actor"])
+        self.actor.eval()
+        self.goal = np.asarray(ck["goal"], np.float32)
+
+    @torch.no_grad()
+    def act(self, obs: dict) -> np.ndarray:
+        """obs {"points" (P, 3), "pose" (D,)} -> action in [-1, 1]^A (the tanh of the mean)."""
+        eps = self.perceive(obs["points"])["eps"]
+        o = np.concatenate([eps, self.goal, np.asarray(obs["pose"], np.float32)])
+        _, _, mean = self.actor.sample(torch.as_tensor(o, dtype=torch.float32, device=self.device)[None])
+        return mean[0].cpu().numpy()
+
+
+def load_policy(path, device: str = "cpu") -> Policy:
+    """Rebuild a finetuned policy from its checkpoint (softgpt finetune's output)."""
+    from softgpt_cli.finetune.run import read_checkpoint
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"policy file {str(path)!r} does not exist")
+    return Policy(read_checkpoint(path), device)

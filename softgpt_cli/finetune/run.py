@@ -1,0 +1,281 @@
+"""The finetune trainer: the loop around a ThinkingSAC agent, its schedule, log and checkpoint.
+
+Each real step: the dough's surface cloud -> skeleton -> eps = E(s_t) (frozen
+perception), the agent picks an action (the next tool pose, relative to the
+current one), the env drives the tool there through LQT. Every ``update_every``
+real steps the actor, critics and reward model take ``updates_per_interval``
+gradient steps; every ``softgpt_every`` the variant's world model (sr, full)
+takes ``softgpt_updates`` steps of its own loss on the run's real episodes.
+
+Resumable: after each episode its log row is appended, then one checkpoint dict
+(agent with buffer and RNG, world model, the log rows, counters, settings, model
+hashes) is written over the output atomically. A rerun with the same settings
+restores it and rewrites the log from the checkpoint's rows, so the log, the
+buffer and the schedule continue without gaps or repeats.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from softgpt_cli import dataformat as fmt
+from softgpt_cli.common import Console, log, warn
+from softgpt_cli.config import Recipe
+from softgpt_cli.errors import UserError
+from softgpt_cli.finetune.variants import get_variant
+from softgpt_cli.world import TOOLS, get_task
+
+CHECKPOINT_KIND = "softgpt-finetune-policy"
+METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """Training seeds: disjoint from evaluate's (1e6 + ...) for episode < 1e5 and seed < 90."""
+    return 10**7 + seed * 10**5 + episode
+
+
+def log_path_for(output: Path) -> Path:
+    """policy.pt -> policy.log.jsonl, beside the checkpoint."""
+    return output.with_name(output.stem + ".log.jsonl")
+
+
+def settings_of(task: str, variant: str, recipe: Recipe, seed: int, hashes: dict) -> dict:
+    """What must match for a rerun to continue a run (more episodes may be asked for)."""
+    ft = replace(recipe.finetune, episodes=0, variant="", torch_threads=0)
+    return {"stage": "finetune", "task": task, "variant": variant, "seed": seed, **hashes,
+            "recipe": Recipe(sim=recipe.sim, finetune=ft).section_hash("sim", "finetune")}
+
+
+def resolve_skeleton(model_path: Path, model_ckpt: dict, skeleton_path: Path | None) -> Path:
+    """The visual model: the one given, else the one the SoftGPT's graph files were made with.
+
+    Each graph file records its skeleton model among its parents (skeletonise); a
+    graph file that has moved is looked for beside the SoftGPT checkpoint, and a
+    model file beside its graph file (GRAPHS.skel.pt, skeletonise's default).
+    """
+    if skeleton_path is not None:
+        if not Path(skeleton_path).is_file():
+            raise UserError(f"skeleton model {str(skeleton_path)!r} does not exist")
+        return Path(skeleton_path)
+    candidates: list[Path] = []
+    for d in model_ckpt.get("dataset_hashes", []):
+        g = Path(d["path"] if isinstance(d, dict) else d)
+        g = g if g.is_file() else model_path.parent / g.name
+        if g.is_file():
+            try:
+                with fmt.open_dataset(g, "graph") as ds:
+                    candidates += [Path(p["path"]) for p in json.loads(ds.attrs.get("parents", "[]"))
+                                   if str(p["path"]).endswith(".pt")]
+            except UserError:
+                pass
+        candidates.append(g.with_name(g.stem + ".skel.pt"))
+    for c in candidates:
+        for cand in (c, model_path.parent / c.name):
+            if cand.is_file():
+                return cand
+    raise UserError(f"no skeleton model found for {str(model_path)!r} (none recorded by its graph files or "
+                    f"beside them); pass --skeleton-model PATH, the GRAPHS.skel.pt that softgpt skeletonise "
+                    f"writes beside its output")
+
+
+def _append_row(path: Path, row: dict) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(row) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _write_rows(path: Path, rows: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    os.replace(tmp, path)
+
+
+def save_checkpoint(path: Path, ckpt: dict) -> None:
+    """torch.save to a temp file, then os.replace: the old checkpoint or the new, never half."""
+    import torch
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(ckpt, tmp)
+    os.replace(tmp, path)
+
+
+class Finetuner:
+    """One run: env, frozen perception, the agent, the world model and the counters."""
+
+    def __init__(self, task: str, variant: str, model_path: Path, skeleton_path: Path | None,
+                 output: Path, recipe: Recipe, seed: int, device: str):
+        import torch
+        from softgpt_cli.finetune.agent import ThinkingSAC
+        from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics, world_model_for
+        from softgpt_cli.finetune import envio
+        from softgpt_cli.worldmodel.model import load_softgpt
+
+        self.task, self.variant, self.recipe, self.seed = task, get_variant(variant), recipe, seed
+        self.output, self.device = output, device
+        self.tool = get_task(task).tool
+        encoder, model_ckpt = load_softgpt(model_path, device)
+        skel_path = resolve_skeleton(Path(model_path), model_ckpt, skeleton_path)
+        skeleton_model, self.skeleton_record = envio.load_skeleton(skel_path, device)
+        self.paths = {"model": str(model_path), "skeleton": str(skel_path)}
+        self.hashes = {"model_sha256": fmt.file_sha256(model_path), "skeleton_sha256": fmt.file_sha256(skel_path)}
+        self.encoder_record = {k: model_ckpt[k] for k in ("model_config", "model")}
+        self.perceive = Perception(skeleton_model, encoder, device)
+        self.env = envio.make_env(task, recipe.sim, device)
+        self.goal = self.perceive(envio.goal_points(self.env, task, recipe.sim))["eps"]
+        ft, spec = recipe.finetune, TOOLS[self.tool]
+        self.world_model = self.wm_optimizer = dynamics = None
+        if self.variant.thinking:
+            self.world_model = world_model_for(self.variant, encoder, seed)
+            params = [p for p in self.world_model.parameters() if p.requires_grad]
+            self.wm_optimizer = torch.optim.Adam(params, lr=ft.softgpt_lr)
+            dynamics = SoftGPTDynamics(self.world_model, self.tool, envio.pose_fn(self.env))
+        self.agent = ThinkingSAC(self.perceive.latent_dim, spec.pose_dim, spec.action_dim, self.perceive.n_nodes,
+                                 variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
+                                 ft.lam, dynamics, seed=seed, device=device)
+        self.wm_rng = np.random.default_rng(seed + 7919)
+        self.graph_episodes: list[dict] = []
+        self.rows: list[dict] = []
+        self.wall = 0.0
+        self.settings = settings_of(task, variant, recipe, seed, self.hashes)
+
+    # ------------------------------------------------------------ one episode
+    def obs_vector(self, frame: dict, pose) -> np.ndarray:
+        return np.concatenate([frame["eps"], self.goal, np.asarray(pose, np.float32)]).astype(np.float32)
+
+    def run_episode(self, index: int) -> dict:
+        """One real episode with the schedule's updates; returns its log row."""
+        from softgpt_cli.finetune.latent import graph_episode, train_world_model
+        ft, agent = self.recipe.finetune, self.agent
+        t0 = time.perf_counter()
+        obs, info = self.env.reset(seed=episode_seed(self.seed, index))
+        frame = self.perceive(obs["points"])
+        frames, poses, contacts, ret, stats = [frame], [obs["pose"]], [], 0.0, {}
+        for t in range(self.recipe.sim.horizon):
+            o = self.obs_vector(frame, obs["pose"])
+            a = agent.act(o) if agent.global_step >= ft.learning_starts else agent.random_action()
+            obs2, r, terminated, truncated, info2 = self.env.step(a)
+            if info2.get("blowup", False):
+                warn(f"episode {index}: the simulator blew up at step {t}; the episode ends there")
+                break
+            frame2 = self.perceive(obs2["points"])
+            agent.buffer.add(o, a, r, self.obs_vector(frame2, obs2["pose"]), float(terminated),
+                             frame["link"], frame2["link"])
+            agent.global_step += 1
+            ret += float(r)
+            frames.append(frame2), poses.append(obs2["pose"]), contacts.append(bool(info2.get("contact", False)))
+            obs, info, frame = obs2, info2, frame2
+            step = agent.global_step
+            if step >= ft.learning_starts and step % ft.update_every == 0:
+                for _ in range(ft.updates_per_interval):
+                    stats |= agent.update(ft.batch_size)
+            if self.world_model is not None and step % ft.softgpt_every == 0 and self.graph_episodes:
+                stats |= train_world_model(self.world_model, self.wm_optimizer, self.graph_episodes,
+                                           ft.softgpt_updates, ft.softgpt_batch_size, self.wm_rng,
+                                           self.recipe.pretrain.aux_weight, self.recipe.pretrain.grad_clip)
+            if terminated or truncated:
+                break
+        if self.world_model is not None and contacts:
+            self.graph_episodes.append(graph_episode(frames, poses, contacts, self.tool))
+        self.wall += time.perf_counter() - t0
+        row = {"episode": index, "task": self.task, "variant": self.variant.name, "seed": self.seed,
+               "return": ret, **{m: float(info.get(m, float("nan"))) for m in METRICS},
+               "steps": len(contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
+               "updates": agent.n_updates, "wall_time": round(self.wall, 3)}
+        return row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
+
+    # ------------------------------------------------------------ state
+    def checkpoint(self) -> dict:
+        import torch
+        wm = None
+        if self.world_model is not None:
+            wm = {"model_config": self.encoder_record["model_config"], "model": self.world_model.state_dict(),
+                  "optimizer": self.wm_optimizer.state_dict(), "rng": self.wm_rng.bit_generator.state,
+                  "episodes": self.graph_episodes}
+        return {"kind": CHECKPOINT_KIND, "format_version": 1, "task": self.task, "variant": self.variant.name,
+                "seed": self.seed, "settings": self.settings, "recipe": self.recipe.to_dict(),
+                "episodes_done": len(self.rows), "log_rows": list(self.rows), "log_len": len(self.rows),
+                "wall_time": self.wall, "paths": self.paths, "hashes": self.hashes,
+                "skeleton": self.skeleton_record, "encoder": self.encoder_record, "goal": self.goal,
+                "agent": self.agent.state_dict(), "world_model": wm, "torch_version": torch.__version__}
+
+    def restore(self, ck: dict) -> None:
+        self.agent.load_state_dict(ck["agent"])
+        self.rows, self.wall = list(ck["log_rows"]), ck["wall_time"]
+        if self.world_model is not None:
+            wm = ck["world_model"]
+            self.world_model.load_state_dict(wm["model"])
+            self.wm_optimizer.load_state_dict(wm["optimizer"])
+            self.wm_rng.bit_generator.state = wm["rng"]
+            self.graph_episodes = list(wm["episodes"])
+
+
+def read_checkpoint(path: Path) -> dict:
+    """A finetune checkpoint dict, or a UserError saying what the file is not."""
+    import torch
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
+        raise UserError(f"{str(path)!r} is not a readable finetune checkpoint ({e})") from None
+    if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
+        raise UserError(f"{str(path)!r} is not a finetune checkpoint (policy.pt from softgpt finetune)")
+    return ck
+
+
+def finetune(task: str, variant: str | None, model_path, skeleton_path, output, recipe: Recipe, seed: int = 0,
+             device: str = "cpu", episodes: int | None = None, overwrite: bool = False) -> Path:
+    """Train (or continue) the goal-oriented policy of ``variant`` on ``task``; returns ``output``."""
+    get_task(task)
+    variant = variant or recipe.finetune.variant
+    get_variant(variant)
+    output, model_path = Path(output), Path(model_path)
+    n_episodes = recipe.finetune.episodes if episodes is None else episodes
+    if n_episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {n_episodes}")
+    import torch
+    from softgpt_cli.finetune import envio
+    envio.init(device, recipe.sim)
+    threads = torch.get_num_threads()
+    if recipe.finetune.torch_threads > 0:
+        torch.set_num_threads(recipe.finetune.torch_threads)
+    try:
+        return _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes,
+                         overwrite)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite):
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tuner = Finetuner(task, variant, model_path, None if skeleton_path is None else Path(skeleton_path),
+                      output, recipe, seed, device)
+    log_file = log_path_for(output)
+    if output.exists() and not overwrite:
+        ck = read_checkpoint(output)
+        if ck["settings"] != tuner.settings:
+            diff = sorted(k for k in tuner.settings if ck["settings"].get(k) != tuner.settings[k])
+            raise UserError(f"{str(output)!r} was made with other settings ({', '.join(diff)} differ); "
+                            f"use --overwrite to start it anew, or choose another -o")
+        tuner.restore(ck)
+        log(f"resuming {output} after {len(tuner.rows)} episodes")
+    _write_rows(log_file, tuner.rows)  # truncate to the checkpoint's rows (or start empty)
+    if len(tuner.rows) >= n_episodes:
+        log(f"{output}: {len(tuner.rows)} episodes already done")
+        return output
+    with Console.progress() as progress:
+        bar = progress.add_task(f"finetune {task}/{variant}", total=n_episodes, completed=len(tuner.rows))
+        for index in range(len(tuner.rows), n_episodes):
+            row = tuner.run_episode(index)
+            _append_row(log_file, row)
+            tuner.rows.append(row)
+            save_checkpoint(output, tuner.checkpoint())
+            progress.update(bar, completed=index + 1,
+                            description=f"finetune {task}/{variant} IoU {row['iou']:.3f} return {row['return']:.3f}")
+    last = tuner.rows[-1]
+    log(f"{task}/{variant}: {len(tuner.rows)} episodes, {last['env_steps']} real steps, "
+        f"{last['imagined_steps']} imagined, final IoU {last['iou']:.3f} ({tuner.wall:.1f} s)")
+    return output

@@ -1,0 +1,86 @@
+"""``softgpt pretrain``: pre-train the SoftGPT world model on graph (or interaction) files."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import click
+
+from softgpt_cli.common import log, stage_options, warn
+from softgpt_cli.errors import UserError
+
+
+def graph_path_for(interaction: Path) -> Path:
+    """Where the graph file of an interaction file is written: beside it, data.h5 -> data.graph.h5."""
+    return interaction.with_name(interaction.stem + ".graph.h5")
+
+
+def _skeletonised(path: Path, recipe, args) -> Path:
+    """The graph file of an interaction file: reused when it was made from this very file."""
+    from softgpt_cli import dataformat as fmt
+
+    out = graph_path_for(path)
+    if out.exists():
+        with fmt.open_dataset(out, "graph") as ds:
+            parents = {p.get("sha256") for p in json.loads(ds.attrs.get("parents", "[]"))}
+        if fmt.file_sha256(path) in parents:
+            log(f"{path} is an interaction file; reusing its graph file {out}")
+            return out
+        warn(f"{out} was made from another interaction file; skeletonising {path} again")
+    try:
+        from softgpt_cli.skeleton.run import skeletonise_file
+    except ModuleNotFoundError as e:
+        if not (e.name or "").startswith("softgpt_cli.skeleton"):
+            raise
+        raise UserError(f"{path} is an interaction file and this build has no skeletonise stage; "
+                        f"give graph files from softgpt skeletonise") from None
+    log(f"{path} is an interaction file: running skeletonise first -> {out}")
+    return Path(skeletonise_file(path, out, recipe, args.seed, args.device, model_path=None,
+                                 overwrite=out.exists(), quiet=args.quiet))
+
+
+@click.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@stage_options(default_output="softgpt.pt")
+def pretrain(inputs, args):
+    """Pre-train SoftGPT (graph encoder + GPT-2 world model) on INPUTS.
+
+    INPUTS are graph files from skeletonise, or interaction files from explore,
+    which are skeletonised first (graph file written beside each and reused).
+    Runs under torchrun for DistributedDataParallel training.
+    """
+    recipe = args.recipe()
+    from softgpt_cli import dataformat as fmt
+
+    kinds = []
+    for p in inputs:
+        with fmt.open_dataset(p, ("graph", "interaction")) as ds:
+            kinds.append(ds.kind)
+    if args.output.suffix == ".h5":
+        raise UserError(f"-o {args.output} names an HDF5 file; a SoftGPT checkpoint is a .pt file")
+    if args.output.resolve() in {Path(p).resolve() for p in inputs}:
+        raise UserError("the checkpoint -o must not be one of the inputs")
+
+    from softgpt_cli.worldmodel import train
+
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    rank = train._dist_setup(args.device)[0] if distributed else 0
+    graphs = []
+    for p, kind in zip(inputs, kinds):
+        if kind == "graph":
+            graphs.append(p)
+        else:  # only rank 0 skeletonises; the others wait at the barrier and read its file
+            graphs.append(_skeletonised(p, recipe, args) if rank == 0 else graph_path_for(p))
+    try:
+        if distributed:
+            import torch.distributed as dist
+            dist.barrier()
+        train.pretrain(graphs, args.output, recipe, args.seed, args.device, args.overwrite)
+    finally:
+        if distributed:
+            import torch.distributed as dist
+            if dist.is_initialized():
+                dist.destroy_process_group()
+    if rank == 0:
+        click.echo(f"wrote {args.output} and {train.metrics_path(args.output)}")

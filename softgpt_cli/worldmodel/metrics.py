@@ -1,0 +1,112 @@
+"""Does SoftGPT know dynamics? Open-loop rollouts on held-out episodes against persistence.
+
+For every start step t of every held-out episode, the model sees the real graphs
+up to G(p_{t+1}, s_t) and predicts eps~_{t+1}; for h = 2..H it feeds its own
+prediction back (thinking: lifted latent + the real next pose, the last real
+skeleton links) and predicts eps~_{t+h}. Errors at h = 1 and h = H are compared
+with persistence ("nothing changes": eps_t, s_t), only over rollouts in which the
+tool touches the dough, since elsewhere persistence is right by construction.
+
+Latent error: mean squared difference per latent dimension. Skeleton error: Chamfer
+(L2, dough units) between the decoded and the true skeleton, each node as
+(position, radius); ``recon_floor`` is the decoder's own error on the true latent.
+"""
+from __future__ import annotations
+
+import torch
+
+from softgpt_cli.worldmodel.graph import ShiftedDataset
+from softgpt_cli.worldmodel.model import SoftGPT, chamfer
+
+
+def _nodes(skeleton, radius):
+    return torch.cat([skeleton, radius.unsqueeze(-1)], -1)  # (..., K, 4)
+
+
+@torch.no_grad()
+def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
+    """1-step and H-step open-loop errors with their persistence baselines (flat dict of floats)."""
+    was_training = model.training
+    model.eval()
+    W = model.config.window
+    H = max(1, min(horizon, W))
+    skel, rad, link, pose = data.skeleton, data.radius, data.link, data.pose  # (E, T+1, ...)
+    lengths, contact, tool = data.lengths, data.contact, data.tool  # (E,), (E, T), (E,)
+    E, T1 = skel.shape[:2]
+    truth = _nodes(skel, rad)  # (E, T+1, K, 4)
+    eps = model.state_embedding(skel, rad, link)  # (E, T+1, H)
+    g_real = model.encode_scene(model.lift(eps[:, :-1]), link[:, :-1], pose[:, 1:],
+                                tool.unsqueeze(1))  # (E, T, H)
+    recon = chamfer(_nodes(*model.decode(eps)), truth)  # (E, T+1)
+    sums: dict[str, float] = {}
+    counts = {1: 0, H: 0}
+
+    def add(key, values, keep):
+        sums[key] = sums.get(key, 0.0) + float((values * keep).sum())
+
+    for t in range(T1 - 1):
+        c0 = max(0, t + H - W)
+        seq = g_real[:, c0:t + 1]  # (E, t+1-c0, H)
+        pred = model.next(seq)[:, -1]  # (E, H): eps~_{t+1}
+        for h in range(1, H + 1):
+            if t + h > T1 - 1:
+                break
+            if h > 1:  # think: the prediction re-enters between the two graph layers
+                pred, seq = model.imagine(pred, link[:, t], pose[:, t + h], tool, seq)
+            if h not in counts:
+                continue
+            keep = ((t + h <= lengths) & (contact[:, t:t + h].sum(1) > 0)).float()  # (E,)
+            counts[h] += int(keep.sum())
+            true_eps, true_nodes = eps[:, t + h], truth[:, t + h]
+            add(f"latent/{h}step_model", ((pred - true_eps) ** 2).mean(-1), keep)
+            add(f"latent/{h}step_persistence", ((eps[:, t] - true_eps) ** 2).mean(-1), keep)
+            add(f"skeleton/{h}step_model", chamfer(_nodes(*model.decode(pred)), true_nodes), keep)
+            add(f"skeleton/{h}step_persistence", chamfer(truth[:, t], true_nodes), keep)
+            add(f"skeleton/{h}step_recon_floor", recon[:, t + h], keep)
+    model.train(was_training)
+    out: dict = {"horizon": H}
+    for key, v in sums.items():
+        h = int(key.split("/")[1].split("step")[0])
+        out[key] = v / max(counts[h], 1)
+    for h in counts:
+        out[f"frames/{h}step"] = counts[h]
+        for space in ("latent", "skeleton"):
+            m, p = out.get(f"{space}/{h}step_model"), out.get(f"{space}/{h}step_persistence")
+            if m is not None and p:
+                out[f"{space}/{h}step_gain"] = 1.0 - m / p  # share of persistence's error removed
+    return out
+
+
+@torch.no_grad()
+def validation_loss(model, data: ShiftedDataset, batch_size: int, aux_weight: float = 1.0,
+                    node_weight: float = 1.0, max_windows: int = 1024) -> dict[str, float]:
+    """World-model loss over (up to max_windows, evenly spaced) held-out windows."""
+    was_training = model.training
+    model.eval()
+    n = len(data)
+    idx = torch.linspace(0, n - 1, min(n, max_windows)).round().long().unique()
+    totals: dict[str, float] = {}
+    for chunk in idx.split(batch_size):
+        _, logs = model(data.batch(chunk.to(data.index.device)), aux_weight=aux_weight, node_weight=node_weight)
+        for k, v in logs.items():
+            totals[k] = totals.get(k, 0.0) + float(v) * len(chunk)
+    model.train(was_training)
+    return {k.replace("losses/", "valid/"): v / len(idx) for k, v in totals.items() if k.startswith("losses/")}
+
+
+def format_metrics(m: dict) -> list[str]:
+    """Human-readable lines: model vs persistence at 1 and H steps, in both spaces."""
+    lines = []
+    for h in sorted({1, m["horizon"]}):
+        for space, unit in (("latent", "MSE"), ("skeleton", "Chamfer, dough units")):
+            key = f"{space}/{h}step"
+            if f"{key}_model" not in m:
+                continue
+            line = (f"{h}-step {space:8s} ({unit}): model {m[key + '_model']:.4g}  "
+                    f"persistence {m[key + '_persistence']:.4g}")
+            if f"{key}_gain" in m:
+                line += f"  -> {100 * m[key + '_gain']:+.1f}% vs persistence"
+            if space == "skeleton":
+                line += f"  (decoder floor {m[key + '_recon_floor']:.4g})"
+            lines.append(line + f"  [{m[f'frames/{h}step']} rollouts with contact]")
+    return lines

@@ -1,0 +1,249 @@
+"""Pre-train SoftGPT on graph files: AdamW, warm-up + cosine, clipping, exact resume, DDP.
+
+The trainer owns the loop; the model owns its loss (``SoftGPT.forward``). A
+checkpoint is one dict (model config and weights, optimizer, scheduler, step, RNG
+states, run config, dataset hashes) written atomically every ``checkpoint_every``
+steps to the output itself, so resuming is loading that dict and going on: the
+sampler draws the same global batch from one shared generator on every rank,
+which makes a resumed run bit-identical to an uninterrupted one on the CPU.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from softgpt_cli import __version__
+from softgpt_cli import dataformat as fmt
+from softgpt_cli.common import Console, log, warn
+from softgpt_cli.errors import UserError
+from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features
+from softgpt_cli.worldmodel.metrics import format_metrics, rollout_metrics, validation_loss
+from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record, save_checkpoint
+
+
+# ---------------------------------------------------------------- the pieces finetune reuses
+def world_model_loss(model, batch, aux_weight: float = 1.0, node_weight: float = 1.0):
+    """(loss, logs) of a graph.make_batch batch; works on a bare or a DDP-wrapped SoftGPT."""
+    return model(batch, aux_weight=aux_weight, node_weight=node_weight)
+
+
+def make_optimizer(model: SoftGPT, lr: float, weight_decay: float) -> torch.optim.AdamW:
+    """AdamW with decay on matrices only (nanoGPT's grouping)."""
+    params = [p for p in model.parameters() if p.requires_grad]
+    decay = [p for p in params if p.dim() >= 2]
+    no_decay = [p for p in params if p.dim() < 2]
+    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=lr, betas=(0.9, 0.95), fused=True)
+
+
+def make_scheduler(optimizer, warmup: int, total: int) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up over ``warmup`` steps, then cosine decay to 10% at ``total``."""
+    def factor(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / (warmup + 1)
+        progress = min(1.0, (step - warmup) / max(1, total - warmup))
+        return 0.1 + 0.45 * (1 + math.cos(math.pi * progress))
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
+def train_step(model, batch, optimizer, scheduler=None, grad_clip: float = 1.0,
+               aux_weight: float = 1.0, node_weight: float = 1.0) -> dict[str, float]:
+    """One optimiser step on a batch -> flat dict of scalars (losses/*, charts/grad_norm, charts/lr)."""
+    loss, logs = world_model_loss(model, batch, aux_weight, node_weight)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    norm = torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip) if grad_clip > 0 else None
+    optimizer.step()
+    if scheduler is not None:
+        scheduler.step()
+    out = {k: float(v) for k, v in logs.items()}
+    if norm is not None:
+        out["charts/grad_norm"] = float(norm)
+    out["charts/lr"] = optimizer.param_groups[0]["lr"]
+    return out
+
+
+# ---------------------------------------------------------------- data
+def load_graph_episodes(paths: list[Path], valid_fraction: float, eval_episodes: int):
+    """Episodes of every graph file, split per file by the file's own split seed -> (train, valid, info)."""
+    train, valid, hashes, keys_valid = [], [], [], []
+    for path in paths:
+        with fmt.open_dataset(path, "graph") as ds:
+            refs = ds.episodes()
+            held = set(fmt.split_episodes([r.key for r in refs], valid_fraction,
+                                          int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))))
+            for ref in refs:
+                ep = graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose", "contact")), ref.a)
+                (valid if ref.key in held else train).append(ep)
+                if ref.key in held:
+                    keys_valid.append(f"{path.name}:{ref.key}")
+        hashes.append({"path": str(path), "sha256": fmt.file_sha256(path)})
+    if not train or not valid:
+        raise UserError(f"pretrain needs training and held-out episodes; {', '.join(map(str, paths))} "
+                        f"gave {len(train)} and {len(valid)} (record more episodes)")
+    K = {e["skeleton"].shape[1] for e in train + valid}
+    if len(K) > 1:
+        raise UserError(f"graph files mix skeletons of {sorted(K)} nodes; skeletonise them with one K")
+    return train, valid[:eval_episodes], {"dataset_hashes": hashes, "valid_episodes": keys_valid,
+                                           "n_object_nodes": K.pop()}
+
+
+# ---------------------------------------------------------------- distributed
+def _dist_setup(device: str):
+    """(rank, world, device) under torchrun (WORLD_SIZE > 1), else (0, 1, device)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if device == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda given but no CUDA GPU is available")
+    if world == 1:
+        return 0, 1, torch.device(device)
+    import torch.distributed as dist
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    if device == "cuda":
+        torch.cuda.set_device(local)
+        dev = torch.device("cuda", local)
+    else:
+        dev = torch.device("cpu")
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(os.environ.get("LOCAL_WORLD_SIZE", world))))
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if device == "cuda" else "gloo")
+    return dist.get_rank(), world, dev
+
+
+def _rng_state(gen: torch.Generator) -> dict:
+    return {"sampler": gen.get_state(), "torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+            "python": random.getstate()}
+
+
+def _set_rng_state(gen: torch.Generator, st: dict) -> None:
+    gen.set_state(st["sampler"])
+    torch.set_rng_state(st["torch"])
+    np.random.set_state(st["numpy"])
+    random.setstate(st["python"])
+
+
+def metrics_path(output: Path) -> Path:
+    """softgpt.pt -> softgpt.metrics.json, beside the checkpoint."""
+    return output.with_name(output.stem + ".metrics.json")
+
+
+def write_metrics(output: Path, step: int, metrics: dict) -> Path:
+    """The metrics file beside the checkpoint, written atomically."""
+    path = metrics_path(output)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"checkpoint": str(output), "step": step, **metrics}, indent=1))
+    os.replace(tmp, path)
+    return path
+
+
+def _load_resumable(output: Path, dev) -> dict:
+    try:
+        ckpt = torch.load(output, map_location=dev, weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
+        raise UserError(f"{str(output)!r} exists but is not a readable checkpoint ({e}); "
+                        f"pass --overwrite to replace it") from None
+    if not isinstance(ckpt, dict) or "run_config" not in ckpt:
+        raise UserError(f"{str(output)!r} exists and is not a SoftGPT pretrain checkpoint; "
+                        f"choose another -o or pass --overwrite")
+    return ckpt
+
+
+# ---------------------------------------------------------------- the loop
+def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, device: str = "cpu",
+             overwrite: bool = False, stop_after: int | None = None) -> dict:
+    """Train (or resume) SoftGPT on graph files; write the checkpoint and its metrics file.
+
+    ``stop_after`` ends the loop after that many steps without a final save, as a
+    kill would (tests use it). Returns the final metrics (empty when stopped).
+    """
+    cfg = recipe.pretrain
+    rank, world, dev = _dist_setup(device)
+    if cfg.batch_size % world:
+        raise UserError(f"pretrain.batch_size {cfg.batch_size} must be divisible by the {world} processes")
+    train_eps, valid_eps, info = load_graph_episodes(graph_paths, cfg.valid_fraction, cfg.eval_episodes)
+    run_config = {"pretrain": asdict(cfg), "seed": seed, "dataset_hashes": [h["sha256"] for h in info["dataset_hashes"]]}
+    train, valid = ShiftedDataset(train_eps, cfg.window, dev), ShiftedDataset(valid_eps, cfg.window, dev)
+
+    torch.manual_seed(seed)
+    model = SoftGPT(SoftGPTConfig(hidden=cfg.hidden, layers=cfg.layers, heads=cfg.heads, window=cfg.window,
+                                  n_object_nodes=info["n_object_nodes"]))
+    model.set_feature_stats(feature_stats(train_eps))
+    model.to(dev)
+    optimizer = make_optimizer(model, cfg.lr, cfg.weight_decay)
+    scheduler = make_scheduler(optimizer, cfg.warmup, cfg.steps)
+    gen = torch.Generator().manual_seed(seed)
+    step, history = 0, []
+    if output.exists() and not overwrite:
+        ckpt = _load_resumable(output, dev)
+        if ckpt.get("run_config") != run_config:
+            raise UserError(f"{str(output)!r} was trained with other settings or data; rerun with the same "
+                            f"recipe, seed and inputs to resume, or pass --overwrite")
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        _set_rng_state(gen, ckpt["rng"])
+        step, history = ckpt["step"], ckpt["history"]
+        if ckpt.get("complete"):
+            if rank == 0:
+                write_metrics(output, step, ckpt["metrics"])
+                log(f"{output} is already trained ({step} steps); metrics:")
+                for line in format_metrics(ckpt["metrics"]):
+                    log("  " + line)
+            return ckpt["metrics"]
+        if rank == 0:
+            log(f"resuming {output} at step {step}/{cfg.steps}")
+    if rank == 0:
+        log(f"SoftGPT {sum(p.numel() for p in model.parameters()):,} parameters; {train.n_graphs} training "
+            f"graphs in {len(train_eps)} episodes ({len(train)} windows of {train.window}), "
+            f"{len(valid_eps)} held-out episodes; {world} process(es) on {dev}")
+    net = model
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+        net = DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+    per_rank = cfg.batch_size // world
+
+    def checkpoint(complete=False, metrics=None):
+        save_checkpoint(output, {
+            **model_record(model), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+            "step": step, "rng": _rng_state(gen), "run_config": run_config, "recipe": recipe.to_json(),
+            "dataset_hashes": info["dataset_hashes"], "valid_episodes": info["valid_episodes"],
+            "history": history, "metrics": metrics or {}, "complete": complete, "world_size": world,
+            "softgpt_version": __version__,
+        })
+
+    with Console.progress() as bar:
+        task = bar.add_task("pretrain", total=cfg.steps, completed=step, visible=rank == 0)
+        while step < cfg.steps:
+            idx = torch.randint(len(train), (cfg.batch_size,), generator=gen)  # the global batch
+            shard = idx.view(world, per_rank)[rank].to(dev)  # (B / world,)
+            logs = train_step(net, train.batch(shard), optimizer, scheduler, cfg.grad_clip,
+                              cfg.aux_weight, cfg.node_weight)
+            step += 1
+            bar.advance(task)
+            if rank == 0 and (step % cfg.valid_every == 0 or step == cfg.steps):
+                logs.update(validation_loss(model, valid, cfg.batch_size, cfg.aux_weight, cfg.node_weight))
+                history.append({"step": step, **logs})
+                log(f"step {step}: train {logs['losses/total']:.4f} (latent {logs['losses/latent']:.4f}, "
+                    f"recon {logs['losses/recon']:.4f})  valid {logs['valid/total']:.4f}  lr {logs['charts/lr']:.2e}")
+            if stop_after is not None and step >= stop_after:
+                return {}
+            if rank == 0 and step % cfg.checkpoint_every == 0 and step < cfg.steps:
+                checkpoint()
+    if rank != 0:
+        return {}
+    metrics = rollout_metrics(model, valid, cfg.rollout_horizon)
+    checkpoint(complete=True, metrics=metrics)
+    write_metrics(output, step, metrics)
+    log(f"held-out rollouts ({len(valid_eps)} episodes):")
+    for line in format_metrics(metrics):
+        log("  " + line)
+    for h in sorted({1, metrics["horizon"]}):
+        if metrics.get(f"skeleton/{h}step_gain", 1.0) <= 0 or metrics.get(f"latent/{h}step_gain", 1.0) <= 0:
+            warn(f"SoftGPT does not beat persistence at {h} step(s); train longer or on more data")
+    return metrics

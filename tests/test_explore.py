@@ -1,0 +1,91 @@
+"""softgpt explore: every Table 1 cell, resume after kill -9, errors."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from softgpt_cli import dataformat as fmt
+from softgpt_cli.explore.run import episode_seed
+from softgpt_cli.world import cells
+
+TINY = ["--set", "sim.n_particles=300", "--set", "sim.horizon=2", "--set", "sim.lqt_points=2",
+        "--set", "sim.surface_points=64", "--set", "explore.learning_starts=1", "--set", "explore.batch_size=4",
+        "--set", "explore.hidden=32", "--quiet"]
+
+
+def softgpt(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "softgpt_cli", *args], capture_output=True, text=True, **kw)
+
+
+def test_every_table1_cell_records_a_valid_file(tmp_path):
+    out = tmp_path / "all.h5"
+    proc = softgpt("explore", "--all", "--scale", "1e-9", "-o", str(out), *TINY,
+                   "--set", "explore.keep_noncontact=true")
+    assert proc.returncode == 0, proc.stderr
+    assert softgpt("dataset", "validate", str(out)).returncode == 0
+    info = json.loads(softgpt("dataset", "info", str(out), "--json").stdout)
+    got = {(c["a"], c["b"]) for c in info["cells"]}
+    assert got == set(cells())
+    for c in info["cells"]:  # --all at a tiny scale asks for one contact sample per cell
+        assert c["contact"] >= 1 and c["paper"] is not None
+    with fmt.open_dataset(out, "interaction") as ds:
+        ref = ds.episodes("dual-flats", "random")[0]
+        d = ds.read(ref)
+        assert d["points"].shape[1:] == (64, 3) and d["tool_pose"].shape[1] == 8 and d["action"].shape[1] == 7
+        assert not (tmp_path / "all.h5.parts").exists()
+
+
+def test_kill_minus_9_then_resume_loses_and_duplicates_nothing(tmp_path):
+    out = tmp_path / "d.h5"
+    args = ["explore", "--tool", "knife", "--shape", "ball", "--episodes", "5", "-o", str(out), *TINY]
+    proc = subprocess.Popen([sys.executable, "-m", "softgpt_cli", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    parts = tmp_path / "d.h5.parts"
+    deadline = time.time() + 240
+    while time.time() < deadline and len(list(parts.glob("*.h5"))) < 2:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert len(list(parts.glob("*.h5"))) >= 2, "the run did not get far enough to be killed mid-way"
+    assert not out.exists()
+    proc = softgpt(*args)
+    assert proc.returncode == 0, proc.stderr
+    with fmt.open_dataset(out) as ds:
+        refs = ds.episodes("knife", "ball")
+        assert [r.name for r in refs] == [fmt.episode_name(i) for i in range(5)]
+        seeds = [ds.episode_attrs(r)["seed"] for r in refs]
+    cell = cells().index(("knife", "ball"))
+    assert len(set(seeds)) == 5 and all(s >= episode_seed(0, 0, cell, 0) for s in seeds)
+    # rerunning a finished output changes nothing
+    before = fmt.file_sha256(out)
+    assert softgpt(*args).returncode == 0
+    assert fmt.file_sha256(out) == before
+
+
+def test_samples_stop_exactly_and_other_settings_refused(tmp_path):
+    out = tmp_path / "d.h5"
+    base = ["explore", "--tool", "rolling-ball", "--shape", "cuboid", "-o", str(out), *TINY]
+    assert softgpt(*base, "--samples", "3").returncode == 0
+    with fmt.open_dataset(out) as ds:
+        assert ds.composition()[("rolling-ball", "cuboid")]["contact"] == 3
+    proc = softgpt(*base, "--samples", "3", "--set", "sim.n_particles=301")
+    assert proc.returncode == 2 and "other settings" in proc.stderr and "--overwrite" in proc.stderr
+    assert fmt.validate(out) == []
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--tool", "knife", "--shape", "random"], "valid shapes for knife: ball, cuboid"),
+    (["--tool", "spoon", "--shape", "ball"], "unknown tool 'spoon'"),
+    (["--tool", "knife", "--shape", "ball", "--set", "sim.particles=3"], "unknown recipe key 'sim.particles'"),
+    (["--tool", "knife", "--shape", "ball", "--shard", "4/2"], "--shard"),
+    (["--tool", "knife", "--shape", "ball", "--episodes", "0"], "--episodes must be at least 1"),
+])
+def test_bad_input_is_one_line_exit_2(tmp_path, args, message):
+    proc = softgpt("explore", *args, "-o", str(tmp_path / "x.h5"))
+    assert proc.returncode == 2
+    assert message in proc.stderr and proc.stderr.count("\n") == 1
+    assert not list(tmp_path.iterdir())

@@ -1,0 +1,161 @@
+"""``softgpt finetune`` end to end at tiny sizes: the four variants, the log, resume, bad inputs.
+
+Tiny SoftGPT and skeleton checkpoints are built with their modules' own save
+functions (untrained: the loop does not care), and a tiny rolling target is
+written through the dataset module into a folder that SOFTGPT_TARGETS points at.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from softgpt_cli.cli import cli
+from softgpt_cli.finetune.variants import VARIANTS
+
+TINY = ("sim.n_particles=300", "sim.horizon=3", "sim.lqt_points=2", "sim.surface_points=128",
+        "finetune.hidden=32", "finetune.batch_size=16", "finetune.learning_starts=3", "finetune.update_every=3",
+        "finetune.updates_per_interval=2", "finetune.softgpt_every=3", "finetune.softgpt_updates=2",
+        "finetune.think_horizon=2")
+ROW_KEYS = {"episode", "return", "iou", "norm_inc_iou", "sdf_loss", "density_loss", "env_steps",
+            "imagined_steps", "wall_time", "task", "variant", "seed"}
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """(softgpt.pt, skel.pt, targets folder) at tiny sizes."""
+    import torch
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.config import Recipe
+    from softgpt_cli.sim.metrics import mass_grid
+    from softgpt_cli.sim.shapes import make_shape
+    from softgpt_cli.skeleton.config import SkeletonConfig
+    from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict
+    from softgpt_cli.skeleton.train import save_checkpoint as save_skeleton
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record, save_checkpoint
+
+    d = tmp_path_factory.mktemp("finetune_models")
+    torch.manual_seed(0)
+    save_checkpoint(d / "softgpt.pt", {**model_record(SoftGPT(SoftGPTConfig(hidden=16, layers=2, heads=2, window=4))),
+                                       "dataset_hashes": []})
+    cfg = SkeletonConfig()
+    save_skeleton(d / "skel.pt", checkpoint_dict(SkeletonTrainer(build_model(128, cfg, 0), cfg), 0, {}, []))
+    targets = d / "targets"
+    particles = make_shape("cuboid", 300, np.random.default_rng(0), False, floor_y=0.03)
+    particles[:, 1] *= 0.5  # a flattened block: the "cake"
+    fmt.write_target(targets / "rolling.h5", "rolling", mass_grid(particles), particles, {"test": True},
+                     Recipe().to_json(), 0)
+    return d / "softgpt.pt", d / "skel.pt", targets
+
+
+def read_log(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models, tmp_path, monkeypatch):
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.agent import load_policy
+    from softgpt_cli.finetune.run import finetune
+    from softgpt_cli.sim.env import DoughEnv, make_task_env
+
+    model, skel, targets = models
+    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+    sim_steps = []
+    step_pose = DoughEnv.step_pose
+    monkeypatch.setattr(DoughEnv, "step_pose", lambda self, goal: sim_steps.append(1) or step_pose(self, goal))
+    recipe = load_recipe(None, TINY)
+    out = finetune("rolling", variant, model, skel, tmp_path / "policy.pt", recipe, seed=0, episodes=2)
+
+    rows = read_log(tmp_path / "policy.log.jsonl")
+    assert [r["episode"] for r in rows] == [0, 1]
+    assert ROW_KEYS <= set(rows[0]) and all(r["variant"] == variant for r in rows)
+    assert all(np.isfinite(r[k]) for r in rows for k in ("return", "iou", "norm_inc_iou", "sdf_loss"))
+    # thinking consumes no simulator steps: the env stepped exactly the real steps the log reports
+    assert rows[-1]["env_steps"] == len(sim_steps) == 6
+    assert (rows[-1]["imagined_steps"] > 0) == VARIANTS[variant].thinking
+    assert rows[-1]["updates"] > 0
+
+    policy = load_policy(out)
+    assert (policy.task, policy.variant, policy.episodes) == ("rolling", variant, 2)
+    env = make_task_env("rolling", policy.sim)
+    obs, _ = env.reset(seed=123)
+    a = policy.act(obs)
+    assert a.shape == (3,) and np.all(np.abs(a) <= 1)
+    np.testing.assert_array_equal(a, policy.act(obs))  # deterministic
+
+
+def _cli_env(targets: Path) -> dict:
+    return {**os.environ, "SOFTGPT_TARGETS": str(targets)}
+
+
+def test_resume_after_kill_continues_the_log_without_gaps_or_repeats(models, tmp_path):
+    model, skel, targets = models
+    out = tmp_path / "policy.pt"
+    cmd = [sys.executable, "-m", "softgpt_cli", "finetune", "--task", "rolling", "--variant", "full",
+           "--model", str(model), "--skeleton-model", str(skel), "--episodes", "5", "-o", str(out), "--quiet",
+           *[a for s in TINY for a in ("--set", s)]]
+    log_file = tmp_path / "policy.log.jsonl"
+    proc = subprocess.Popen(cmd, env=_cli_env(targets), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 90
+    while time.time() < deadline and proc.poll() is None:
+        if log_file.exists() and len(read_log(log_file)) >= 2:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(read_log(log_file))
+    assert 2 <= done < 5
+    res = subprocess.run(cmd, env=_cli_env(targets), capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    rows = read_log(log_file)
+    assert [r["episode"] for r in rows] == list(range(5))
+    steps = [r["env_steps"] for r in rows]
+    assert steps == sorted(steps) and len(set(steps)) == 5  # buffer/schedule counters never go back
+    # asking for more episodes continues the same run; other settings are refused
+    res = subprocess.run(cmd[:cmd.index("--episodes") + 1] + ["6"] + cmd[cmd.index("--episodes") + 2:],
+                         env=_cli_env(targets), capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert [r["episode"] for r in read_log(log_file)] == list(range(6))
+    res = subprocess.run(cmd + ["--seed", "3"], env=_cli_env(targets), capture_output=True, text=True, timeout=120)
+    assert res.returncode == 2 and "other settings" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--task", "rolling", "--model", "nope.pt"], "does not exist"),
+    (["--task", "baking", "--model", "MODEL"], "unknown task"),
+    (["--task", "rolling", "--model", "MODEL", "--variant", "xl"], "unknown variant"),
+    (["--task", "rolling", "--model", "MODEL", "--skeleton-model", "nope.pt"], "does not exist"),
+    (["--task", "rolling", "--model", "MODEL"], "--skeleton-model"),  # none recorded beside the data
+    (["--task", "rolling", "--model", "JUNK"], "SoftGPT checkpoint"),
+    (["--task", "rolling", "--model", "MODEL", "--episodes", "0"], "at least 1"),
+])
+def test_bad_inputs_exit_2_with_one_line(args, message, models, tmp_path, monkeypatch):
+    model, skel, targets = models
+    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "junk.pt").write_text("not a checkpoint")
+    args = [{"MODEL": str(model), "JUNK": "junk.pt"}.get(a, a) for a in args]
+    res = CliRunner().invoke(cli, ["finetune", *args, "--quiet", *[a for s in TINY for a in ("--set", s)]])
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0]
+
+
+def test_load_policy_refuses_other_files(models):
+    from softgpt_cli.errors import UserError
+    from softgpt_cli.finetune.agent import load_policy
+
+    with pytest.raises(UserError, match="not a finetune checkpoint"):
+        load_policy(models[0])
+    with pytest.raises(UserError, match="does not exist"):
+        load_policy("missing.pt")

@@ -1,0 +1,138 @@
+"""The finetune agent on its own: thinking, the thinking value, the reward model, pose maths.
+
+Small fake world models stand in for SoftGPT here; tests/test_finetune.py runs
+the real stack end to end.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from softgpt_cli.finetune.agent import ThinkingSAC
+from softgpt_cli.finetune.variants import VARIANTS
+from softgpt_cli.world import TOOLS
+
+F, D, A, K = 8, 7, 3, 30
+
+
+class FakeDynamics(torch.nn.Module):
+    """eps' = eps + W [eps, pose]; poses move by a tenth of the action. Counts its calls."""
+
+    def __init__(self):
+        super().__init__()
+        self.net = torch.nn.Linear(F + D, F)
+        self.calls = 0
+
+    def next_pose(self, pose, action):
+        return pose + 0.1 * torch.nn.functional.pad(action, (0, pose.shape[-1] - action.shape[-1]))
+
+    def imagine(self, eps, link, next_pose, memory=None):
+        self.calls += 1
+        depth = 0 if memory is None else memory
+        return eps + self.net(torch.cat([eps, next_pose], -1)), depth + 1
+
+
+def make_agent(variant="full", H=3, lam=0.5, seed=0):
+    return ThinkingSAC(F, D, A, K, variant, hidden=32, think_horizon=H, lam=lam,
+                       dynamics=FakeDynamics(), seed=seed, buffer_size=1000)
+
+
+def fill(agent, n=200, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        agent.buffer.add(rng.random(2 * F + D), rng.uniform(-1, 1, A), rng.random(), rng.random(2 * F + D),
+                         0.0, rng.integers(0, K, K), rng.integers(0, K, K))
+
+
+def test_think_gives_H_latent_states_and_gradients_reach_the_action():
+    agent = make_agent(H=4)
+    obs = torch.rand(5, 2 * F + D)
+    act = torch.zeros(5, A, requires_grad=True)
+    states, actions, logps = agent.think(obs, torch.zeros(5, K, dtype=torch.long), act)
+    assert states.shape == (5, 4, 2 * F + D) and actions.shape == (5, 4, A) and logps.shape == (5, 4)
+    assert agent.dynamics.calls == 4 and agent.imagined_steps == 5 * 4
+    eps, goal, pose = agent.split(states)
+    assert torch.equal(goal, obs[:, None, F:2 * F].expand(-1, 4, -1))  # the goal rides along unchanged
+    assert torch.allclose(pose[:, 0], obs[:, 2 * F:])  # zero action: same pose after the first step
+    eps[:, -1].sum().backward()
+    assert act.grad is not None and act.grad.abs().sum() > 0  # the actor can learn through thinking
+
+
+def test_lambda_zero_thinking_value_is_the_real_Q():
+    agent = make_agent(lam=0.0)
+    obs, act = torch.rand(6, 2 * F + D), torch.rand(6, A) * 2 - 1
+    link = torch.zeros(6, K, dtype=torch.long)
+    (q,) = agent.values(obs, link, act, (agent.qf1,))
+    assert torch.allclose(q, agent.qf1(obs, act))
+    agent.lam = 1.0
+    (q1,) = agent.values(obs, link, act, (agent.qf1,))
+    assert not torch.allclose(q1, agent.qf1(obs, act))
+
+
+@pytest.mark.parametrize("variant", list(VARIANTS))
+def test_update_returns_flat_namespaced_scalars(variant):
+    agent = make_agent(variant)
+    fill(agent)
+    info = agent.update(32)
+    assert all(isinstance(v, float) and "/" in k for k, v in info.items())
+    assert ("losses/reward_model" in info) == VARIANTS[variant].reward_model
+    thinks = VARIANTS[variant].thinking
+    assert (agent.imagined_steps > 0) == thinks
+    assert (agent.dynamics is not None) == thinks
+    if thinks:  # target (B H) and actor (B H) rollouts
+        assert agent.imagined_steps == 2 * 32 * agent.H
+        assert all(p.grad is None for p in agent.dynamics.parameters())  # the agent never trains the world model
+
+
+def test_thinking_variant_needs_a_world_model():
+    with pytest.raises(ValueError, match="world model"):
+        ThinkingSAC(F, D, A, K, "sr", hidden=16, dynamics=None)
+
+
+def test_reward_model_fits_a_synthetic_latent_reward():
+    torch.manual_seed(0)
+    agent = make_agent("s")
+    rng = np.random.default_rng(1)
+    goal = rng.uniform(-1, 1, F)
+    for _ in range(1000):
+        obs, nxt = rng.uniform(-1, 1, 2 * F + D), rng.uniform(-1, 1, 2 * F + D)
+        nxt[F:2 * F] = goal
+        r = -np.sum((nxt[:F] - goal) ** 2) / F  # closer to the goal in latent space = better
+        agent.buffer.add(obs, rng.uniform(-1, 1, A), r, nxt, 0.0, np.zeros(K), np.zeros(K))
+    var = float(np.var(agent.buffer.rew[:1000]))
+    losses = [agent.reward_step(
+        {k: v for k, v in agent.buffer.sample(128, agent.rng).items()})["losses/reward_model"] for _ in range(400)]
+    assert np.mean(losses[-20:]) < 0.1 * var
+
+
+def test_state_dict_round_trip_acts_the_same():
+    agent = make_agent("full")
+    fill(agent)
+    agent.update(16)
+    other = make_agent("full", seed=5)
+    other.load_state_dict(agent.state_dict())
+    o = np.random.default_rng(2).random(2 * F + D).astype(np.float32)
+    np.testing.assert_array_equal(agent.act(o, deterministic=True), other.act(o, deterministic=True))
+    assert other.buffer.size == 200 and other.imagined_steps == agent.imagined_steps
+    np.testing.assert_array_equal(other.buffer.next_link[:200], agent.buffer.next_link[:200])
+
+
+@pytest.mark.parametrize("tool", list(TOOLS))
+def test_torch_pose_map_matches_the_simulator_tools(tool):
+    from softgpt_cli.finetune.poses import PoseFn
+    from softgpt_cli.sim.tools import ToolModel
+
+    tm = ToolModel(tool, 0.03)
+    scale = tm.action_scale(0.02, 0.1, 0.02)
+    fn = PoseFn(tm, scale)
+    rng = np.random.default_rng(0)
+    spec = TOOLS[tool]
+    q = rng.normal(size=(40, 4))
+    poses = np.concatenate([rng.uniform(0.1, 0.9, (40, 3)), q / np.linalg.norm(q, axis=1, keepdims=True),
+                            rng.uniform(0.05, 0.5, (40, spec.pose_dim - 7))], 1)
+    acts = rng.uniform(-1.3, 1.3, (40, spec.action_dim))
+    acts[0] = 0
+    ref = np.stack([tm.next_pose(p, a, scale) for p, a in zip(poses, acts)])
+    out = fn(torch.tensor(poses, dtype=torch.float32), torch.tensor(acts, dtype=torch.float32))
+    np.testing.assert_allclose(out.numpy(), ref, atol=1e-5)
