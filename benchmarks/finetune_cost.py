@@ -1,11 +1,12 @@
 """What thinking costs: milliseconds per agent update for ``sac`` and ``full``, and real
 env steps per second while finetuning, at the default sizes. Prints one JSON line.
 
-    .venv/bin/python benchmarks/finetune_cost.py [--updates 20] [--episodes 3] [--set KEY=VALUE ...]
+    .venv/bin/python benchmarks/finetune_cost.py [--updates 20] [--episodes 4] [--set KEY=VALUE ...]
 
 Models are freshly initialised at their default sizes (SoftGPT hidden 32, 12 layers,
 4 heads; Point2Skeleton for sim.surface_points points): cost does not depend on
-the weights. The env-rate run uses ``finetune.run.finetune`` itself (variant full);
+the weights. A rolling target is made in a temporary folder when none exists
+(datasets/targets or SOFTGPT_TARGETS). The env-rate runs use ``finetune.run.finetune`` itself (sac and full);
 its first episode includes Taichi's kernel compilation, so the rate is given with
 and without it.
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -69,42 +71,49 @@ def update_ms(variant: str, model_path: Path, recipe, n: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--updates", type=int, default=20)
-    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--episodes", type=int, default=4)
     ap.add_argument("--set", dest="sets", action="append", default=[])
     a = ap.parse_args()
     from softgpt_cli.common import Console
     from softgpt_cli.config import load_recipe
-    from softgpt_cli.finetune.run import finetune
 
     Console.quiet = True
     recipe = load_recipe(None, a.sets)
     if recipe.finetune.torch_threads > 0:
         torch.set_num_threads(recipe.finetune.torch_threads)
     with tempfile.TemporaryDirectory() as tmp:
+        from softgpt_cli.sim.targets import make_target_file, target_path
+        if not target_path("rolling").exists():  # make one for this run only
+            os.environ["SOFTGPT_TARGETS"] = tmp
+            make_target_file("rolling", recipe, directory=Path(tmp), picture=False)
         model, skel = make_models(Path(tmp), recipe)
         ms = {v: update_ms(v, model, recipe, a.updates) for v in ("sac", "full")}
-        out = Path(tmp) / "policy.pt"
-        t0 = time.perf_counter()
-        finetune("rolling", "full", model, skel, out, recipe, 0, "cpu", episodes=a.episodes, overwrite=True)
-        wall = time.perf_counter() - t0
-        rows = [json.loads(line) for line in (Path(tmp) / "policy.log.jsonl").read_text().splitlines()]
-    steps = rows[-1]["env_steps"]
-    later = rows[-1]["wall_time"] - rows[0]["wall_time"]
+        rates = {v: env_rate(v, model, skel, Path(tmp) / v / "policy.pt", recipe, a.episodes) for v in ("sac", "full")}
     print(json.dumps({
         "benchmark": "finetune_cost", "torch_threads": torch.get_num_threads(),
         "sizes": {"n_particles": recipe.sim.n_particles, "lqt_points": recipe.sim.lqt_points,
                   "horizon": recipe.sim.horizon, "surface_points": recipe.sim.surface_points,
                   "softgpt_layers": recipe.pretrain.layers, "softgpt_hidden": recipe.pretrain.hidden,
                   "agent_hidden": recipe.finetune.hidden, "batch_size": recipe.finetune.batch_size,
-                  "think_horizon": recipe.finetune.think_horizon},
+                  "think_horizon": recipe.finetune.think_horizon, "update_every": recipe.finetune.update_every,
+                  "updates_per_interval": recipe.finetune.updates_per_interval},
         "update_ms": {k: round(v, 2) for k, v in ms.items()},
         "thinking_cost_ratio": round(ms["full"] / ms["sac"], 2),
-        "finetune_full": {"episodes": len(rows), "env_steps": steps, "imagined_steps": rows[-1]["imagined_steps"],
-                          "wall_s": round(wall, 2),
-                          "env_steps_per_s": round(steps / rows[-1]["wall_time"], 3),
-                          "env_steps_per_s_after_first_episode":
-                              round((steps - rows[0]["env_steps"]) / later, 3) if later > 0 else None},
+        "finetune": rates,
     }))
+
+
+def env_rate(variant: str, model: Path, skel: Path, out: Path, recipe, episodes: int) -> dict:
+    """Real env steps per second of a short finetune run (all of it, and after episode 0)."""
+    from softgpt_cli.finetune.run import finetune
+    finetune("rolling", variant, model, skel, out, recipe, 0, "cpu", episodes=episodes, overwrite=True)
+    rows = [json.loads(line) for line in out.with_name("policy.log.jsonl").read_text().splitlines()]
+    steps, later = rows[-1]["env_steps"], rows[-1]["wall_time"] - rows[0]["wall_time"]
+    return {"episodes": len(rows), "env_steps": steps, "imagined_steps": rows[-1]["imagined_steps"],
+            "updates": rows[-1]["updates"], "wall_s": round(rows[-1]["wall_time"], 2),
+            "env_steps_per_s": round(steps / rows[-1]["wall_time"], 3),
+            "env_steps_per_s_after_first_episode":
+                round((steps - rows[0]["env_steps"]) / later, 3) if later > 0 else None}
 
 
 if __name__ == "__main__":

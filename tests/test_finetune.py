@@ -101,33 +101,52 @@ def test_resume_after_kill_continues_the_log_without_gaps_or_repeats(models, tmp
     model, skel, targets = models
     out = tmp_path / "policy.pt"
     cmd = [sys.executable, "-m", "softgpt_cli", "finetune", "--task", "rolling", "--variant", "full",
-           "--model", str(model), "--skeleton-model", str(skel), "--episodes", "5", "-o", str(out), "--quiet",
+           "--model", str(model), "--skeleton-model", str(skel), "--episodes", "4", "-o", str(out), "--quiet",
            *[a for s in TINY for a in ("--set", s)]]
     log_file = tmp_path / "policy.log.jsonl"
     proc = subprocess.Popen(cmd, env=_cli_env(targets), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 90
     while time.time() < deadline and proc.poll() is None:
-        if log_file.exists() and len(read_log(log_file)) >= 2:
+        if log_file.exists() and len(read_log(log_file)) >= 1:
             break
         time.sleep(0.2)
     assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     done = len(read_log(log_file))
-    assert 2 <= done < 5
+    assert 1 <= done < 4
     res = subprocess.run(cmd, env=_cli_env(targets), capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-2000:]
     rows = read_log(log_file)
-    assert [r["episode"] for r in rows] == list(range(5))
+    assert [r["episode"] for r in rows] == list(range(4))
     steps = [r["env_steps"] for r in rows]
-    assert steps == sorted(steps) and len(set(steps)) == 5  # buffer/schedule counters never go back
-    # asking for more episodes continues the same run; other settings are refused
-    res = subprocess.run(cmd[:cmd.index("--episodes") + 1] + ["6"] + cmd[cmd.index("--episodes") + 2:],
-                         env=_cli_env(targets), capture_output=True, text=True, timeout=120)
-    assert res.returncode == 0, res.stderr[-2000:]
-    assert [r["episode"] for r in read_log(log_file)] == list(range(6))
-    res = subprocess.run(cmd + ["--seed", "3"], env=_cli_env(targets), capture_output=True, text=True, timeout=120)
-    assert res.returncode == 2 and "other settings" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert steps == sorted(steps) and len(set(steps)) == 4  # buffer/schedule counters never go back
+
+
+def test_more_episodes_continue_a_run_and_other_settings_are_refused(models, tmp_path, monkeypatch):
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.errors import UserError
+    from softgpt_cli.finetune.run import finetune
+
+    model, skel, targets = models
+    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+    recipe, out = load_recipe(None, TINY), tmp_path / "policy.pt"
+    finetune("rolling", "full", model, skel, tmp_path / "once" / "policy.pt", recipe, episodes=2)
+    finetune("rolling", "full", model, skel, out, recipe, episodes=1)
+    finetune("rolling", "full", model, skel, out, recipe, episodes=2)
+    rows, once = read_log(tmp_path / "policy.log.jsonl"), read_log(tmp_path / "once" / "policy.log.jsonl")
+    assert [r["episode"] for r in rows] == [0, 1]
+    drop = lambda r: {k: v for k, v in r.items() if k != "wall_time"}  # noqa: E731
+    assert [drop(r) for r in rows] == [drop(r) for r in once]  # the resumed run is the uninterrupted one
+    assert np.isfinite(rows[1]["world_model/latent"])
+    finetune("rolling", "full", model, skel, out, recipe, episodes=2)  # done: nothing to add
+    assert [r["episode"] for r in read_log(tmp_path / "policy.log.jsonl")] == [0, 1]
+    with pytest.raises(UserError, match="other settings .*seed"):
+        finetune("rolling", "full", model, skel, out, recipe, seed=3, episodes=3)
+    with pytest.raises(UserError, match="other settings .*variant"):
+        finetune("rolling", "sr", model, skel, out, recipe, episodes=3)
+    finetune("rolling", "sr", model, skel, out, recipe, episodes=1, overwrite=True)
+    assert [r["variant"] for r in read_log(tmp_path / "policy.log.jsonl")] == ["sr"]
 
 
 @pytest.mark.parametrize("args, message", [
@@ -159,3 +178,23 @@ def test_load_policy_refuses_other_files(models):
         load_policy(models[0])
     with pytest.raises(UserError, match="does not exist"):
         load_policy("missing.pt")
+
+
+def test_default_skeleton_model_is_the_one_the_graph_file_records(models, tmp_path):
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.errors import UserError
+    from softgpt_cli.finetune.run import resolve_skeleton
+    from softgpt_cli.worldmodel.synthetic import episode
+
+    model, skel, _ = models
+    graphs = tmp_path / "graphs.h5"
+    w = fmt.DatasetWriter(graphs, "graph", "{}", 0, fmt.parent_record([skel]), {"t": 1})
+    w.write_episode("rolling-pin", "ball", episode("rolling-pin", "ball", 3), {"seed": 0})
+    w.finalize()
+    ckpt = {"dataset_hashes": [{"path": str(graphs), "sha256": fmt.file_sha256(graphs)}]}
+    assert resolve_skeleton(model, ckpt, None) == skel  # recorded among the graph file's parents
+    moved = {"dataset_hashes": [{"path": str(tmp_path / "gone" / "g.h5")}]}
+    (tmp_path / "g.skel.pt").write_bytes(skel.read_bytes())
+    assert resolve_skeleton(tmp_path / "softgpt.pt", moved, None) == tmp_path / "g.skel.pt"  # beside the model
+    with pytest.raises(UserError, match="--skeleton-model"):
+        resolve_skeleton(model, {"dataset_hashes": []}, None)

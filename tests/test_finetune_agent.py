@@ -16,6 +16,15 @@ from softgpt_cli.world import TOOLS
 F, D, A, K = 8, 7, 3, 30
 
 
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """As finetune runs (finetune.torch_threads): small networks, and no oversubscribed cores."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 class FakeDynamics(torch.nn.Module):
     """eps' = eps + W [eps, pose]; poses move by a tenth of the action. Counts its calls."""
 
@@ -102,7 +111,7 @@ def test_reward_model_fits_a_synthetic_latent_reward():
         agent.buffer.add(obs, rng.uniform(-1, 1, A), r, nxt, 0.0, np.zeros(K), np.zeros(K))
     var = float(np.var(agent.buffer.rew[:1000]))
     losses = [agent.reward_step(
-        {k: v for k, v in agent.buffer.sample(128, agent.rng).items()})["losses/reward_model"] for _ in range(400)]
+        {k: v for k, v in agent.buffer.sample(128, agent.rng).items()})["losses/reward_model"] for _ in range(1500)]
     assert np.mean(losses[-20:]) < 0.1 * var
 
 

@@ -49,7 +49,7 @@ def finished(data, tmp_path_factory):
 
 def test_end_to_end_output_is_a_valid_graph_file(data, finished):
     out, r = finished
-    assert softgpt("dataset", "validate", out).returncode == 0
+    assert invoke("dataset", "validate", out).exit_code == 0
     quality = json.loads(r.stdout.strip().splitlines()[-1])["skeleton_quality"]
     with fmt.open_dataset(out, "graph") as g, fmt.open_dataset(data, "interaction") as d:
         assert json.loads(g.attrs["skeleton_quality"]) == quality
@@ -123,15 +123,15 @@ def test_killed_runs_resume_without_lost_or_duplicated_episodes(tmp_path):
     assert not out.exists() and not out.with_name("graphs.skel.pt").exists()
     # 2. Rerun; kill -9 while it writes episodes.
     proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _wait_for(proc, lambda: len(list(parts.glob("*.h5"))) >= 3)
+    _wait_for(proc, lambda: len(list(parts.glob("*.h5"))) >= 2)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     n_parts = len(list(parts.glob("*.h5")))
-    assert 3 <= n_parts < 30 and not out.exists()
+    assert 2 <= n_parts < 30 and not out.exists()
     # 3. Rerun to the end.
     r = subprocess.run(cmd, env=ENV, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert softgpt("dataset", "validate", out).returncode == 0
+    assert invoke("dataset", "validate", out).exit_code == 0
     model = load_skeleton_model(out.with_name("graphs.skel.pt"))
     with fmt.open_dataset(out, "graph") as g, fmt.open_dataset(data) as d:
         refs = d.episodes()

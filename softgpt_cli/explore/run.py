@@ -134,6 +134,7 @@ class CellExplorer:
         if particles is not None:
             data["particles"] = np.asarray(particles, np.float32)
         attrs = {"seed": ep_seed, "final_loss": float(prev["loss"]),
+                 "final_density_loss": float(prev["density_loss"]), "final_sdf_loss": float(prev["sdf_loss"]),
                  "shape_params": json.dumps(getattr(self.env, "shape_params", {}), default=float)}
         return data, attrs
 

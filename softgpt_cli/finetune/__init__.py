@@ -1,1 +1,6 @@
-"""finetune stage."""
+"""finetune stage: goal-oriented SAC on SoftGPT latent states, with thinking (paper II-B).
+
+Public API: ``run.finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device,
+episodes=None, overwrite=False) -> Path``; ``policy.load_policy(path, device) -> Policy``
+(``Policy.act(obs) -> action``); ``agent.ThinkingSAC``; ``variants.VARIANTS``. See README.md.
+"""

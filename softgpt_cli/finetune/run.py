@@ -104,26 +104,35 @@ def save_checkpoint(path: Path, ckpt: dict) -> None:
     os.replace(tmp, path)
 
 
+class Models:
+    """The pre-trained SoftGPT (loaded) and the skeleton model file, with both files' hashes."""
+
+    def __init__(self, model_path: Path, skeleton_path: Path | None, device: str):
+        from softgpt_cli.worldmodel.model import load_softgpt
+        self.model_path = model_path
+        self.encoder, self.ckpt = load_softgpt(model_path, device)
+        self.skeleton_path = resolve_skeleton(model_path, self.ckpt, skeleton_path)
+        self.hashes = {"model_sha256": fmt.file_sha256(model_path),
+                       "skeleton_sha256": fmt.file_sha256(self.skeleton_path)}
+
+
 class Finetuner:
     """One run: env, frozen perception, the agent, the world model and the counters."""
 
-    def __init__(self, task: str, variant: str, model_path: Path, skeleton_path: Path | None,
-                 output: Path, recipe: Recipe, seed: int, device: str):
+    def __init__(self, task: str, variant: str, models: Models, recipe: Recipe, seed: int, device: str):
         import torch
         from softgpt_cli.finetune.agent import ThinkingSAC
         from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics, world_model_for
         from softgpt_cli.finetune import envio
-        from softgpt_cli.worldmodel.model import load_softgpt
 
         self.task, self.variant, self.recipe, self.seed = task, get_variant(variant), recipe, seed
-        self.output, self.device = output, device
+        self.device = device
         self.tool = get_task(task).tool
-        encoder, model_ckpt = load_softgpt(model_path, device)
-        skel_path = resolve_skeleton(Path(model_path), model_ckpt, skeleton_path)
-        skeleton_model, self.skeleton_record = envio.load_skeleton(skel_path, device)
-        self.paths = {"model": str(model_path), "skeleton": str(skel_path)}
-        self.hashes = {"model_sha256": fmt.file_sha256(model_path), "skeleton_sha256": fmt.file_sha256(skel_path)}
-        self.encoder_record = {k: model_ckpt[k] for k in ("model_config", "model")}
+        encoder = models.encoder
+        skeleton_model, self.skeleton_record = envio.load_skeleton(models.skeleton_path, device)
+        self.paths = {"model": str(models.model_path), "skeleton": str(models.skeleton_path)}
+        self.hashes = models.hashes
+        self.encoder_record = {k: models.ckpt[k] for k in ("model_config", "model")}
         self.perceive = Perception(skeleton_model, encoder, device)
         self.env = envio.make_env(task, recipe.sim, device)
         self.goal = self.perceive(envio.goal_points(self.env, task, recipe.sim))["eps"]
@@ -142,6 +151,7 @@ class Finetuner:
         self.rows: list[dict] = []
         self.wall = 0.0
         self.settings = settings_of(task, variant, recipe, seed, self.hashes)
+
 
     # ------------------------------------------------------------ one episode
     def obs_vector(self, frame: dict, pose) -> np.ndarray:
@@ -250,22 +260,26 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
 
 
 def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite):
-    output.parent.mkdir(parents=True, exist_ok=True)
-    tuner = Finetuner(task, variant, model_path, None if skeleton_path is None else Path(skeleton_path),
-                      output, recipe, seed, device)
+    models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device)
+    settings = settings_of(task, variant, recipe, seed, models.hashes)
     log_file = log_path_for(output)
+    ck = None
     if output.exists() and not overwrite:
         ck = read_checkpoint(output)
-        if ck["settings"] != tuner.settings:
-            diff = sorted(k for k in tuner.settings if ck["settings"].get(k) != tuner.settings[k])
+        if ck["settings"] != settings:
+            diff = sorted(k for k in settings if ck["settings"].get(k) != settings[k])
             raise UserError(f"{str(output)!r} was made with other settings ({', '.join(diff)} differ); "
                             f"use --overwrite to start it anew, or choose another -o")
+        if ck["episodes_done"] >= n_episodes:
+            _write_rows(log_file, ck["log_rows"])
+            log(f"{output}: {ck['episodes_done']} episodes already done")
+            return output
+    output.parent.mkdir(parents=True, exist_ok=True)
+    tuner = Finetuner(task, variant, models, recipe, seed, device)
+    if ck is not None:
         tuner.restore(ck)
         log(f"resuming {output} after {len(tuner.rows)} episodes")
     _write_rows(log_file, tuner.rows)  # truncate to the checkpoint's rows (or start empty)
-    if len(tuner.rows) >= n_episodes:
-        log(f"{output}: {len(tuner.rows)} episodes already done")
-        return output
     with Console.progress() as progress:
         bar = progress.add_task(f"finetune {task}/{variant}", total=n_episodes, completed=len(tuner.rows))
         for index in range(len(tuner.rows), n_episodes):

@@ -28,8 +28,8 @@ def make_targets(task: str, recipe_path: str | None, sets: tuple[str, ...], seed
     """Make the task targets: the final state of each task's scripted tool program.
 
     Writes datasets/targets/TASK.h5 (mass grid, particles, the program and recipe)
-    and TASK.png (snapshots of the program). The targets are made with one CPU
-    thread and the canonical initial shape, so the same settings give the same file.
+    and TASK.png (snapshots of the program), from the canonical initial shape. On
+    the CPU the same settings and seed give the same file on any thread count.
     """
     import time
 

@@ -96,8 +96,12 @@ def target_path(task: str, directory: Path | None = None) -> Path:
 
 
 def generation_config(sim_cfg: SimConfig) -> SimConfig:
-    """The settings a target is made with: the canonical shape, one thread for bit-exactness."""
-    return dataclasses.replace(sim_cfg, randomize=False, deterministic=True)
+    """The settings a target is made with: the recipe's, with the canonical (unrandomised) shape.
+
+    On the CPU the result does not depend on the thread count, so the same settings
+    and seed give the same file; on CUDA that needs sim.deterministic.
+    """
+    return dataclasses.replace(sim_cfg, randomize=False)
 
 
 def run_program(task: str, sim_cfg: SimConfig, seed: int, device: str = "cpu") -> tuple[np.ndarray, list]:

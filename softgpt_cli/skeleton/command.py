@@ -39,13 +39,13 @@ def skeletonise(input: Path, model: Path | None, save_model: Path | None, epochs
     if model is not None and not model.is_file():
         raise UserError(f"model checkpoint {str(model)!r} does not exist")
     output = args.output
-    from softgpt_cli.skeleton.stage import Job, run
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.skeleton.run import skeletonise_file
 
-    job = Job(input=input, output=output, model=model,
-              save_model=save_model or output.with_name(output.stem + ".skel.pt"),
-              recipe_json=recipe.to_json(), section_hash=recipe.section_hash("skeleton"),
-              cfg=recipe.skeleton, seed=args.seed, device=args.device, overwrite=args.overwrite)
-    q = run(job)
+    skeletonise_file(input, output, recipe, args.seed, args.device, model_path=model,
+                     overwrite=args.overwrite, save_model=save_model)
+    with fmt.open_dataset(output, "graph") as ds:
+        q = json.loads(ds.attrs["skeleton_quality"])
     click.echo(f"{output}: skeleton quality on {q['split']} episodes ({q['episodes']} episodes, "
                f"{q['frames']} frames; dough units): point-to-sphere {q['point_to_sphere']:.5f}, "
                f"sphere-surface Chamfer {q['chamfer']:.5f}")

@@ -8,8 +8,9 @@ from dataclasses import dataclass
 class SkeletonConfig:
     n_skeleton: int = 30
     """K: skeletal points per frame."""
-    epochs: int = 5
-    """Training epochs after the Chamfer pre-training phase."""
+    epochs: int = 3
+    """Training epochs after the Chamfer pre-training phase (see README: on flattened
+    dough, longer training with the paper's losses inflates the radii)."""
     pretrain_epochs: int = 1
     """Chamfer pre-training epochs."""
     batch_size: int = 16
@@ -26,5 +27,5 @@ class SkeletonConfig:
     """Weight of the point-to-sphere loss (paper: 0.3)."""
     w_radius: float = 0.4
     """Weight of the radius regulariser -mean(r) (paper: 0.4)."""
-    batch_frames: int = 256
+    batch_frames: int = 64
     """Frames per inference batch when writing the graphs."""

@@ -18,7 +18,7 @@ class PretrainConfig:
     """Optimiser steps."""
     batch_size: int = 32
     """Windows per minibatch."""
-    lr: float = 1e-3
+    lr: float = 3e-3
     """Peak AdamW learning rate."""
     weight_decay: float = 0.01
     """AdamW weight decay."""
@@ -40,3 +40,5 @@ class PretrainConfig:
     """Write the resumable checkpoint every this many steps (and at the end)."""
     eval_episodes: int = 64
     """Held-out episodes (at most) for validation loss and rollout metrics."""
+    threads: int = 0
+    """CPU threads for torch (0: torch's default, all cores); 1 is faster on a busy machine."""

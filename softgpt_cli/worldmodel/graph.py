@@ -42,6 +42,18 @@ def gcn_norm(A: torch.Tensor) -> torch.Tensor:
     return d.unsqueeze(-1) * A_hat * d.unsqueeze(-2)
 
 
+def propagation(link: torch.Tensor) -> torch.Tensor:
+    """gcn_norm(adjacency(link)) in fewer passes (the hot path): (..., K) -> (..., K, K)."""
+    K = link.shape[-1]
+    idx = link.long()
+    A_hat = torch.zeros(*link.shape, K, dtype=torch.float32, device=link.device)  # (..., K, K)
+    A_hat.scatter_(-1, idx.unsqueeze(-1), 1.0)  # i -> link[i]
+    A_hat.scatter_(-2, idx.unsqueeze(-2), 1.0)  # link[i] -> i
+    A_hat.diagonal(dim1=-2, dim2=-1).fill_(1.0)  # self-loops (a self-link adds nothing more)
+    d = A_hat.sum(-1).rsqrt()  # (..., K)
+    return A_hat.mul_(d.unsqueeze(-1)).mul_(d.unsqueeze(-2))
+
+
 # ---------------------------------------------------------------- manipulator nodes
 def _plate_axis(quat: torch.Tensor) -> torch.Tensor:
     """The tool's local x axis R(q) e_x for unit quaternions wxyz (..., 4) -> (..., 3)."""

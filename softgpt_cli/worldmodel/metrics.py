@@ -9,7 +9,9 @@ tool touches the dough, since elsewhere persistence is right by construction.
 
 Latent error: mean squared difference per latent dimension. Skeleton error: Chamfer
 (L2, dough units) between the decoded and the true skeleton, each node as
-(position, radius); ``recon_floor`` is the decoder's own error on the true latent.
+(position, radius); ``persistence`` is the true s_t, ``persistence_decoded`` the
+decoded E(s_t) (persistence seen through the same decoder, which isolates the
+dynamics from decoding error), ``recon_floor`` the decoder's error on E(s_{t+h}).
 """
 from __future__ import annotations
 
@@ -37,7 +39,8 @@ def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
     eps = model.state_embedding(skel, rad, link)  # (E, T+1, H)
     g_real = model.encode_scene(model.lift(eps[:, :-1]), link[:, :-1], pose[:, 1:],
                                 tool.unsqueeze(1))  # (E, T, H)
-    recon = chamfer(_nodes(*model.decode(eps)), truth)  # (E, T+1)
+    decoded = _nodes(*model.decode(eps))  # (E, T+1, K, 4)
+    recon = chamfer(decoded, truth)  # (E, T+1)
     sums: dict[str, float] = {}
     counts = {1: 0, H: 0}
 
@@ -62,6 +65,7 @@ def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
             add(f"latent/{h}step_persistence", ((eps[:, t] - true_eps) ** 2).mean(-1), keep)
             add(f"skeleton/{h}step_model", chamfer(_nodes(*model.decode(pred)), true_nodes), keep)
             add(f"skeleton/{h}step_persistence", chamfer(truth[:, t], true_nodes), keep)
+            add(f"skeleton/{h}step_persistence_decoded", chamfer(decoded[:, t], true_nodes), keep)
             add(f"skeleton/{h}step_recon_floor", recon[:, t + h], keep)
     model.train(was_training)
     out: dict = {"horizon": H}
@@ -98,15 +102,14 @@ def format_metrics(m: dict) -> list[str]:
     """Human-readable lines: model vs persistence at 1 and H steps, in both spaces."""
     lines = []
     for h in sorted({1, m["horizon"]}):
-        for space, unit in (("latent", "MSE"), ("skeleton", "Chamfer, dough units")):
+        for space, unit in (("latent", "MSE"), ("skeleton", "Chamfer")):
             key = f"{space}/{h}step"
             if f"{key}_model" not in m:
                 continue
-            line = (f"{h}-step {space:8s} ({unit}): model {m[key + '_model']:.4g}  "
-                    f"persistence {m[key + '_persistence']:.4g}")
-            if f"{key}_gain" in m:
-                line += f"  -> {100 * m[key + '_gain']:+.1f}% vs persistence"
+            gain = f"{100 * m[key + '_gain']:+.1f}%" if f"{key}_gain" in m else "n/a"
+            lines.append(f"{h}-step {space} {unit}: model {m[key + '_model']:.4g}, persistence "
+                         f"{m[key + '_persistence']:.4g} ({gain} better)")
             if space == "skeleton":
-                line += f"  (decoder floor {m[key + '_recon_floor']:.4g})"
-            lines.append(line + f"  [{m[f'frames/{h}step']} rollouts with contact]")
+                lines.append(f"  decoded persistence {m[key + '_persistence_decoded']:.4g}, decoder floor "
+                             f"{m[key + '_recon_floor']:.4g} (dough units, {m[f'frames/{h}step']} contact rollouts)")
     return lines

@@ -22,8 +22,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from softgpt_cli.worldmodel.graph import (MAX_TOOL_NODES, POSE_DIM, TOOL_FEATURES, adjacency,
-                                          gcn_norm, manipulator_nodes)
+from softgpt_cli.worldmodel.graph import (MAX_TOOL_NODES, POSE_DIM, TOOL_FEATURES, manipulator_nodes,
+                                          propagation)
 from softgpt_cli.world import TOOLS
 
 
@@ -141,8 +141,10 @@ def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Te
     Mean nearest-neighbour distance both ways; ``squared`` uses squared distances (the
     smooth training loss), otherwise L2 distances (the metric, in the inputs' units).
     """
-    d = (a.pow(2).sum(-1).unsqueeze(-1) + b.pow(2).sum(-1).unsqueeze(-2)
-         - 2 * a @ b.transpose(-1, -2)).clamp_min(0)  # (..., K, K'): |a|^2 + |b|^2 - 2ab
+    lead, (K, C), K2 = a.shape[:-2], a.shape[-2:], b.shape[-2]
+    a, b = a.reshape(-1, K, C), b.reshape(-1, K2, C)  # (N, K, C), (N, K', C)
+    sq = a.pow(2).sum(-1, keepdim=True) + b.pow(2).sum(-1).unsqueeze(-2)  # (N, K, K')
+    d = torch.baddbmm(sq, a, b.transpose(-1, -2), alpha=-2).view(*lead, K, K2)  # |a|^2 + |b|^2 - 2ab
     if not squared:
         d = d.clamp_min(1e-12).sqrt()
     return d.min(-1).values.mean(-1) + d.min(-2).values.mean(-1)
@@ -201,7 +203,7 @@ class SoftGPT(nn.Module):
     def state_embedding(self, skeleton, radius, link):
         """eps = E(s) (..., H): the latent state of the object subgraph alone."""
         K = skeleton.shape[-2]
-        return self._embed(skeleton, radius, gcn_norm(adjacency(link.reshape(-1, K))))
+        return self._embed(skeleton, radius, propagation(link.reshape(-1, K)))
 
     def _embed(self, skeleton, radius, P):
         lead, K = skeleton.shape[:-2], skeleton.shape[-2]
@@ -226,7 +228,7 @@ class SoftGPT(nn.Module):
     def encode_scene(self, obj_emb, link, pose, tool_id):
         """Graph embedding E(p, s) (..., H) of object embeddings (..., K, H) with tool pose (..., Dmax)."""
         K = obj_emb.shape[-2]
-        return self._scene(obj_emb, gcn_norm(adjacency(link.reshape(-1, K))), pose, tool_id)
+        return self._scene(obj_emb, propagation(link.reshape(-1, K)), pose, tool_id)
 
     def _scene(self, obj_emb, P, pose, tool_id):
         lead, (K, H) = obj_emb.shape[:-2], obj_emb.shape[-2:]
@@ -237,8 +239,9 @@ class SoftGPT(nn.Module):
                                         self.pos_mean, self.pos_std)  # (N, M, Ft), (N, M)
         obj, tool = self.scene_gcn(obj_emb.reshape(-1, K, H), P, tool, tmask)
         tool_mean = (tool * tmask.unsqueeze(-1)).sum(1) / tmask.sum(1, keepdim=True)  # (N, H)
-        # readout plus a skip of the object embedding: at init the world model is persistence
-        g = self.scene_readout(torch.cat([obj.mean(1), tool_mean], -1)) + obj_emb.reshape(-1, K, H).mean(1)  # (N, H)
+        # readout plus a skip of the object embedding, so an untrained model starts near persistence
+        skip = obj_emb.reshape(-1, K, H).mean(1)  # (N, H), ~ the latent (see lift)
+        g = self.scene_readout(torch.cat([obj.mean(1), tool_mean], -1)) + skip  # (N, H)
         return g.view(*lead, H)
 
     # -------------------------------------------------------- dynamics verbs
@@ -285,7 +288,7 @@ class SoftGPT(nn.Module):
         the latent term on its own.
         """
         B, L1, K = batch["link"].shape
-        P = gcn_norm(adjacency(batch["link"].reshape(-1, K))).view(B, L1, K, K)  # once for both layers
+        P = propagation(batch["link"].reshape(-1, K)).view(B, L1, K, K)  # once for both layers
         eps_all = self._embed(batch["skeleton"], batch["radius"], P.flatten(0, 1))  # (B, L+1, H)
         eps, target = eps_all[:, :-1], eps_all[:, 1:].detach()
         g = self._scene(self.lift(eps), P[:, :-1].flatten(0, 1), batch["next_pose"],
@@ -296,13 +299,12 @@ class SoftGPT(nn.Module):
         latent = (((pred - target) ** 2).mean(-1) * mask).sum() / n
         truth = self.object_features(batch["skeleton"], batch["radius"])  # (B, L+1, K, 4)
 
-        def decoder_loss(latents, true):
-            x = self._decode_normalised(latents)
-            return chamfer(x, true, squared=True) + node_weight * (x - true).pow(2).sum(-1).mean(-1)
-
+        x = self._decode_normalised(torch.cat([eps_all, pred], 1))  # (B, 2L+1, K, 4): E(s_t) then predictions
+        true = torch.cat([truth, truth[:, 1:]], 1)
+        per_frame = chamfer(x, true, squared=True) + node_weight * (x - true).pow(2).sum(-1).mean(-1)
         frame_mask = torch.cat([torch.ones_like(mask[:, :1]), mask], 1)  # (B, L+1)
-        recon = (decoder_loss(eps_all, truth) * frame_mask).sum() / frame_mask.sum()
-        pred_skel = (decoder_loss(pred, truth[:, 1:]) * mask).sum() / n
+        recon = (per_frame[:, :L1] * frame_mask).sum() / frame_mask.sum()
+        pred_skel = (per_frame[:, L1:] * mask).sum() / n
         loss = latent + aux_weight * (recon + pred_skel)
         logs = {"losses/latent": latent, "losses/recon": recon, "losses/pred_skeleton": pred_skel,
                 "losses/total": loss, "stats/latent_std": eps.detach().std(0).mean()}

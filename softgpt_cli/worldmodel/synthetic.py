@@ -38,11 +38,18 @@ def nearest_link(x: np.ndarray) -> np.ndarray:
     return d.argmin(1).astype(np.int16)
 
 
+def blob(shape: str, axes, centre, K: int = 30) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Skeleton (K, 3), radii (K,) and links (K,) of one blob with semi-axes ``axes`` at ``centre``."""
+    u, axes = _template(shape, K), np.asarray(axes, np.float64)
+    x = (np.asarray(centre) + axes * u).astype(np.float32)
+    radius = (0.6 * axes.min() * (1.1 - np.linalg.norm(u, axis=1))).astype(np.float32)
+    return x, radius, nearest_link(x)
+
+
 def episode(tool: str, shape: str, T: int, K: int = 30, seed: int = 0) -> dict[str, np.ndarray]:
     """One graph-kind episode of T steps of blob dynamics under a scripted noisy tool."""
     rng = np.random.default_rng(seed)
     t = TOOLS[tool]
-    u = _template(shape, K)
     size = rng.uniform(0.07, 0.11)
     axes = np.array([size, size * rng.uniform(0.8, 1.2), size])
     volume = axes.prod()
@@ -54,10 +61,8 @@ def episode(tool: str, shape: str, T: int, K: int = 30, seed: int = 0) -> dict[s
     skel, rad, link, pose, contact = [], [], [], [], []
 
     def record():
-        x = (centre + axes * u).astype(np.float32)
-        skel.append(x)
-        rad.append((0.6 * axes.min() * (1.1 - np.linalg.norm(u, axis=1))).astype(np.float32))
-        link.append(nearest_link(x))
+        for store, value in zip((skel, rad, link), blob(shape, axes, centre, K)):
+            store.append(value)
         pose.append(np.concatenate([pos, quat, [gap] if t.has_gap else []]).astype(np.float32))
 
     record()

@@ -163,6 +163,8 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     kill would (tests use it). Returns the final metrics (empty when stopped).
     """
     cfg = recipe.pretrain
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
     rank, world, dev = _dist_setup(device)
     if cfg.batch_size % world:
         raise UserError(f"pretrain.batch_size {cfg.batch_size} must be divisible by the {world} processes")

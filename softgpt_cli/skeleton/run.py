@@ -23,6 +23,8 @@ from softgpt_cli.skeleton.losses import quality
 from softgpt_cli.skeleton.train import (
     checkpoint_dict, fit, load_checkpoint, model_from_checkpoint, save_checkpoint)
 
+MIN_POINTS = 32
+"""Fewest cloud points a model can be trained on (its encoder samples P/4, then P/8)."""
 COPIED = ("tool_pose", "action", "reward", "contact")
 """Fields copied unchanged from the interaction episode into the graph episode."""
 
@@ -44,7 +46,28 @@ class Job:
     overwrite: bool
 
 
-def run(job: Job) -> dict:
+def skeletonise_file(data: Path, graphs: Path, recipe, seed: int = 0, device: str = "cpu",
+                     model_path: Path | None = None, overwrite: bool = False, quiet: bool = False,
+                     save_model: Path | None = None) -> Path:
+    """The stage as a function (``softgpt run``, ``softgpt pretrain``): interaction file
+    ``data`` -> graph file ``graphs`` (returned), training a model saved at ``save_model``
+    (default GRAPHS.skel.pt) unless a trained ``model_path`` is given. Resumes unless
+    ``overwrite``. The skeleton quality is the graph file's ``skeleton_quality`` attribute."""
+    graphs = Path(graphs)
+    job = Job(input=Path(data), output=graphs, model=Path(model_path) if model_path else None,
+              save_model=Path(save_model) if save_model else graphs.with_name(graphs.stem + ".skel.pt"),
+              recipe_json=recipe.to_json(), section_hash=recipe.section_hash("skeleton"),
+              cfg=recipe.skeleton, seed=seed, device=device, overwrite=overwrite)
+    was_quiet = Console.quiet
+    Console.quiet = quiet or was_quiet
+    try:
+        run_job(job)
+    finally:
+        Console.quiet = was_quiet
+    return graphs
+
+
+def run_job(job: Job) -> dict:
     """Do the whole stage; returns the skeleton quality dict."""
     if job.device == "cuda" and not torch.cuda.is_available():
         raise UserError("--device cuda was given but CUDA is not available here; use --device cpu")
@@ -90,6 +113,9 @@ def _trained_model(job: Job, ds, refs, input_sha: str, work_dir: Path) -> Path:
     """Train (resuming from the work folder) unless ``job.save_model`` already holds this run."""
     run_info = {"dataset_sha256": input_sha, "skeleton_hash": job.section_hash}
     points = _load_points(ds, refs, job.seed)
+    if points.shape[1] < MIN_POINTS:
+        raise UserError(f"the input's clouds have {points.shape[1]} points; the skeleton model "
+                        f"needs at least {MIN_POINTS}")
     # What fit() records as the run config; a saved model with another one is not this run's.
     expected = {"skeleton": asdict(job.cfg), "seed": job.seed, "n_frames": len(points), **run_info}
     if job.save_model.exists() and not job.overwrite:

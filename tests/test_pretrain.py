@@ -1,0 +1,194 @@
+"""``softgpt pretrain`` end to end at tiny sizes: it learns dynamics, doesn't collapse, resumes exactly."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from softgpt_cli import dataformat as fmt
+from softgpt_cli.cli import cli
+from softgpt_cli.config import load_recipe
+from softgpt_cli.worldmodel.model import load_softgpt
+from softgpt_cli.worldmodel.synthetic import blob, write_graph_file
+from softgpt_cli.worldmodel.train import pretrain
+
+CELLS = (("rolling-pin", "ball"), ("dual-flats", "two-balls"), ("knife", "cuboid"))
+TINY = ["pretrain.layers=2", "pretrain.heads=2", "pretrain.window=8", "pretrain.batch_size=32",
+        "pretrain.warmup=20", "pretrain.steps=300", "pretrain.valid_every=100", "pretrain.checkpoint_every=100",
+        "pretrain.threads=1"]
+MICRO = ["pretrain.hidden=16", "pretrain.layers=1", "pretrain.heads=2", "pretrain.window=6",
+         "pretrain.batch_size=8", "pretrain.warmup=5", "pretrain.valid_every=10", "pretrain.checkpoint_every=10",
+         "pretrain.threads=1"]
+
+
+def sets(*items):
+    return [a for s in items for a in ("--set", s)]
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def graphs(tmp_path_factory):
+    return write_graph_file(tmp_path_factory.mktemp("data") / "graphs.h5", CELLS, episodes=30, T=12, K=12)
+
+
+@pytest.fixture(scope="module")
+def small_graphs(tmp_path_factory):
+    return write_graph_file(tmp_path_factory.mktemp("small") / "graphs.h5", CELLS[:2], episodes=4, T=10, K=8)
+
+
+@pytest.fixture(scope="module")
+def trained(graphs):
+    out = graphs.parent / "softgpt.pt"
+    res = run("pretrain", graphs, "-o", out, *sets(*TINY))
+    assert res.exit_code == 0, res.output
+    return out, res.output
+
+
+def test_cli_writes_checkpoint_and_metrics(trained, graphs):
+    out, output = trained
+    assert "held-out rollouts" in output and "persistence" in output
+    model, ckpt = load_softgpt(out)
+    assert ckpt["complete"] and ckpt["step"] == 300 and ckpt["model_config"]["n_object_nodes"] == 12
+    assert {"optimizer", "scheduler", "rng", "run_config", "recipe", "history", "metrics"} <= set(ckpt)
+    assert ckpt["dataset_hashes"] == [{"path": str(graphs), "sha256": fmt.file_sha256(graphs)}]
+    saved = json.loads(out.with_name("softgpt.metrics.json").read_text())
+    assert saved["skeleton/4step_model"] == pytest.approx(ckpt["metrics"]["skeleton/4step_model"])
+    again = run("pretrain", graphs, "-o", out, *sets(*TINY))  # finished: nothing to redo
+    assert again.exit_code == 0 and "already trained" in again.output
+
+
+def test_beats_persistence_on_held_out_dynamics(trained):
+    m = load_softgpt(trained[0])[1]["metrics"]
+    assert m["frames/1step"] > 20 and m["frames/4step"] > 20
+    for space in ("latent", "skeleton"):
+        for h in (1, 4):
+            assert m[f"{space}/{h}step_model"] < m[f"{space}/{h}step_persistence"], (space, h, m)
+    assert m["skeleton/1step_model"] < m["skeleton/1step_persistence_decoded"]
+
+
+def test_embeddings_of_different_shapes_stay_apart(trained):
+    model = load_softgpt(trained[0])[0]
+    r = 0.09  # one size and place, so only the shape differs: ball, cuboid, and a cake of equal volume
+    shapes = [blob("ball", (r, r, r), (0.5, r, 0.5), 12), blob("cuboid", (r, r, r), (0.5, r, 0.5), 12),
+              blob("ball", (1.7 * r, r / 3, 1.7 * r), (0.5, r / 3, 0.5), 12)]
+    s, rad, link = (torch.as_tensor(np.stack(x)) for x in zip(*shapes))
+    with torch.no_grad():
+        eps = model.state_embedding(s, rad, link.long())  # (3, H), each of norm sqrt(H)
+        height = np.ptp(model.decode(eps)[0][..., 1].numpy(), axis=1)
+    d = torch.cdist(eps, eps)
+    assert d[0, 1] > 1.0 and d[0, 2] > 1.0 and d[1, 2] > 1.0, d  # a collapsed encoder gives 0
+    assert height[2] < 0.5 * min(height[0], height[1])  # the decoded cake is flat, the others not
+
+
+def _state(path):
+    return load_softgpt(path)[1]
+
+
+def test_resume_equals_uninterrupted(small_graphs, tmp_path):
+    recipe = load_recipe(None, [*MICRO, "pretrain.steps=30"])
+    pretrain([small_graphs], tmp_path / "a.pt", recipe, seed=3)
+    pretrain([small_graphs], tmp_path / "b.pt", recipe, seed=3, stop_after=25)  # "killed" after step 25
+    assert _state(tmp_path / "b.pt")["step"] == 20  # the last checkpoint
+    pretrain([small_graphs], tmp_path / "b.pt", recipe, seed=3)
+    a, b = _state(tmp_path / "a.pt"), _state(tmp_path / "b.pt")
+    assert b["step"] == 30 and b["complete"]
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), k
+    assert a["optimizer"]["state"][0]["exp_avg"].equal(b["optimizer"]["state"][0]["exp_avg"])
+    assert a["metrics"] == b["metrics"]
+
+
+def test_kill_minus_nine_then_resume(small_graphs, tmp_path):
+    steps = 150
+    args = [*sets(*MICRO, f"pretrain.steps={steps}"), "--seed", "1", "--quiet"]
+    out = tmp_path / "killed.pt"
+    proc = subprocess.Popen([sys.executable, "-m", "softgpt_cli", "pretrain", str(small_graphs), "-o", str(out), *args],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while not out.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert out.exists(), proc.stderr.read().decode()
+    killed_at = _state(out)["step"]
+    if killed_at >= steps:
+        pytest.skip("the run finished before it could be killed")
+    res = subprocess.run([sys.executable, "-m", "softgpt_cli", "pretrain", str(small_graphs), "-o", str(out), *args],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
+    pretrain([small_graphs], tmp_path / "ref.pt", load_recipe(None, [*MICRO, f"pretrain.steps={steps}"]), seed=1)
+    a, b = _state(tmp_path / "ref.pt"), _state(out)
+    assert b["step"] == steps
+    for k in a["model"]:
+        assert torch.equal(a["model"][k], b["model"][k]), (k, killed_at)
+
+
+def test_other_settings_refuse_to_resume(small_graphs, tmp_path):
+    out = tmp_path / "m.pt"
+    assert run("pretrain", small_graphs, "-o", out, "--quiet", *sets(*MICRO, "pretrain.steps=3")).exit_code == 0
+    res = run("pretrain", small_graphs, "-o", out, *sets(*MICRO, "pretrain.steps=4"))
+    assert res.exit_code == 2 and "other settings" in res.output
+    res = run("pretrain", small_graphs, "-o", out, "--overwrite", "--quiet", *sets(*MICRO, "pretrain.steps=4"))
+    assert res.exit_code == 0 and _state(out)["step"] == 4
+
+
+def test_bad_inputs_exit_2(small_graphs, tmp_path):
+    res = run("pretrain", tmp_path / "missing.h5", "-o", tmp_path / "m.pt")
+    assert res.exit_code == 2 and "does not exist" in res.output and "Traceback" not in res.output
+    target = fmt.write_target(tmp_path / "target.h5", "rolling", np.zeros((4, 4, 4)), np.zeros((5, 3)), {}, "{}", 0)
+    res = run("pretrain", target, "-o", tmp_path / "m.pt")
+    assert res.exit_code == 2 and "expected graph or interaction" in res.output
+    (tmp_path / "junk.h5").write_text("junk")
+    assert run("pretrain", tmp_path / "junk.h5").exit_code == 2
+    res = run("pretrain", small_graphs, "-o", tmp_path / "m.pt", "--set", "pretrain.nonsense=1")
+    assert res.exit_code == 2 and "unknown recipe key 'pretrain.nonsense'" in res.output
+    res = run("pretrain", small_graphs, "-o", tmp_path / "m.pt", "--set", "pretrain.steps=many")
+    assert res.exit_code == 2 and "pretrain.steps" in res.output
+    res = run("pretrain", small_graphs, "-o", tmp_path / "m.h5")
+    assert res.exit_code == 2 and ".pt" in res.output
+    one = write_graph_file(tmp_path / "one.h5", CELLS[:1], episodes=1, T=4, K=8)
+    res = run("pretrain", one, "-o", tmp_path / "m.pt")
+    assert res.exit_code == 2 and "held-out" in res.output
+
+
+def test_interaction_input_is_skeletonised_first_and_reused(small_graphs, tmp_path, monkeypatch):
+    from tests.helpers import write_interaction
+    data = tmp_path / "data.h5"
+    write_interaction(data)
+    calls = []
+
+    def fake_skeletonise(input_path, output_path, recipe, seed, device, model_path=None, overwrite=False, quiet=False):
+        calls.append((Path(input_path), Path(output_path)))
+        g = write_graph_file(output_path, CELLS[:2], episodes=4, T=10, K=8)
+        with fmt.open_dataset(g) as ds:
+            assert ds.kind == "graph"
+        import h5py
+        with h5py.File(g, "a") as f:  # what skeletonise records: its input among the parents
+            f.attrs["parents"] = json.dumps(fmt.parent_record([input_path]))
+        return Path(output_path)
+
+    try:
+        import softgpt_cli.skeleton.run as skeleton_run
+        monkeypatch.setattr(skeleton_run, "skeletonise_file", fake_skeletonise)
+    except ModuleNotFoundError:  # the skeletonise stage is not in this checkout yet
+        import types
+        fake = types.ModuleType("softgpt_cli.skeleton.run")
+        fake.skeletonise_file = fake_skeletonise
+        monkeypatch.setitem(sys.modules, "softgpt_cli.skeleton.run", fake)
+    out = tmp_path / "m.pt"
+    res = run("pretrain", data, "-o", out, *sets(*MICRO, "pretrain.steps=3"))
+    assert res.exit_code == 0, res.output
+    assert "running skeletonise first" in res.output
+    assert calls == [(data, tmp_path / "data.graph.h5")]
+    res = run("pretrain", data, "-o", out, "--overwrite", *sets(*MICRO, "pretrain.steps=3"))
+    assert res.exit_code == 0 and "reusing its graph file" in res.output and len(calls) == 1

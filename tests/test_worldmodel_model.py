@@ -1,0 +1,131 @@
+"""SoftGPT's verbs on tiny hand-built graphs: shapes, causality, the thinking path, checkpoints."""
+import dataclasses
+
+import pytest
+import torch
+
+from softgpt_cli.errors import UserError
+from softgpt_cli.world import TOOL_INDEX, TOOLS
+from softgpt_cli.worldmodel.graph import POSE_DIM, make_batch
+from softgpt_cli.worldmodel.model import (HeteroGCNLayer, SoftGPT, SoftGPTConfig, chamfer,
+                                          load_softgpt, model_record, save_checkpoint)
+
+K, H, W = 6, 8, 5
+
+
+@pytest.fixture
+def model():
+    torch.manual_seed(0)
+    return SoftGPT(SoftGPTConfig(hidden=H, layers=2, heads=2, window=W, n_object_nodes=K, decoder_hidden=16)).eval()
+
+
+def graphs(*lead):
+    g = torch.Generator().manual_seed(1)
+    skeleton = 0.5 + 0.1 * torch.randn(*lead, K, 3, generator=g)
+    radius = 0.05 + 0.01 * torch.rand(*lead, K, generator=g)
+    link = torch.tensor([1, 0, 1, 2, 3, 4]).expand(*lead, K)  # a chain
+    pose = torch.zeros(*lead, POSE_DIM)
+    pose[..., :3], pose[..., 3], pose[..., 7] = 0.5, 1.0, 0.1
+    return skeleton, radius, link, pose
+
+
+@pytest.mark.parametrize("tool", list(TOOLS))
+def test_shapes_of_every_verb(model, tool):
+    B, T = 3, 4
+    skeleton, radius, link, pose = graphs(B)
+    tid = torch.full((B,), TOOL_INDEX[tool])
+    obj = model.encode_objects(skeleton, radius, link)
+    assert obj.shape == (B, K, H)
+    eps = model.state_embedding(skeleton, radius, link)
+    assert eps.shape == (B, H)
+    assert model.encode_scene(obj, link, pose, tid).shape == (B, H)
+    assert model.encode_scene(obj, link, pose[:, :TOOLS[tool].pose_dim], tid).shape == (B, H)  # unpadded pose
+    assert model.next(torch.randn(B, T, H)).shape == (B, T, H)
+    nxt, hist = model.imagine(eps, link, pose, tid)
+    assert nxt.shape == eps.shape and hist.shape == (B, 1, H)  # the same kind of latent as E(s)
+    nxt2, hist2 = model.imagine(obj, link, pose, tid, history=hist)  # object embeddings also accepted
+    assert nxt2.shape == (B, H) and hist2.shape == (B, 2, H)
+    s, r = model.decode(nxt)
+    assert s.shape == (B, K, 3) and r.shape == (B, K)
+    # any leading dims
+    assert model.state_embedding(*graphs(2, T)[:3]).shape == (2, T, H)
+    assert model.decode(torch.zeros(2, T, H))[0].shape == (2, T, K, 3)
+
+
+def test_encode_objects_is_the_lifted_state_embedding(model):
+    skeleton, radius, link, _ = graphs(2)
+    torch.testing.assert_close(model.encode_objects(skeleton, radius, link),
+                               model.lift(model.state_embedding(skeleton, radius, link)))
+
+
+def test_history_is_cropped_to_the_window(model):
+    skeleton, radius, link, pose = graphs(2)
+    eps, hist = model.state_embedding(skeleton, radius, link), None
+    for _ in range(W + 3):
+        eps, hist = model.imagine(eps, link, pose, 0, hist)
+    assert hist.shape == (2, W, H) and torch.isfinite(eps).all()
+
+
+def test_causal_mask_later_frames_do_not_change_earlier_predictions(model):
+    seq = torch.randn(2, W, H)
+    out = model.next(seq)
+    changed = seq.clone()
+    changed[:, 3] += 5.0
+    out2 = model.next(changed)
+    torch.testing.assert_close(out[:, :3], out2[:, :3])
+    assert not torch.allclose(out[:, 3:], out2[:, 3:])
+
+
+def test_scene_graph_uses_separate_weights_per_edge_type():
+    torch.manual_seed(0)
+    layer = HeteroGCNLayer(H, 5)
+    obj, tool = torch.randn(1, K, H), torch.randn(1, 2, 5)
+    P = torch.eye(K).unsqueeze(0)
+    one_tool = torch.tensor([[1.0, 0.0]])
+    torch.nn.init.zeros_(layer.tool_obj.weight)  # cut manipulator -> object messages only
+    a, ta = layer(obj, P, tool, one_tool)
+    b, tb = layer(obj, P, tool * 3, one_tool)
+    torch.testing.assert_close(a, b)  # objects no longer see the tool...
+    assert not torch.allclose(ta, tb)  # ...but the tool still sees itself
+    # the masked second plate contributes nothing
+    c, _ = layer(obj, P, torch.cat([tool[:, :1], 100 + tool[:, 1:]], 1), one_tool)
+    torch.testing.assert_close(a, c)
+
+
+def test_chamfer_hand_computed():
+    a = torch.tensor([[0.0, 0.0], [1.0, 0.0]])
+    assert chamfer(a, a).item() == pytest.approx(0.0, abs=1e-5)
+    b = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]])
+    # a -> b: both exact (0); b -> a: 0, 0, 2 -> mean 2/3
+    assert chamfer(a, b).item() == pytest.approx(2 / 3, abs=1e-5)
+    assert chamfer(a, b, squared=True).item() == pytest.approx(4 / 3, abs=1e-5)
+    assert chamfer(b[[2, 0, 1]], a).item() == pytest.approx(chamfer(b, a).item())  # order-free
+
+
+def test_forward_loss_and_logs(model):
+    skeleton, radius, link, pose = graphs(2, W + 1)
+    loss, logs = model(make_batch(skeleton, radius, link, pose, torch.tensor([0, 2])))
+    assert loss.requires_grad and torch.isfinite(loss)
+    assert {"losses/latent", "losses/recon", "losses/pred_skeleton", "losses/total"} <= set(logs)
+    loss.backward()
+    assert model.obj_gcn.lin.weight.grad is not None and model.wpe.weight.grad is not None
+
+
+def test_checkpoint_round_trip(model, tmp_path):
+    model.set_feature_stats({"pos_mean": torch.tensor([0.1, 0.2, 0.3]), "rad_std": torch.tensor(0.5)})
+    path = save_checkpoint(tmp_path / "m.pt", {**model_record(model), "step": 3})
+    loaded, ckpt = load_softgpt(path)
+    assert dataclasses.asdict(loaded.config) == dataclasses.asdict(model.config) and ckpt["step"] == 3
+    skeleton, radius, link, _ = graphs(2)
+    torch.testing.assert_close(loaded.state_embedding(skeleton, radius, link),
+                               model.state_embedding(skeleton, radius, link))
+    with pytest.raises(UserError, match="does not exist"):
+        load_softgpt(tmp_path / "missing.pt")
+    (tmp_path / "bad.pt").write_text("not a checkpoint")
+    with pytest.raises(UserError, match="not a readable SoftGPT checkpoint"):
+        load_softgpt(tmp_path / "bad.pt")
+
+
+def test_paper_sizes_are_the_defaults():
+    c = SoftGPTConfig()
+    assert (c.hidden, c.layers, c.heads, c.n_object_nodes) == (32, 12, 4, 30)
