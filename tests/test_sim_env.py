@@ -44,6 +44,25 @@ def test_surface_points_lie_on_the_shell():
     assert np.array_equal(pts, surface_points(x, 256, 0.03, np.random.default_rng(1)))
 
 
+@pytest.mark.parametrize("tool", list(world.TOOLS))
+def test_actions_keep_poses_in_the_workspace(tool):
+    from softgpt_cli.sim import tools
+
+    model = tools.ToolModel(tool, floor_y=3 / 64)
+    scale = model.action_scale(0.05, 0.5, 0.08)
+    rng = np.random.default_rng(0)
+    pose = model.initial_pose(make_shape("ball", 500, rng, False))
+    for _ in range(300):
+        pose = model.next_pose(pose, rng.uniform(-1.5, 1.5, world.TOOLS[tool].action_dim), scale)
+        assert tools.WORKSPACE_XZ[0] <= pose[0] <= tools.WORKSPACE_XZ[1]
+        assert model.y_min <= pose[1] <= tools.Y_MAX
+        assert np.linalg.norm(pose[3:7]) == pytest.approx(1.0)
+        if model.has_gap:
+            assert tools.MIN_GAP <= pose[7] <= tools.MAX_GAP
+    if tool == "rolling-pin":  # rolls and yaws only: the axis stays horizontal
+        assert abs(tools.qmat(pose[3:7])[1, 0]) < 1e-9
+
+
 def test_spaces_reset_and_step(env):
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs)
@@ -59,6 +78,8 @@ def test_spaces_reset_and_step(env):
         assert not terminated and truncated == (t == TINY.horizon - 1)
     assert info["contact"]  # three actions down: the pin is in the dough
     assert env.pose()[1] == pytest.approx(obs["pose"][1])
+    state = env.state()
+    assert state["F"].shape == (TINY.n_particles, 3, 3) and np.isfinite(state["F"]).all()
 
 
 def test_seeds_randomise_and_reproduce(env):

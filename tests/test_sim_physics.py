@@ -157,6 +157,37 @@ def test_rolling_ball_leaves_a_dent():
     sim.close()
 
 
+def test_warm_started_svd_tracks_a_deforming_F():
+    """The engine's SVD follows F through 300 large random deformation increments."""
+    import taichi as ti
+
+    from softgpt_cli.sim.ti_math import svd_warm
+
+    F = ti.Matrix.field(3, 3, float, 64)
+    Vr, U = ti.Matrix.field(3, 3, float, 64), ti.Matrix.field(3, 3, float, 64)
+    sig = ti.Vector.field(3, float, 64)
+
+    @ti.kernel
+    def deform_and_decompose(G: ti.types.ndarray(dtype=ti.math.mat3, ndim=1)):
+        for p in range(64):
+            F[p] = (ti.Matrix.identity(float, 3) + G[p]) @ F[p]
+            u, s, v = svd_warm(F[p], Vr[p])
+            U[p], sig[p], Vr[p] = u, s, v
+
+    rng = np.random.default_rng(0)
+    eye = np.broadcast_to(np.eye(3, dtype=np.float32), (64, 3, 3)).copy()
+    F.from_numpy(eye)
+    Vr.from_numpy(eye)
+    for _ in range(300):  # each step strains by up to ~1%: 100x a substep's in these scenes
+        deform_and_decompose((0.02 * (rng.random((64, 3, 3)) - 0.5)).astype(np.float32))
+    f, u, s, v = F.to_numpy(), U.to_numpy(), sig.to_numpy(), Vr.to_numpy()
+    np.testing.assert_allclose(np.einsum("nij,nj,nkj->nik", u, s, v), f, atol=2e-5 * np.abs(f).max())
+    for m in (u, v):
+        np.testing.assert_allclose(np.einsum("nji,njk->nik", m, m), eye, atol=2e-6)
+        np.testing.assert_allclose(np.linalg.det(m), 1.0, atol=1e-5)
+    np.testing.assert_allclose(np.sort(np.abs(s), 1), np.sort(np.linalg.svd(f, compute_uv=False), 1), rtol=1e-4)
+
+
 RUN = textwrap.dedent("""
     import json, sys
     import numpy as np

@@ -97,8 +97,8 @@ class MPMSimulator:
         lam = cfg.E * cfg.nu / ((1 + cfg.nu) * (1 - 2 * cfg.nu))
         self.p_mass = (self.dx * 0.5) ** 2  # volume (dx/2)^2 x density 1: PlasticineLab's quirk
         self.params = dict(dt=cfg.dt, dx=self.dx, p_vol=self.p_mass, p_mass=self.p_mass, mu=mu, lam=lam,
-                               yield_stress=cfg.yield_stress, gravity=cfg.gravity,
-                               floor_friction=cfg.floor_friction, tool_friction=cfg.tool_friction)
+                           yield_stress=cfg.yield_stress, gravity=cfg.gravity,
+                           floor_friction=cfg.floor_friction, tool_friction=cfg.tool_friction)
         # Fields and compiled kernels come from the engine pool; the finalizer gives them back.
         self.engine = K.acquire(self.n, ng, self.kinds, self.sizes, self.serial_scatter)
         self.engine.prm[None] = self.params

@@ -61,6 +61,7 @@ class DoughEnv(gymnasium.Env):
         self._plan_v = np.zeros(self.tool.plan_dim)
         self._blown = False
         self.tracker: Tracker | None = None
+        self.shape_params: dict = {}
 
     def _resolve_target(self, target):
         if isinstance(target, Target):
@@ -94,6 +95,8 @@ class DoughEnv(gymnasium.Env):
         target = Target.from_particles(particles, self.cfg.grid, "initial") if self._target == "initial" \
             else self._target
         self.tracker = Tracker(target, particles, *self._tool_args())
+        lo, hi = particles.min(0), particles.max(0)
+        self.shape_params = {"shape": self.shape, "centre": ((lo + hi) / 2).tolist(), "extent": (hi - lo).tolist()}
         self._last = self.tracker.initial
         info = dict(self._last, contact=False, blowup=False, t=0)
         return self._obs(particles), info
@@ -158,6 +161,10 @@ class DoughEnv(gymnasium.Env):
     def particles(self) -> np.ndarray:
         """The full particle positions (n,3) float32."""
         return self.sim.particles()
+
+    def state(self) -> dict:
+        """The full particle state: x, v, C (APIC) and F (deformation gradient), numpy arrays."""
+        return self.sim.state()
 
     def pose(self) -> np.ndarray:
         """The tool pose (D,)."""

@@ -16,7 +16,7 @@ Units: the unit cube, seconds, PlasticineLab's density 1 and particle volume (dx
 """
 import taichi as ti
 
-from softgpt_cli.sim.ti_math import KINDS, bspline, qmat, qmul, sdf_normal, svd_warm
+from softgpt_cli.sim.ti_math import KINDS, bspline, qmat, qmul, sdf_normal, svd_warm  # noqa: F401 (KINDS: for engine.py)
 
 BOUND = 3
 """Wall thickness in cells: nodes closer to a face than this have no outward velocity."""
@@ -38,6 +38,8 @@ Params = ti.types.struct(
     floor_friction=ti.f32,  # Coulomb coefficient of the floor (>= 10: sticky)
     tool_friction=ti.f32,   # Coulomb coefficient of the tools
 )
+
+
 # ================================================================ P2G
 @ti.func
 def find_box(x: ti.template(), n, box: ti.template(), inv_dx):

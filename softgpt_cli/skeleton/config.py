@@ -27,5 +27,5 @@ class SkeletonConfig:
     """Weight of the point-to-sphere loss (paper: 0.3)."""
     w_radius: float = 0.4
     """Weight of the radius regulariser -mean(r) (paper: 0.4)."""
-    batch_frames: int = 64
+    batch_frames: int = 16
     """Frames per inference batch when writing the graphs."""

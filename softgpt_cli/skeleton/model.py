@@ -162,7 +162,7 @@ class Point2Skeleton(nn.Module):
         return skeleton, radius, sampled, w
 
     @torch.no_grad()
-    def skeletonise(self, points: torch.Tensor, batch_size: int = 64):
+    def skeletonise(self, points: torch.Tensor, batch_size: int = 16):
         """Inference on (B, P, 3) clouds in dough units -> (skeleton (B, K, 3), radius (B, K))."""
         was_training = self.training
         self.eval()
