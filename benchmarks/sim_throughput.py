@@ -82,10 +82,11 @@ def main():
     args = ap.parse_args()
 
     import numpy as np
-    import taichi as ti
 
     from softgpt_cli.sim.config import SimConfig
-    from softgpt_cli.sim.engine import MPMSimulator, init_taichi
+    from softgpt_cli.sim.engine import MPMSimulator, init_taichi  # before taichi: it quiets the banner
+
+    import taichi as ti
 
     n = args.particles
     init_taichi(args.device, threads=args.threads)

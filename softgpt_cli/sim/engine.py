@@ -17,7 +17,9 @@ Three kernel launches per substep: not six, because a Taichi launch costs ~50 us
 on this CPU; not one, because Taichi's compile time grows faster than the kernel.
 """
 
+import contextlib
 import os
+import sys
 
 os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
 os.environ.setdefault("TI_LOG_LEVEL", "warn")
@@ -56,13 +58,14 @@ def init_taichi(device: str = "cpu", deterministic: bool = False, threads: int =
         K.clear_pool()
         ti.reset()
     kw = dict(default_fp=ti.f32, random_seed=0, offline_cache=True)
-    if device == "cpu":
-        ti.init(arch=ti.cpu, cpu_max_num_threads=n_threads, **kw)
-    else:
-        ti.init(arch=ti.cuda, **kw)
-        if ti.lang.impl.current_cfg().arch != ti.cuda:
-            _TAICHI.clear()
-            raise UserError("--device cuda was asked for but CUDA is not available; use --device cpu")
+    with contextlib.redirect_stdout(sys.stderr):  # ti.init prints its banner to stdout
+        if device == "cpu":
+            ti.init(arch=ti.cpu, cpu_max_num_threads=n_threads, **kw)
+        else:
+            ti.init(arch=ti.cuda, **kw)
+    if device == "cuda" and ti.lang.impl.current_cfg().arch != ti.cuda:  # Taichi fell back to the CPU
+        _TAICHI.clear()
+        raise UserError("--device cuda was asked for but CUDA is not available; use --device cpu")
     _TAICHI.update(settings=settings, generation=_TAICHI.get("generation", 0) + 1)
 
 

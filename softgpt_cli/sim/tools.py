@@ -38,8 +38,9 @@ class Primitive:
 
 PRIMITIVES: dict[str, tuple[Primitive, ...]] = {
     "rolling-pin": (Primitive("capsule", (0.15, 0.03, 0.0)),),
-    # A 2 cm blade: thin next to the 20 cm ball, yet two grid cells, so the split it
-    # leaves is wider than the B-spline's reach and the halves stay apart on the grid.
+    # A 4 cm blade: thin next to the 20 cm ball, yet 2.5 grid cells, so that nodes on both
+    # sides of its mid-plane lie inside it and push the dough apart; a blade under a cell
+    # thick is not resolved by the grid and the dough flows through it.
     "knife": (Primitive("box", (0.02, 0.15, 0.16)),),
     "dual-flats": (Primitive("box", (0.01, 0.06, 0.14)),) * 2,
     "rolling-ball": (Primitive("sphere", (0.06, 0.0, 0.0)),),

@@ -142,9 +142,9 @@ def write_metrics(output: Path, step: int, metrics: dict) -> Path:
     return path
 
 
-def _load_resumable(output: Path, dev) -> dict:
-    try:
-        ckpt = torch.load(output, map_location=dev, weights_only=False)
+def _load_resumable(output: Path) -> dict:
+    try:  # on the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest
+        ckpt = torch.load(output, map_location="cpu", weights_only=False)
     except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
         raise UserError(f"{str(output)!r} exists but is not a readable checkpoint ({e}); "
                         f"pass --overwrite to replace it") from None
@@ -163,13 +163,16 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     kill would (tests use it). Returns the final metrics (empty when stopped).
     """
     cfg = recipe.pretrain
+    rank, world, dev = _dist_setup(device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
-    rank, world, dev = _dist_setup(device)
     if cfg.batch_size % world:
         raise UserError(f"pretrain.batch_size {cfg.batch_size} must be divisible by the {world} processes")
     train_eps, valid_eps, info = load_graph_episodes(graph_paths, cfg.valid_fraction, cfg.eval_episodes)
-    run_config = {"pretrain": asdict(cfg), "seed": seed, "dataset_hashes": [h["sha256"] for h in info["dataset_hashes"]]}
+    # what the trained weights depend on: a rerun must match it to resume (threads and
+    # checkpoint spacing are how the run executes, not what it computes)
+    settings = {k: v for k, v in asdict(cfg).items() if k not in ("threads", "checkpoint_every")}
+    run_config = {"pretrain": settings, "seed": seed, "dataset_hashes": [h["sha256"] for h in info["dataset_hashes"]]}
     train, valid = ShiftedDataset(train_eps, cfg.window, dev), ShiftedDataset(valid_eps, cfg.window, dev)
 
     torch.manual_seed(seed)
@@ -182,7 +185,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     gen = torch.Generator().manual_seed(seed)
     step, history = 0, []
     if output.exists() and not overwrite:
-        ckpt = _load_resumable(output, dev)
+        ckpt = _load_resumable(output)
         if ckpt.get("run_config") != run_config:
             raise UserError(f"{str(output)!r} was trained with other settings or data; rerun with the same "
                             f"recipe, seed and inputs to resume, or pass --overwrite")
@@ -245,6 +248,8 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     log(f"held-out rollouts ({len(valid_eps)} episodes):")
     for line in format_metrics(metrics):
         log("  " + line)
+    if metrics["frames/1step"] == 0:
+        warn("no held-out step has tool-dough contact, so the rollout metrics are empty")
     for h in sorted({1, metrics["horizon"]}):
         if metrics.get(f"skeleton/{h}step_gain", 1.0) <= 0 or metrics.get(f"latent/{h}step_gain", 1.0) <= 0:
             warn(f"SoftGPT does not beat persistence at {h} step(s); train longer or on more data")
