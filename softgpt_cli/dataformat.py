@@ -496,6 +496,7 @@ class DatasetWriter:
 
     def close(self):
         if self._lock_fd is not None:
+            self.path.with_name(self.path.name + ".lock").unlink(missing_ok=True)
             os.close(self._lock_fd)
             self._lock_fd = None
 

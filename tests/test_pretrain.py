@@ -192,3 +192,19 @@ def test_interaction_input_is_skeletonised_first_and_reused(small_graphs, tmp_pa
     assert calls == [(data, tmp_path / "data.graph.h5")]
     res = run("pretrain", data, "-o", out, "--overwrite", *sets(*MICRO, "pretrain.steps=3"))
     assert res.exit_code == 0 and "reusing its graph file" in res.output and len(calls) == 1
+
+
+def test_interaction_file_through_the_real_skeletonise_stage(tmp_path):
+    pytest.importorskip("softgpt_cli.skeleton.run")
+    from tests.helpers import write_interaction
+    data = tmp_path / "data.h5"
+    write_interaction(data, cells=(("knife", "ball"), ("rolling-pin", "ball")), episodes=3, T=4)
+    args = ["pretrain", data, "-o", tmp_path / "m.pt", *sets(*MICRO, "pretrain.window=4", "pretrain.steps=3",
+                                                            "skeleton.epochs=1", "skeleton.pretrain_epochs=1")]
+    res = run(*args)
+    assert res.exit_code == 0, res.output
+    assert "running skeletonise first" in res.output and (tmp_path / "data.graph.h5").exists()
+    with fmt.open_dataset(tmp_path / "data.graph.h5", "graph") as ds:
+        assert fmt.file_sha256(data) in {p["sha256"] for p in json.loads(ds.attrs["parents"])}
+    res = run(*args, "--overwrite")
+    assert res.exit_code == 0 and "reusing its graph file" in res.output

@@ -101,11 +101,11 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
     summary = {"task": task, "policy": str(policy_path) if policy_path else None, **meta,
                "parents": fmt.parent_record(parents), "seeds": seeds, "episodes": n,
                "results": results, "seconds": round(time.perf_counter() - t0, 2)}
-    _write_results(out_dir, task, summary, all_eps, recipe, seed, parents)
     frames_by_policy = {k: v[0]["frames"] for k, v in all_eps.items()}
     snapshots = out_dir / f"{task}_snapshots.png"
     _snapshots(render_sequence, frames_by_policy, get_task(task).tool, snapshots, task)
     summary["snapshots"] = str(snapshots)
+    _write_results(out_dir, task, summary, all_eps, recipe, seed, parents)  # the JSON last: it marks done
     return summary
 
 

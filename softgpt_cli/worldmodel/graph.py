@@ -73,9 +73,10 @@ def manipulator_nodes(pose: torch.Tensor, tool_id: torch.Tensor, pos_mean: torch
                       pos_std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Manipulator node features (..., M, F) and mask (..., M) from poses (..., Dmax).
 
-    A two-node tool (dual flats) places its plates at centre -/+ gap/2 along the
-    tool's local x axis; positions are normalised like the object nodes so the
-    encoder sees tool and dough in one frame.
+    A two-node tool (dual flats) has one node per plate, at the plate's inner face:
+    centre -/+ gap/2 along the tool's local x axis (sim.tools puts the plates there,
+    their centres half a thickness further out). Positions are normalised like the
+    object nodes so the encoder sees tool and dough in one frame.
     """
     n_nodes, has_gap = tool_tables(pose.device)
     tool_id = tool_id.long()

@@ -106,9 +106,10 @@ def format_metrics(m: dict) -> list[str]:
             key = f"{space}/{h}step"
             if f"{key}_model" not in m:
                 continue
-            gain = f"{100 * m[key + '_gain']:+.1f}%" if f"{key}_gain" in m else "n/a"
+            g = m.get(f"{key}_gain")
+            gain = "n/a" if g is None else f"{100 * abs(g):.1f}% {'below' if g >= 0 else 'ABOVE'} persistence"
             lines.append(f"{h}-step {space} {unit}: model {m[key + '_model']:.4g}, persistence "
-                         f"{m[key + '_persistence']:.4g} ({gain} better)")
+                         f"{m[key + '_persistence']:.4g} ({gain})")
             if space == "skeleton":
                 lines.append(f"  decoded persistence {m[key + '_persistence_decoded']:.4g}, decoder floor "
                              f"{m[key + '_recon_floor']:.4g} (dough units, {m[f'frames/{h}step']} contact rollouts)")

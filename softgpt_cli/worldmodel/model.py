@@ -147,7 +147,7 @@ def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Te
     d = torch.baddbmm(sq, a, b.transpose(-1, -2), alpha=-2).view(*lead, K, K2)  # |a|^2 + |b|^2 - 2ab
     if not squared:
         d = d.clamp_min(1e-12).sqrt()
-    return d.min(-1).values.mean(-1) + d.min(-2).values.mean(-1)
+    return d.amin(-1).mean(-1) + d.amin(-2).mean(-1)
 
 
 # ---------------------------------------------------------------- the world model
@@ -307,7 +307,7 @@ class SoftGPT(nn.Module):
         pred_skel = (per_frame[:, L1:] * mask).sum() / n
         loss = latent + aux_weight * (recon + pred_skel)
         logs = {"losses/latent": latent, "losses/recon": recon, "losses/pred_skeleton": pred_skel,
-                "losses/total": loss, "stats/latent_std": eps.detach().std(0).mean()}
+                "losses/total": loss, "stats/latent_std": eps.detach().flatten(0, -2).std(0, correction=0).mean()}
         return loss, {k: v.detach() for k, v in logs.items()}
 
 

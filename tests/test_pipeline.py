@@ -1,0 +1,88 @@
+"""softgpt run: the whole pipeline on a tiny recipe, killed part-way and rerun; evaluate."""
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from softgpt_cli import dataformat as fmt
+
+TINY = Path(__file__).parent / "data" / "tiny.toml"
+
+
+def softgpt(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "softgpt_cli", *args], capture_output=True, text=True, **kw)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A tiny run, killed with SIGKILL once exploration is done, then rerun to the end."""
+    d = tmp_path_factory.mktemp("run")
+    proc = subprocess.Popen([sys.executable, "-m", "softgpt_cli", "run", str(TINY), "-o", str(d), "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    manifest = d / "run.json"
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        if manifest.exists() and "explore" in json.loads(manifest.read_text())["stages"]:
+            break
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    stages = json.loads(manifest.read_text())["stages"]
+    assert "explore" in stages and "finetune/rolling/full/seed0" not in stages
+    data_hash = fmt.file_sha256(d / "data" / "interaction.h5")
+    res = softgpt("run", str(TINY), "-o", str(d))
+    assert res.returncode == 0, res.stderr
+    return d, stages, data_hash, res.stderr
+
+
+def test_rerun_skips_finished_stages_and_completes_the_report(run_dir):
+    d, before, data_hash, log = run_dir
+    assert "skip explore" in log
+    after = json.loads((d / "run.json").read_text())["stages"]
+    assert after["explore"] == before["explore"]
+    assert fmt.file_sha256(d / "data" / "interaction.h5") == data_hash
+    for name in ("skeletonise", "pretrain", "finetune/rolling/sac/seed0", "finetune/rolling/full/seed0",
+                 "evaluate/rolling/full/seed0"):
+        assert name in after
+    report = (d / "report.md").read_text()
+    for section in ("Exploration dataset", "Skeleton quality", "World model against persistence",
+                    "Learning curves", "Final metrics", "Time per stage", "scripted (reference)"):
+        assert section in report
+    assert (d / "figures" / "learning_curves.png").stat().st_size > 5000
+    assert list((d / "figures").glob("snapshots_rolling_*.png"))
+    # a third run redoes nothing
+    res = softgpt("run", str(TINY), "-o", str(d))
+    assert res.returncode == 0 and res.stderr.count("skip ") == len(after)
+
+
+def test_evaluate_a_tiny_policy(run_dir, tmp_path):
+    d = run_dir[0]
+    policy = d / "finetune" / "rolling" / "sac" / "seed0" / "policy.pt"
+    res = softgpt("evaluate", "--task", "rolling", "--policy", str(policy), "--episodes", "2",
+                  "-o", str(tmp_path), "--recipe", str(TINY))
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "rolling.json").read_text())
+    assert set(summary["results"]) == {"policy", "scripted", "random"}
+    for res_ in summary["results"].values():
+        assert len(res_["per_episode"]["iou"]) == 2
+        assert 0 <= res_["mean"]["norm_inc_iou"] <= 1
+    assert min(summary["seeds"]) >= 1_000_000  # disjoint from training seeds
+    assert summary["parents"][0]["sha256"] == fmt.file_sha256(policy)
+    assert fmt.validate(tmp_path / "rolling.h5") == []
+    with fmt.open_dataset(tmp_path / "rolling.h5", "evaluation") as ds:
+        assert len(ds.episodes("rolling", "policy")) == 2
+    assert (tmp_path / "rolling_snapshots.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_evaluate_wrong_task_and_missing_policy(run_dir, tmp_path):
+    policy = run_dir[0] / "finetune" / "rolling" / "sac" / "seed0" / "policy.pt"
+    res = softgpt("evaluate", "--task", "cutting", "--policy", str(policy), "-o", str(tmp_path))
+    assert res.returncode == 2 and "not 'cutting'" in res.stderr
+    res = softgpt("evaluate", "--task", "rolling", "--policy", str(tmp_path / "nope.pt"), "-o", str(tmp_path))
+    assert res.returncode == 2 and "does not exist" in res.stderr
+    res = softgpt("evaluate", "--task", "baking", "-o", str(tmp_path))
+    assert res.returncode == 2 and "unknown task 'baking'" in res.stderr
