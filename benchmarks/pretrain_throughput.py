@@ -5,7 +5,7 @@ transformer, the losses and the backward pass. Paper sizes by default (K=30,
 hidden 32, 12 layers, 4 heads), windows of 16, synthetic episodes long enough
 that every window is full.
 
-    python benchmarks/pretrain_throughput.py [--batch-size 32] [--steps 30] [--threads 0] [--device cpu]
+    python benchmarks/pretrain_throughput.py [--batch-size 32] [--steps 30] [--threads 1] [--device cpu]
 """
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ import time
 
 import torch
 
+from softgpt_cli.worldmodel.config import PretrainConfig
 from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features
 from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
 from softgpt_cli.worldmodel.synthetic import episode
@@ -28,7 +29,8 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--window", type=int, default=16)
     ap.add_argument("--steps", type=int, default=30, help="timed optimiser steps (after 5 warm-up steps)")
-    ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    ap.add_argument("--threads", type=int, default=PretrainConfig().threads,
+                    help="torch CPU threads (0: torch's default; default: the recipe's pretrain.threads)")
     ap.add_argument("--device", default="cpu")
     a = ap.parse_args()
     if a.threads:

@@ -1,6 +1,5 @@
 """``softgpt pretrain`` end to end at tiny sizes: it learns dynamics, doesn't collapse, resumes exactly."""
 import json
-import os
 import signal
 import subprocess
 import sys

@@ -32,6 +32,9 @@ class SimConfig:
     """Agent actions (recorded frames) per episode."""
     surface_points: int = 512
     """P: points resampled from the alpha-shape surface."""
+    tracked_surface: bool = True
+    """Surface cloud of tracked shell particles (no resampling noise between frames) instead of
+    points drawn afresh on the shell's triangles each frame."""
     alpha: float = 0.03
     """Alpha of the alpha shape, in dough units."""
     deterministic: bool = False

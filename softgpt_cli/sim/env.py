@@ -30,7 +30,7 @@ from softgpt_cli.sim import lqt
 from softgpt_cli.sim.config import SimConfig
 from softgpt_cli.sim.metrics import LOSS_WEIGHTS, Target, Tracker, particle_mass
 from softgpt_cli.sim.shapes import make_shape
-from softgpt_cli.sim.surface import surface_points
+from softgpt_cli.sim.surface import MAX_PARTICLES, surface_points
 
 
 class DoughEnv(gymnasium.Env):
@@ -90,6 +90,7 @@ class DoughEnv(gymnasium.Env):
         pose = self.tool.initial_pose(particles) if pose is None else np.asarray(pose, float)
         self.sim.set_tool_pose(pose)
         self.sim.reset(particles)
+        self._priority = self.np_random.random(len(particles))  # tracked surface: ranks for the episode
         self.t, self._blown = 0, False
         self._plan_v = np.zeros(self.tool.plan_dim)
         target = Target.from_particles(particles, self.cfg.grid, "initial") if self._target == "initial" \
@@ -150,7 +151,11 @@ class DoughEnv(gymnasium.Env):
         return centres, (lambda pts: self.tool.sdf(pose, pts))
 
     def _obs(self, particles: np.ndarray) -> dict:
-        pts = surface_points(particles, self.cfg.surface_points, self.cfg.alpha, self.np_random)
+        if self.cfg.tracked_surface:
+            pts = surface_points(particles, self.cfg.surface_points, self.cfg.alpha, self.np_random,
+                                 max(MAX_PARTICLES, 2 * self.cfg.surface_points), self._priority)
+        else:
+            pts = surface_points(particles, self.cfg.surface_points, self.cfg.alpha, self.np_random)
         return {"points": np.clip(pts, 0.0, 1.0), "pose": self.sim.tool_pose().astype(np.float32)}
 
     def _empty_obs(self) -> dict:

@@ -18,13 +18,27 @@ MAX_PARTICLES = 800
 
 
 def surface_points(particles: np.ndarray, n_points: int, alpha: float, rng: np.random.Generator,
-                   max_particles: int = MAX_PARTICLES) -> np.ndarray:
-    """``n_points`` points (P,3) float32 on the alpha-shape shell of ``particles``."""
+                   max_particles: int = MAX_PARTICLES, priority: np.ndarray | None = None) -> np.ndarray:
+    """``n_points`` points (P,3) float32 on the alpha-shape shell of ``particles``.
+
+    Without ``priority`` the points are drawn on the shell's triangles from ``rng``.
+    With ``priority`` (a fixed random rank per particle, kept for an episode) the
+    cloud is made of tracked surface particles instead: the alpha shape is built
+    on the same subsample every frame and the shell's vertices (particles) with
+    the lowest ranks are returned, cycling when there are fewer than P. Then two
+    frames of a dough that did not move give the same cloud, and the frame-to-frame
+    change of the cloud is the dough's motion, not resampling noise.
+    """
     import open3d as o3d
 
     pts = np.asarray(particles, dtype=np.float64)
     n = len(pts)
-    if n > max_particles:
+    if priority is not None:
+        order = np.argsort(priority, kind="stable")
+        pts = pts[np.sort(order[:max_particles])]
+        rank = priority[np.sort(order[:max_particles])]
+        alpha = alpha * max(1.0, n / max_particles) ** (1.0 / 3.0)
+    elif n > max_particles:
         pts = pts[rng.choice(n, max_particles, replace=False)]
         alpha = alpha * (n / max_particles) ** (1.0 / 3.0)
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
@@ -33,6 +47,13 @@ def surface_points(particles: np.ndarray, n_points: int, alpha: float, rng: np.r
     V, T = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     if len(T) == 0:  # degenerate cloud (a few points, or all coplanar): fall back to the points
         return pts[rng.choice(len(pts), n_points)].astype(np.float32)
+    if priority is not None:
+        from scipy.spatial import cKDTree
+
+        _, ids = cKDTree(pts).query(V)  # shell vertices are input points: recover which
+        ids = np.unique(ids)
+        ids = ids[np.argsort(rank[ids], kind="stable")]
+        return pts[np.resize(ids, n_points)].astype(np.float32)
     a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
     area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
     tri = rng.choice(len(T), n_points, p=area / area.sum())

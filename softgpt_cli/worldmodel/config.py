@@ -40,5 +40,6 @@ class PretrainConfig:
     """Write the resumable checkpoint every this many steps (and at the end)."""
     eval_episodes: int = 64
     """Held-out episodes (at most) for validation loss and rollout metrics."""
-    threads: int = 0
-    """CPU threads for torch (0: torch's default, all cores); 1 is faster on a busy machine."""
+    threads: int = 1
+    """CPU threads for torch (0: torch's default, all cores). One thread is ~35% slower on an
+    idle 2-core machine but 20x faster when other jobs share it (the model's ops are tiny)."""

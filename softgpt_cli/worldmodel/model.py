@@ -178,6 +178,7 @@ class SoftGPT(nn.Module):
         self.register_buffer("rad_std", torch.tensor(0.02))
         for mod in [self.wpe, *self.h]:
             mod.apply(self._init_gpt)
+        nn.init.zeros_(self.scene_readout.weight)  # the graph layer's branch starts closed (see _scene)
         for name, p in self.h.named_parameters():
             if name.endswith("c_proj.weight"):  # GPT-2's scaled init of residual projections
                 nn.init.normal_(p, 0.0, 0.02 / math.sqrt(2 * c.layers))
@@ -215,11 +216,11 @@ class SoftGPT(nn.Module):
     def lift(self, latent):
         """Object node embeddings (..., K, H) of a latent (..., H), as the scene layer reads them.
 
-        Each node gets the latent plus a node-specific part, so the node mean stays close
-        to the latent and the scene embedding can carry it past the graph layer.
+        Each node gets the latent plus a node-specific part of zero node mean, so the node
+        mean *is* the latent and the scene embedding can carry it past the graph layer.
         """
         nodes = self.lift_proj(latent).unflatten(-1, (self.config.n_object_nodes, self.config.hidden))
-        return latent.unsqueeze(-2) + nodes  # (..., K, H)
+        return latent.unsqueeze(-2) + nodes - nodes.mean(-2, keepdim=True)  # (..., K, H)
 
     def encode_objects(self, skeleton, radius, link):
         """Object embeddings (..., K, H): homogeneous layer, pooled to E(s), lifted back to nodes."""
@@ -239,8 +240,9 @@ class SoftGPT(nn.Module):
                                         self.pos_mean, self.pos_std)  # (N, M, Ft), (N, M)
         obj, tool = self.scene_gcn(obj_emb.reshape(-1, K, H), P, tool, tmask)
         tool_mean = (tool * tmask.unsqueeze(-1)).sum(1) / tmask.sum(1, keepdim=True)  # (N, H)
-        # readout plus a skip of the object embedding, so an untrained model starts near persistence
-        skip = obj_emb.reshape(-1, K, H).mean(1)  # (N, H), ~ the latent (see lift)
+        # readout plus a skip of the latent: with the readout zero at init, SoftGPT starts as
+        # persistence (eps~_{t+1} ~ eps_t) and learns the change
+        skip = obj_emb.reshape(-1, K, H).mean(1)  # (N, H): the latent (see lift)
         g = self.scene_readout(torch.cat([obj.mean(1), tool_mean], -1)) + skip  # (N, H)
         return g.view(*lead, H)
 
