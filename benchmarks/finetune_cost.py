@@ -26,8 +26,8 @@ import torch
 def make_models(folder: Path, recipe) -> tuple[Path, Path]:
     """Default-size SoftGPT and skeleton checkpoints, saved by their own modules."""
     from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict
-    from softgpt_cli.skeleton.train import save_checkpoint as save_skeleton
-    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record, save_checkpoint
+    from softgpt_cli.checkpoint import save_checkpoint
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record
 
     torch.manual_seed(0)
     p = recipe.pretrain
@@ -35,7 +35,7 @@ def make_models(folder: Path, recipe) -> tuple[Path, Path]:
                                   n_object_nodes=recipe.skeleton.n_skeleton))
     save_checkpoint(folder / "softgpt.pt", {**model_record(model), "dataset_hashes": []})
     trainer = SkeletonTrainer(build_model(recipe.sim.surface_points, recipe.skeleton, 0), recipe.skeleton)
-    save_skeleton(folder / "skel.pt", checkpoint_dict(trainer, 0, {}, []))
+    save_checkpoint(folder / "skel.pt", checkpoint_dict(trainer, 0, {}, []))
     return folder / "softgpt.pt", folder / "skel.pt"
 
 

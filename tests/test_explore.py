@@ -1,6 +1,5 @@
 """softgpt explore: every Table 1 cell, resume after kill -9, errors."""
 import json
-import os
 import signal
 import subprocess
 import sys

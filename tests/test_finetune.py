@@ -39,15 +39,15 @@ def models(tmp_path_factory):
     from softgpt_cli.sim.shapes import make_shape
     from softgpt_cli.skeleton.config import SkeletonConfig
     from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict
-    from softgpt_cli.skeleton.train import save_checkpoint as save_skeleton
-    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record, save_checkpoint
+    from softgpt_cli.checkpoint import save_checkpoint
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record
 
     d = tmp_path_factory.mktemp("finetune_models")
     torch.manual_seed(0)
     save_checkpoint(d / "softgpt.pt", {**model_record(SoftGPT(SoftGPTConfig(hidden=16, layers=2, heads=2, window=4))),
                                        "dataset_hashes": []})
     cfg = SkeletonConfig()
-    save_skeleton(d / "skel.pt", checkpoint_dict(SkeletonTrainer(build_model(128, cfg, 0), cfg), 0, {}, []))
+    save_checkpoint(d / "skel.pt", checkpoint_dict(SkeletonTrainer(build_model(128, cfg, 0), cfg), 0, {}, []))
     targets = d / "targets"
     particles = make_shape("cuboid", 300, np.random.default_rng(0), False, floor_y=0.03)
     particles[:, 1] *= 0.5  # a flattened block: the "cake"

@@ -16,7 +16,6 @@ from typing import Callable
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
-from softgpt_cli.common import log
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
 from softgpt_cli.world import get_task

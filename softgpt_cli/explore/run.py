@@ -13,7 +13,6 @@ episode the file lacks is written first, so nothing is lost or duplicated.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from dataclasses import dataclass, replace
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli.checkpoint import save_checkpoint
 from softgpt_cli.common import log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.world import TABLE1, TOOLS, cells, check_pair
@@ -86,11 +86,8 @@ class CellExplorer:
             self.next_index = ck["next_index"]
 
     def save(self, pending) -> None:
-        import torch
-        tmp = self.ckpt_path.with_suffix(".tmp")
-        torch.save({"agent": self.agent.state_dict(), "episodes_done": self.episodes_done,
-                    "next_index": self.next_index, "pending": pending}, tmp)
-        os.replace(tmp, self.ckpt_path)
+        save_checkpoint(self.ckpt_path, {"agent": self.agent.state_dict(), "episodes_done": self.episodes_done,
+                                         "next_index": self.next_index, "pending": pending})
 
     def run_episode(self, index: int, contact_left: int | None):
         """One episode; returns (data, attrs) or None when the simulator blew up at once."""

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli.checkpoint import save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
@@ -93,14 +94,6 @@ def _append_row(path: Path, row: dict) -> None:
 def _write_rows(path: Path, rows: list[dict]) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    os.replace(tmp, path)
-
-
-def save_checkpoint(path: Path, ckpt: dict) -> None:
-    """torch.save to a temp file, then os.replace: the old checkpoint or the new, never half."""
-    import torch
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(ckpt, tmp)
     os.replace(tmp, path)
 
 

@@ -8,7 +8,6 @@ epoch and resuming from that checkpoint. Each epoch's frame order is drawn from
 """
 from __future__ import annotations
 
-import os
 import random
 from dataclasses import asdict
 from pathlib import Path
@@ -18,6 +17,7 @@ import numpy as np
 import torch
 
 from softgpt_cli import __version__
+from softgpt_cli.checkpoint import save_checkpoint
 from softgpt_cli.errors import UserError
 from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.skeleton.losses import pretrain_loss, skeleton_loss
@@ -139,16 +139,6 @@ def checkpoint_dict(trainer: SkeletonTrainer, epoch: int, run_config: dict, hist
         "dataset_sha256": run_config.get("dataset_sha256", ""),
         "history": history,
     }
-
-
-def save_checkpoint(path: Path, ckpt: dict) -> Path:
-    """Write atomically (temp file + os.replace): a kill leaves the old file or the new one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(ckpt, tmp)
-    os.replace(tmp, path)
-    return path
 
 
 def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:

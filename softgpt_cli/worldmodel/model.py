@@ -14,7 +14,6 @@ exactly as in the paper's encoder figure (right half).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -314,16 +313,6 @@ class SoftGPT(nn.Module):
 
 
 # ---------------------------------------------------------------- checkpoint
-def save_checkpoint(path: str | Path, ckpt: dict) -> Path:
-    """Write one checkpoint dict atomically (temp file + os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(ckpt, tmp)
-    os.replace(tmp, path)
-    return path
-
-
 def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
     """Rebuild the model from a checkpoint's config and weights -> (model in eval mode, ckpt dict)."""
     from softgpt_cli.errors import UserError

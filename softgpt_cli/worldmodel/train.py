@@ -25,7 +25,8 @@ from softgpt_cli.common import Console, log, warn
 from softgpt_cli.errors import UserError
 from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features
 from softgpt_cli.worldmodel.metrics import format_metrics, rollout_metrics, validation_loss
-from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record, save_checkpoint
+from softgpt_cli.checkpoint import save_checkpoint
+from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record
 
 
 # ---------------------------------------------------------------- the pieces finetune reuses
