@@ -56,7 +56,8 @@ def main():
                                       f"sim.horizon={a.paper_horizon}", "sim.surface_points=1024"]}
     out = {"benchmark": "explore_throughput", "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores"}
     for size in a.sizes.split(","):
-        recipe = load_recipe(None, sizes[size])
+        # learning from the second step, so SAC's updates are part of the measured time
+        recipe = load_recipe(None, sizes[size] + ["explore.learning_starts=2"])
         with tempfile.TemporaryDirectory() as tmp:
             explore(Path(tmp) / "warm.h5", [Job("knife", "ball", 0, 1)], recipe, 0, "cpu")
             TIMES.clear()
