@@ -60,6 +60,11 @@ def test_cli_writes_checkpoint_and_metrics(trained, graphs):
     assert ckpt["complete"] and ckpt["step"] == 300 and ckpt["model_config"]["n_object_nodes"] == 12
     assert {"optimizer", "scheduler", "rng", "run_config", "recipe", "history", "metrics"} <= set(ckpt)
     assert ckpt["dataset_hashes"] == [{"path": str(graphs), "sha256": fmt.file_sha256(graphs)}]
+    # keep_best: the checkpoint's weights are the best validation's, and say which
+    scores = {h["step"]: h["valid/latent_1step_vs_persistence"] for h in ckpt["history"]}
+    assert ckpt["best_step"] == min(scores, key=scores.get) == ckpt["metrics"]["best_step"]
+    for k, v in ckpt["best_state"].items():
+        assert torch.equal(ckpt["model"][k], v), k
     saved = json.loads(out.with_name("softgpt.metrics.json").read_text())
     assert saved["skeleton/4step_model"] == pytest.approx(ckpt["metrics"]["skeleton/4step_model"])
     again = run("pretrain", graphs, "-o", out, *sets(*TINY))  # finished: nothing to redo

@@ -8,7 +8,8 @@ from softgpt_cli.errors import UserError
 from softgpt_cli.world import TOOL_INDEX, TOOLS
 from softgpt_cli.worldmodel.graph import POSE_DIM, make_batch
 from softgpt_cli.worldmodel.model import (HeteroGCNLayer, SoftGPT, SoftGPTConfig, chamfer,
-                                          load_softgpt, model_record, save_checkpoint)
+                                          load_softgpt, model_record)
+from softgpt_cli.checkpoint import save_checkpoint
 
 K, H, W = 6, 8, 5
 
@@ -129,3 +130,23 @@ def test_checkpoint_round_trip(model, tmp_path):
 def test_paper_sizes_are_the_defaults():
     c = SoftGPTConfig()
     assert (c.hidden, c.layers, c.heads, c.n_object_nodes) == (32, 12, 4, 30)
+
+
+def test_untrained_model_is_persistence(model):
+    """The zero-initialised residual head and scene readout: eps~_{t+1} = eps_t exactly at init."""
+    skeleton, radius, link, pose = graphs(3)
+    eps = model.state_embedding(skeleton, radius, link)
+    nxt, hist = model.imagine(eps, link, pose, 1)
+    torch.testing.assert_close(nxt, eps)
+    nxt2, _ = model.imagine(nxt, link, pose, 1, hist)
+    torch.testing.assert_close(nxt2, eps)
+
+
+def test_checkpoint_from_before_the_residual_head_loads(tmp_path):
+    torch.manual_seed(0)
+    old = SoftGPT(SoftGPTConfig(hidden=H, layers=1, heads=2, window=W, n_object_nodes=K, decoder_hidden=16,
+                                residual_head=False))
+    rec = model_record(old)
+    del rec["model_config"]["residual_head"], rec["model_config"]["dropout"]  # an old config
+    loaded, _ = load_softgpt(save_checkpoint(tmp_path / "old.pt", rec))
+    assert not loaded.config.residual_head and not hasattr(loaded, "head")

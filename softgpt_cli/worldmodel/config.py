@@ -40,6 +40,12 @@ class PretrainConfig:
     """Write the resumable checkpoint every this many steps (and at the end)."""
     eval_episodes: int = 64
     """Held-out episodes (at most) for validation loss and rollout metrics."""
+    dropout: float = 0.0
+    """Dropout in the transformer blocks while training (SoftGPTConfig.dropout)."""
+    keep_best: bool = True
+    """Keep the weights of the validation with the lowest held-out 1-step latent error relative to
+    persistence (contact steps) and end the run with them: the checkpoint's ``model`` and the
+    reported metrics are those weights (``best_step`` says when). False: the last step's weights."""
     threads: int = 1
     """CPU threads for torch (0: torch's default, all cores). One thread is ~35% slower on an
     idle 2-core machine but 20x faster when other jobs share it (the model's ops are tiny)."""

@@ -67,40 +67,44 @@ class HeteroGCNLayer(nn.Module):
 
 # ---------------------------------------------------------------- transformer (nanoGPT)
 class CausalSelfAttention(nn.Module):
-    def __init__(self, C: int, n_head: int):
+    def __init__(self, C: int, n_head: int, dropout: float = 0.0):
         super().__init__()
         assert C % n_head == 0, "hidden must be divisible by heads"
         self.n_head = n_head
         self.c_attn = nn.Linear(C, 3 * C)
         self.c_proj = nn.Linear(C, C)
+        self.dropout = dropout
+        self.resid_drop = nn.Dropout(dropout)
 
     def forward(self, x):
         B, T, C = x.shape
         q, k, v = self.c_attn(x).split(C, dim=2)
         q, k, v = (z.view(B, T, self.n_head, C // self.n_head).transpose(1, 2) for z in (q, k, v))  # (B, nh, T, hs)
-        y = F.scaled_dot_product_attention(q, k, v, is_causal=True)  # (B, nh, T, hs)
-        return self.c_proj(y.transpose(1, 2).contiguous().view(B, T, C))  # (B, T, C)
+        y = F.scaled_dot_product_attention(q, k, v, is_causal=True,
+                                           dropout_p=self.dropout if self.training else 0.0)  # (B, nh, T, hs)
+        return self.resid_drop(self.c_proj(y.transpose(1, 2).contiguous().view(B, T, C)))  # (B, T, C)
 
 
 class MLP(nn.Module):
-    def __init__(self, C: int):
+    def __init__(self, C: int, dropout: float = 0.0):
         super().__init__()
         self.c_fc = nn.Linear(C, 4 * C)
         self.c_proj = nn.Linear(4 * C, C)
+        self.drop = nn.Dropout(dropout)
 
     def forward(self, x):
-        return self.c_proj(F.gelu(self.c_fc(x)))
+        return self.drop(self.c_proj(F.gelu(self.c_fc(x))))
 
 
 class Block(nn.Module):
     """Pre-norm GPT-2 block."""
 
-    def __init__(self, C: int, n_head: int):
+    def __init__(self, C: int, n_head: int, dropout: float = 0.0):
         super().__init__()
         self.ln_1 = nn.LayerNorm(C)
-        self.attn = CausalSelfAttention(C, n_head)
+        self.attn = CausalSelfAttention(C, n_head, dropout)
         self.ln_2 = nn.LayerNorm(C)
-        self.mlp = MLP(C)
+        self.mlp = MLP(C, dropout)
 
     def forward(self, x):
         x = x + self.attn(self.ln_1(x))
@@ -132,6 +136,11 @@ class SoftGPTConfig:
     """Tool types in the one-hot encoding (world.TOOL_INDEX order)."""
     decoder_hidden: int = 128
     """Hidden width of the anti-collapse skeleton decoder."""
+    dropout: float = 0.0
+    """Dropout in the GPT-2 blocks (attention weights, both residual branches) while training."""
+    residual_head: bool = True
+    """eps~_{t+1} = E(p_{t+1}, s_t) + head(ln_f(x)) with a zero-initialised head, so an untrained
+    model is exactly persistence; False: the bare GPT-2's ln_f output (checkpoints before it)."""
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Tensor:
@@ -165,8 +174,12 @@ class SoftGPT(nn.Module):
         self.scene_readout = nn.Linear(2 * H, H)
         # bare GPT-2: learned positions, blocks, final norm; no head
         self.wpe = nn.Embedding(c.window, H)
-        self.h = nn.ModuleList(Block(H, c.heads) for _ in range(c.layers))
+        self.h = nn.ModuleList(Block(H, c.heads, c.dropout) for _ in range(c.layers))
         self.ln_f = nn.LayerNorm(H)
+        if c.residual_head:  # the change to the latent, zero at init: the untrained model is persistence
+            self.head = nn.Linear(H, H)
+            nn.init.zeros_(self.head.weight)
+            nn.init.zeros_(self.head.bias)
         # anti-collapse decoder: latent -> skeleton (positions, radii)
         self.decoder = nn.Sequential(nn.Linear(H, c.decoder_hidden), nn.GELU(),
                                      nn.Linear(c.decoder_hidden, K * c.object_features))
@@ -178,6 +191,7 @@ class SoftGPT(nn.Module):
         for mod in [self.wpe, *self.h]:
             mod.apply(self._init_gpt)
         nn.init.zeros_(self.scene_readout.weight)  # the graph layer's branch starts closed (see _scene)
+        nn.init.zeros_(self.scene_readout.bias)
         for name, p in self.h.named_parameters():
             if name.endswith("c_proj.weight"):  # GPT-2's scaled init of residual projections
                 nn.init.normal_(p, 0.0, 0.02 / math.sqrt(2 * c.layers))
@@ -253,7 +267,9 @@ class SoftGPT(nn.Module):
         x = seq + self.wpe(torch.arange(T, device=seq.device))  # (B, T, H)
         for block in self.h:
             x = block(x)
-        return self.ln_f(x)
+        if not self.config.residual_head:
+            return self.ln_f(x)
+        return seq + self.head(self.ln_f(x))  # the scene embedding carries eps_t (see _scene)
 
     def imagine(self, state, link, next_pose, tool_id, history=None):
         """One thinking step eps~_{t+1} = SoftGPT(eps_t, p_{t+1}), skipping the homogeneous layer.
@@ -325,7 +341,9 @@ def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
         raise UserError(f"{str(path)!r} is not a readable SoftGPT checkpoint ({e})") from None
     if not isinstance(ckpt, dict) or "model_config" not in ckpt:
         raise UserError(f"{str(path)!r} is not a SoftGPT checkpoint")
-    model = SoftGPT(SoftGPTConfig(**ckpt["model_config"])).to(device)
+    mc = dict(ckpt["model_config"])
+    mc.setdefault("residual_head", "head.weight" in ckpt["model"])  # checkpoints from before the head
+    model = SoftGPT(SoftGPTConfig(**mc)).to(device)
     model.load_state_dict(ckpt["model"])
     return model.eval(), ckpt
 

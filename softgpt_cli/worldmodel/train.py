@@ -96,6 +96,13 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, eval_episodes:
                                            "n_object_nodes": K.pop()}
 
 
+def _selection_score(model, valid) -> float:
+    """Held-out 1-step latent MSE relative to persistence on contact steps (inf when there are none)."""
+    m = rollout_metrics(model, valid, 1)
+    p = m.get("latent/1step_persistence")
+    return m["latent/1step_model"] / p if p else math.inf
+
+
 # ---------------------------------------------------------------- distributed
 def _dist_setup(device: str):
     """(rank, world, device) under torchrun (WORLD_SIZE > 1), else (0, 1, device)."""
@@ -178,13 +185,14 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
 
     torch.manual_seed(seed)
     model = SoftGPT(SoftGPTConfig(hidden=cfg.hidden, layers=cfg.layers, heads=cfg.heads, window=cfg.window,
-                                  n_object_nodes=info["n_object_nodes"]))
+                                  n_object_nodes=info["n_object_nodes"], dropout=cfg.dropout))
     model.set_feature_stats(feature_stats(train_eps))
     model.to(dev)
     optimizer = make_optimizer(model, cfg.lr, cfg.weight_decay)
     scheduler = make_scheduler(optimizer, cfg.warmup, cfg.steps)
     gen = torch.Generator().manual_seed(seed)
     step, history = 0, []
+    best = {"state": None, "step": None, "score": math.inf}  # the kept weights (keep_best)
     if output.exists() and not overwrite:
         ckpt = _load_resumable(output)
         if ckpt.get("run_config") != run_config:
@@ -195,6 +203,8 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
         scheduler.load_state_dict(ckpt["scheduler"])
         _set_rng_state(gen, ckpt["rng"])
         step, history = ckpt["step"], ckpt["history"]
+        best = {"state": ckpt.get("best_state"), "step": ckpt.get("best_step"),
+                "score": ckpt.get("best_score", math.inf)}
         if ckpt.get("complete"):
             if rank == 0:
                 write_metrics(output, step, ckpt["metrics"])
@@ -220,6 +230,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
             "step": step, "rng": _rng_state(gen), "run_config": run_config, "recipe": recipe.to_json(),
             "dataset_hashes": info["dataset_hashes"], "valid_episodes": info["valid_episodes"],
             "history": history, "metrics": metrics or {}, "complete": complete, "world_size": world,
+            "best_state": best["state"], "best_step": best["step"], "best_score": best["score"],
             "softgpt_version": __version__,
         })
 
@@ -234,16 +245,27 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
             bar.advance(task)
             if rank == 0 and (step % cfg.valid_every == 0 or step == cfg.steps):
                 logs.update(validation_loss(model, valid, cfg.batch_size, cfg.aux_weight, cfg.node_weight))
+                score = _selection_score(model, valid)
+                logs["valid/latent_1step_vs_persistence"] = score
+                if cfg.keep_best and score < best["score"]:
+                    best = {"state": {k: v.detach().clone() for k, v in model.state_dict().items()},
+                            "step": step, "score": score}
                 history.append({"step": step, **logs})
                 log(f"step {step}: train {logs['losses/total']:.4f} (latent {logs['losses/latent']:.4f}, "
-                    f"recon {logs['losses/recon']:.4f})  valid {logs['valid/total']:.4f}  lr {logs['charts/lr']:.2e}")
+                    f"recon {logs['losses/recon']:.4f})  valid {logs['valid/total']:.4f}  1-step latent "
+                    f"{score:.3f} x persistence  lr {logs['charts/lr']:.2e}")
             if stop_after is not None and step >= stop_after:
                 return {}
             if rank == 0 and step % cfg.checkpoint_every == 0 and step < cfg.steps:
                 checkpoint()
     if rank != 0:
         return {}
+    if cfg.keep_best and best["state"] is not None:
+        model.load_state_dict(best["state"])
+        log(f"keeping the weights of step {best['step']} (held-out 1-step latent error "
+            f"{best['score']:.3f} x persistence)")
     metrics = rollout_metrics(model, valid, cfg.rollout_horizon)
+    metrics["best_step"] = best["step"] if cfg.keep_best else step
     checkpoint(complete=True, metrics=metrics)
     write_metrics(output, step, metrics)
     log(f"held-out rollouts ({len(valid_eps)} episodes):")
