@@ -28,7 +28,8 @@ class ExploreConfig:
     """Replay buffer capacity (transitions)."""
     learning_starts: int = 16
     """Random actions before the first update."""
-    updates_per_step: int = 1
-    """Gradient steps per environment step."""
+    updates_per_step: int = 4
+    """Gradient steps per environment step (4: an explorer that learns within a few dozen episodes;
+    benchmarks/explore_vs_random.py)."""
     record_particles: bool = False
     """Also store the full particle state of every frame."""
