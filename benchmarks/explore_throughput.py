@@ -65,7 +65,7 @@ def main():
             path = explore(Path(tmp) / "d.h5", [Job("knife", "ball", 0, a.episodes)], recipe, 1, "cpu")
             wall = time.perf_counter() - t0
             with fmt.open_dataset(path) as ds:
-                frames = sum(ds.composition()[("knife", "ball")]["steps"] for _ in [0])
+                frames = ds.composition()[("knife", "ball")]["steps"]
         sim = TIMES["simulation"]
         outside = wall - sim
         out[size] = {

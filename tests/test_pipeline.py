@@ -86,3 +86,16 @@ def test_evaluate_wrong_task_and_missing_policy(run_dir, tmp_path):
     assert res.returncode == 2 and "does not exist" in res.stderr
     res = softgpt("evaluate", "--task", "baking", "-o", str(tmp_path))
     assert res.returncode == 2 and "unknown task 'baking'" in res.stderr
+
+
+@pytest.mark.parametrize("override, message", [
+    ("run.cells=knife", "is not 'tool/shape'"),
+    ("run.cells=knife/random", "valid shapes for knife"),
+    ("run.tasks=baking", "unknown task 'baking'"),
+    ("run.variants=sac,fancy", "fancy"),
+])
+def test_bad_run_settings_fail_before_anything_is_written(tmp_path, override, message):
+    out = tmp_path / "run"
+    res = softgpt("run", str(TINY), "-o", str(out), "--set", override)
+    assert res.returncode == 2 and message in res.stderr and res.stderr.count("\n") == 1
+    assert not out.exists()

@@ -27,13 +27,20 @@ from typing import Callable
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.common import log
 from softgpt_cli.config import Recipe
-from softgpt_cli.world import TABLE1, cells, get_task
+from softgpt_cli.errors import UserError
+from softgpt_cli.world import TABLE1, cells, check_pair, get_task
 
 
 class Pipeline:
     def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str):
         self.recipe, self.dir, self.seed, self.device = recipe, run_dir, seed, device
         self.manifest_path = run_dir / "run.json"
+        self.jobs = self.explore_jobs()  # bad cells, tasks or variants fail before anything is written
+        for task in recipe.run.tasks:
+            get_task(task)
+        from softgpt_cli.finetune.variants import get_variant
+        for v in recipe.run.variants:
+            get_variant(v)
         run_dir.mkdir(parents=True, exist_ok=True)
         self.manifest = json.loads(self.manifest_path.read_text()) if self.manifest_path.exists() else {"stages": {}}
 
@@ -68,7 +75,7 @@ class Pipeline:
         model = d / "models" / "softgpt.pt"
 
         from softgpt_cli.explore.run import explore
-        jobs = self.explore_jobs()
+        jobs = self.jobs
         self.stage("explore", {"recipe": r.section_hash("sim", "explore"), "jobs": [j.__dict__ for j in jobs],
                                "seed": self.seed}, [], [data],
                    lambda: explore(data, jobs, r, self.seed, self.device))
@@ -84,7 +91,6 @@ class Pipeline:
         from softgpt_cli.finetune.run import finetune
         policies = []
         for task in r.run.tasks:
-            get_task(task)
             for variant in r.run.variants:
                 for s in r.run.seeds:
                     out = d / "finetune" / task / variant / f"seed{s}" / "policy.pt"
@@ -117,11 +123,16 @@ class Pipeline:
     def explore_jobs(self):
         from softgpt_cli.explore.run import Job
         r = self.recipe
-        chosen = [tuple(c.split("/")) for c in r.run.cells] if r.run.cells else cells()
-        for t, s in chosen:
-            if (t, s) not in TABLE1:
-                from softgpt_cli.world import check_pair
-                check_pair(t, s)
+        chosen = [_cell(c) for c in r.run.cells] if r.run.cells else cells()
         if r.run.explore_samples < 0:  # Table 1's counts x explore.scale
             return [Job(t, s, max(1, round(TABLE1[(t, s)] * r.explore.scale)), 0) for t, s in chosen]
         return [Job(t, s, r.run.explore_samples, r.explore.episodes) for t, s in chosen]
+
+
+def _cell(text: str) -> tuple[str, str]:
+    """A run.cells entry 'tool/shape', checked against Table 1."""
+    parts = text.split("/")
+    if len(parts) != 2:
+        raise UserError(f"run.cells entry {text!r} is not 'tool/shape', e.g. 'knife/ball'")
+    check_pair(*parts)
+    return parts[0], parts[1]

@@ -126,9 +126,6 @@ def _write_results(out_dir, task, summary, all_eps, recipe, seed, parents) -> No
 
 def _snapshots(render_sequence, frames_by_policy: dict, tool: str, path: Path, task: str) -> None:
     """One row of sequential snapshots per policy, like the paper's snapshots figure."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from PIL import Image
 
     rows = []
@@ -145,7 +142,6 @@ def _snapshots(render_sequence, frames_by_policy: dict, tool: str, path: Path, t
         canvas.paste(r, (0, y))
         y += r.height
     canvas.save(path)
-    plt.close("all")
 
 
 def print_table(summary: dict) -> None:

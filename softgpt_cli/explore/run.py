@@ -22,7 +22,7 @@ import numpy as np
 
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.checkpoint import save_checkpoint
-from softgpt_cli.common import log, warn
+from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.world import TABLE1, TOOLS, cells, check_pair
 
@@ -150,7 +150,6 @@ def explore(output: Path, jobs: list[Job], recipe: Recipe, seed: int, device: st
         shutil.rmtree(agents_dir, ignore_errors=True)
     agents_dir.mkdir(exist_ok=True)
     init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
-    from softgpt_cli.common import Console
     with Console.progress() as progress:
         for job in jobs:
             _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress)
