@@ -90,10 +90,14 @@ def _coerce(key: str, value, typ):
 def _apply(obj, overrides: dict, prefix: str = ""):
     """Return a copy of dataclass ``obj`` with nested ``overrides`` applied."""
     hints = typing.get_type_hints(type(obj))
-    names = {f.name for f in dataclasses.fields(obj)}
+    names = {f.name for f in dataclasses.fields(obj) if f.init}
+    derived = {f.name for f in dataclasses.fields(obj) if not f.init}
+    overrides = getattr(type(obj), "expand", lambda o: o)(overrides)  # e.g. sim.preset -> its sizes
     changes = {}
     for k, v in overrides.items():
         key = f"{prefix}{k}"
+        if k in derived:
+            raise UserError(f"recipe key {key!r} is derived from the other settings and cannot be set")
         if k not in names:
             raise UserError(f"unknown recipe key {key!r}; valid keys here: {', '.join(sorted(names))}")
         cur = getattr(obj, k)
@@ -137,6 +141,16 @@ def load_recipe(path: str | Path | None = None, sets: typing.Iterable[str] = ())
     return _apply(recipe, parse_sets(sets))
 
 
+def _settable(obj, d: dict) -> dict:
+    """``d`` without the derived (init=False) fields a recorded recipe carries."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        if f.name in d and f.init:
+            v, cur = d[f.name], getattr(obj, f.name)
+            out[f.name] = _settable(cur, v) if dataclasses.is_dataclass(cur) and isinstance(v, dict) else v
+    return out | {k: v for k, v in d.items() if k not in {f.name for f in dataclasses.fields(obj)}}
+
+
 def recipe_from_dict(d: dict) -> Recipe:
     """Rebuild a recipe recorded in a file or checkpoint."""
-    return _apply(Recipe(), d)
+    return _apply(Recipe(), _settable(Recipe(), d))

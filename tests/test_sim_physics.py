@@ -1,10 +1,11 @@
 """What a physicist would check: conservation, stability, plasticity, and each tool's effect.
 
-Small scenes (2000 particles); the tool is driven pose by pose with its own action
+Scenes at the cpu preset (32^3, 1500 particles); the tool is driven pose by pose with its own action
 semantics at small per-step scales, and after every environment step the dough must
 be finite, inside the walls, and nowhere deeper than dx inside the tool.
 """
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -18,9 +19,10 @@ from softgpt_cli.sim.engine import MPMSimulator, init_taichi
 from softgpt_cli.sim.metrics import mass_grid, occupancy
 from softgpt_cli.sim.shapes import make_shape
 
-N = 2000
-CFG = SimConfig(n_particles=N)
-DX = 1 / 64
+# The cpu preset in the suite; SOFTGPT_TEST_PRESET=paper runs the same checks at the paper's size.
+CFG = SimConfig.of_preset(os.environ.get("SOFTGPT_TEST_PRESET", "cpu"))
+N = CFG.n_particles
+DX = 1 / CFG.grid
 FLOOR = 3 * DX
 STEP = dict(move=0.005, rotate=0.05, gap=0.008)  # pose change per environment step at |a| = 1
 
@@ -32,7 +34,7 @@ def taichi():
 
 def scene(tool: str, shape: str = "ball", seed: int = 0):
     sim = MPMSimulator(CFG, tool)
-    x = make_shape(shape, N, np.random.default_rng(seed), randomize=False)
+    x = make_shape(shape, N, np.random.default_rng(seed), randomize=False, floor_y=sim.tool.floor_y)
     sim.set_tool_pose(sim.tool.initial_pose(x))
     sim.reset(x)
     return sim
@@ -69,21 +71,21 @@ def footprint(x: np.ndarray) -> int:
 
 def components(x: np.ndarray) -> list[int]:
     """Particles per connected component of the occupied grid nodes, largest first."""
-    labels, k = ndimage.label(occupancy(mass_grid(x)))
-    idx = np.clip(np.round(x * 64).astype(int), 0, 63)
+    labels, k = ndimage.label(occupancy(mass_grid(x, CFG.grid)))
+    idx = np.clip(np.round(x * CFG.grid).astype(int), 0, CFG.grid - 1)
     counts = np.bincount(labels[idx[:, 0], idx[:, 1], idx[:, 2]], minlength=k + 1)[1:]
     return sorted(counts.tolist(), reverse=True)
 
 
-def test_at_rest_for_2000_substeps_mass_conserved_and_settled():
+def test_at_rest_for_0_2_s_mass_conserved_and_settled():
     sim = scene("rolling-ball")
     sim.substep()
     assert sim.grid_mass() == pytest.approx(N * sim.p_mass, rel=1e-5)
     settled = None
-    for k in range(2000 // CFG.substeps):
+    for k in range(round(0.2 / CFG.step_time)):
         sim.step()
         check(sim)
-        if k == 600 // CFG.substeps:  # a ball on a floor first flattens a little at the contact
+        if k == round(0.06 / CFG.step_time):  # a ball on a floor first flattens a little at the contact
             settled = sim.particles()
     x = sim.particles()
     assert sim.grid_mass() == pytest.approx(N * sim.p_mass, rel=1e-5)
@@ -197,7 +199,7 @@ RUN = textwrap.dedent("""
 
     def run(cfg):
         sim = MPMSimulator(cfg, "knife")
-        x = make_shape("ball", cfg.n_particles, np.random.default_rng(7), randomize=True)
+        x = make_shape("ball", cfg.n_particles, np.random.default_rng(7), randomize=True, floor_y=3 / cfg.grid)
         sim.set_tool_pose(sim.tool.initial_pose(x))
         sim.reset(x)
         goal = sim.tool_pose() - np.array([0, 0.12, 0, 0, 0, 0, 0])

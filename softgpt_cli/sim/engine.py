@@ -5,7 +5,7 @@ What makes it faster than the naive reference (benchmarks/sim_throughput.py):
 
   * the grid phases run only over the particles' bounding box of nodes;
   * the SVD is a two-sweep one-sided Jacobi warm-started from the previous
-    substep's right singular vectors (F changes little in dt = 1e-4): about 7x
+    substep's right singular vectors (F changes little in a substep): about 7x
     cheaper than ``ti.svd``, and more accurate;
   * on the CPU the particle-to-grid scatter is one serial loop of plain adds
     (float atomics are compare-and-swap loops on x86; the parallel splat was ten
@@ -31,9 +31,12 @@ import taichi as ti  # noqa: E402
 
 from softgpt_cli.errors import UserError  # noqa: E402
 from softgpt_cli.sim import kernels as K  # noqa: E402
-from softgpt_cli.sim.config import SimConfig  # noqa: E402
+from softgpt_cli.sim.config import SimConfig, lame  # noqa: E402
 from softgpt_cli.sim.tools import FLOOR_BOUND, ToolModel, qconj, qexp, qlog, qmul  # noqa: E402
 
+SETTLED_SPEED = 2e-3
+"""RMS particle speed (unit cube per second) under which the dough counts as settled:
+it moves less than a hundredth of a cell in an action."""
 _TAICHI: dict = {}
 """Settings of the live Taichi runtime and a generation counter (see init_taichi)."""
 
@@ -89,17 +92,16 @@ class MPMSimulator:
         self._generation = _TAICHI["generation"]
         assert FLOOR_BOUND == K.BOUND, "tools.FLOOR_BOUND and kernels.BOUND must agree"
         self.cfg, self.n, ng = cfg, cfg.n_particles, cfg.grid
-        self.dx, self.dt = 1.0 / ng, cfg.dt
+        self.dx, self.dt = 1.0 / ng, cfg.substep
         self.bound = K.BOUND
         self.tool = ToolModel(tool, floor_y=self.bound * self.dx)
         # Compile-time description of the tool: primitive kinds (ints: ti.static takes no str), sizes.
         self.kinds = tuple(K.KINDS[p.kind] for p in self.tool.prims)
         self.sizes = tuple(tuple(float(s) for s in p.size) for p in self.tool.prims)
         self.serial_scatter = _TAICHI["settings"][0] == "cpu" or cfg.deterministic
-        mu = cfg.E / (2 * (1 + cfg.nu))
-        lam = cfg.E * cfg.nu / ((1 + cfg.nu) * (1 - 2 * cfg.nu))
+        mu, lam = lame(cfg.E, cfg.nu)
         self.p_mass = (self.dx * 0.5) ** 2  # volume (dx/2)^2 x density 1: PlasticineLab's quirk
-        self.params = dict(dt=cfg.dt, dx=self.dx, p_vol=self.p_mass, p_mass=self.p_mass, mu=mu, lam=lam,
+        self.params = dict(dt=self.dt, dx=self.dx, p_vol=self.p_mass, p_mass=self.p_mass, mu=mu, lam=lam,
                            yield_stress=cfg.yield_stress, gravity=cfg.gravity,
                            floor_friction=cfg.floor_friction, tool_friction=cfg.tool_friction)
         # Fields and compiled kernels come from the engine pool; the finalizer gives them back.
@@ -114,14 +116,45 @@ class MPMSimulator:
             raise RuntimeError("Taichi was restarted with other settings (init_taichi); make a new simulator")
 
     # ---------------------------------------------------------------- state
-    def reset(self, particles: np.ndarray) -> None:
-        """Put the dough at ``particles`` (n,3), at rest and undeformed; keeps the tool pose."""
+    def reset(self, particles: np.ndarray, F: np.ndarray | None = None, Vr: np.ndarray | None = None) -> None:
+        """Put the dough at ``particles`` (n,3), at rest, undeformed or with deformation
+        gradients ``F`` (n,3,3) (and their right singular vectors ``Vr``); keeps the tool pose."""
         self._check()
         particles = np.ascontiguousarray(particles, dtype=np.float32)
         if particles.shape != (self.n, 3):
             raise ValueError(f"expected particles of shape ({self.n}, 3), got {particles.shape}")
-        self.engine.reset_particles(particles)
+        if F is None:
+            self.engine.reset_particles(particles)
+        else:
+            eye = np.broadcast_to(np.eye(3, dtype=np.float32), (self.n, 3, 3))
+            self.engine.load_state(particles, np.ascontiguousarray(F, np.float32),
+                                   np.ascontiguousarray(eye if Vr is None else Vr, np.float32))
         self.set_tool_pose(self._pose)
+
+    def settle(self, seconds: float, check_every: int = 4) -> dict:
+        """Let the dough come to rest under gravity, the tool parked out of reach; returns the rest
+        state (x, F, Vr) and leaves the dough there, at rest. The tool pose is kept.
+
+        Dynamic relaxation: every ``check_every`` substeps every velocity is zeroed, so the dough
+        creeps into its equilibrium sag instead of bouncing (and a ball cannot start to roll).
+        Stops after ``seconds``, or earlier once the dough is still (SETTLED_SPEED).
+        """
+        self._check()
+        pose, vel = self._pose, self._vel
+        self.set_tool_pose(self.tool.initial_pose(np.array([[0.5, 0.95, 0.5]])))  # parked: no contact
+        e = self.engine
+        for _ in range(max(1, int(round(seconds / self.dt / check_every)))):
+            for _ in range(check_every):
+                self.substep()
+            v = e.v.to_numpy()[: self.n].astype(np.float64)
+            e.stop()
+            if np.sqrt((v ** 2).sum() / self.n) < SETTLED_SPEED:
+                break
+        rest = {k: getattr(e, k).to_numpy()[: self.n] for k in ("x", "F", "Vr")}
+        self.reset(rest["x"], rest["F"], rest["Vr"])
+        self.set_tool_pose(pose, vel)
+        self.take_contact()
+        return rest
 
     def set_tool_pose(self, pose, velocity=None) -> None:
         """Place the tool at ``pose`` moving with generalized ``velocity`` (per second).

@@ -20,6 +20,8 @@ Ids ``softgpt/Rolling-v0`` etc. are registered on import of this module
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+from collections import OrderedDict
 
 import gymnasium
 import numpy as np
@@ -77,7 +79,9 @@ class DoughEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """New episode: shape from the seed (randomised when sim.randomize), tool near the dough.
 
-        options: {"particles": (n,3)} and/or {"pose": (D,)} start from a given state.
+        The shape settles under gravity first (``sim.settle_time``; settled shapes are cached
+        per start shape and settings), so a zero action does not change it.
+        options: {"particles": (n,3)} and/or {"pose": (D,)} start from a given state (as given: unsettled).
         """
         super().reset(seed=seed)
         options = options or {}
@@ -85,11 +89,20 @@ class DoughEnv(gymnasium.Env):
         if particles is None:
             particles = make_shape(self.shape, self.cfg.n_particles, self.np_random, self.cfg.randomize,
                                    floor_y=self.tool.floor_y)
-        particles = np.asarray(particles, np.float32)
+            particles = np.asarray(particles, np.float32)
+            rest = settled(self.sim, particles)
+        else:
+            particles = np.asarray(particles, np.float32)
+            rest = None
         pose = options.get("pose")
+        self.sim.set_tool_pose(self.sim.tool_pose())
+        if rest is None:
+            self.sim.reset(particles)
+        else:
+            particles = rest["x"]
+            self.sim.reset(particles, rest["F"], rest["Vr"])
         pose = self.tool.initial_pose(particles) if pose is None else np.asarray(pose, float)
         self.sim.set_tool_pose(pose)
-        self.sim.reset(particles)
         self._priority = self.np_random.random(len(particles))  # tracked surface: ranks for the episode
         self.t, self._blown = 0, False
         self._plan_v = np.zeros(self.tool.plan_dim)
@@ -112,7 +125,7 @@ class DoughEnv(gymnasium.Env):
         if self._blown:
             raise RuntimeError("the simulation blew up; call reset() before stepping again")
         ref = self.sim.tool_pose()
-        dt_env = self.cfg.substeps * self.cfg.dt
+        dt_env = self.cfg.step_time
         pos, vel = lqt.plan(self.tool.to_plan(ref, ref), self._plan_v, self.tool.to_plan(goal, ref),
                             self.cfg.lqt_points, dt_env)
         self.sim.take_contact()
@@ -124,7 +137,7 @@ class DoughEnv(gymnasium.Env):
         self.t += 1
         v = self.sim.velocities()
         # Faster than a cell per substep breaks MPM (CFL): treat as a blow-up too.
-        cfl = self.cfg.grid ** -1 / self.cfg.dt
+        cfl = self.cfg.grid ** -1 / self.cfg.substep
         blowup = not (np.isfinite(particles).all() and np.isfinite(v).all()) or float(np.abs(v).max()) > cfl
         if blowup:
             self._blown = True
@@ -189,6 +202,30 @@ class DoughEnv(gymnasium.Env):
 
     def close(self):
         self.sim.close()
+
+
+_SETTLED: "OrderedDict[str, dict]" = OrderedDict()
+"""Settled rest states by start shape and settings (most recent last)."""
+SETTLED_CACHE = 64
+"""Rest states kept per process (~0.1 MB each at the cpu preset)."""
+
+
+def settled(sim, particles: np.ndarray) -> dict | None:
+    """The rest state (x, F, Vr) ``particles`` settle to in ``sim`` (cached); None when settle_time is 0."""
+    cfg = sim.cfg
+    if cfg.settle_time <= 0:
+        return None
+    keys = ("grid", "substep", "settle_time", "E", "nu", "yield_stress", "gravity", "floor_friction")
+    h = hashlib.sha1(particles.tobytes())
+    h.update(repr([getattr(cfg, k) for k in keys]).encode())
+    key = h.hexdigest()
+    if key not in _SETTLED:
+        sim.reset(particles)
+        _SETTLED[key] = sim.settle(cfg.settle_time)
+        while len(_SETTLED) > SETTLED_CACHE:
+            _SETTLED.popitem(last=False)
+    _SETTLED.move_to_end(key)
+    return _SETTLED[key]
 
 
 def make_task_env(task: str, sim: SimConfig = SimConfig(), device: str = "cpu", **kw) -> DoughEnv:

@@ -163,7 +163,7 @@ def grid_update(grid_v: ti.template(), grid_m: ti.template(), box: ti.template()
             for k in ti.static(range(len(kinds))):
                 vel = collide(kinds[k], sizes[k], k, pos, vel, prim_c, prim_q, prim_v, prim_w, contact,
                               prm.tool_friction)
-            if I[1] < BOUND and vel[1] < 0:  # floor: Coulomb friction, or sticky from 10 on
+            if I[1] <= BOUND and vel[1] < 0:  # floor (the nodes up to the particles' lowest height): Coulomb, sticky from 10 on
                 vt = ti.Vector([vel[0], 0.0, vel[2]])
                 lt = vt.norm()
                 if prm.floor_friction >= 10 or lt + prm.floor_friction * vel[1] <= 0:
@@ -269,6 +269,25 @@ class Engine:
             self.C[p] = ti.Matrix.zero(float, 3, 3)
             self.F[p] = ti.Matrix.identity(float, 3)
             self.Vr[p] = ti.Matrix.identity(float, 3)
+        self.contact[0] = 0
+
+    @ti.kernel
+    def stop(self):
+        """Zero every particle's velocity and APIC matrix (kinetic damping while settling)."""
+        for p in range(self.n[None]):
+            self.v[p] = ti.Vector.zero(float, 3)
+            self.C[p] = ti.Matrix.zero(float, 3, 3)
+
+    @ti.kernel
+    def load_state(self, pos: ti.types.ndarray(dtype=ti.math.vec3, ndim=1),
+                   F: ti.types.ndarray(dtype=ti.math.mat3, ndim=1), Vr: ti.types.ndarray(dtype=ti.math.mat3, ndim=1)):
+        """Dough at ``pos`` with deformation ``F`` (and its SVD warm start ``Vr``), at rest."""
+        for p in range(self.n[None]):
+            self.x[p] = pos[p]
+            self.v[p] = ti.Vector.zero(float, 3)
+            self.C[p] = ti.Matrix.zero(float, 3, 3)
+            self.F[p] = F[p]
+            self.Vr[p] = Vr[p]
         self.contact[0] = 0
 
     @ti.kernel

@@ -14,12 +14,14 @@ from softgpt_cli.errors import UserError
 from softgpt_cli.sim.tools import FLOOR_BOUND
 
 FLOOR_Y = FLOOR_BOUND / 64
-"""Height of the floor (the inner face of the bottom wall) at the 64^3 grid."""
+"""Height of the floor (the inner face of the bottom wall) at the 64^3 grid; environments pass
+their grid's (``ToolModel.floor_y``)."""
 BALL_RADIUS = 0.1
 TWO_BALLS_RADIUS = 0.07
 TWO_BALLS_SEPARATION = 0.26
 """Distance between the two balls' centres."""
-CUBOID_SIZE = (0.25, 0.1, 0.25)
+CUBOID_SIZE = (0.2, 0.1, 0.2)
+"""Smaller than PlasticineLab's 0.25 x 0.1 x 0.25 so that the paper preset (10k particles) has 8 per cell."""
 PIECE_RADIUS = 0.04
 PIECES = 4
 
@@ -86,4 +88,6 @@ def make_shape(shape: str, n: int, rng: np.random.Generator, randomize: bool,
         x = _box(n, rng, lo, size)
     else:
         x = _pieces(n, rng, randomize, floor_y)
+    if shape != "random":  # lowest particle on the floor (sampling leaves a ball's bottom cap empty)
+        x[:, 1] -= x[:, 1].min() - floor_y
     return x.astype(np.float32)

@@ -38,11 +38,11 @@ class Primitive:
 
 PRIMITIVES: dict[str, tuple[Primitive, ...]] = {
     "rolling-pin": (Primitive("capsule", (0.15, 0.03, 0.0)),),
-    # A 4 cm blade: thin next to the 20 cm ball, yet 2.5 grid cells, so that nodes on both
-    # sides of its mid-plane lie inside it and push the dough apart; a blade under a cell
-    # thick is not resolved by the grid and the dough flows through it.
-    "knife": (Primitive("box", (0.02, 0.15, 0.16)),),
-    "dual-flats": (Primitive("box", (0.01, 0.06, 0.14)),) * 2,
+    # Blade and plates 2 cells thick on the cpu preset's 32^3 grid (4 on the paper's 64^3), the
+    # same tool on both: then nodes on both sides of the blade's mid-plane lie inside it and push
+    # the dough apart; a blade under a cell thick is not resolved and the dough flows through it.
+    "knife": (Primitive("box", (0.032, 0.15, 0.16)),),
+    "dual-flats": (Primitive("box", (0.032, 0.06, 0.14)),) * 2,
     "rolling-ball": (Primitive("sphere", (0.06, 0.0, 0.0)),),
 }
 
