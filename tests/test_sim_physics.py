@@ -98,11 +98,14 @@ def test_at_rest_for_0_2_s_mass_conserved_and_settled():
 def test_pressed_ball_stays_flat_after_the_tool_lifts():
     sim = scene("rolling-pin")
     h0 = height(sim.particles())
-    drive(sim, (0, 0, -1), 26)  # the pin's bottom 0.06 below the ball's top
-    h1 = height(sim.particles(), 0.05)
+    def under_pin(x):  # the strip under the pin (radius 0.05, axis along x through the centre)
+        return height(x[(np.abs(x[:, 2] - 0.5) < 0.03) & (np.abs(x[:, 0] - 0.5) < 0.1)])
+
+    drive(sim, (0, 0, -1), 26)  # the pin's bottom 0.11 below the ball's top
+    h1 = under_pin(sim.particles())
     drive(sim, (0, 0, 1), 20)
     drive(sim, (0, 0, 0), 20)
-    h2 = height(sim.particles(), 0.05)
+    h2 = under_pin(sim.particles())
     assert h1 < 0.8 * h0
     assert (h2 - h1) < 0.1 * (h0 - h1), f"height {h0:.3f} -> pressed {h1:.3f} -> released {h2:.3f}"
     sim.close()

@@ -37,7 +37,7 @@ class Primitive:
 
 
 PRIMITIVES: dict[str, tuple[Primitive, ...]] = {
-    "rolling-pin": (Primitive("capsule", (0.15, 0.03, 0.0)),),
+    "rolling-pin": (Primitive("capsule", (0.15, 0.05, 0.0)),),  # radius 3 cells at 32^3: a dent it leaves is resolved
     # Blade and plates 2 cells thick on the cpu preset's 32^3 grid (4 on the paper's 64^3), the
     # same tool on both: then nodes on both sides of the blade's mid-plane lie inside it and push
     # the dough apart; a blade under a cell thick is not resolved and the dough flows through it.
