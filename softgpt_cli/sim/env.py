@@ -38,7 +38,7 @@ from softgpt_cli.sim.surface import MAX_PARTICLES, surface_points
 class DoughEnv(gymnasium.Env):
     """Dough + one tool; ``target`` is "initial", a :class:`Target` or a task name."""
 
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, tool: str, shape: str, sim: SimConfig = SimConfig(), target="initial",
                  device: str = "cpu", render_mode: str | None = None):
@@ -57,7 +57,7 @@ class DoughEnv(gymnasium.Env):
         self.action_space = spaces.Box(-1.0, 1.0, (spec.action_dim,), np.float32)
         self.observation_space = spaces.Dict({
             "points": spaces.Box(0.0, 1.0, (sim.surface_points, 3), np.float32),
-            "pose": spaces.Box(-np.inf, np.inf, (spec.pose_dim,), np.float32),
+            "pose": spaces.Box(*self.tool.pose_bounds(), dtype=np.float32),
         })
         self.t = 0
         self._plan_v = np.zeros(self.tool.plan_dim)

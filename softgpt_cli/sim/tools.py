@@ -169,6 +169,12 @@ class ToolModel:
         new[3:7] = q / np.linalg.norm(q)
         return new
 
+    def pose_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lowest and highest pose: the workspace, unit quaternions [, the gap range] (float32)."""
+        lo = [WORKSPACE_XZ[0], self.y_min, WORKSPACE_XZ[0]] + [-1.0] * 4 + ([MIN_GAP] if self.has_gap else [])
+        hi = [WORKSPACE_XZ[1], Y_MAX, WORKSPACE_XZ[1]] + [1.0] * 4 + ([MAX_GAP] if self.has_gap else [])
+        return np.array(lo, np.float32), np.array(hi, np.float32)
+
     def clip_position(self, p: np.ndarray) -> np.ndarray:
         lo = np.array([WORKSPACE_XZ[0], self.y_min, WORKSPACE_XZ[0]])
         hi = np.array([WORKSPACE_XZ[1], Y_MAX, WORKSPACE_XZ[1]])
