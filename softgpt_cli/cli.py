@@ -63,6 +63,19 @@ def _composition_table(comp: dict, kind: str):
     return table
 
 
+def _sim_sizes(recipe: dict) -> dict:
+    """Grid, particles, particles per cell and time step of a recorded recipe ({} if it has none)."""
+    from softgpt_cli.config import recipe_from_dict
+
+    if "sim" not in recipe:
+        return {}
+    try:
+        sim = recipe_from_dict({"sim": recipe["sim"]}).sim
+    except UserError:
+        return {}
+    return {k: getattr(sim, k) for k in ("preset", "grid", "n_particles", "particles_per_cell", "substep", "substeps")}
+
+
 @dataset.command("info")
 @click.argument("file", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
@@ -90,6 +103,7 @@ def dataset_info(file, as_json):
     for k in ("skeleton_quality", "metrics"):
         if k in attrs:
             info[k] = json.loads(attrs[k])
+    info["sim"] = _sim_sizes(json.loads(attrs.get("recipe", "{}")))
     if as_json:
         click.echo(json.dumps(info))
         return
@@ -100,6 +114,11 @@ def dataset_info(file, as_json):
               f"made {info['created_utc']}, recipe {info['recipe_name']!r}, seed {info['seed']}")
     for p in info["parents"]:
         con.print(f"  parent {p['path']} sha256 {p['sha256'][:16]}")
+    if info["sim"]:
+        z = info["sim"]
+        con.print(f"sim: {z['grid']}^3 grid, {z['n_particles']} particles, {z['particles_per_cell']:.1f} particles "
+                  f"per occupied cell (fewest over the start shapes), substep {z['substep']:.3g} s x "
+                  f"{z['substeps']} per LQT point")
     if info["kind"] in ("interaction", "graph"):
         con.print(_composition_table(comp, info["kind"]))
     con.print(f"{info['episodes']} episodes, {info['steps']} steps, {info['contact_samples']} with "

@@ -1,13 +1,17 @@
-"""The dough's surface point cloud: alpha shape of the particles, resampled to P points.
+"""The dough's surface point cloud, P points: tracked shell particles, or points on an alpha shape.
 
-The alpha shape (open3d: Delaunay tetrahedra whose circumradius is below alpha,
-boundary triangles kept) costs roughly linear time in the points it is built on,
-so it is built on a random subsample of at most ``max_particles`` particles, with
-alpha scaled by the growth of the particle spacing, (n / max_particles)^(1/3).
-At the default 3000 particles that keeps surface extraction a small fraction of
-an environment step (README.md gives the figures). Points are then drawn on the
-triangles with probability proportional to area, uniformly inside each, from
-``rng``: the same generator state gives the same cloud.
+Tracked (the default, ``sim.tracked_surface``): the shell is the particles next to empty
+space, found on a voxel grid of side alpha / 2 (occupied voxels, closed and hole-filled, so
+the gaps of a random sampling do not count as space; a particle is on the shell when its
+voxel touches an empty one). The cloud is the P shell particles of lowest rank under a
+random priority fixed for the episode, cycling only when the shell has fewer than P. A dough
+that did not move gives the same cloud; the frame-to-frame change is the dough's motion.
+This replaced open3d's alpha shape here (README.md: it cost more than the simulation of a
+frame at the cpu preset, and its 800-particle subsample left ~270 distinct points of 512).
+
+Resampled (``tracked_surface=false``): open3d's alpha shape of at most ``max_particles``
+particles (alpha scaled by the spacing's growth), and P points drawn on its triangles with
+probability proportional to area, from ``rng``: the same generator state gives the same cloud.
 """
 from __future__ import annotations
 
@@ -21,24 +25,21 @@ def surface_points(particles: np.ndarray, n_points: int, alpha: float, rng: np.r
                    max_particles: int = MAX_PARTICLES, priority: np.ndarray | None = None) -> np.ndarray:
     """``n_points`` points (P,3) float32 on the alpha-shape shell of ``particles``.
 
-    Without ``priority`` the points are drawn on the shell's triangles from ``rng``.
-    With ``priority`` (a fixed random rank per particle, kept for an episode) the
-    cloud is made of tracked surface particles instead: the alpha shape is built
-    on the same subsample every frame and the shell's vertices (particles) with
-    the lowest ranks are returned, cycling when there are fewer than P. Then two
-    frames of a dough that did not move give the same cloud, and the frame-to-frame
-    change of the cloud is the dough's motion, not resampling noise.
+    With ``priority`` (a fixed random rank per particle, kept for an episode): the shell
+    particles of lowest rank (module docstring). Without it: points drawn from ``rng`` on the
+    alpha shape's triangles.
     """
-    import open3d as o3d
-
     pts = np.asarray(particles, dtype=np.float64)
     n = len(pts)
     if priority is not None:
-        order = np.argsort(priority, kind="stable")
-        pts = pts[np.sort(order[:max_particles])]
-        rank = priority[np.sort(order[:max_particles])]
-        alpha = alpha * max(1.0, n / max_particles) ** (1.0 / 3.0)
-    elif n > max_particles:
+        ids = np.flatnonzero(shell_mask(pts, 0.5 * alpha))
+        if len(ids) == 0:
+            ids = np.arange(n)
+        ids = ids[np.argsort(priority[ids], kind="stable")]
+        return pts[np.resize(ids, n_points)].astype(np.float32)
+    import open3d as o3d
+
+    if n > max_particles:
         pts = pts[rng.choice(n, max_particles, replace=False)]
         alpha = alpha * (n / max_particles) ** (1.0 / 3.0)
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
@@ -47,13 +48,6 @@ def surface_points(particles: np.ndarray, n_points: int, alpha: float, rng: np.r
     V, T = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     if len(T) == 0:  # degenerate cloud (a few points, or all coplanar): fall back to the points
         return pts[rng.choice(len(pts), n_points)].astype(np.float32)
-    if priority is not None:
-        from scipy.spatial import cKDTree
-
-        _, ids = cKDTree(pts).query(V)  # shell vertices are input points: recover which
-        ids = np.unique(ids)
-        ids = ids[np.argsort(rank[ids], kind="stable")]
-        return pts[np.resize(ids, n_points)].astype(np.float32)
     a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
     area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
     tri = rng.choice(len(T), n_points, p=area / area.sum())
@@ -61,3 +55,17 @@ def surface_points(particles: np.ndarray, n_points: int, alpha: float, rng: np.r
     s = np.sqrt(r1)  # uniform on a triangle: (1 - s) a + s (1 - r2) b + s r2 c
     out = (1 - s) * a[tri] + s * (1 - r2) * b[tri] + s * r2 * c[tri]
     return out.astype(np.float32)
+
+
+def shell_mask(particles: np.ndarray, h: float) -> np.ndarray:
+    """Which particles (N,) lie next to empty space, on a voxel grid of side ``h``."""
+    from scipy import ndimage
+
+    lo = particles.min(0) - 2 * h
+    idx = np.floor((particles - lo) / h).astype(np.int64)
+    occ = np.zeros(tuple(idx.max(0) + 3), bool)
+    occ[tuple(idx.T)] = True
+    cube = np.ones((3, 3, 3), bool)
+    occ = ndimage.binary_fill_holes(ndimage.binary_closing(occ, cube))  # sampling gaps are not space
+    inner = ndimage.binary_erosion(occ, ndimage.generate_binary_structure(3, 1))  # all 6 neighbours full
+    return ~inner[tuple(idx.T)]
