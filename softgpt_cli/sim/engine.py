@@ -239,7 +239,9 @@ class MPMSimulator:
         return self._vel.copy()
 
     def take_contact(self) -> bool:
-        """Whether a node with mass lay inside the tool since the last call (then cleared)."""
+        """Whether a node holding at least one particle's mass lay inside the tool since the last
+        call (then cleared). The threshold keeps the stencil's fringe, up to 1.5 cells beyond the
+        dough, from counting as contact on a coarse grid."""
         hit = bool(self.engine.contact[0])
         self.engine.contact[0] = 0
         return hit

@@ -123,7 +123,7 @@ def scatter(n, x: ti.template(), v: ti.template(), affine: ti.template(), grid_v
 @ti.func
 def collide(kind: ti.template(), size: ti.template(), k, pos, vel, prim_c: ti.template(),
             prim_q: ti.template(), prim_v: ti.template(), prim_w: ti.template(), contact: ti.template(),
-            friction):
+            friction, touching):
     """Tool primitive k on one node: no inward velocity relative to the tool, Coulomb friction
     on the tangential part, blended in by the soft contact weight (PlasticineLab)."""
     R = qmat(prim_q[k])
@@ -131,7 +131,7 @@ def collide(kind: ti.template(), size: ti.template(), k, pos, vel, prim_c: ti.te
     d, n_local = sdf_normal(kind, size, local)
     influence = ti.min(ti.exp(-d * SOFTNESS), 1.0)
     if influence > 0.1 or d <= 0:
-        if d <= 0:
+        if d <= 0 and touching:
             contact[0] = 1
         n = R @ n_local
         v_tool = prim_v[k] + prim_w[k].cross(pos - prim_c[k])
@@ -162,7 +162,7 @@ def grid_update(grid_v: ti.template(), grid_m: ti.template(), box: ti.template()
             pos = I * prm.dx
             for k in ti.static(range(len(kinds))):
                 vel = collide(kinds[k], sizes[k], k, pos, vel, prim_c, prim_q, prim_v, prim_w, contact,
-                              prm.tool_friction)
+                              prm.tool_friction, m >= prm.p_mass)
             if I[1] <= BOUND and vel[1] < 0:  # floor (the nodes up to the particles' lowest height): Coulomb, sticky from 10 on
                 vt = ti.Vector([vel[0], 0.0, vel[2]])
                 lt = vt.norm()
@@ -233,7 +233,7 @@ class Engine:
         self.grid_v = ti.Vector.field(3, float, (grid,) * 3)  # node momentum, then velocity
         self.grid_m = ti.field(float, (grid,) * 3)         # node mass
         self.box = ti.Vector.field(3, ti.i32, 2)           # [lo, hi) of the particles' nodes
-        self.contact = ti.field(ti.i32, 1)                 # 1 once a node with mass lay inside a tool
+        self.contact = ti.field(ti.i32, 1)                 # 1 once a node holding a particle's mass lay inside a tool
         self.prim_c = ti.Vector.field(3, float, k)         # primitive centre
         self.prim_q = ti.Vector.field(4, float, k)         # primitive orientation, quaternion wxyz
         self.prim_v = ti.Vector.field(3, float, k)         # primitive linear velocity
