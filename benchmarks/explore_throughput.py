@@ -52,7 +52,7 @@ def main():
     timed(sac.SAC, "update", "learning")
     timed(fmt.DatasetWriter, "write_episode", "writing")
 
-    sizes = {"default": [], "paper": ["sim.n_particles=10000", "sim.lqt_points=50",
+    sizes = {"default": [], "paper": ["sim.preset=paper", "sim.lqt_points=50",
                                       f"sim.horizon={a.paper_horizon}", "sim.surface_points=1024"]}
     out = {"benchmark": "explore_throughput", "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores"}
     for size in a.sizes.split(","):

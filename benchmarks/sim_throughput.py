@@ -36,7 +36,7 @@ import numpy as np
 from softgpt_cli.sim.config import SimConfig
 from softgpt_cli.sim.engine import MPMSimulator, init_taichi
 init_taichi("{device}", threads={threads})
-sim = MPMSimulator(SimConfig(n_particles={n}), "rolling-pin")
+sim = MPMSimulator(SimConfig(n_particles={n}, grid=64, dt=1e-4), "rolling-pin")
 sim.set_tool_pose(np.array([0.5, 0.25, 0.5, 1.0, 0.0, 0.0, 0.0]))
 sim.reset(np.random.default_rng(0).uniform([0.35, 3 / 64, 0.35], [0.65, 3 / 64 + 0.1, 0.65], ({n}, 3)))
 sim.step()
@@ -91,7 +91,7 @@ def main():
     n = args.particles
     init_taichi(args.device, threads=args.threads)
     t0 = time.perf_counter()
-    sim = MPMSimulator(SimConfig(n_particles=n), "rolling-pin")
+    sim = MPMSimulator(SimConfig(n_particles=n, grid=64, dt=1e-4), "rolling-pin")  # the reference scene
     sim.set_tool_pose(np.array([0.5, 0.25, 0.5, 1.0, 0.0, 0.0, 0.0]))  # resting above the dough
     sim.reset(np.random.default_rng(0).uniform([0.35, 3 / 64, 0.35], [0.65, 3 / 64 + 0.1, 0.65], (n, 3)))
     for _ in range(20):  # compile and warm up, as the reference does
