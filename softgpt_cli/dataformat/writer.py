@@ -1,0 +1,225 @@
+"""Writing: episodes as crash-safe parts in ``OUT.h5.parts/``, assembled atomically into ``OUT.h5``.
+
+While a stage runs, every finished episode is its own small HDF5 file in
+``OUT.h5.parts/``, written under a temporary name and ``os.replace``-d into
+place, so a kill -9 leaves either a whole episode or nothing; the final file is
+assembled under a temporary name and ``os.replace``-d over ``OUT.h5``, so
+``OUT.h5`` is never half-written. A lock file refuses a second writer.
+"""
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from softgpt_cli.dataformat.reader import Dataset, EpisodeRef
+from softgpt_cli.dataformat.schema import COMPRESSION, PER_FRAME_CHUNK, SCHEMA, _check_episode, episode_name, provenance
+from softgpt_cli.errors import UserError
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _atomic_h5(path: Path):
+    """Context manager: an h5py file written at ``path.tmp`` and replaced into place on success."""
+
+    class _Ctx:
+        def __enter__(self):
+            self.tmp = path.with_name(path.name + ".tmp")
+            self.f = h5py.File(self.tmp, "w")
+            return self.f
+
+        def __exit__(self, et, ev, tb):
+            self.f.close()
+            if et is not None:
+                self.tmp.unlink(missing_ok=True)
+                return False
+            with open(self.tmp, "rb") as fh:
+                os.fsync(fh.fileno())
+            os.replace(self.tmp, path)
+            _fsync_dir(path.parent)
+            return False
+
+    return _Ctx()
+
+
+def _write_episode_group(g: h5py.Group, kind: str, data: dict, attrs: dict) -> None:
+    T, _ = _check_episode(kind, data)
+    for name, (dtype, trail, length, _) in SCHEMA[kind].items():
+        if name not in data:
+            continue
+        a = np.ascontiguousarray(data[name], dtype=dtype)
+        chunks = (1, *a.shape[1:]) if name in PER_FRAME_CHUNK else a.shape
+        if a.size == 0:
+            g.create_dataset(name, data=a)
+        else:
+            g.create_dataset(name, data=a, chunks=chunks, **COMPRESSION)
+    for k, v in attrs.items():
+        g.attrs[k] = v
+    g.attrs["length"] = T
+    if "contact" in data:
+        g.attrs["n_contact"] = int(np.asarray(data["contact"]).sum())
+    g.attrs["complete"] = True  # written last: a group without it is ignored
+
+
+
+class DatasetWriter:
+    """Append finished episodes to ``path``, crash-safely; resume where a run stopped.
+
+    ``settings`` is what must match for a rerun to continue this output: a
+    different value is a :class:`UserError` unless ``overwrite``.
+    """
+
+    def __init__(self, path: str | Path, kind: str, recipe_json: str, seed: int,
+                 parents: list[dict], settings: dict, overwrite: bool = False,
+                 valid_fraction: float = 0.2):
+        assert kind in SCHEMA, kind
+        self.path = Path(path)
+        self.kind = kind
+        self.valid_fraction = valid_fraction
+        self.parts = self.path.with_name(self.path.name + ".parts")
+        self.attrs = provenance(kind, recipe_json, seed, parents, settings)
+        self._lock_fd = self._lock()
+        self._settings = self.attrs["settings"]
+        self._changed = False
+        self._keep_final = False
+        try:
+            self._open_existing(overwrite)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open_existing(self, overwrite: bool) -> None:
+        kind = self.kind
+        if overwrite:
+            shutil.rmtree(self.parts, ignore_errors=True)
+        elif self.path.exists():
+            with Dataset(self.path) as ds:
+                if ds.kind != kind or json.dumps(ds.settings(), sort_keys=True) != self._settings:
+                    raise UserError(self._mismatch(ds.kind, ds.settings()))
+            self._keep_final = True
+        self.parts.mkdir(parents=True, exist_ok=True)
+        manifest = self.parts / "manifest.json"
+        if manifest.exists():
+            m = json.loads(manifest.read_text())
+            if m["kind"] != kind or m["settings"] != self._settings:
+                raise UserError(self._mismatch(m["kind"], json.loads(m["settings"])))
+        else:
+            tmp = manifest.with_suffix(".tmp")
+            tmp.write_text(json.dumps({"kind": kind, "settings": self._settings}))
+            os.replace(tmp, manifest)
+        for stale in self.parts.glob("*.h5.tmp"):  # a partial episode from a killed run
+            stale.unlink()
+
+    def _mismatch(self, kind, settings) -> str:
+        return (f"{str(self.path)!r} was made with other settings ({kind}, {settings}); "
+                f"rerun with the same settings to resume, or pass --overwrite")
+
+    def _lock(self):
+        lock = self.path.with_name(self.path.name + ".lock")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise UserError(f"another softgpt process is writing {str(self.path)!r}") from None
+        return fd
+
+    @property
+    def work_dir(self) -> Path:
+        """A folder for the stage's own resumable state (checkpoints); removed on finalise."""
+        return self.parts
+
+    def _part_files(self) -> list[Path]:
+        return sorted(self.parts.glob("*.h5"))
+
+    def episodes(self, a: str | None = None, b: str | None = None) -> list[EpisodeRef]:
+        """Complete episodes so far: those in the final file and in the parts folder."""
+        refs = []
+        if self._keep_final:
+            with Dataset(self.path) as ds:
+                refs += ds.episodes(a, b)
+        for p in self._part_files():
+            pa, pb, name = p.stem.split("__")
+            if (a is None or pa == a) and (b is None or pb == b):
+                refs.append(EpisodeRef(pa, pb, name))
+        return refs
+
+    def count(self, a: str, b: str) -> dict:
+        """Episodes, steps and contact samples written for one cell."""
+        c = {"episodes": 0, "steps": 0, "contact": 0}
+        if self._keep_final:
+            with Dataset(self.path) as ds:
+                c.update(ds.composition().get((a, b), c))
+        for p in self._part_files():
+            if p.stem.startswith(f"{a}__{b}__"):
+                with h5py.File(p, "r") as f:
+                    at = f[f"{a}/{b}"][p.stem.split("__")[2]].attrs
+                    c["episodes"] += 1
+                    c["steps"] += int(at["length"])
+                    c["contact"] += int(at.get("n_contact", 0))
+        return c
+
+    def write_episode(self, a: str, b: str, data: dict, attrs: dict) -> EpisodeRef:
+        """Write one finished episode; after this returns it survives any crash."""
+        name = episode_name(len(self.episodes(a, b)))
+        part = self.parts / f"{a}__{b}__{name}.h5"
+        with _atomic_h5(part) as f:
+            _write_episode_group(f.create_group(f"{a}/{b}/{name}"), self.kind, data, attrs)
+        self._changed = True
+        return EpisodeRef(a, b, name)
+
+    def finalize(self) -> Path:
+        """Assemble the final file atomically (temp + os.replace) and remove the parts."""
+        if self._changed or not self._keep_final or self._part_files():
+            with _atomic_h5(self.path) as out:
+                for k, v in self.attrs.items():
+                    out.attrs[k] = v
+                if self._keep_final:
+                    with h5py.File(self.path, "r") as old:
+                        for ga in old:
+                            for gb in old[ga]:
+                                for name in old[ga][gb]:
+                                    if old[ga][gb][name].attrs.get("complete", False):
+                                        old.copy(old[ga][gb][name], out.require_group(f"{ga}/{gb}"), name)
+                for p in self._part_files():
+                    pa, pb, name = p.stem.split("__")
+                    with h5py.File(p, "r") as src:
+                        src.copy(src[f"{pa}/{pb}/{name}"], out.require_group(f"{pa}/{pb}"), name)
+                out.attrs["split_seed"] = int(self.attrs["seed"])
+                out.attrs["split_valid"] = json.dumps(
+                    split_episodes(_all_keys(out), self.valid_fraction, int(self.attrs["seed"])))
+        shutil.rmtree(self.parts, ignore_errors=True)
+        self.close()
+        return self.path
+
+    def close(self):
+        if self._lock_fd is not None:
+            self.path.with_name(self.path.name + ".lock").unlink(missing_ok=True)
+            os.close(self._lock_fd)
+            self._lock_fd = None
+
+
+def _all_keys(f: h5py.File) -> list[str]:
+    return [f"{a}/{b}/{n}" for a in f for b in f[a] for n in f[a][b]]
+
+
+def split_episodes(keys: list[str], valid_fraction: float, seed: int) -> list[str]:
+    """Seeded choice of validation episodes (at least one when there are two or more)."""
+    keys = sorted(keys)
+    if len(keys) < 2 or valid_fraction <= 0:
+        return []
+    n_valid = max(1, int(round(valid_fraction * len(keys))))
+    rng = np.random.default_rng(seed)
+    return sorted(keys[i] for i in rng.choice(len(keys), n_valid, replace=False))
