@@ -137,6 +137,26 @@ def dataset_merge(inputs, output):
     click.echo(f"merged {len(inputs)} files into {output}")
 
 
+@cli.command("recipe")
+@click.argument("recipe_path", metavar="[RECIPE]", required=False, type=click.Path(dir_okay=False))
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override one recipe key (repeatable).")
+def recipe_cmd(recipe_path, sets):
+    """Every recipe key with its value (defaults, then RECIPE, then --set), valid range and meaning."""
+    import textwrap
+    from softgpt_cli.config import describe, load_recipe
+
+    section = None
+    for key, value, valid, doc in describe(load_recipe(recipe_path, sets)):
+        sec, _, name = key.rpartition(".")
+        if sec != section and sec:
+            click.echo(f"[{sec}]")
+            section = sec
+        shown = json.dumps(list(value) if isinstance(value, tuple) else value)
+        click.echo(f"  {name or key} = {shown}" + (f"    valid {valid}" if valid else ""))
+        for line in textwrap.wrap(doc, 94):
+            click.echo(f"      {line}")
+
+
 def _register():
     """Add each built stage command (modules import only click at top level)."""
     import importlib

@@ -1,14 +1,17 @@
 """Recipes: frozen dataclass configs, overridden by TOML files and ``--set key=value``.
 
 A recipe is one :class:`Recipe` with a section per stage. A TOML file only
-overrides fields; an unknown key or a value of the wrong type is a
-:class:`UserError` that names the key.
+overrides fields; an unknown key, a value of the wrong type or one outside the
+field's valid range (the section's ``RANGES``, intervals such as ``"(0, 1]"``)
+is a :class:`UserError` that names the key. ``softgpt recipe`` lists them all.
 """
 from __future__ import annotations
 
 import dataclasses
 import hashlib
 import json
+import math
+import re
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -87,6 +90,27 @@ def _coerce(key: str, value, typ):
     raise UserError(f"recipe key {key!r} expects {name}, got {value!r}")
 
 
+_INTERVAL = re.compile(r"^([\[(])\s*([^,]+?)\s*,\s*([^\])]+?)\s*([\])])$")
+
+
+def in_range(value, spec: str) -> bool:
+    """Whether ``value`` lies in the interval ``spec``, e.g. "[1, inf)" or "(0, 0.01]"."""
+    m = _INTERVAL.match(spec)
+    if m is None:
+        raise ValueError(f"bad range spec {spec!r}")
+    lo_b, lo, hi, hi_b = m.group(1), float(m.group(2)), float(m.group(3)), m.group(4)
+    v = float(value)
+    if math.isnan(v):
+        return False
+    return (v > lo or (lo_b == "[" and v == lo)) and (v < hi or (hi_b == "]" and v == hi))
+
+
+def _check_range(key: str, value, spec: str | None) -> None:
+    for v in value if isinstance(value, tuple) else (value,):
+        if spec is not None and isinstance(v, (int, float)) and not isinstance(v, bool) and not in_range(v, spec):
+            raise UserError(f"recipe key {key!r} is {v!r}, outside its valid range {spec}")
+
+
 def _apply(obj, overrides: dict, prefix: str = ""):
     """Return a copy of dataclass ``obj`` with nested ``overrides`` applied."""
     hints = typing.get_type_hints(type(obj))
@@ -103,6 +127,7 @@ def _apply(obj, overrides: dict, prefix: str = ""):
             changes[k] = _apply(cur, v, key + ".")
         else:
             changes[k] = _coerce(key, v, hints[k])
+            _check_range(key, changes[k], getattr(obj, "RANGES", {}).get(k))
     return dataclasses.replace(obj, **changes)
 
 
@@ -140,3 +165,32 @@ def load_recipe(path: str | Path | None = None, sets: typing.Iterable[str] = ())
 def recipe_from_dict(d: dict) -> Recipe:
     """Rebuild a recipe recorded in a file or checkpoint."""
     return _apply(Recipe(), d)
+
+
+def field_docs(cls) -> dict[str, str]:
+    """The docstring under each field of dataclass ``cls`` (read from its source)."""
+    import ast
+    import inspect
+    import textwrap
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    out = {}
+    for node, nxt in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)):
+            out[node.target.id] = " ".join(nxt.value.value.split())
+    return out
+
+
+def describe(recipe: Recipe) -> list[tuple[str, object, str, str]]:
+    """(key, value, valid range or "", docstring) for every field of ``recipe``, in order."""
+    rows = []
+    for sec in dataclasses.fields(recipe):
+        obj = getattr(recipe, sec.name)
+        if not dataclasses.is_dataclass(obj):
+            rows.append((sec.name, obj, "", field_docs(Recipe).get(sec.name, "")))
+            continue
+        docs, ranges = field_docs(type(obj)), getattr(obj, "RANGES", {})
+        for f in dataclasses.fields(obj):
+            rows.append((f"{sec.name}.{f.name}", getattr(obj, f.name), ranges.get(f.name, ""), docs.get(f.name, "")))
+    return rows

@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class EvaluateConfig:
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "episodes": "[1, inf)", "seed_offset": "[0, inf)", "threshold": "[0, 1]",
+    }
     episodes: int = 3
     """Test episodes per policy."""
     seed_offset: int = 1_000_000
@@ -16,6 +19,9 @@ class EvaluateConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "seeds": "[0, inf)", "explore_samples": "[-1, inf)",
+    }
     tasks: tuple[str, ...] = ("rolling",)
     """Tasks to finetune and evaluate."""
     variants: tuple[str, ...] = ("sac", "s", "sr", "full")

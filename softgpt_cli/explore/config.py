@@ -6,6 +6,11 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class ExploreConfig:
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "samples": "[0, inf)", "episodes": "[1, inf)", "scale": "(0, 1000]", "hidden": "[1, 65536]",
+        "lr": "(0, 1]", "gamma": "[0, 1]", "tau": "(0, 1]", "batch_size": "[1, inf)",
+        "buffer_size": "[1, inf)", "learning_starts": "[0, inf)", "updates_per_step": "[0, 1000]",
+    }
     samples: int = 0
     """Stop a cell at this many contact samples (0: use episodes)."""
     episodes: int = 4

@@ -10,6 +10,13 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class FinetuneConfig:
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "episodes": "[1, inf)", "hidden": "[1, 65536]", "lr": "(0, 1]", "gamma": "[0, 1]", "tau": "(0, 1]",
+        "batch_size": "[1, inf)", "buffer_size": "[1, inf)", "learning_starts": "[0, inf)",
+        "update_every": "[1, inf)", "updates_per_interval": "[1, inf)", "softgpt_every": "[1, inf)",
+        "softgpt_updates": "[0, inf)", "think_horizon": "[1, 1000]", "lam": "[0, 1]", "softgpt_lr": "(0, 1]",
+        "softgpt_batch_size": "[1, inf)", "torch_threads": "[0, 1024]",
+    }
     episodes: int = 10
     """Real training episodes."""
     variant: str = "full"

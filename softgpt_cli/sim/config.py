@@ -6,6 +6,13 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class SimConfig:
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "n_particles": "[100, 2000000]", "grid": "[16, 256]", "dt": "(0, 0.01]", "substeps": "[1, 1000]",
+        "E": "(0, 1e8]", "nu": "[0, 0.5)", "yield_stress": "(0, 1e6]", "gravity": "[0, 1000]",
+        "floor_friction": "[0, 100]", "tool_friction": "[0, 100]", "lqt_points": "[1, 1000]",
+        "horizon": "[1, 100000]", "surface_points": "[32, 65536]", "alpha": "(0, 1]", "threads": "[0, 1024]",
+        "move_scale": "(0, 1]", "rotate_scale": "(0, 3.1416]", "gap_scale": "(0, 1]",
+    }
     n_particles: int = 3000
     """Dough particles per scene (10k at paper size)."""
     grid: int = 64
