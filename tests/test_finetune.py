@@ -88,9 +88,9 @@ def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models,
     assert (policy.task, policy.variant, policy.episodes) == ("rolling", variant, 2)
     env = make_task_env("rolling", policy.sim)
     obs, _ = env.reset(seed=123)
-    a = policy.act(obs)
+    a = policy.act(obs, 0)
     assert a.shape == (3,) and np.all(np.abs(a) <= 1)
-    np.testing.assert_array_equal(a, policy.act(obs))  # deterministic
+    np.testing.assert_array_equal(a, policy.act(obs, 0))  # deterministic
 
 
 def _cli_env(targets: Path) -> dict:

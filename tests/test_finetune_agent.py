@@ -14,6 +14,7 @@ from softgpt_cli.finetune.variants import VARIANTS
 from softgpt_cli.world import TOOLS
 
 F, D, A, K = 8, 7, 3, 30
+O = 2 * F + D + 1  # [eps, E(g), pose, t/T]
 
 
 @pytest.fixture(autouse=True)
@@ -50,27 +51,28 @@ def make_agent(variant="full", H=3, lam=0.5, seed=0):
 def fill(agent, n=200, seed=0):
     rng = np.random.default_rng(seed)
     for _ in range(n):
-        agent.buffer.add(rng.random(2 * F + D), rng.uniform(-1, 1, A), rng.random(), rng.random(2 * F + D),
+        agent.buffer.add(rng.random(O), rng.uniform(-1, 1, A), rng.random(), rng.random(O),
                          0.0, rng.integers(0, K, K), rng.integers(0, K, K))
 
 
 def test_think_gives_H_latent_states_and_gradients_reach_the_action():
     agent = make_agent(H=4)
-    obs = torch.rand(5, 2 * F + D)
+    obs = torch.rand(5, O)
     act = torch.zeros(5, A, requires_grad=True)
     states, actions, logps = agent.think(obs, torch.zeros(5, K, dtype=torch.long), act)
-    assert states.shape == (5, 4, 2 * F + D) and actions.shape == (5, 4, A) and logps.shape == (5, 4)
+    assert states.shape == (5, 4, O) and actions.shape == (5, 4, A) and logps.shape == (5, 4)
     assert agent.dynamics.calls == 4 and agent.imagined_steps == 5 * 4
-    eps, goal, pose = agent.split(states)
+    eps, goal, pose, time = agent.split(states)
     assert torch.equal(goal, obs[:, None, F:2 * F].expand(-1, 4, -1))  # the goal rides along unchanged
-    assert torch.allclose(pose[:, 0], obs[:, 2 * F:])  # zero action: same pose after the first step
+    assert torch.allclose(pose[:, 0], obs[:, 2 * F:-1])  # zero action: same pose after the first step
+    assert torch.allclose(time[:, :, 0], obs[:, None, -1] + torch.arange(1, 5) / agent.horizon)  # the clock runs
     eps[:, -1].sum().backward()
     assert act.grad is not None and act.grad.abs().sum() > 0  # the actor can learn through thinking
 
 
 def test_lambda_zero_thinking_value_is_the_real_Q():
     agent = make_agent(lam=0.0)
-    obs, act = torch.rand(6, 2 * F + D), torch.rand(6, A) * 2 - 1
+    obs, act = torch.rand(6, O), torch.rand(6, A) * 2 - 1
     link = torch.zeros(6, K, dtype=torch.long)
     (q,) = agent.values(obs, link, act, (agent.qf1,))
     assert torch.allclose(q, agent.qf1(obs, act))
@@ -105,7 +107,7 @@ def test_reward_model_fits_a_synthetic_latent_reward():
     rng = np.random.default_rng(1)
     goal = rng.uniform(-1, 1, F)
     for _ in range(1000):
-        obs, nxt = rng.uniform(-1, 1, 2 * F + D), rng.uniform(-1, 1, 2 * F + D)
+        obs, nxt = rng.uniform(-1, 1, O), rng.uniform(-1, 1, O)
         nxt[F:2 * F] = goal
         r = -np.sum((nxt[:F] - goal) ** 2) / F  # closer to the goal in latent space = better
         agent.buffer.add(obs, rng.uniform(-1, 1, A), r, nxt, 0.0, np.zeros(K), np.zeros(K))
@@ -121,7 +123,7 @@ def test_state_dict_round_trip_acts_the_same():
     agent.update(16)
     other = make_agent("full", seed=5)
     other.load_state_dict(agent.state_dict())
-    o = np.random.default_rng(2).random(2 * F + D).astype(np.float32)
+    o = np.random.default_rng(2).random(O).astype(np.float32)
     np.testing.assert_array_equal(agent.act(o, deterministic=True), other.act(o, deterministic=True))
     assert other.buffer.size == 200 and other.imagined_steps == agent.imagined_steps
     np.testing.assert_array_equal(other.buffer.next_link[:200], agent.buffer.next_link[:200])

@@ -84,7 +84,7 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
         if getattr(policy, "task", task) != task:
             raise UserError(f"{str(policy_path)!r} is a policy for {policy.task!r}, not {task!r}")
         sim_cfg = getattr(policy, "sim", recipe.sim)
-        policies["policy"] = lambda obs, t: policy.act(obs)
+        policies["policy"] = lambda obs, t: policy.act(obs, t)
         parents = [policy_path]
         meta = {"variant": getattr(policy, "variant", None)}
     else:

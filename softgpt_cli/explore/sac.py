@@ -89,7 +89,7 @@ class SAC:
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, lr: float = 3e-4,
                  gamma: float = 0.99, tau: float = 0.005, buffer_size: int = 100_000, seed: int = 0,
-                 device: str = "cpu"):
+                 device: str = "cpu", alpha0: float = 1.0, target_entropy: float | None = None):
         torch.manual_seed(seed)
         self.device = torch.device(device)
         self.gamma, self.tau = gamma, tau
@@ -102,8 +102,10 @@ class SAC:
             m.to(self.device)
         self.q_optimizer = torch.optim.Adam([*self.qf1.parameters(), *self.qf2.parameters()], lr=lr)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr)
-        self.target_entropy = -float(act_dim)
-        self.log_alpha = torch.zeros(1, requires_grad=True, device=self.device)
+        # Adam moves log alpha by about lr per update, so a run of a few hundred updates ends
+        # near alpha0: alpha0 sets the exploration a short run actually gets (issue #16).
+        self.target_entropy = -float(act_dim) if target_entropy is None else float(target_entropy)
+        self.log_alpha = torch.full((1,), float(np.log(alpha0)), requires_grad=True, device=self.device)
         self.a_optimizer = torch.optim.Adam([self.log_alpha], lr=lr)
         self.buffer = ReplayBuffer(obs_dim, act_dim, buffer_size)
         self.rng = np.random.default_rng(seed)

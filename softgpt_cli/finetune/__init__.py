@@ -2,5 +2,5 @@
 
 Public API: ``run.finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device,
 episodes=None, overwrite=False) -> Path``; ``policy.load_policy(path, device) -> Policy``
-(``Policy.act(obs) -> action``); ``agent.ThinkingSAC``; ``variants.VARIANTS``. See README.md.
+(``Policy.act(obs, t) -> action``); ``agent.ThinkingSAC``; ``variants.VARIANTS``. See README.md.
 """

@@ -1,9 +1,9 @@
 """The goal-oriented agent of paper section II-B: SAC on latent states that thinks.
 
-An observation is one flat vector ``[eps (F), E(g) (F), pose (D)]``: the frozen
-encoder's embedding of the dough, the embedding of the task target, and the
+An observation is one flat vector ``[eps (F), E(g) (F), pose (D), t/T (1)]``: the
+frozen encoder's embedding of the dough, the embedding of the episode's goal, the
 current tool pose (the action is an increment, so the next pose is relative to
-it). On top of explore's :class:`~softgpt_cli.explore.sac.SAC` this agent adds
+it) and the normalised time step (the episode has a fixed length T). On top of explore's :class:`~softgpt_cli.explore.sac.SAC` this agent adds
 
 * a latent goal-oriented reward model eta(eps | E(g)), regressed on the real
   rewards and added to the Q target and to the policy objective (eq. 1);
@@ -43,6 +43,11 @@ class LatentDynamics(Protocol):
 
     def parameters(self) -> Iterable[nn.Parameter]:
         ...
+
+
+def obs_dim_of(latent_dim: int, pose_dim: int) -> int:
+    """Size of the policy's observation [eps, E(g), pose, t/T]."""
+    return 2 * latent_dim + pose_dim + 1
 
 
 class RewardModel(nn.Module):
@@ -100,17 +105,20 @@ def frozen(*modules):
 
 
 class ThinkingSAC(SAC):
-    """SAC acting on [eps, E(g), pose] with the variant's reward model and thinking."""
+    """SAC acting on [eps, E(g), pose, t/T] with the variant's reward model and thinking."""
 
     def __init__(self, latent_dim: int, pose_dim: int, act_dim: int, n_nodes: int, variant: str,
                  hidden: int = 256, lr: float = 3e-4, gamma: float = 0.9, tau: float = 0.005,
                  buffer_size: int = 100_000, think_horizon: int = 3, lam: float = 0.5,
-                 dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu"):
+                 dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu",
+                 horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None):
         self.variant = VARIANTS[variant]
         if self.variant.thinking and dynamics is None:
             raise ValueError(f"variant {variant!r} thinks and needs a world model")
-        obs_dim = 2 * latent_dim + pose_dim
-        super().__init__(obs_dim, act_dim, hidden, lr, gamma, tau, buffer_size=1, seed=seed, device=device)
+        obs_dim = obs_dim_of(latent_dim, pose_dim)
+        super().__init__(obs_dim, act_dim, hidden, lr, gamma, tau, buffer_size=1, seed=seed, device=device,
+                         alpha0=alpha0, target_entropy=target_entropy)
+        self.horizon = horizon  # T: an imagined step advances t/T by 1/T
         self.buffer = LatentReplayBuffer(obs_dim, act_dim, n_nodes, buffer_size)
         self.latent_dim, self.pose_dim = latent_dim, pose_dim
         self.H, self.lam = think_horizon, lam
@@ -123,13 +131,13 @@ class ThinkingSAC(SAC):
 
     # ------------------------------------------------------------ observation layout
     def split(self, obs: torch.Tensor):
-        """[..., 2F + D] -> eps (..., F), goal (..., F), pose (..., D)."""
+        """[..., 2F + D + 1] -> eps (..., F), goal (..., F), pose (..., D), t/T (..., 1)."""
         F_ = self.latent_dim
-        return obs[..., :F_], obs[..., F_:2 * F_], obs[..., 2 * F_:]
+        return obs[..., :F_], obs[..., F_:2 * F_], obs[..., 2 * F_:-1], obs[..., -1:]
 
     @staticmethod
-    def join(eps, goal, pose) -> torch.Tensor:
-        return torch.cat([eps, goal, pose], -1)
+    def join(eps, goal, pose, time) -> torch.Tensor:
+        return torch.cat([eps, goal, pose, time], -1)
 
     def eta(self, eps, goal) -> torch.Tensor:
         """Learned latent reward (zero for the variants without one)."""
@@ -141,17 +149,18 @@ class ThinkingSAC(SAC):
     def think(self, obs: torch.Tensor, link: torch.Tensor, act: torch.Tensor, horizon: int | None = None):
         """Roll the world model and the policy H steps from (obs, act); no simulator steps.
 
-        Returns obs (B, H, 2F+D) of the imagined states eps~_{t+1..t+H} (with their poses),
+        Returns obs (B, H, 2F+D+1) of the imagined states eps~_{t+1..t+H} (with their poses),
         the policy's actions there (B, H, A) and their log-probabilities (B, H).
         The link of the starting state is kept: the topology prior of imagined states.
         """
         H = self.H if horizon is None else horizon
-        eps, goal, pose = self.split(obs)
+        eps, goal, pose, time = self.split(obs)
         a, memory, states, actions, logps = act, None, [], [], []
         for _ in range(H):
             pose = self.dynamics.next_pose(pose, a)  # p_{n+1} from p_n and a_n
             eps, memory = self.dynamics.imagine(eps, link, pose, memory)  # eps~_{n+1} = SoftGPT(eps~_n, p_{n+1})
-            o = self.join(eps, goal, pose)
+            time = time + 1.0 / self.horizon
+            o = self.join(eps, goal, pose, time)
             a, logp, _ = self.actor.sample(o)  # a_{n+1} = pi(eps~_{n+1})
             states.append(o), actions.append(a), logps.append(logp)
         self.imagined_steps += obs.shape[0] * H
@@ -169,7 +178,7 @@ class ThinkingSAC(SAC):
             return q_real
         states, actions, logps = self.think(obs, link, act)
         B, H = actions.shape[:2]
-        eps, goal, _ = self.split(states)
+        eps, goal = self.split(states)[:2]
         disc = self.gamma ** torch.arange(H, device=obs.device, dtype=torch.float32)  # gamma^(k-1)
         ret = torch.cumsum(2 * self.eta(eps, goal) * disc, 1)  # (B, H)
         ret = ret + torch.cumsum(-self.alpha * logps * disc * self.gamma, 1)
@@ -189,7 +198,7 @@ class ThinkingSAC(SAC):
             nxt = batch["next_obs"]
             a2, logp2, _ = self.actor.sample(nxt)
             q1, q2 = self.values(nxt, batch["next_link"], a2, (self.qf1_target, self.qf2_target))
-            eps2, goal, _ = self.split(nxt)
+            eps2, goal = self.split(nxt)[:2]
             r = batch["rew"] + self.eta(eps2, goal)
             return r + self.gamma * (1 - batch["done"]) * (torch.min(q1, q2) - self.alpha * logp2)
 
@@ -201,12 +210,12 @@ class ThinkingSAC(SAC):
         """
         a, logp, _ = self.actor.sample(obs)
         q1, q2 = self.values(obs, link, a, (self.qf1, self.qf2))
-        eps, goal, _ = self.split(obs)
+        eps, goal = self.split(obs)[:2]
         return torch.min(q1, q2) + self.eta(eps, goal).detach() - self.alpha * logp, logp
 
     def reward_step(self, batch) -> dict[str, float]:
         """Regress eta(eps_{t+1} | E(g)) on the real reward r_t."""
-        eps2, goal, _ = self.split(batch["next_obs"])
+        eps2, goal = self.split(batch["next_obs"])[:2]
         loss = F.mse_loss(self.reward_model(eps2, goal), batch["rew"])
         self.r_optimizer.zero_grad()
         loss.backward()

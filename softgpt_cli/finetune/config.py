@@ -31,7 +31,17 @@ class FinetuneConfig:
     update_every: int = 8
     """Actor, critic and reward model update interval, in env steps (paper: 250)."""
     updates_per_interval: int = 8
-    """Gradient steps at each update (one per env step since the last, as in SAC)."""
+    """Gradient steps at each update for the variants that think (sr, full: ~250 ms each)."""
+    plain_updates_per_step: int = 4
+    """For the variants that do not think (sac, s; ~20 ms per update): gradient steps per real
+    step, taken ``update_every`` x this at each update. With 1 per step a 100-episode run has too
+    few updates to leave the initial entropy (issue #16's calibration used 4)."""
+    alpha0: float = 0.1
+    """Initial SAC temperature. Adam moves log alpha by ~lr per update, so a short run stays
+    near it; at 1 the entropy bonus outweighs the reward of an 8-step episode."""
+    target_entropy: float = -0.5
+    """Target entropy per action dimension (SAC's usual -1 per dimension keeps short-horizon
+    policies too random; -A/2 in all)."""
     softgpt_every: int = 16
     """SoftGPT update interval, in env steps (paper: 500)."""
     softgpt_updates: int = 8

@@ -1,4 +1,4 @@
-"""A finetuned policy for evaluation: ``load_policy(path).act(obs) -> action``.
+"""A finetuned policy for evaluation: ``load_policy(path).act(obs, t) -> action``.
 
 The checkpoint carries everything the policy needs (skeleton model and encoder
 weights, the actor, the encoded goal), so it runs even where the model files it
@@ -20,6 +20,7 @@ class Policy:
     def __init__(self, ck: dict, device: str = "cpu"):
         from softgpt_cli.config import recipe_from_dict
         from softgpt_cli.explore.sac import Actor
+        from softgpt_cli.finetune.agent import obs_dim_of
         from softgpt_cli.finetune.envio import skeleton_from_record
         from softgpt_cli.finetune.latent import Perception
         from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
@@ -34,17 +35,18 @@ class Policy:
         encoder.load_state_dict(ck["encoder"]["model"])
         self.perceive = Perception(skeleton_from_record(ck["skeleton"], device), encoder, device)
         tool = TOOLS[get_task(self.task).tool]
-        self.actor = Actor(2 * self.perceive.latent_dim + tool.pose_dim, tool.action_dim,
+        self.actor = Actor(obs_dim_of(self.perceive.latent_dim, tool.pose_dim), tool.action_dim,
                            self.recipe.finetune.hidden).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
         self.actor.eval()
         self.goal = np.asarray(ck["goal"], np.float32)
 
     @torch.no_grad()
-    def act(self, obs: dict) -> np.ndarray:
-        """obs {"points" (P, 3), "pose" (D,)} -> action in [-1, 1]^A (the tanh of the mean)."""
+    def act(self, obs: dict, t: int) -> np.ndarray:
+        """obs {"points" (P, 3), "pose" (D,)} at step t -> action in [-1, 1]^A (the tanh of the mean)."""
+        from softgpt_cli.finetune.run import policy_obs
         eps = self.perceive(obs["points"])["eps"]
-        o = np.concatenate([eps, self.goal, np.asarray(obs["pose"], np.float32)])
+        o = policy_obs(eps, self.goal, obs["pose"], t, self.sim.horizon)
         _, _, mean = self.actor.sample(torch.as_tensor(o, dtype=torch.float32, device=self.device)[None])
         return mean[0].cpu().numpy()
 

@@ -32,12 +32,19 @@ from softgpt_cli.finetune.variants import get_variant
 from softgpt_cli.world import TOOLS, get_task
 
 CHECKPOINT_KIND = "softgpt-finetune-policy"
+CHECKPOINT_VERSION = 2
+"""2: the observation carries t/T and the goal is per episode (goal banks)."""
 METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 
 
 def episode_seed(seed: int, episode: int) -> int:
     """Training seeds: disjoint from evaluate's (1e6 + ...) for episode < 1e5 and seed < 90."""
     return 10**7 + seed * 10**5 + episode
+
+
+def policy_obs(eps, goal, pose, t: int, horizon: int) -> np.ndarray:
+    """The policy's observation [eps, E(g), pose, t/T] (agent.obs_dim_of)."""
+    return np.concatenate([eps, goal, np.asarray(pose, np.float32), [t / horizon]]).astype(np.float32)
 
 
 def log_path_for(output: Path) -> Path:
@@ -138,7 +145,11 @@ class Finetuner:
             dynamics = SoftGPTDynamics(self.world_model, self.tool, envio.pose_fn(self.env))
         self.agent = ThinkingSAC(self.perceive.latent_dim, spec.pose_dim, spec.action_dim, self.perceive.n_nodes,
                                  variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
-                                 ft.lam, dynamics, seed=seed, device=device)
+                                 ft.lam, dynamics, seed=seed, device=device, horizon=recipe.sim.horizon,
+                                 alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim)
+        # the variants that do not think are ~10x cheaper per update: give them more of them
+        self.updates_per_interval = ft.updates_per_interval if self.variant.thinking \
+            else ft.plain_updates_per_step * ft.update_every
         self.wm_rng = np.random.default_rng(seed + 7919)
         self.graph_episodes: list[dict] = []
         self.rows: list[dict] = []
@@ -147,8 +158,8 @@ class Finetuner:
 
 
     # ------------------------------------------------------------ one episode
-    def obs_vector(self, frame: dict, pose) -> np.ndarray:
-        return np.concatenate([frame["eps"], self.goal, np.asarray(pose, np.float32)]).astype(np.float32)
+    def obs_vector(self, frame: dict, pose, t: int) -> np.ndarray:
+        return policy_obs(frame["eps"], self.goal, pose, t, self.recipe.sim.horizon)
 
     def run_episode(self, index: int) -> dict:
         """One real episode with the schedule's updates; returns its log row."""
@@ -159,14 +170,14 @@ class Finetuner:
         frame = self.perceive(obs["points"])
         frames, poses, contacts, ret, stats = [frame], [obs["pose"]], [], 0.0, {}
         for t in range(self.recipe.sim.horizon):
-            o = self.obs_vector(frame, obs["pose"])
+            o = self.obs_vector(frame, obs["pose"], t)
             a = agent.act(o) if agent.global_step >= ft.learning_starts else agent.random_action()
             obs2, r, terminated, truncated, info2 = self.env.step(a)
             if info2.get("blowup", False):
                 warn(f"episode {index}: the simulator blew up at step {t}; the episode ends there")
                 break
             frame2 = self.perceive(obs2["points"])
-            agent.buffer.add(o, a, r, self.obs_vector(frame2, obs2["pose"]), float(terminated),
+            agent.buffer.add(o, a, r, self.obs_vector(frame2, obs2["pose"], t + 1), float(terminated),
                              frame["link"], frame2["link"])
             agent.global_step += 1
             ret += float(r)
@@ -174,7 +185,7 @@ class Finetuner:
             obs, info, frame = obs2, info2, frame2
             step = agent.global_step
             if step >= ft.learning_starts and step % ft.update_every == 0:
-                for _ in range(ft.updates_per_interval):
+                for _ in range(self.updates_per_interval):
                     stats |= agent.update(ft.batch_size)
             if self.world_model is not None and step % ft.softgpt_every == 0 and self.graph_episodes:
                 stats |= train_world_model(self.world_model, self.wm_optimizer, self.graph_episodes,
@@ -199,7 +210,7 @@ class Finetuner:
             wm = {"model_config": self.encoder_record["model_config"], "model": self.world_model.state_dict(),
                   "optimizer": self.wm_optimizer.state_dict(), "rng": self.wm_rng.bit_generator.state,
                   "episodes": self.graph_episodes}
-        return {"kind": CHECKPOINT_KIND, "format_version": 1, "task": self.task, "variant": self.variant.name,
+        return {"kind": CHECKPOINT_KIND, "format_version": CHECKPOINT_VERSION, "task": self.task, "variant": self.variant.name,
                 "seed": self.seed, "settings": self.settings, "recipe": self.recipe.to_dict(),
                 "episodes_done": len(self.rows), "log_rows": list(self.rows), "log_len": len(self.rows),
                 "wall_time": self.wall, "paths": self.paths, "hashes": self.hashes,
@@ -226,6 +237,9 @@ def read_checkpoint(path: Path) -> dict:
         raise UserError(f"{str(path)!r} is not a readable finetune checkpoint ({e})") from None
     if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
         raise UserError(f"{str(path)!r} is not a finetune checkpoint (policy.pt from softgpt finetune)")
+    if ck.get("format_version") != CHECKPOINT_VERSION:
+        raise UserError(f"{str(path)!r} is a finetune checkpoint of version {ck.get('format_version')}, "
+                        f"this softgpt reads version {CHECKPOINT_VERSION}; finetune it again with --overwrite")
     return ck
 
 
