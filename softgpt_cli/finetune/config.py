@@ -16,6 +16,7 @@ class FinetuneConfig:
         "update_every": "[1, inf)", "updates_per_interval": "[1, inf)", "softgpt_every": "[1, inf)",
         "softgpt_updates": "[0, inf)", "think_horizon": "[1, 1000]", "lam": "[0, 1]", "softgpt_lr": "(0, 1]",
         "softgpt_batch_size": "[1, inf)", "torch_threads": "[0, 1024]",
+        "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]",
     }
     episodes: int = 10
     """Real training episodes."""
