@@ -37,6 +37,14 @@ SHAPE_VOLUMES = {"ball": 4 / 3 * math.pi * 0.1 ** 3, "two-balls": 2 * 4 / 3 * ma
 
 @dataclass(frozen=True)
 class SimConfig:
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "n_particles": "[100, 2000000]", "grid": "[16, 256]", "dt": "[0, 0.01]", "cfl_safety": "(0, 1]",
+        "action_time": "(0, 10]", "settle_time": "[0, 10]",
+        "E": "(0, 1e8]", "nu": "[0, 0.5)", "yield_stress": "(0, 1e6]", "gravity": "[0, 1000]",
+        "floor_friction": "[0, 100]", "tool_friction": "[0, 100]", "lqt_points": "[1, 1000]",
+        "horizon": "[1, 100000]", "surface_points": "[32, 65536]", "alpha": "(0, 1]", "threads": "[0, 1024]",
+        "move_scale": "(0, 1]", "rotate_scale": "(0, 3.1416]", "gap_scale": "(0, 1]",
+    }
     preset: str = "cpu"
     """Named sizes ("cpu": 32^3 grid, 1500 particles; "paper": 64^3, 10000) that grid and
     n_particles came from; in a recipe it sets both, and keys given beside it win."""
