@@ -9,15 +9,17 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python}
 W=${1:-$(mktemp -d)}
+mkdir -p "$W"
 LOG=${OUT:-$W}/gpu-check.jsonl
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | sed 's/^/# card: /'
+command -v nvidia-smi >/dev/null && nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | sed 's/^/# card: /'
 emit() { echo "$1" | tee -a "$LOG"; }
 
 # 1. Taichi CUDA frames/s with 64 scenes.
-emit "$($PY benchmarks/gpu_frames.py --scenes 64 --preset paper --frames 2)"
+emit "$($PY benchmarks/gpu_frames.py --device "${DEVICE:-cuda}" --scenes "${SCENES:-64}" --preset "${PRESET:-paper}" --frames 2)"
 
 # 3 (and 2). Every stage on cuda at tiny sizes; pretrain is the torch CUDA step.
-T=(--device cuda --set sim.horizon=2 --set sim.lqt_points=2 --set sim.surface_points=128 --quiet)
+DEV=${DEVICE:-cuda}  # DEVICE=cpu runs the same script on the CPU (how it was checked)
+T=(--device "$DEV" --set sim.horizon=2 --set sim.lqt_points=2 --set sim.surface_points=128 --quiet)
 t0=$(date +%s.%N)
 $PY -m softgpt_cli explore --tool rolling-pin --shape ball --episodes 2 -o "$W/x.h5" "${T[@]}"
 $PY -m softgpt_cli skeletonise "$W/x.h5" -o "$W/g.h5" --epochs 1 --set skeleton.pretrain_epochs=0 "${T[@]}"

@@ -32,7 +32,7 @@ from softgpt_cli.sim import lqt
 from softgpt_cli.sim.config import SimConfig
 from softgpt_cli.sim.metrics import LOSS_WEIGHTS, Target, Tracker, particle_mass
 from softgpt_cli.sim.shapes import make_shape
-from softgpt_cli.sim.surface import MAX_PARTICLES, surface_points
+from softgpt_cli.sim.surface import surface_points
 
 
 class DoughEnv(gymnasium.Env):
@@ -166,7 +166,7 @@ class DoughEnv(gymnasium.Env):
     def _obs(self, particles: np.ndarray) -> dict:
         if self.cfg.tracked_surface:
             pts = surface_points(particles, self.cfg.surface_points, self.cfg.alpha, self.np_random,
-                                 max(MAX_PARTICLES, 2 * self.cfg.surface_points), self._priority)
+                                 priority=self._priority)
         else:
             pts = surface_points(particles, self.cfg.surface_points, self.cfg.alpha, self.np_random)
         return {"points": np.clip(pts, 0.0, 1.0), "pose": self.sim.tool_pose().astype(np.float32)}

@@ -6,8 +6,8 @@ the gaps of a random sampling do not count as space; a particle is on the shell 
 voxel touches an empty one). The cloud is the P shell particles of lowest rank under a
 random priority fixed for the episode, cycling only when the shell has fewer than P. A dough
 that did not move gives the same cloud; the frame-to-frame change is the dough's motion.
-This replaced open3d's alpha shape here (README.md: it cost more than the simulation of a
-frame at the cpu preset, and its 800-particle subsample left ~270 distinct points of 512).
+This replaced open3d's alpha shape here (README.md: 15x cheaper, and the alpha shape's
+1,024-particle subsample left ~270 distinct points of 512 where the shell has 510).
 
 Resampled (``tracked_surface=false``): open3d's alpha shape of at most ``max_particles``
 particles (alpha scaled by the spacing's growth), and P points drawn on its triangles with
