@@ -3,7 +3,7 @@ import numpy as np
 
 from softgpt_cli.sim.config import SimConfig
 from softgpt_cli.sim.env import DoughEnv
-from softgpt_cli.sim.vec import make_vec_env
+from softgpt_cli.sim import make_vec_env
 
 SIM = SimConfig(n_particles=600, lqt_points=2, horizon=2, surface_points=64, settle_time=0.01)
 DOWN = np.array([0.0, -1.0, 0.0], np.float32)
