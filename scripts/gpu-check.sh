@@ -17,9 +17,10 @@ emit() { echo "$1" | tee -a "$LOG"; }
 # 1. Taichi CUDA frames/s with 64 scenes.
 emit "$($PY benchmarks/gpu_frames.py --device "${DEVICE:-cuda}" --scenes "${SCENES:-64}" --preset "${PRESET:-paper}" --frames 2)"
 
-# 3 (and 2). Every stage on cuda at tiny sizes; pretrain is the torch CUDA step.
+# 3 (and 2). Every stage on cuda at tiny sizes (horizon 8: the scripted reference in evaluate needs 8 actions);
+# pretrain is the torch CUDA step.
 DEV=${DEVICE:-cuda}  # DEVICE=cpu runs the same script on the CPU (how it was checked)
-T=(--device "$DEV" --set sim.horizon=2 --set sim.lqt_points=2 --set sim.surface_points=128 --quiet)
+T=(--device "$DEV" --set sim.horizon=8 --set sim.lqt_points=2 --set sim.surface_points=128 --quiet)
 t0=$(date +%s.%N)
 $PY -m softgpt_cli explore --tool rolling-pin --shape ball --episodes 2 -o "$W/x.h5" "${T[@]}"
 $PY -m softgpt_cli skeletonise "$W/x.h5" -o "$W/g.h5" --epochs 1 --set skeleton.pretrain_epochs=0 "${T[@]}"
