@@ -16,14 +16,26 @@ from softgpt_cli.errors import UserError
 
 
 class _Group(click.Group):
-    """Turns a UserError anywhere below into one line on stderr and exit code 2."""
+    """Turns a UserError anywhere below into one line on stderr and exit code 2, and Ctrl-C
+    into one line saying how to resume and exit code 130 (128 + SIGINT, as shells do)."""
 
     def invoke(self, ctx):
+        from softgpt_cli.common import Console
         try:
             return super().invoke(ctx)
         except UserError as e:
             click.echo(f"error: {e}", err=True)
             ctx.exit(2)
+        except KeyboardInterrupt:
+            note = Console.note
+            done = f" ({note[0]} of {note[1]} {note[2]} done)" if note else ""
+            click.echo(f"\ninterrupted: rerun the same command to resume{done}", err=True)
+            ctx.exit(130)
+
+    def list_commands(self, ctx):
+        """Stages in pipeline order (click sorts by name), then the helpers."""
+        order = {name: i for i, name in enumerate(_ORDER)}
+        return sorted(self.commands, key=lambda n: (order.get(n, len(order)), n))
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -71,6 +83,10 @@ def dataset_info(file, as_json):
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.world import TABLE1
 
+    left = fmt.unfinished(file)
+    if left is not None and not file.exists():
+        _unfinished_info(file, left, as_json)
+        return
     with fmt.open_dataset(file) as ds:
         attrs = ds.attrs
         comp = ds.composition() if ds.kind in fmt.SCHEMA else {}
@@ -107,6 +123,31 @@ def dataset_info(file, as_json):
     for k in ("skeleton_quality", "metrics"):
         if k in info:
             con.print(f"{k}: {info[k]}")
+    if left is not None and left["parts"]:
+        con.print(f"[yellow]unfinished:[/yellow] a rerun that adds to this file stopped with "
+                  f"{left['parts']} more finished episodes in {left['folder']}/; rerun it to finish")
+
+
+def _unfinished_info(file: Path, left: dict, as_json: bool) -> None:
+    """``dataset info`` on an output whose run has not finished: what its parts folder holds."""
+    from softgpt_cli.world import TABLE1
+
+    comp = left["composition"]
+    info = {"file": str(file), "kind": left["kind"], "unfinished": True, "finished_parts": left["parts"],
+            "parts_folder": left["folder"], "episodes": left["parts"],
+            "contact_samples": sum(c["contact"] for c in comp.values()),
+            "steps": sum(c["steps"] for c in comp.values()),
+            "cells": [{"a": a, "b": b, **c, "paper": TABLE1.get((a, b))} for (a, b), c in sorted(comp.items())]}
+    if as_json:
+        click.echo(json.dumps(info))
+        return
+    from rich.console import Console
+    con = Console()
+    con.print(f"[bold]{file}[/bold] is unfinished ({left['kind']}): {left['parts']} episode(s) finished so far, "
+              f"in {left['folder']}/; rerun the command that makes it to resume and finish it")
+    if left["kind"] in ("interaction", "graph") and comp:
+        con.print(_composition_table(comp, left["kind"]))
+    con.print(f"{info['episodes']} episodes, {info['steps']} steps, {info['contact_samples']} with contact so far")
 
 
 @dataset.command("validate")
@@ -170,6 +211,7 @@ def _register():
         cli.add_command(cmd)
 
 
+_ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "run", "dataset", "recipe", "make-targets"]
 _COMMANDS = [
     ("softgpt_cli.explore.command", "explore"),
     ("softgpt_cli.skeleton.command", "skeletonise"),

@@ -53,7 +53,7 @@ def stage_options(default_output: str | None = None):
         @functools.wraps(fn)
         def wrapper(*a, recipe_path, sets, seed, device, output, resume, quiet, **kw):
             args = StageArgs(recipe_path, tuple(sets), seed, device, output, not resume, quiet)
-            Console.quiet = quiet
+            Console.quiet, Console.note = quiet, None
             return fn(*a, args=args, **kw)
 
         return wrapper
@@ -65,6 +65,8 @@ class Console:
     """rich output on stderr; log lines go through it so they don't break progress bars."""
     quiet = False
     _console = None
+    note: tuple[int, int, str] | None = None
+    """(done, total, unit) of the running stage, for the message after Ctrl-C."""
 
     @classmethod
     def get(cls):
@@ -83,15 +85,35 @@ class Console:
         cls.get().print(f"[yellow]warning:[/yellow] {msg}")
 
     @classmethod
+    def progress_note(cls, done: int, total: int, unit: str) -> None:
+        """Record how far the stage is (shown if the user interrupts it)."""
+        cls.note = (int(done), int(total), unit)
+
+    @classmethod
     def progress(cls):
-        """A rich Progress to use as a context manager (disabled under --quiet)."""
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-        return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                        TimeElapsedColumn(), console=cls.get(), disable=cls.quiet, transient=False)
+        """A rich Progress with elapsed time and ETA, as a context manager (disabled under --quiet)."""
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                   TimeRemainingColumn)
+        return Progress(TextColumn("{task.description}"), BarColumn(bar_width=24), MofNCompleteColumn(),
+                        TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
+                        console=cls.get(), disable=cls.quiet, transient=False)
 
 
 log = Console.log
 warn = Console.warn
+
+
+def watch_steps(env, on_step) -> None:
+    """Call ``on_step(info)`` after every ``env.step`` (step-level progress bars), leaving the
+    stage's own episode loop as it is."""
+    step = env.step
+
+    def stepped(action):
+        out = step(action)
+        on_step(out[-1])
+        return out
+
+    env.step = stepped
 
 
 def require_file(path) -> Path:

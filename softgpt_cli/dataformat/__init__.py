@@ -22,6 +22,6 @@ from softgpt_cli.dataformat.schema import (  # noqa: F401  (the public names eve
     episode_name, file_sha256, git_commit, parent_record, provenance,
 )
 from softgpt_cli.dataformat.reader import Dataset, EpisodeRef, open_dataset  # noqa: F401
-from softgpt_cli.dataformat.writer import DatasetWriter, split_episodes  # noqa: F401
+from softgpt_cli.dataformat.writer import DatasetWriter, settings_diff, split_episodes, unfinished  # noqa: F401
 from softgpt_cli.dataformat.targets import read_target, write_target  # noqa: F401
 from softgpt_cli.dataformat.merge import merge, validate  # noqa: F401

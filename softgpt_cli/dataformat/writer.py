@@ -89,15 +89,23 @@ class DatasetWriter:
         self.valid_fraction = valid_fraction
         self.parts = self.path.with_name(self.path.name + ".parts")
         self.attrs = provenance(kind, recipe_json, seed, parents, settings)
+        self.recipe_json = recipe_json
         self._lock_fd = self._lock()
         self._settings = self.attrs["settings"]
         self._changed = False
         self._keep_final = False
+        # fresh: nothing of an earlier run was found (no final file, no parts), so stage state kept
+        # beside the output (such as explore's agents) is stale and must not be resumed
+        self.fresh = True
         try:
             self._open_existing(overwrite)
         except BaseException:
             self.close()
             raise
+
+    @property
+    def _manifest(self) -> Path:
+        return self.parts / "manifest.json"
 
     def _open_existing(self, overwrite: bool) -> None:
         kind = self.kind
@@ -106,23 +114,33 @@ class DatasetWriter:
         elif self.path.exists():
             with Dataset(self.path) as ds:
                 if ds.kind != kind or json.dumps(ds.settings(), sort_keys=True) != self._settings:
-                    raise UserError(self._mismatch(ds.kind, ds.settings()))
-            self._keep_final = True
-        self.parts.mkdir(parents=True, exist_ok=True)
-        manifest = self.parts / "manifest.json"
-        if manifest.exists():
-            m = json.loads(manifest.read_text())
+                    raise UserError(self._mismatch(ds.kind, ds.settings(), ds.attrs.get("recipe")))
+            self._keep_final, self.fresh = True, False
+        if self._manifest.exists():
+            m = json.loads(self._manifest.read_text())
             if m["kind"] != kind or m["settings"] != self._settings:
-                raise UserError(self._mismatch(m["kind"], json.loads(m["settings"])))
-        else:
-            tmp = manifest.with_suffix(".tmp")
-            tmp.write_text(json.dumps({"kind": kind, "settings": self._settings}))
-            os.replace(tmp, manifest)
+                raise UserError(self._mismatch(m["kind"], json.loads(m["settings"]), m.get("recipe")))
+            self.fresh = False
         for stale in self.parts.glob("*.h5.tmp"):  # a partial episode from a killed run
             stale.unlink()
 
-    def _mismatch(self, kind, settings) -> str:
-        return (f"{str(self.path)!r} was made with other settings ({kind}, {settings}); "
+    def _claim_parts(self) -> None:
+        """Create the parts folder and its manifest, on the first thing a run puts there, so a run
+        that fails before that leaves nothing that blocks the next one."""
+        if self._manifest.exists():
+            return
+        self.parts.mkdir(parents=True, exist_ok=True)
+        tmp = self._manifest.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"kind": self.kind, "settings": self._settings, "recipe": self.recipe_json}))
+        os.replace(tmp, self._manifest)
+
+    def _mismatch(self, kind, settings: dict, recipe_json: str | None) -> str:
+        if kind != self.kind:
+            return (f"{str(self.path)!r} is a {kind} file, not {self.kind}; choose another output "
+                    f"or pass --overwrite")
+        diffs = settings_diff(settings, json.loads(self._settings), recipe_json, self.recipe_json)
+        shown = "; ".join(diffs[:6]) + (f"; and {len(diffs) - 6} more" if len(diffs) > 6 else "")
+        return (f"{str(self.path)!r} was made with other settings ({shown}); "
                 f"rerun with the same settings to resume, or pass --overwrite")
 
     def _lock(self):
@@ -139,10 +157,11 @@ class DatasetWriter:
     @property
     def work_dir(self) -> Path:
         """A folder for the stage's own resumable state (checkpoints); removed on finalise."""
+        self._claim_parts()
         return self.parts
 
     def _part_files(self) -> list[Path]:
-        return sorted(self.parts.glob("*.h5"))
+        return part_files(self.parts)
 
     def episodes(self, a: str | None = None, b: str | None = None) -> list[EpisodeRef]:
         """Complete episodes so far: those in the final file and in the parts folder."""
@@ -174,6 +193,7 @@ class DatasetWriter:
     def write_episode(self, a: str, b: str, data: dict, attrs: dict) -> EpisodeRef:
         """Write one finished episode; after this returns it survives any crash."""
         name = episode_name(len(self.episodes(a, b)))
+        self._claim_parts()
         part = self.parts / f"{a}__{b}__{name}.h5"
         with _atomic_h5(part) as f:
             _write_episode_group(f.create_group(f"{a}/{b}/{name}"), self.kind, data, attrs)
@@ -205,10 +225,68 @@ class DatasetWriter:
         return self.path
 
     def close(self):
+        """Release the lock; a parts folder holding nothing of this run is removed."""
+        if self.parts.is_dir() and {p.name for p in self.parts.iterdir()} <= {"manifest.json"}:
+            shutil.rmtree(self.parts, ignore_errors=True)
         if self._lock_fd is not None:
             self.path.with_name(self.path.name + ".lock").unlink(missing_ok=True)
             os.close(self._lock_fd)
             self._lock_fd = None
+
+
+def part_files(parts: Path) -> list[Path]:
+    """The finished episodes in a parts folder, one file each (``tool__shape__episode_N.h5``)."""
+    return sorted(parts.glob("*.h5"))
+
+
+def _flat(d, prefix: str = "") -> dict:
+    if not isinstance(d, dict):
+        return {prefix[:-1]: d}
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}."))
+    return out
+
+
+def settings_diff(old: dict, new: dict, old_recipe: str | None, new_recipe: str | None) -> list[str]:
+    """'key: OLD in the file, NEW now' for each setting that differs. A hashed setting (such as
+    a recipe section's sha256) is explained by the recipe keys that differ, when both recipes are
+    known (the recipe's name is a label, never a setting)."""
+    fo, fn = _flat(old), _flat(new)
+    out = []
+    for k in sorted(set(fo) | set(fn)):
+        if fo.get(k) == fn.get(k):
+            continue
+        hashed = isinstance(fn.get(k), str) and len(fn[k]) >= 16 and all(c in "0123456789abcdef" for c in fn[k])
+        if hashed and old_recipe and new_recipe:
+            ro, rn = _flat(json.loads(old_recipe)), _flat(json.loads(new_recipe))
+            keys = [r for r in sorted(set(ro) | set(rn)) if r != "name" and ro.get(r) != rn.get(r)]
+            if keys:
+                out += [f"{r}: {ro.get(r, '-')} in the file, {rn.get(r, '-')} now" for r in keys]
+                continue
+        out.append(f"{k}: {fo.get(k, '-')} in the file, {fn.get(k, '-')} now")
+    return out
+
+
+def unfinished(path: str | Path) -> dict | None:
+    """What an unfinished run left beside ``path`` (None when nothing): kind, finished parts
+    and their composition per cell, from the parts folder alone."""
+    parts = Path(path).with_name(Path(path).name + ".parts")
+    manifest = parts / "manifest.json"
+    if not manifest.exists():
+        return None
+    m = json.loads(manifest.read_text())
+    comp: dict = {}
+    for p in part_files(parts):
+        a, b, name = p.stem.split("__")
+        c = comp.setdefault((a, b), {"episodes": 0, "steps": 0, "contact": 0})
+        with h5py.File(p, "r") as f:
+            at = f[f"{a}/{b}/{name}"].attrs
+            c["episodes"] += 1
+            c["steps"] += int(at.get("length", 0))
+            c["contact"] += int(at.get("n_contact", 0))
+    return {"kind": m["kind"], "parts": sum(c["episodes"] for c in comp.values()), "composition": comp,
+            "folder": str(parts)}
 
 
 def _all_keys(f: h5py.File) -> list[str]:

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Callable
 
 from softgpt_cli import dataformat as fmt
-from softgpt_cli.common import log
+from softgpt_cli.common import Console, log
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
 from softgpt_cli.world import TABLE1, cells, check_pair, get_task
@@ -35,6 +35,7 @@ class Pipeline:
     def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str):
         self.recipe, self.dir, self.seed, self.device = recipe, run_dir, seed, device
         self.manifest_path = run_dir / "run.json"
+        self.stages_done = 0
         self.jobs = self.explore_jobs()  # bad cells, tasks or variants fail before anything is written
         for task in recipe.run.tasks:
             get_task(task)
@@ -56,16 +57,23 @@ class Pipeline:
         key = hashlib.sha256(blob.encode()).hexdigest()
         rec = self.manifest["stages"].get(name)
         if rec and rec["key"] == key and all(p.exists() for p in outputs):
-            log(f"[dim]skip {name}: done ({rec['seconds']:.0f} s earlier)[/dim]")
+            log(f"[dim]{name}: already complete ({rec['seconds']:.0f} s earlier), skipped[/dim]")
+            self.stages_done += 1
             return False
         log(f"[bold]stage {name}[/bold]")
+        Console.progress_note(self.stages_done, self.n_stages(), "stages")
         t0 = time.perf_counter()
         fn()
         prev = rec["seconds"] if rec and rec.get("key") == key else 0.0  # time before a kill is lost
         self.manifest["stages"][name] = {"key": key, "outputs": [str(p) for p in outputs],
                                          "seconds": prev + time.perf_counter() - t0}
         self._save()
+        self.stages_done += 1
         return True
+
+    def n_stages(self) -> int:
+        r = self.recipe.run
+        return 3 + 2 * len(r.tasks) * len(r.variants) * len(r.seeds)
 
     # ------------------------------------------------------------ the stages
     def run(self) -> Path:
@@ -82,7 +90,7 @@ class Pipeline:
 
         from softgpt_cli.skeleton.run import skeletonise_file
         self.stage("skeletonise", {"recipe": r.section_hash("skeleton"), "seed": self.seed}, [data], [graphs, skel],
-                   lambda: skeletonise_file(data, graphs, r, self.seed, self.device, quiet=True))
+                   lambda: skeletonise_file(data, graphs, r, self.seed, self.device))
 
         from softgpt_cli.worldmodel.train import pretrain
         self.stage("pretrain", {"recipe": r.section_hash("pretrain"), "seed": self.seed}, [graphs], [model],

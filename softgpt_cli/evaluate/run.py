@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli.common import Console, watch_steps
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
 from softgpt_cli.world import get_task
@@ -94,9 +95,16 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
         policies.update(reference_policies(env, task, sim_cfg, seed))
     out_dir.mkdir(parents=True, exist_ok=True)
     results, all_eps, t0 = {}, {}, time.perf_counter()
-    for name, act in policies.items():
-        all_eps[name] = [run_episode(env, act, s, keep_frames=(i == 0)) for i, s in enumerate(seeds)]
-        results[name] = summarise(all_eps[name])
+    with Console.progress() as progress:  # step-level, over every policy's test episodes
+        bar = progress.add_task(f"evaluate {task}", total=len(policies) * n * env.max_steps)
+        watch_steps(env, lambda info: progress.advance(bar))
+        for k, (name, act) in enumerate(policies.items()):
+            all_eps[name] = []
+            for i, s in enumerate(seeds):
+                Console.progress_note(k * n + i, len(policies) * n, "test episodes")
+                all_eps[name].append(run_episode(env, act, s, keep_frames=(i == 0)))
+                progress.update(bar, completed=(k * n + i + 1) * env.max_steps)  # episodes may end early
+            results[name] = summarise(all_eps[name])
     summary = {"task": task, "policy": str(policy_path) if policy_path else None, **meta,
                "parents": fmt.parent_record(parents), "seeds": seeds, "episodes": n,
                "results": results, "seconds": round(time.perf_counter() - t0, 2)}

@@ -25,8 +25,11 @@ def _shard(value: str) -> tuple[int, int]:
 @click.option("--episodes", type=int, help="Episodes per cell (when --samples is not given).")
 @click.option("--scale", type=float, help="With --all: multiply the paper's counts by this, e.g. 0.01.")
 @click.option("--shard", default="0/1", show_default=True, help="I/N: this process's share, with disjoint seeds.")
+@click.option("--keep-agents", is_flag=True,
+              help="Keep the agents' checkpoints (OUT.agents/) after success, to grow the file later with the "
+                   "same agents [default: removed].")
 @stage_options(default_output="data.h5")
-def explore(tool, shape, all_cells, samples, episodes, scale, shard, args):
+def explore(tool, shape, all_cells, samples, episodes, scale, shard, keep_agents, args):
     """Run the maximum-exploration SAC agent and record point clouds and tool poses."""
     if not all_cells and not (tool and shape):
         raise UserError("give --tool and --shape, or --all")
@@ -44,5 +47,6 @@ def explore(tool, shape, all_cells, samples, episodes, scale, shard, args):
     ex = recipe.explore
     jobs = jobs_for(tool, shape, all_cells, samples if samples is not None else ex.samples,
                     episodes if episodes is not None else ex.episodes, scale if scale is not None else ex.scale)
-    out = run_explore(args.output, jobs, recipe, args.seed, args.device, _shard(shard), args.overwrite)
+    out = run_explore(args.output, jobs, recipe, args.seed, args.device, _shard(shard), args.overwrite,
+                      keep_agents=keep_agents)
     click.echo(f"wrote {out}")

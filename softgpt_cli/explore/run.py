@@ -24,6 +24,7 @@ from softgpt_cli import dataformat as fmt
 from softgpt_cli.checkpoint import save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
+from softgpt_cli.errors import UserError
 from softgpt_cli.world import TABLE1, TOOLS, cells, check_pair
 
 def features(obs: dict, t: int, horizon: int) -> np.ndarray:
@@ -78,6 +79,7 @@ class CellExplorer:
         self.episodes_done = 0
         self.next_index = 0
         self.pending = None
+        self.on_step = None  # called as on_step(steps, contact steps) after each step: the progress bar
         if ckpt_path.exists():
             import torch
             ck = torch.load(ckpt_path, weights_only=False)
@@ -122,6 +124,8 @@ class CellExplorer:
                 particles.append(self.env.particles())
             n_contact += bool(info["contact"])
             feat, prev = next_feat, info
+            if self.on_step is not None:
+                self.on_step(t + 1, n_contact)
             if terminated or truncated or (contact_left is not None and n_contact >= contact_left):
                 break
         if not frames["action"]:
@@ -137,49 +141,84 @@ class CellExplorer:
 
 
 def explore(output: Path, jobs: list[Job], recipe: Recipe, seed: int, device: str,
-            shard: tuple[int, int] = (0, 1), overwrite: bool = False) -> Path:
-    """Fill each job's cell of ``output`` (resuming) and finalise the file."""
+            shard: tuple[int, int] = (0, 1), overwrite: bool = False, keep_agents: bool = False) -> Path:
+    """Fill each job's cell of ``output`` (resuming) and finalise the file.
+
+    The agents' checkpoints (``OUT.h5.agents/``) are removed after success unless ``keep_agents``
+    (keep them to grow the file later with the same learning agents)."""
     from softgpt_cli.sim.engine import init_taichi
 
     for j in jobs:
         check_pair(j.tool, j.shape)
+    init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)  # a bad device fails before any file
     writer = fmt.DatasetWriter(output, "interaction", recipe.to_json(), seed, [],
                                settings_of(recipe, seed, shard), overwrite=overwrite)
     agents_dir = output.with_name(output.name + ".agents")
-    if overwrite:
+    try:
+        if writer.fresh:  # agents of a run that never wrote an episode, or of an overwritten one
+            shutil.rmtree(agents_dir, ignore_errors=True)
+        agents_dir.mkdir(exist_ok=True)
+        counts = [writer.count(j.tool, j.shape) for j in jobs]
+        done = [_progress(c, j) for c, j in zip(counts, jobs)]
+        total = sum(j.samples or j.episodes for j in jobs)
+        unit = "contact samples" if all(j.samples for j in jobs) else "episodes"
+        if sum(done) >= total:
+            log(f"{output} is already complete ({sum(done)} of {total} {unit})")
+        elif sum(done):
+            log(f"resuming {output} at {sum(done)} of {total} {unit}")
+        Console.progress_note(sum(done), total, unit)
+        with Console.progress() as progress:
+            for i, job in enumerate(jobs):
+                before = sum(done[:i])
+                _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress,
+                              lambda n, b=before: Console.progress_note(b + n, total, unit))
+        writer.finalize()
+    finally:
+        writer.close()
+        if agents_dir.is_dir() and not any(agents_dir.iterdir()):
+            agents_dir.rmdir()  # a run that stopped before its first episode leaves nothing behind
+    if not keep_agents:
         shutil.rmtree(agents_dir, ignore_errors=True)
-    agents_dir.mkdir(exist_ok=True)
-    init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
-    with Console.progress() as progress:
-        for job in jobs:
-            _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress)
-    writer.finalize()
     return output
+
+
+def _progress(c: dict, job: Job) -> int:
+    goal = job.samples or job.episodes
+    return min(goal, c["contact"] if job.samples else c["episodes"])
 
 
 def _done(c: dict, job: Job) -> bool:
     return c["contact"] >= job.samples if job.samples else c["episodes"] >= job.episodes
 
 
-def _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress) -> None:
+def _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress, note=lambda n: None) -> None:
     c = writer.count(job.tool, job.shape)
     goal = job.samples or job.episodes
     bar = progress.add_task(f"explore {job.tool}/{job.shape} ({'contact samples' if job.samples else 'episodes'})",
-                            total=goal, completed=min(goal, c["contact"] if job.samples else c["episodes"]))
+                            total=goal, completed=_progress(c, job))
     if _done(c, job):
         return
     cell = CellExplorer(job, recipe, seed, shard, device, agents_dir / f"{job.tool}__{job.shape}.pt")
     if cell.pending is not None and c["episodes"] < cell.episodes_done:
         writer.write_episode(job.tool, job.shape, *cell.pending)  # checkpointed but not yet written
         c = writer.count(job.tool, job.shape)
+    horizon = recipe.sim.horizon
+    # step-level progress: a fraction of an episode per step, or the contact samples so far
+    cell.on_step = lambda t, n: progress.update(bar, completed=min(goal, (
+        c["contact"] + n if job.samples else c["episodes"] + t / horizon)))
     t0 = time.perf_counter()
     index = max(c["episodes"], cell.next_index)  # attempts, blown-up ones included
+    blowups = 0
     while not _done(c, job):
         left = job.samples - c["contact"] if job.samples else None
         result = cell.run_episode(index, left)
         index += 1
         if result is None:
+            blowups += 1
+            if blowups >= MAX_BLOWUPS:
+                raise UserError(_blowup_message(job, recipe, blowups))
             continue
+        blowups = 0
         if not recipe.explore.keep_noncontact:
             result = (_only_contact(result[0]), result[1])
             if result[0] is None:
@@ -188,9 +227,24 @@ def _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress
         cell.save(pending=result)
         writer.write_episode(job.tool, job.shape, *result)
         c = writer.count(job.tool, job.shape)
-        progress.update(bar, completed=min(goal, c["contact"] if job.samples else c["episodes"]))
+        progress.update(bar, completed=_progress(c, job))
+        note(_progress(c, job))
     log(f"{job.tool}/{job.shape}: {c['episodes']} episodes, {c['contact']} contact samples "
         f"({time.perf_counter() - t0:.1f} s)")
+
+
+MAX_BLOWUPS = 3
+"""Episodes in a row that blow up at their first step before explore gives up: the settings
+make the simulation unstable, and retrying with new seeds would never end."""
+
+
+def _blowup_message(job: Job, recipe: Recipe, n: int) -> str:
+    sim = recipe.sim
+    fix = (f"lower sim.dt (now {sim.dt:g}) and raise sim.substeps to keep the time per action"
+           if hasattr(sim, "dt") else "raise sim.substeps")
+    return (f"the simulator blew up at the first step of {n} episodes in a row ({job.tool}/{job.shape}): "
+            f"the substep is too long for this grid and material (CFL limit); {fix}, or lower "
+            f"sim.move_scale (now {sim.move_scale:g}) if the tool moves too fast")
 
 
 def _only_contact(data: dict):

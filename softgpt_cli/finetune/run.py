@@ -25,7 +25,7 @@ import numpy as np
 
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.checkpoint import save_checkpoint
-from softgpt_cli.common import Console, log, warn
+from softgpt_cli.common import Console, log, warn, watch_steps
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
 from softgpt_cli.finetune.variants import get_variant
@@ -265,7 +265,7 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
                             f"use --overwrite to start it anew, or choose another -o")
         if ck["episodes_done"] >= n_episodes:
             _write_rows(log_file, ck["log_rows"])
-            log(f"{output}: {ck['episodes_done']} episodes already done")
+            log(f"{output} is already complete ({ck['episodes_done']} of {n_episodes} episodes)")
             return output
     output.parent.mkdir(parents=True, exist_ok=True)
     tuner = Finetuner(task, variant, models, recipe, seed, device)
@@ -275,7 +275,10 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
     _write_rows(log_file, tuner.rows)  # truncate to the checkpoint's rows (or start empty)
     with Console.progress() as progress:
         bar = progress.add_task(f"finetune {task}/{variant}", total=n_episodes, completed=len(tuner.rows))
+        # step-level progress: a fraction of an episode per real step
+        watch_steps(tuner.env, lambda info: progress.advance(bar, 1 / recipe.sim.horizon))
         for index in range(len(tuner.rows), n_episodes):
+            Console.progress_note(index, n_episodes, "episodes")
             row = tuner.run_episode(index)
             _append_row(log_file, row)
             tuner.rows.append(row)
