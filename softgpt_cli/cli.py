@@ -58,7 +58,7 @@ def _composition_table(comp: dict, kind: str):
     from rich.table import Table
     from softgpt_cli.world import SHAPES, TABLE1, TOOLS
 
-    table = Table(title="contact samples / paper's count (episodes; all steps)")
+    table = Table(title="contact samples / paper's count, then (episodes; all steps)")
     table.add_column("shape \\ tool")
     for t in TOOLS:
         table.add_column(t, justify="right")
@@ -69,8 +69,8 @@ def _composition_table(comp: dict, kind: str):
                 row.append("-" if (t, s) not in comp else "?")
                 continue
             c = comp.get((t, s))
-            row.append(f"0 / {TABLE1[(t, s)]}" if c is None else
-                       f"{c['contact']} / {TABLE1[(t, s)]} ({c['episodes']}; {c['steps']})")
+            row.append(f"0 / {TABLE1[(t, s)]}" if c is None else  # two lines: the table fits 100 columns
+                       f"{c['contact']} / {TABLE1[(t, s)]}\n({c['episodes']}; {c['steps']})")
         table.add_row(*row)
     return table
 
@@ -111,6 +111,7 @@ def dataset_info(file, as_json):
         return
     from rich.console import Console
     con = Console()
+    con.width = min(con.width, 100)
     con.print(f"[bold]{file}[/bold]: {info['kind']} file, format {info['format_version']}, "
               f"softgpt {info['softgpt_version']} ({info['git_commit'][:10] or 'no git'}), "
               f"made {info['created_utc']}, recipe {info['recipe_name']!r}, seed {info['seed']}")
@@ -143,6 +144,7 @@ def _unfinished_info(file: Path, left: dict, as_json: bool) -> None:
         return
     from rich.console import Console
     con = Console()
+    con.width = min(con.width, 100)
     con.print(f"[bold]{file}[/bold] is unfinished ({left['kind']}): {left['parts']} episode(s) finished so far, "
               f"in {left['folder']}/; rerun the command that makes it to resume and finish it")
     if left["kind"] in ("interaction", "graph") and comp:
@@ -180,7 +182,8 @@ def dataset_merge(inputs, output):
 
 @cli.command("recipe")
 @click.argument("recipe_path", metavar="[RECIPE]", required=False, type=click.Path(dir_okay=False))
-@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override one recipe key (repeatable).")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+              help="Override one recipe key (repeatable) [default: none].")
 def recipe_cmd(recipe_path, sets):
     """Every recipe key with its value (defaults, then RECIPE, then --set), valid range and meaning."""
     import textwrap

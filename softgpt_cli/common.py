@@ -31,7 +31,7 @@ class StageArgs:
         return load_recipe(self.recipe_path, self.sets)
 
 
-def stage_options(default_output: str | None = None):
+def stage_options(default_output: str | None = None, output_help: str = "Output file."):
     """Add --recipe, --set, --seed, --device, -o/--output, --resume/--overwrite, --quiet.
 
     The wrapped function receives one ``args: StageArgs`` instead of the seven options.
@@ -39,16 +39,16 @@ def stage_options(default_output: str | None = None):
 
     def deco(fn):
         @click.option("--recipe", "recipe_path", type=click.Path(dir_okay=False),
-                      help="TOML recipe whose values override the defaults.")
+                      help="TOML recipe whose values override the defaults [default: none, the built-in defaults].")
         @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
-                      help="Override one recipe key, e.g. --set sim.n_particles=500 (repeatable).")
+                      help="Override one recipe key, e.g. --set sim.n_particles=500 (repeatable) [default: none].")
         @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
         @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu",
                       show_default=True, help="Where simulation and training run.")
         @click.option("-o", "--output", type=click.Path(path_type=Path), default=default_output,
-                      help="Output file." + (f" [default: {default_output}]" if default_output else ""))
+                      help=output_help + (f" [default: {default_output}]" if default_output else ""))
         @click.option("--resume/--overwrite", "resume", default=True,
-                      help="Continue an output made with the same settings (default), or start it anew.")
+                      help="Continue an output made with the same settings, or start it anew [default: --resume].")
         @click.option("--quiet", is_flag=True, help="No progress bars or log lines.")
         @functools.wraps(fn)
         def wrapper(*a, recipe_path, sets, seed, device, output, resume, quiet, **kw):

@@ -41,7 +41,8 @@ def run_dir(tmp_path_factory):
 
 def test_rerun_skips_finished_stages_and_completes_the_report(run_dir):
     d, before, data_hash, log = run_dir
-    assert "skip explore" in log
+    assert "explore: already complete" in log
+    assert "training the skeleton model" in log and "epoch 1/" in log  # skeletonise is not silent inside run
     after = json.loads((d / "run.json").read_text())["stages"]
     assert after["explore"] == before["explore"]
     assert fmt.file_sha256(d / "data" / "interaction.h5") == data_hash
@@ -56,7 +57,7 @@ def test_rerun_skips_finished_stages_and_completes_the_report(run_dir):
     assert list((d / "figures").glob("snapshots_rolling_*.png"))
     # a third run redoes nothing
     res = softgpt("run", str(TINY), "-o", str(d))
-    assert res.returncode == 0 and res.stderr.count("skip ") == len(after)
+    assert res.returncode == 0 and res.stderr.count(": already complete") == len(after)
 
 
 def test_evaluate_a_tiny_policy(run_dir, tmp_path):

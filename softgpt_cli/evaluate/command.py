@@ -10,14 +10,17 @@ from softgpt_cli.errors import UserError
 
 
 @click.command()
-@click.option("--task", help="rolling, cutting, gathering or shaping.")
+@click.option("--task", help="rolling, cutting, gathering or shaping [default: none; needed unless --compare].")
 @click.option("--policy", "policy_path", type=click.Path(path_type=Path),
-              help="A finetuned policy.pt (default: the newest one for the task under runs/).")
-@click.option("--episodes", type=int, help="Test episodes (default: recipe evaluate.episodes).")
+              help="A finetuned policy.pt [default: the newest one for the task under runs/].")
+@click.option("--episodes", type=int, help="Test episodes [default: recipe evaluate.episodes].")
 @click.option("--compare", "compare", multiple=True, type=click.Path(path_type=Path),
-              help="Instead: draw learning curves from finetune logs in these runs/folders (repeatable).")
-@click.option("--threshold", type=float, help="With --compare: normalized incremental IoU to reach.")
-@stage_options(default_output="results")
+              help="Instead: draw learning curves from finetune logs in these runs/ folders (repeatable) "
+                   "[default: none].")
+@click.option("--threshold", type=float,
+              help="With --compare: normalized incremental IoU to reach [default: recipe evaluate.threshold].")
+@stage_options(default_output="results", output_help="Output folder: TASK.json, TASK.h5 and TASK_snapshots.png, "
+               "or with --compare learning_curves.png and .md.")
 def evaluate(task, policy_path, episodes, compare, threshold, args):
     """Run a policy (and the scripted and random references) on fresh test seeds."""
     recipe = args.recipe()
@@ -43,9 +46,10 @@ def evaluate(task, policy_path, episodes, compare, threshold, args):
     if policy_path is None:
         policy_path = newest_policy(task)
         if policy_path is None:
-            raise UserError(f"no finetuned policy for {task!r} under runs/; make one with "
-                            f"`softgpt finetune --task {task} --model softgpt.pt -o runs/mine/finetune/"
-                            f"{task}/full/seed0/policy.pt` or `softgpt run recipes/quick.toml`, or pass --policy")
+            raise UserError(f"no finetuned policy for {task!r} under runs/; train one with `softgpt run "
+                            f"recipes/quick.toml --set run.tasks={task}` (every stage) or, from a pre-trained "
+                            f"model, `softgpt finetune --task {task} --model softgpt.pt -o runs/mine/finetune/"
+                            f"{task}/full/seed0/policy.pt`, or pass --policy")
         log(f"evaluating the newest {task} policy: {policy_path}")
     elif not policy_path.is_file():
         raise UserError(f"policy file {str(policy_path)!r} does not exist")

@@ -12,9 +12,11 @@ from softgpt_cli.errors import UserError
 @click.argument("recipe_path", metavar="RECIPE", type=click.Path(path_type=Path))
 @click.option("-o", "--output", type=click.Path(path_type=Path),
               help="Run folder [default: runs/RECIPE_NAME].")
-@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override one recipe key (repeatable).")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+              help="Override one recipe key (repeatable) [default: none].")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
-@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True,
+              help="Where simulation and training run.")
 @click.option("--quiet", is_flag=True, help="No progress bars or log lines.")
 def run(recipe_path, output, sets, seed, device, quiet):
     """Explore -> skeletonise -> pretrain -> finetune -> evaluate -> report.md.

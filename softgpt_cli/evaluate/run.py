@@ -161,8 +161,10 @@ def print_table(summary: dict) -> None:
     for m in (*METRICS, "return"):
         table.add_column(m, justify="right")
     for name, res in summary["results"].items():
-        table.add_row(name, *[f"{res['mean'][m]:.4f} ± {res['std'][m]:.4f}" for m in (*METRICS, "return")])
-    Console().print(table)
+        table.add_row(name, *[f"{res['mean'][m]:.3f} ± {res['std'][m]:.3f}" for m in (*METRICS, "return")])
+    con = Console()
+    con.width = min(con.width, 100)
+    con.print(table)
 
 
 def newest_policy(task: str, root: Path = Path("runs")) -> Path | None:

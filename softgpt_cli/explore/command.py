@@ -18,12 +18,13 @@ def _shard(value: str) -> tuple[int, int]:
 
 
 @click.command()
-@click.option("--tool", help="rolling-pin, knife, dual-flats or rolling-ball.")
-@click.option("--shape", help="ball, two-balls, cuboid or random (Table 1's pairs only).")
+@click.option("--tool", help="rolling-pin, knife, dual-flats or rolling-ball [default: none; needed unless --all].")
+@click.option("--shape", help="ball, two-balls, cuboid or random, Table 1's pairs only [default: none; needed unless "
+                              "--all].")
 @click.option("--all", "all_cells", is_flag=True, help="Every Table 1 cell, with the paper's counts x --scale.")
-@click.option("--samples", type=int, help="Stop each cell at this many contact samples.")
-@click.option("--episodes", type=int, help="Episodes per cell (when --samples is not given).")
-@click.option("--scale", type=float, help="With --all: multiply the paper's counts by this, e.g. 0.01.")
+@click.option("--samples", type=int, help="Stop each cell at this many contact samples [default: recipe explore.samples].")
+@click.option("--episodes", type=int, help="Episodes per cell when no --samples [default: recipe explore.episodes].")
+@click.option("--scale", type=float, help="With --all: multiply the paper's counts by this, e.g. 0.01 [default: recipe explore.scale].")
 @click.option("--shard", default="0/1", show_default=True, help="I/N: this process's share, with disjoint seeds.")
 @click.option("--keep-agents", is_flag=True,
               help="Keep the agents' checkpoints (OUT.agents/) after success, to grow the file later with the "

@@ -17,9 +17,10 @@ from softgpt_cli.world import TASKS
 @click.option("--recipe", "recipe_path", type=click.Path(dir_okay=False),
               help="TOML recipe whose sim section sets the simulator (default sizes otherwise).")
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
-              help="Override one recipe key, e.g. --set sim.n_particles=3000 (repeatable).")
+              help="Override one recipe key, e.g. --set sim.n_particles=3000 (repeatable) [default: none].")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the particles' sampling.")
-@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True,
+              help="Where the simulator runs.")
 @click.option("-o", "--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder of the target files. [default: datasets/targets, or $SOFTGPT_TARGETS]")
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")

@@ -14,11 +14,12 @@ from softgpt_cli.errors import UserError
 @click.command("skeletonise")
 @click.argument("input", type=click.Path(path_type=Path))
 @click.option("--model", "model", type=click.Path(path_type=Path), default=None,
-              help="Use this trained skeleton model instead of training one.")
+              help="Use this trained skeleton model instead of training one [default: train one].")
 @click.option("--save-model", type=click.Path(path_type=Path), default=None,
               help="Where to save the trained model. [default: beside the output, OUTPUT.skel.pt]")
 @click.option("--epochs", type=click.IntRange(min=0), default=None,
-              help="Training epochs after pre-training (same as --set skeleton.epochs=N).")
+              help="Training epochs after pre-training, same as --set skeleton.epochs=N "
+                   "[default: recipe skeleton.epochs].")
 @stage_options(default_output="graphs.h5")
 def skeletonise(input: Path, model: Path | None, save_model: Path | None, epochs: int | None,
                 args: StageArgs):
