@@ -96,3 +96,14 @@ def test_ctrl_c_then_info_then_resume_then_already_complete(tmp_path):
     res = subprocess.run([sys.executable, "-m", "softgpt_cli", *args], capture_output=True, text=True)
     assert res.returncode == 0 and "already complete (3 of 3 episodes)" in " ".join(res.stderr.split())
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.h5"]  # helper folders removed after success
+
+
+def test_a_failed_device_start_leaves_no_files(tmp_path):
+    pytest.importorskip("taichi")
+    import shutil
+    if shutil.which("nvidia-smi"):
+        pytest.skip("this machine may have CUDA")
+    res = subprocess.run([sys.executable, "-m", "softgpt_cli", "explore", "--tool", "knife", "--shape", "ball",
+                          "--device", "cuda", "-o", str(tmp_path / "c.h5")], capture_output=True, text=True)
+    assert res.returncode == 2 and "CUDA is not available" in res.stderr
+    assert not list(tmp_path.iterdir())

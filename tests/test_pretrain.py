@@ -68,7 +68,7 @@ def test_cli_writes_checkpoint_and_metrics(trained, graphs):
     saved = json.loads(out.with_name("softgpt.metrics.json").read_text())
     assert saved["skeleton/4step_model"] == pytest.approx(ckpt["metrics"]["skeleton/4step_model"])
     again = run("pretrain", graphs, "-o", out, *sets(*TINY))  # finished: nothing to redo
-    assert again.exit_code == 0 and "already trained" in again.output
+    assert again.exit_code == 0 and "already complete" in again.output
 
 
 def test_beats_persistence_on_held_out_dynamics(trained):

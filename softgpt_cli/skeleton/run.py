@@ -136,6 +136,7 @@ def _trained_model(job: Job, ds, refs, input_sha: str, work_dir: Path) -> Path:
 
         def on_epoch(epoch, total, info):
             bar.update(task, completed=epoch)
+            Console.progress_note(epoch, total, "training epochs")
             terms = ", ".join(f"{k.split('/')[-1]} {v:.4f}" for k, v in info.items() if "/" in k)
             log(f"epoch {epoch}/{total} ({info['phase']}): {terms}")
 
@@ -182,16 +183,19 @@ def _write_graphs(ds, refs, model, writer, job: Job) -> None:
     for r in refs:
         cells.setdefault((r.a, r.b), []).append(r)
     todo = [r for (a, b), rs in cells.items() for r in rs[len(writer.episodes(a, b)):]]
-    if len(todo) < len(refs):
+    if not todo:
+        log(f"{job.output}: already complete ({len(refs)} of {len(refs)} episodes written)")
+    elif len(todo) < len(refs):
         log(f"resuming: {len(refs) - len(todo)} of {len(refs)} episodes already written")
     with Console.progress() as bar:
         task = bar.add_task("write graphs", total=len(todo))
-        for ref in todo:
+        for i, ref in enumerate(todo):
             ep = ds.read(ref, ["points", *COPIED])
             s, r, link = skeletonise_frames(model, ep["points"], job.cfg.batch_frames, job.device)
             data = {"skeleton": s, "radius": r, "link": link, **{k: ep[k] for k in COPIED}}
             writer.write_episode(ref.a, ref.b, data, {"source": ref.key})
             bar.advance(task)
+            Console.progress_note(len(refs) - len(todo) + i + 1, len(refs), "episodes")
 
 
 # ---------------------------------------------------------------- quality

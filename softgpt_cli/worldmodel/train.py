@@ -208,7 +208,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
         if ckpt.get("complete"):
             if rank == 0:
                 write_metrics(output, step, ckpt["metrics"])
-                log(f"{output} is already trained ({step} steps); metrics:")
+                log(f"{output} is already complete ({step} of {cfg.steps} steps trained); metrics:")
                 for line in format_metrics(ckpt["metrics"]):
                     log("  " + line)
             return ckpt["metrics"]
@@ -243,6 +243,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
                               cfg.aux_weight, cfg.node_weight)
             step += 1
             bar.advance(task)
+            Console.progress_note(step, cfg.steps, "steps")
             if rank == 0 and (step % cfg.valid_every == 0 or step == cfg.steps):
                 logs.update(validation_loss(model, valid, cfg.batch_size, cfg.aux_weight, cfg.node_weight))
                 score = _selection_score(model, valid)
