@@ -141,7 +141,7 @@ def test_more_episodes_continue_a_run_and_other_settings_are_refused(models, tmp
     assert np.isfinite(rows[1]["world_model/latent"])
     finetune("rolling", "full", model, skel, out, recipe, episodes=2)  # done: nothing to add
     assert [r["episode"] for r in read_log(tmp_path / "policy.log.jsonl")] == [0, 1]
-    with pytest.raises(UserError, match="other settings .*seed"):
+    with pytest.raises(UserError, match="other settings .*seed: 0 in the file, 3 now"):
         finetune("rolling", "full", model, skel, out, recipe, seed=3, episodes=3)
     with pytest.raises(UserError, match="other settings .*variant"):
         finetune("rolling", "sr", model, skel, out, recipe, episodes=3)

@@ -142,6 +142,7 @@ def test_other_settings_refuse_to_resume(small_graphs, tmp_path):
     assert run("pretrain", small_graphs, "-o", out, "--quiet", *sets(*MICRO, "pretrain.steps=3")).exit_code == 0
     res = run("pretrain", small_graphs, "-o", out, *sets(*MICRO, "pretrain.steps=4"))
     assert res.exit_code == 2 and "other settings" in res.output
+    assert "pretrain.steps: 3 in the file, 4 now" in res.output  # names the key with both values
     res = run("pretrain", small_graphs, "-o", out, "--overwrite", "--quiet", *sets(*MICRO, "pretrain.steps=4"))
     assert res.exit_code == 0 and _state(out)["step"] == 4
 

@@ -248,10 +248,16 @@ def _flat(d, prefix: str = "") -> dict:
     return out
 
 
-def settings_diff(old: dict, new: dict, old_recipe: str | None, new_recipe: str | None) -> list[str]:
+def _short(v) -> str:
+    s = str(v)
+    return s if len(s) <= 40 else s[:37] + "..."
+
+
+def settings_diff(old: dict, new: dict, old_recipe: str | dict | None = None,
+                  new_recipe: str | dict | None = None) -> list[str]:
     """'key: OLD in the file, NEW now' for each setting that differs. A hashed setting (such as
-    a recipe section's sha256) is explained by the recipe keys that differ, when both recipes are
-    known (the recipe's name is a label, never a setting)."""
+    a recipe section's sha256) is explained by the recipe keys that differ, when both recipes
+    (JSON or dicts) are known (the recipe's name is a label, never a setting)."""
     fo, fn = _flat(old), _flat(new)
     out = []
     for k in sorted(set(fo) | set(fn)):
@@ -259,12 +265,12 @@ def settings_diff(old: dict, new: dict, old_recipe: str | None, new_recipe: str 
             continue
         hashed = isinstance(fn.get(k), str) and len(fn[k]) >= 16 and all(c in "0123456789abcdef" for c in fn[k])
         if hashed and old_recipe and new_recipe:
-            ro, rn = _flat(json.loads(old_recipe)), _flat(json.loads(new_recipe))
+            ro, rn = (_flat(json.loads(r) if isinstance(r, str) else r) for r in (old_recipe, new_recipe))
             keys = [r for r in sorted(set(ro) | set(rn)) if r != "name" and ro.get(r) != rn.get(r)]
             if keys:
-                out += [f"{r}: {ro.get(r, '-')} in the file, {rn.get(r, '-')} now" for r in keys]
+                out += [f"{r}: {_short(ro.get(r, '-'))} in the file, {_short(rn.get(r, '-'))} now" for r in keys]
                 continue
-        out.append(f"{k}: {fo.get(k, '-')} in the file, {fn.get(k, '-')} now")
+        out.append(f"{k}: {_short(fo.get(k, '-'))} in the file, {_short(fn.get(k, '-'))} now")
     return out
 
 

@@ -260,8 +260,8 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
     if output.exists() and not overwrite:
         ck = read_checkpoint(output)
         if ck["settings"] != settings:
-            diff = sorted(k for k in settings if ck["settings"].get(k) != settings[k])
-            raise UserError(f"{str(output)!r} was made with other settings ({', '.join(diff)} differ); "
+            diff = "; ".join(fmt.settings_diff(ck["settings"], settings, ck.get("recipe"), recipe.to_dict())[:6])
+            raise UserError(f"{str(output)!r} was made with other settings ({diff}); "
                             f"use --overwrite to start it anew, or choose another -o")
         if ck["episodes_done"] >= n_episodes:
             _write_rows(log_file, ck["log_rows"])

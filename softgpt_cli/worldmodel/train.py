@@ -196,8 +196,9 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     if output.exists() and not overwrite:
         ckpt = _load_resumable(output)
         if ckpt.get("run_config") != run_config:
-            raise UserError(f"{str(output)!r} was trained with other settings or data; rerun with the same "
-                            f"recipe, seed and inputs to resume, or pass --overwrite")
+            diff = "; ".join(fmt.settings_diff(ckpt.get("run_config") or {}, run_config)[:6])
+            raise UserError(f"{str(output)!r} was trained with other settings or data ({diff}); rerun with "
+                            f"the same recipe, seed and inputs to resume, or pass --overwrite")
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
