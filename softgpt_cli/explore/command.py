@@ -27,7 +27,7 @@ def _shard(value: str) -> tuple[int, int]:
 @click.option("--scale", type=float, help="With --all: multiply the paper's counts by this, e.g. 0.01 [default: recipe explore.scale].")
 @click.option("--shard", default="0/1", show_default=True, help="I/N: this process's share, with disjoint seeds.")
 @click.option("--keep-agents", is_flag=True,
-              help="Keep the agents' checkpoints (OUT.agents/) after success, to grow the file later with the "
+              help="Keep the agents' checkpoints (e.g. data.h5.agents/) after success, to grow the file later with the "
                    "same agents [default: removed].")
 @stage_options(default_output="data.h5")
 def explore(tool, shape, all_cells, samples, episodes, scale, shard, keep_agents, args):
