@@ -16,14 +16,26 @@ from softgpt_cli.errors import UserError
 
 
 class _Group(click.Group):
-    """Turns a UserError anywhere below into one line on stderr and exit code 2."""
+    """Turns a UserError anywhere below into one line on stderr and exit code 2, and Ctrl-C
+    into one line saying how to resume and exit code 130 (128 + SIGINT, as shells do)."""
 
     def invoke(self, ctx):
+        from softgpt_cli.common import Console
         try:
             return super().invoke(ctx)
         except UserError as e:
             click.echo(f"error: {e}", err=True)
             ctx.exit(2)
+        except KeyboardInterrupt:
+            note = Console.note
+            done = f" ({note[0]} of {note[1]} {note[2]} done)" if note else ""
+            click.echo(f"\ninterrupted: rerun the same command to resume{done}", err=True)
+            ctx.exit(130)
+
+    def list_commands(self, ctx):
+        """Stages in pipeline order (click sorts by name), then the helpers."""
+        order = {name: i for i, name in enumerate(_ORDER)}
+        return sorted(self.commands, key=lambda n: (order.get(n, len(order)), n))
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
@@ -46,7 +58,7 @@ def _composition_table(comp: dict, kind: str):
     from rich.table import Table
     from softgpt_cli.world import SHAPES, TABLE1, TOOLS
 
-    table = Table(title="contact samples / paper's count (episodes; all steps)")
+    table = Table(title="contact samples / paper's count, then (episodes; all steps)")
     table.add_column("shape \\ tool")
     for t in TOOLS:
         table.add_column(t, justify="right")
@@ -57,8 +69,8 @@ def _composition_table(comp: dict, kind: str):
                 row.append("-" if (t, s) not in comp else "?")
                 continue
             c = comp.get((t, s))
-            row.append(f"0 / {TABLE1[(t, s)]}" if c is None else
-                       f"{c['contact']} / {TABLE1[(t, s)]} ({c['episodes']}; {c['steps']})")
+            row.append(f"0 / {TABLE1[(t, s)]}" if c is None else  # two lines: the table fits 100 columns
+                       f"{c['contact']} / {TABLE1[(t, s)]}\n({c['episodes']}; {c['steps']})")
         table.add_row(*row)
     return table
 
@@ -84,6 +96,10 @@ def dataset_info(file, as_json):
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.world import TABLE1
 
+    left = fmt.unfinished(file)
+    if left is not None and not file.exists():
+        _unfinished_info(file, left, as_json)
+        return
     with fmt.open_dataset(file) as ds:
         attrs = ds.attrs
         comp = ds.composition() if ds.kind in fmt.SCHEMA else {}
@@ -109,6 +125,7 @@ def dataset_info(file, as_json):
         return
     from rich.console import Console
     con = Console()
+    con.width = min(con.width, 100)
     con.print(f"[bold]{file}[/bold]: {info['kind']} file, format {info['format_version']}, "
               f"softgpt {info['softgpt_version']} ({info['git_commit'][:10] or 'no git'}), "
               f"made {info['created_utc']}, recipe {info['recipe_name']!r}, seed {info['seed']}")
@@ -126,6 +143,32 @@ def dataset_info(file, as_json):
     for k in ("skeleton_quality", "metrics"):
         if k in info:
             con.print(f"{k}: {info[k]}")
+    if left is not None and left["parts"]:
+        con.print(f"[yellow]unfinished:[/yellow] a rerun that adds to this file stopped with "
+                  f"{left['parts']} more finished episodes in {left['folder']}/; rerun it to finish")
+
+
+def _unfinished_info(file: Path, left: dict, as_json: bool) -> None:
+    """``dataset info`` on an output whose run has not finished: what its parts folder holds."""
+    from softgpt_cli.world import TABLE1
+
+    comp = left["composition"]
+    info = {"file": str(file), "kind": left["kind"], "unfinished": True, "finished_parts": left["parts"],
+            "parts_folder": left["folder"], "episodes": left["parts"],
+            "contact_samples": sum(c["contact"] for c in comp.values()),
+            "steps": sum(c["steps"] for c in comp.values()),
+            "cells": [{"a": a, "b": b, **c, "paper": TABLE1.get((a, b))} for (a, b), c in sorted(comp.items())]}
+    if as_json:
+        click.echo(json.dumps(info))
+        return
+    from rich.console import Console
+    con = Console()
+    con.width = min(con.width, 100)
+    con.print(f"[bold]{file}[/bold] is unfinished ({left['kind']}): {left['parts']} episode(s) finished so far, "
+              f"in {left['folder']}/; rerun the command that makes it to resume and finish it")
+    if left["kind"] in ("interaction", "graph") and comp:
+        con.print(_composition_table(comp, left["kind"]))
+    con.print(f"{info['episodes']} episodes, {info['steps']} steps, {info['contact_samples']} with contact so far")
 
 
 @dataset.command("validate")
@@ -158,7 +201,8 @@ def dataset_merge(inputs, output):
 
 @cli.command("recipe")
 @click.argument("recipe_path", metavar="[RECIPE]", required=False, type=click.Path(dir_okay=False))
-@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE", help="Override one recipe key (repeatable).")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+              help="Override one recipe key (repeatable) [default: none].")
 def recipe_cmd(recipe_path, sets):
     """Every recipe key with its value (defaults, then RECIPE, then --set), valid range and meaning."""
     import textwrap
@@ -189,6 +233,7 @@ def _register():
         cli.add_command(cmd)
 
 
+_ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "run", "dataset", "recipe", "make-targets"]
 _COMMANDS = [
     ("softgpt_cli.explore.command", "explore"),
     ("softgpt_cli.skeleton.command", "skeletonise"),

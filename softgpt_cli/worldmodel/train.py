@@ -196,8 +196,9 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     if output.exists() and not overwrite:
         ckpt = _load_resumable(output)
         if ckpt.get("run_config") != run_config:
-            raise UserError(f"{str(output)!r} was trained with other settings or data; rerun with the same "
-                            f"recipe, seed and inputs to resume, or pass --overwrite")
+            diff = "; ".join(fmt.settings_diff(ckpt.get("run_config") or {}, run_config)[:6])
+            raise UserError(f"{str(output)!r} was trained with other settings or data ({diff}); rerun with "
+                            f"the same recipe, seed and inputs to resume, or pass --overwrite")
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
@@ -208,7 +209,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
         if ckpt.get("complete"):
             if rank == 0:
                 write_metrics(output, step, ckpt["metrics"])
-                log(f"{output} is already trained ({step} steps); metrics:")
+                log(f"{output} is already complete ({step} of {cfg.steps} steps trained); metrics:")
                 for line in format_metrics(ckpt["metrics"]):
                     log("  " + line)
             return ckpt["metrics"]
@@ -243,6 +244,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
                               cfg.aux_weight, cfg.node_weight)
             step += 1
             bar.advance(task)
+            Console.progress_note(step, cfg.steps, "steps")
             if rank == 0 and (step % cfg.valid_every == 0 or step == cfg.steps):
                 logs.update(validation_loss(model, valid, cfg.batch_size, cfg.aux_weight, cfg.node_weight))
                 score = _selection_score(model, valid)
