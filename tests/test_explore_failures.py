@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -20,15 +21,23 @@ TINY = ["--set", "sim.n_particles=300", "--set", "sim.horizon=2", "--set", "sim.
         "--set", "explore.hidden=32"]
 
 
-def test_episodes_that_keep_blowing_up_stop_with_exit_2_and_leave_nothing(tmp_path):
+def test_episodes_that_keep_blowing_up_stop_with_exit_2_and_leave_nothing(tmp_path, monkeypatch):
     out = tmp_path / "z.h5"
     args = ["explore", "--tool", "knife", "--shape", "ball", "--episodes", "1", "-o", str(out), *TINY,
-            "--set", "sim.lqt_points=1", "--set", "sim.dt=1e-2", "--quiet"]
+            "--set", "sim.lqt_points=1", "--quiet"]
+    # A substep above the CFL limit is refused when the recipe loads, before anything runs.
+    res = CliRunner().invoke(cli, [*args, "--set", "sim.dt=1e-2"])
+    assert res.exit_code == 2 and "sim.dt=0.01 is out of range" in res.stderr, res.output
+    assert not list(tmp_path.iterdir())
+    # Legal settings that still blow up (forced here) stop after 3 tries.
+    from softgpt_cli.sim.engine import MPMSimulator
+
+    monkeypatch.setattr(MPMSimulator, "velocities", lambda self: np.full((self.n, 3), np.nan, np.float32))
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 2, res.output
     err = [line for line in res.stderr.splitlines() if line.startswith("error: ")]
     assert len(err) == 1 and "blew up at the first step of 3 episodes in a row" in err[0]
-    assert "lower sim.dt (now 0.01)" in err[0]
+    assert "lower sim.cfl_safety (now 0.9" in err[0]
     assert not list(tmp_path.iterdir())  # no manifest, lock or agents folder to block the corrected command
 
 

@@ -240,8 +240,8 @@ make the simulation unstable, and retrying with new seeds would never end."""
 
 def _blowup_message(job: Job, recipe: Recipe, n: int) -> str:
     sim = recipe.sim
-    fix = (f"lower sim.dt (now {sim.dt:g}) and raise sim.substeps to keep the time per action"
-           if hasattr(sim, "dt") else "raise sim.substeps")
+    # The substep is derived from the CFL limit (sim/config.py): its safety factor is the knob.
+    fix = f"lower sim.cfl_safety (now {sim.cfl_safety:g}, substep {sim.substep:.3g} s)"
     return (f"the simulator blew up at the first step of {n} episodes in a row ({job.tool}/{job.shape}): "
             f"the substep is too long for this grid and material (CFL limit); {fix}, or lower "
             f"sim.move_scale (now {sim.move_scale:g}) if the tool moves too fast")
