@@ -54,7 +54,7 @@ def update_ms(variant: str, model_path: Path, recipe, n: int) -> float:
     dyn = SoftGPTDynamics(world_model_for(VARIANTS[variant], encoder, 0), "rolling-pin",
                           PoseFn(tm, tm.action_scale(recipe.sim.move_scale, recipe.sim.rotate_scale,
                                                      recipe.sim.gap_scale)))
-    F, K = encoder.config.hidden, encoder.config.n_object_nodes
+    F, K = encoder.latent_dim, encoder.config.n_object_nodes
     agent = ThinkingSAC(F, 7, 3, K, variant, ft.hidden, ft.lr, ft.gamma, ft.tau, 4096, ft.think_horizon, ft.lam,
                         dyn if VARIANTS[variant].thinking else None)
     rng = np.random.default_rng(0)

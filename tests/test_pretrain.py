@@ -55,7 +55,7 @@ def trained(graphs):
 
 def test_cli_writes_checkpoint_and_metrics(trained, graphs):
     out, output = trained
-    assert "held-out rollouts" in output and "persistence" in output
+    assert "test split rollouts" in output and "persistence" in output
     model, ckpt = load_softgpt(out)
     assert ckpt["complete"] and ckpt["step"] == 300 and ckpt["model_config"]["n_object_nodes"] == 12
     assert {"optimizer", "scheduler", "rng", "run_config", "recipe", "history", "metrics"} <= set(ckpt)
@@ -69,6 +69,19 @@ def test_cli_writes_checkpoint_and_metrics(trained, graphs):
     assert saved["skeleton/4step_model"] == pytest.approx(ckpt["metrics"]["skeleton/4step_model"])
     again = run("pretrain", graphs, "-o", out, *sets(*TINY))  # finished: nothing to redo
     assert again.exit_code == 0 and "already trained" in again.output
+
+
+def test_three_disjoint_splits_by_episode(trained, graphs):
+    ckpt = load_softgpt(trained[0])[1]
+    valid, test = set(ckpt["valid_episodes"]), set(ckpt["test_episodes"])
+    assert valid and test and not valid & test
+    m = ckpt["metrics"]
+    assert m["split"] == "test" and m["split/test_episodes"] == len(test) and m["split/valid_episodes"] == len(valid)
+    assert m["split/train_episodes"] + len(valid) + len(test) == 3 * 30  # every episode in exactly one split
+    with fmt.open_dataset(graphs, "graph") as ds:
+        seed = int(ds.attrs["split_seed"])
+        keys = [r.key for r in ds.episodes()]
+    assert test == {f"{graphs.name}:{k}" for k in fmt.split_episodes(keys, 0.2, seed)}  # the file's own split
 
 
 def test_beats_persistence_on_held_out_dynamics(trained):
@@ -162,7 +175,7 @@ def test_bad_inputs_exit_2(small_graphs, tmp_path):
     assert res.exit_code == 2 and ".pt" in res.output
     one = write_graph_file(tmp_path / "one.h5", CELLS[:1], episodes=1, T=4, K=8)
     res = run("pretrain", one, "-o", tmp_path / "m.pt")
-    assert res.exit_code == 2 and "held-out" in res.output
+    assert res.exit_code == 2 and "validation and test episodes" in res.output
 
 
 def test_interaction_input_is_skeletonised_first_and_reused(small_graphs, tmp_path, monkeypatch):

@@ -64,17 +64,54 @@ def test_shifted_dataset_pairs_state_with_next_pose():
     eps.append(graph_features(episode("dual-flats", "two-balls", T=3, K=8, seed=5), "dual-flats"))
     data = ShiftedDataset(eps, window=4)
     assert data.window == 4
-    assert len(data) == 3 + 3 + 1  # starts 0..T-L per episode, one padded window for T < L
+    assert len(data) == (6 + 3) + (6 + 3) + (3 + 3)  # first steps -(L-1)..T-1 per episode
     b = data.batch(torch.arange(len(data)))
-    assert b["skeleton"].shape == (7, 5, 8, 3) and b["next_pose"].shape == (7, 4, POSE_DIM)
+    assert b["skeleton"].shape == (24, 5, 8, 3) and b["next_pose"].shape == (24, 4, POSE_DIM)
     assert b["link"].dtype == torch.long and b["tool"].tolist()[-1] == TOOL_INDEX["dual-flats"]
-    # window 1 of episode 0 starts at step 1: frames 1..5, next poses 2..5
-    torch.testing.assert_close(b["skeleton"][1], torch.as_tensor(eps[0]["skeleton"][1:6]))
-    torch.testing.assert_close(b["next_pose"][1], torch.as_tensor(eps[0]["pose"][2:6]))
-    # the short episode: 3 real steps, the 4th is padding (last frame repeated, masked)
-    assert b["mask"][-1].tolist() == [1, 1, 1, 0]
-    torch.testing.assert_close(b["skeleton"][-1, 4], b["skeleton"][-1, 3])
-    assert b["contact"][-1, 3] == 0
+    # window 4 of episode 0 starts at step 1: frames 1..5, next poses 2..5
+    torch.testing.assert_close(b["skeleton"][4], torch.as_tensor(eps[0]["skeleton"][1:6]))
+    torch.testing.assert_close(b["next_pose"][4], torch.as_tensor(eps[0]["pose"][2:6]))
+    assert b["mask"][4].tolist() == [1, 1, 1, 1]
+    # the short episode from step 1: 2 real steps, then padding (last frame repeated, masked)
+    assert b["mask"][-2].tolist() == [1, 1, 0, 0] and b["contact"][-2, 2:].tolist() == [0, 0]
+    torch.testing.assert_close(b["skeleton"][-2, 4], b["skeleton"][-2, 2])
+
+
+def test_windows_put_every_step_at_every_position():
+    """Short episodes still train every position of the window, and mid-episode frames sit at 0."""
+    T, L = 3, 8
+    ep = graph_features(episode("rolling-pin", "ball", T=T, K=8, seed=0), "rolling-pin")
+    data = ShiftedDataset([ep], window=L)
+    assert data.window == L  # not cut to the episode
+    b = data.batch(torch.arange(len(data)))
+    positions = {(int(w), int(p)) for w, p in b["mask"].nonzero()}
+    for step in range(T):  # each real step appears once at each position 0..L-1
+        where = [p for w, p in positions if int(data.index[w, 1]) + p == step]
+        assert sorted(where) == list(range(L)), step
+    # front padding (first step -2): the tool rests at its first pose on the first frame, masked
+    w = int(((data.index[:, 1] == -2)).nonzero())
+    assert b["mask"][w].tolist() == [0, 0, 1, 1, 1, 0, 0, 0]
+    assert b["frame_mask"][w].tolist() == [0, 0, 1, 1, 1, 1, 0, 0, 0]
+    first = torch.as_tensor(ep["skeleton"][0])
+    for p in range(3):
+        torch.testing.assert_close(b["skeleton"][w, p], first)
+    torch.testing.assert_close(b["next_pose"][w, 0], torch.as_tensor(ep["pose"][0]))  # resting
+    torch.testing.assert_close(b["next_pose"][w, 2], torch.as_tensor(ep["pose"][1]))  # the first real step
+
+
+def test_pretraining_reaches_every_position_thinking_uses():
+    """Positions past a short episode's end get gradient, so thinking from late states is trained."""
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
+
+    T, L = 3, 8
+    eps = [graph_features(episode("knife", "cuboid", T=T, K=8, seed=s), "knife") for s in range(2)]
+    data = ShiftedDataset(eps, window=L)
+    torch.manual_seed(0)
+    model = SoftGPT(SoftGPTConfig(hidden=8, layers=1, heads=2, window=L, n_object_nodes=8, decoder_hidden=8))
+    torch.nn.init.normal_(model.head_out.weight)  # open the zero-initialised head so gradients flow back
+    model(data.batch(torch.arange(len(data))))[0].backward()
+    grad = model.wpe.weight.grad.abs().sum(-1)  # (L,): one row per position
+    assert (grad > 0).all(), grad
 
 
 def test_make_batch_pads_short_poses_and_shifts():

@@ -38,25 +38,31 @@ def test_shapes_of_every_verb(model, tool):
     obj = model.encode_objects(skeleton, radius, link)
     assert obj.shape == (B, K, H)
     eps = model.state_embedding(skeleton, radius, link)
-    assert eps.shape == (B, H)
-    assert model.encode_scene(obj, link, pose, tid).shape == (B, H)
-    assert model.encode_scene(obj, link, pose[:, :TOOLS[tool].pose_dim], tid).shape == (B, H)  # unpadded pose
-    assert model.next(torch.randn(B, T, H)).shape == (B, T, H)
+    assert eps.shape == (B, K * H) == (B, model.latent_dim)  # flat, what a policy reads
+    torch.testing.assert_close(model.nodes(eps), obj)
+    g, nodes = model.encode_scene(obj, link, pose, tid)
+    assert g.shape == (B, H) and nodes.shape == (B, K, H)
+    assert model.encode_scene(obj, link, pose[:, :TOOLS[tool].pose_dim], tid)[0].shape == (B, H)  # unpadded
+    assert model.transformer(torch.randn(B, T, H)).shape == (B, T, H)
+    assert model.next(torch.randn(B, T, K, H), torch.randn(B, T, H), torch.randn(B, T, K, H)).shape == (B, T, K, H)
     nxt, hist = model.imagine(eps, link, pose, tid)
     assert nxt.shape == eps.shape and hist.shape == (B, 1, H)  # the same kind of latent as E(s)
     nxt2, hist2 = model.imagine(obj, link, pose, tid, history=hist)  # object embeddings also accepted
-    assert nxt2.shape == (B, H) and hist2.shape == (B, 2, H)
+    assert nxt2.shape == (B, K, H) and hist2.shape == (B, 2, H)
     s, r = model.decode(nxt)
     assert s.shape == (B, K, 3) and r.shape == (B, K)
     # any leading dims
-    assert model.state_embedding(*graphs(2, T)[:3]).shape == (2, T, H)
-    assert model.decode(torch.zeros(2, T, H))[0].shape == (2, T, K, 3)
+    assert model.state_embedding(*graphs(2, T)[:3]).shape == (2, T, K * H)
+    assert model.decode(torch.zeros(2, T, K * H))[0].shape == (2, T, K, 3)
 
 
-def test_encode_objects_is_the_lifted_state_embedding(model):
-    skeleton, radius, link, _ = graphs(2)
-    torch.testing.assert_close(model.encode_objects(skeleton, radius, link),
-                               model.lift(model.state_embedding(skeleton, radius, link)))
+def test_each_node_keeps_its_own_features(model):
+    """The per-node latent: changing one node's position changes that node's embedding most."""
+    skeleton, radius, link, _ = graphs(1)
+    moved = skeleton.clone()
+    moved[0, 4] += 0.05
+    d = (model.encode_objects(moved, radius, link) - model.encode_objects(skeleton, radius, link)).norm(dim=-1)[0]
+    assert d.argmax() == 4 and d[0] == 0  # node 0 is two links away from node 4
 
 
 def test_history_is_cropped_to_the_window(model):
@@ -69,10 +75,10 @@ def test_history_is_cropped_to_the_window(model):
 
 def test_causal_mask_later_frames_do_not_change_earlier_predictions(model):
     seq = torch.randn(2, W, H)
-    out = model.next(seq)
+    out = model.transformer(seq)
     changed = seq.clone()
     changed[:, 3] += 5.0
-    out2 = model.next(changed)
+    out2 = model.transformer(changed)
     torch.testing.assert_close(out[:, :3], out2[:, :3])
     assert not torch.allclose(out[:, 3:], out2[:, 3:])
 
@@ -109,7 +115,9 @@ def test_forward_loss_and_logs(model):
     assert loss.requires_grad and torch.isfinite(loss)
     assert {"losses/latent", "losses/recon", "losses/pred_skeleton", "losses/total"} <= set(logs)
     loss.backward()
-    assert model.obj_gcn.lin.weight.grad is not None and model.wpe.weight.grad is not None
+    assert model.obj_gcn.lin.weight.grad is not None and model.obj_gcn.self_lin.weight.grad is not None
+    assert model.head_out.weight.grad.abs().sum() > 0  # the zero-initialised head learns
+    assert model.wpe.weight.grad is not None
 
 
 def test_checkpoint_round_trip(model, tmp_path):
@@ -133,7 +141,7 @@ def test_paper_sizes_are_the_defaults():
 
 
 def test_untrained_model_is_persistence(model):
-    """The zero-initialised residual head and scene readout: eps~_{t+1} = eps_t exactly at init."""
+    """The zero-initialised per-node head: eps~_{t+1} = eps_t exactly at init."""
     skeleton, radius, link, pose = graphs(3)
     eps = model.state_embedding(skeleton, radius, link)
     nxt, hist = model.imagine(eps, link, pose, 1)
@@ -142,11 +150,8 @@ def test_untrained_model_is_persistence(model):
     torch.testing.assert_close(nxt2, eps)
 
 
-def test_checkpoint_from_before_the_residual_head_loads(tmp_path):
-    torch.manual_seed(0)
-    old = SoftGPT(SoftGPTConfig(hidden=H, layers=1, heads=2, window=W, n_object_nodes=K, decoder_hidden=16,
-                                residual_head=False))
-    rec = model_record(old)
-    del rec["model_config"]["residual_head"], rec["model_config"]["dropout"]  # an old config
-    loaded, _ = load_softgpt(save_checkpoint(tmp_path / "old.pt", rec))
-    assert not loaded.config.residual_head and not hasattr(loaded, "head")
+def test_checkpoint_with_the_old_pooled_latent_is_refused(model, tmp_path):
+    rec = model_record(model)
+    rec["model"]["pool_proj.weight"] = torch.zeros(H, K * H)  # what a pooled-latent SoftGPT saved
+    with pytest.raises(UserError, match="old pooled"):
+        load_softgpt(save_checkpoint(tmp_path / "old.pt", rec))

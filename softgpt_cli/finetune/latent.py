@@ -3,7 +3,7 @@
 Perception is frozen and shared by every variant: surface cloud -> Point2Skeleton
 (skeleton, radii) -> topology-prior links -> the pre-trained SoftGPT's state
 embedding. The world model the variants think with is a *copy* whose state encoder
-(the homogeneous layer and its pooling) is frozen to the pre-trained one, so an
+(the homogeneous layer) is frozen to the pre-trained one, so an
 imagined latent lives in the same space as eps: ``full`` copies the whole
 pre-trained SoftGPT, ``sr`` keeps only the encoder and learns the rest from scratch.
 """
@@ -18,7 +18,7 @@ import torch.nn as nn
 from softgpt_cli.skeleton.graph import links
 from softgpt_cli.world import TOOL_INDEX
 
-ENCODER_MODULES = ("obj_gcn", "pool_proj")
+ENCODER_MODULES = ("obj_gcn",)
 """SoftGPT's state encoder eps = E(s): frozen in every variant."""
 
 
@@ -28,7 +28,7 @@ class Perception:
     def __init__(self, skeleton_model, encoder, device="cpu"):
         self.skeleton_model, self.encoder = skeleton_model.eval(), encoder.eval()
         self.device = torch.device(device)
-        self.latent_dim = encoder.config.hidden
+        self.latent_dim = encoder.latent_dim  # K object nodes x hidden, flat
         self.n_nodes = encoder.config.n_object_nodes
 
     @torch.no_grad()

@@ -34,12 +34,14 @@ class PretrainConfig:
     """Weight of the node-matched term beside Chamfer in the decoder loss (0: Chamfer only)."""
     rollout_horizon: int = 4
     """H for the open-loop rollout metric."""
-    valid_fraction: float = 0.2
-    """Share of episodes held out (seeded split)."""
+    valid_fraction: float = 0.15
+    """Share of episodes in the validation split (early stopping, the best step; seeded, by episode)."""
+    test_fraction: float = 0.2
+    """Share of episodes in the test split (the reported metrics only; the file's own seeded split)."""
     checkpoint_every: int = 100
     """Write the resumable checkpoint every this many steps (and at the end)."""
     eval_episodes: int = 64
-    """Held-out episodes (at most) for validation loss and rollout metrics."""
+    """Episodes (at most) of the validation and of the test split that are evaluated."""
     dropout: float = 0.0
     """Dropout in the transformer blocks while training (SoftGPTConfig.dropout)."""
     keep_best: bool = True

@@ -8,7 +8,7 @@ fixed K makes a (B, K, K) adjacency cheaper than any sparse format.
 
 The shifted dataset pairs the object state s_t with the *next* pose p_{t+1}
 (manipulator nodes shifted right) and asks for s_{t+1}; a window holds L steps,
-so L+1 object frames and L next-poses.
+so L+1 object frames and L next-poses, and starts at any offset in its episode.
 """
 from __future__ import annotations
 
@@ -114,11 +114,13 @@ def graph_features(episode: dict, tool: str) -> dict[str, np.ndarray]:
     }
 
 
-def make_batch(skeleton, radius, link, pose, tool, mask=None, contact=None) -> dict[str, torch.Tensor]:
+def make_batch(skeleton, radius, link, pose, tool, mask=None, contact=None,
+               frame_mask=None) -> dict[str, torch.Tensor]:
     """A shifted-dataset batch from sequences of L+1 frames.
 
     skeleton (B, L+1, K, 3), radius (B, L+1, K), link (B, L+1, K), pose (B, L+1, Dmax or D),
-    tool (B,) ids; mask (B, L) marks real steps (default all). Step t of the batch is the
+    tool (B,) ids; mask (B, L) marks real steps (default all), frame_mask (B, L+1) real
+    frames (default: the first and those after real steps). Step t of the batch is the
     graph G(p_{t+1}, s_t, e_t) with target s_{t+1}.
     """
     skeleton = torch.as_tensor(skeleton, dtype=torch.float32)
@@ -127,7 +129,7 @@ def make_batch(skeleton, radius, link, pose, tool, mask=None, contact=None) -> d
         pose = torch.nn.functional.pad(pose, (0, POSE_DIM - pose.shape[-1]))
     B, L1 = skeleton.shape[:2]
     ones = torch.ones(B, L1 - 1, device=skeleton.device)
-    return {
+    out = {
         "skeleton": skeleton,
         "radius": torch.as_tensor(radius, dtype=torch.float32),
         "link": torch.as_tensor(link).long(),
@@ -136,21 +138,29 @@ def make_batch(skeleton, radius, link, pose, tool, mask=None, contact=None) -> d
         "mask": ones if mask is None else torch.as_tensor(mask, dtype=torch.float32),
         "contact": ones if contact is None else torch.as_tensor(contact, dtype=torch.float32),
     }
+    if frame_mask is not None:
+        out["frame_mask"] = torch.as_tensor(frame_mask, dtype=torch.float32)
+    return out
 
 
 class ShiftedDataset:
-    """Every window of L consecutive steps of a set of episodes, batched by fancy indexing.
+    """Windows of L steps at every offset of a set of episodes, batched by fancy indexing.
 
-    Episodes are padded to one tensor (E, Tmax+1, ...) once; a window shorter than L
-    (episode end) repeats its last frame and is masked, which is harmless before the
-    causal transformer and excluded from the loss.
+    A window may start anywhere from L-1 steps *before* an episode (front padding) to its
+    last step, so every real step appears at every position 0..L-1 of the transformer:
+    mid-episode frames at position 0 (what a cropped thinking history looks like) and
+    early frames at positions past the episode's length (thinking from late in a short
+    episode runs past it). Front padding is the first frame with the tool resting at
+    its first pose (nothing happens, as before the episode began); end padding repeats
+    the last frame. Both are masked out of the loss; the causal transformer sees front
+    padding as context only.
     """
 
     def __init__(self, episodes: list[dict], window: int, device="cpu"):
         if not episodes:
             raise ValueError("no episodes")
         lengths = np.array([len(e["contact"]) for e in episodes])
-        self.window = int(min(window, lengths.max()))
+        self.window = int(window)
         Tmax = int(lengths.max())
         pad = lambda a: np.concatenate([a, np.repeat(a[-1:], Tmax + 1 - len(a), 0)])  # noqa: E731
         stack = lambda k: torch.as_tensor(np.stack([pad(e[k]) for e in episodes])).to(device)  # noqa: E731
@@ -160,8 +170,8 @@ class ShiftedDataset:
                                                  for e in episodes])).float().to(device)  # (E, Tmax)
         self.tool = torch.as_tensor(np.array([e["tool"] for e in episodes])).to(device)  # (E,)
         self.lengths = torch.as_tensor(lengths).to(device)
-        starts = [(e, s) for e, T in enumerate(lengths) for s in range(max(1, T - self.window + 1))]
-        self.index = torch.as_tensor(np.array(starts)).to(device)  # (N, 2): episode, start
+        starts = [(e, s) for e, T in enumerate(lengths) for s in range(1 - self.window, int(T))]
+        self.index = torch.as_tensor(np.array(starts)).to(device)  # (N, 2): episode, first step (< 0: padded)
         self.n_graphs = int(lengths.sum())
 
     def __len__(self) -> int:
@@ -170,15 +180,16 @@ class ShiftedDataset:
     def batch(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
         """Windows idx (B,) -> a make_batch dict with L+1 frames each."""
         e, s = self.index[idx].unbind(-1)  # (B,), (B,)
-        L = self.window
-        steps = s.unsqueeze(1) + torch.arange(L, device=s.device)  # (B, L)
-        mask = (steps < self.lengths[e].unsqueeze(1)).float()
-        frames = torch.minimum(s.unsqueeze(1) + torch.arange(L + 1, device=s.device),
-                               self.lengths[e].unsqueeze(1))  # (B, L+1), clamped at the last frame
+        L, T = self.window, self.lengths[e].unsqueeze(1)  # T (B, 1)
+        rel = s.unsqueeze(1) + torch.arange(L + 1, device=s.device)  # (B, L+1): episode frame per position
+        steps = rel[:, :-1]  # (B, L): step j goes from frame j to j+1
+        mask = ((steps >= 0) & (steps < T)).float()
+        frame_mask = ((rel >= 0) & (rel <= T)).float()
+        frames = torch.minimum(rel.clamp_min(0), T)  # (B, L+1): clamped to the first and last frame
         E = e.unsqueeze(1)
         return make_batch(self.skeleton[E, frames], self.radius[E, frames], self.link[E, frames],
                           self.pose[E, frames], self.tool[e], mask,
-                          self.contact[E, steps.clamp(max=self.contact.shape[1] - 1)] * mask)
+                          self.contact[E, steps.clamp(0, self.contact.shape[1] - 1)] * mask, frame_mask)
 
 
 def feature_stats(episodes: list[dict]) -> dict[str, torch.Tensor]:

@@ -2,12 +2,12 @@
 
 For every start step t of every held-out episode, the model sees the real graphs
 up to G(p_{t+1}, s_t) and predicts eps~_{t+1}; for h = 2..H it feeds its own
-prediction back (thinking: lifted latent + the real next pose, the last real
+prediction back (thinking: the predicted node latents + the real next pose, the last real
 skeleton links) and predicts eps~_{t+h}. Errors at h = 1 and h = H are compared
 with persistence ("nothing changes": eps_t, s_t), only over rollouts in which the
 tool touches the dough, since elsewhere persistence is right by construction.
 
-Latent error: mean squared difference per latent dimension. Skeleton error: Chamfer
+Latent error: mean squared difference per latent number (K nodes x hidden). Skeleton error: Chamfer
 (L2, dough units) between the decoded and the true skeleton, each node as
 (position, radius); ``persistence`` is the true s_t, ``persistence_decoded`` the
 decoded E(s_t) (persistence seen through the same decoder, which isolates the
@@ -36,10 +36,10 @@ def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
     lengths, contact, tool = data.lengths, data.contact, data.tool  # (E,), (E, T), (E,)
     E, T1 = skel.shape[:2]
     truth = _nodes(skel, rad)  # (E, T+1, K, 4)
-    eps = model.state_embedding(skel, rad, link)  # (E, T+1, H)
-    g_real = model.encode_scene(model.lift(eps[:, :-1]), link[:, :-1], pose[:, 1:],
-                                tool.unsqueeze(1))  # (E, T, H)
-    decoded = _nodes(*model.decode(eps))  # (E, T+1, K, 4)
+    z = model.encode_objects(skel, rad, link)  # (E, T+1, K, H): the latents
+    g_real, obj_real = model.encode_scene(z[:, :-1], link[:, :-1], pose[:, 1:],
+                                          tool.unsqueeze(1))  # (E, T, H), (E, T, K, H)
+    decoded = _nodes(*model.decode(z))  # (E, T+1, K, 4)
     recon = chamfer(decoded, truth)  # (E, T+1)
     sums: dict[str, float] = {}
     counts = {1: 0, H: 0}
@@ -49,8 +49,8 @@ def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
 
     for t in range(T1 - 1):
         c0 = max(0, t + H - W)
-        seq = g_real[:, c0:t + 1]  # (E, t+1-c0, H)
-        pred = model.next(seq)[:, -1]  # (E, H): eps~_{t+1}
+        seq = g_real[:, c0:t + 1]  # (E, t+1-c0, H): the real history up to G(p_{t+1}, s_t)
+        pred = model.step(z[:, t], obj_real[:, t], model.transformer(seq)[:, -1])  # (E, K, H): eps~_{t+1}
         for h in range(1, H + 1):
             if t + h > T1 - 1:
                 break
@@ -60,9 +60,9 @@ def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
                 continue
             keep = ((t + h <= lengths) & (contact[:, t:t + h].sum(1) > 0)).float()  # (E,)
             counts[h] += int(keep.sum())
-            true_eps, true_nodes = eps[:, t + h], truth[:, t + h]
-            add(f"latent/{h}step_model", ((pred - true_eps) ** 2).mean(-1), keep)
-            add(f"latent/{h}step_persistence", ((eps[:, t] - true_eps) ** 2).mean(-1), keep)
+            true_z, true_nodes = z[:, t + h], truth[:, t + h]
+            add(f"latent/{h}step_model", ((pred - true_z) ** 2).mean((-1, -2)), keep)
+            add(f"latent/{h}step_persistence", ((z[:, t] - true_z) ** 2).mean((-1, -2)), keep)
             add(f"skeleton/{h}step_model", chamfer(_nodes(*model.decode(pred)), true_nodes), keep)
             add(f"skeleton/{h}step_persistence", chamfer(truth[:, t], true_nodes), keep)
             add(f"skeleton/{h}step_persistence_decoded", chamfer(decoded[:, t], true_nodes), keep)

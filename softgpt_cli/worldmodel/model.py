@@ -3,13 +3,14 @@
 Reads top-down in the order of the architecture: graph layers -> transformer
 block -> config -> the world model and its verbs -> checkpoint save/load.
 
-The latent state (eps = E(s), what the policy acts on) is one pooled vector of
-size ``hidden`` per frame. The homogeneous GCN layer's node embeddings are
-pooled into it, and the heterogeneous layer always receives node embeddings
-*lifted* back from a latent. So a real state and an imagined one (the
-transformer's prediction) enter the heterogeneous layer the same way, and a
+The latent state (eps = E(s), what the policy acts on) is the K object node
+embeddings of size ``hidden`` (the paper's "embedding object features" that enter
+between the two graph layers), exposed flat as K x hidden numbers. The
+heterogeneous layer reads them for a real state and for an imagined one alike, so a
 thinking step eps~_{t+1} = SoftGPT(eps_t, p_{t+1}) skips the homogeneous layer
-exactly as in the paper's encoder figure (right half).
+exactly as in the paper's encoder figure (right half). The transformer runs over
+one pooled token per graph (its cost does not grow with K); a per-node head turns
+its output and each node's scene embedding into that node's change.
 """
 from __future__ import annotations
 
@@ -28,15 +29,21 @@ from softgpt_cli.world import TOOLS
 
 # ---------------------------------------------------------------- graph layers
 class GCNLayer(nn.Module):
-    """Homogeneous GCN layer (Kipf & Welling): relu(P X W + b), P = D^-1/2 (A+I) D^-1/2."""
+    """Homogeneous GCN layer (Kipf & Welling) with a linear self term: relu(P X W + b) + X W_s.
+
+    P = D^-1/2 (A+I) D^-1/2. The self term keeps each node's own features linearly
+    readable from its embedding (P alone blurs a node with its neighbours), which is
+    what lets a per-node decoder reconstruct the skeleton to well below one step of change.
+    """
 
     def __init__(self, n_in: int, n_out: int):
         super().__init__()
         self.lin = nn.Linear(n_in, n_out)
+        self.self_lin = nn.Linear(n_in, n_out, bias=False)
 
     def forward(self, x, P):
         # x (N, K, F), P (N, K, K) -> (N, K, H)
-        return F.relu(P @ self.lin(x))
+        return F.relu(P @ self.lin(x)) + self.self_lin(x)
 
 
 class HeteroGCNLayer(nn.Module):
@@ -134,13 +141,10 @@ class SoftGPTConfig:
     """Dmax of the poses the verbs take (zero-padded)."""
     n_tools: int = len(TOOLS)
     """Tool types in the one-hot encoding (world.TOOL_INDEX order)."""
-    decoder_hidden: int = 128
-    """Hidden width of the anti-collapse skeleton decoder."""
+    decoder_hidden: int = 32
+    """Hidden width of the anti-collapse skeleton decoder (one small MLP shared by the nodes)."""
     dropout: float = 0.0
     """Dropout in the GPT-2 blocks (attention weights, both residual branches) while training."""
-    residual_head: bool = True
-    """eps~_{t+1} = E(p_{t+1}, s_t) + head(ln_f(x)) with a zero-initialised head, so an untrained
-    model is exactly persistence; False: the bare GPT-2's ln_f output (checkpoints before it)."""
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Tensor:
@@ -165,24 +169,25 @@ class SoftGPT(nn.Module):
     def __init__(self, config: SoftGPTConfig):
         super().__init__()
         self.config = c = config
-        K, H = c.n_object_nodes, c.hidden
-        # encoder: homogeneous layer -> latent (pool) -> node embeddings (lift) -> heterogeneous layer
+        H = c.hidden
+        # encoder: homogeneous layer -> per-node latent (LayerNorm) -> heterogeneous layer with the tool
         self.obj_gcn = GCNLayer(c.object_features, H)
-        self.pool_proj = nn.Linear(K * H, H)
-        self.lift_proj = nn.Linear(H, K * H)
         self.scene_gcn = HeteroGCNLayer(H, c.tool_features)
-        self.scene_readout = nn.Linear(2 * H, H)
-        # bare GPT-2: learned positions, blocks, final norm; no head
+        self.scene_readout = nn.Linear(2 * H, H)  # [mean objects, mean tools] -> the graph's token
+        # bare GPT-2: learned positions, blocks, final norm
         self.wpe = nn.Embedding(c.window, H)
         self.h = nn.ModuleList(Block(H, c.heads, c.dropout) for _ in range(c.layers))
         self.ln_f = nn.LayerNorm(H)
-        if c.residual_head:  # the change to the latent, zero at init: the untrained model is persistence
-            self.head = nn.Linear(H, H)
-            nn.init.zeros_(self.head.weight)
-            nn.init.zeros_(self.head.bias)
-        # anti-collapse decoder: latent -> skeleton (positions, radii)
+        # per-node head: (scene node embedding, transformer output) -> change of that node's latent;
+        # the last layer is zero at init, so the untrained model is persistence exactly
+        self.head_node = nn.Linear(H, H)
+        self.head_ctx = nn.Linear(H, H, bias=False)
+        self.head_out = nn.Linear(H, H)
+        nn.init.zeros_(self.head_out.weight)
+        nn.init.zeros_(self.head_out.bias)
+        # anti-collapse decoder, per node: latent node -> (position, radius)
         self.decoder = nn.Sequential(nn.Linear(H, c.decoder_hidden), nn.GELU(),
-                                     nn.Linear(c.decoder_hidden, K * c.object_features))
+                                     nn.Linear(c.decoder_hidden, c.object_features))
         # feature normalisation, set from the training data (set_feature_stats), saved with the weights
         self.register_buffer("pos_mean", torch.full((3,), 0.5))
         self.register_buffer("pos_std", torch.full((3,), 0.1))
@@ -190,8 +195,6 @@ class SoftGPT(nn.Module):
         self.register_buffer("rad_std", torch.tensor(0.02))
         for mod in [self.wpe, *self.h]:
             mod.apply(self._init_gpt)
-        nn.init.zeros_(self.scene_readout.weight)  # the graph layer's branch starts closed (see _scene)
-        nn.init.zeros_(self.scene_readout.bias)
         for name, p in self.h.named_parameters():
             if name.endswith("c_proj.weight"):  # GPT-2's scaled init of residual projections
                 nn.init.normal_(p, 0.0, 0.02 / math.sqrt(2 * c.layers))
@@ -202,6 +205,11 @@ class SoftGPT(nn.Module):
             nn.init.normal_(m.weight, 0.0, 0.02)
             if getattr(m, "bias", None) is not None:
                 nn.init.zeros_(m.bias)
+
+    @property
+    def latent_dim(self) -> int:
+        """Size of the flat latent eps = E(s): K object nodes x hidden."""
+        return self.config.n_object_nodes * self.config.hidden
 
     def set_feature_stats(self, stats: dict[str, torch.Tensor]) -> None:
         """Adopt normalisation statistics (graph.feature_stats) of the training data."""
@@ -214,33 +222,32 @@ class SoftGPT(nn.Module):
         return torch.cat([(skeleton - self.pos_mean) / self.pos_std,
                           ((radius - self.rad_mean) / self.rad_std).unsqueeze(-1)], -1)
 
+    def nodes(self, latent):
+        """A flat latent (..., K*H) as object node embeddings (..., K, H) (a view; nodes pass through)."""
+        if latent.shape[-1] == self.config.hidden and latent.dim() >= 2 \
+                and latent.shape[-2] == self.config.n_object_nodes:
+            return latent
+        return latent.unflatten(-1, (self.config.n_object_nodes, self.config.hidden))
+
     def state_embedding(self, skeleton, radius, link):
-        """eps = E(s) (..., H): the latent state of the object subgraph alone."""
+        """eps = E(s) (..., K*H): the object node embeddings, flat."""
+        return self.encode_objects(skeleton, radius, link).flatten(-2)
+
+    def encode_objects(self, skeleton, radius, link):
+        """Object node embeddings (..., K, H): the homogeneous layer, LayerNorm'd per node."""
         K = skeleton.shape[-2]
         return self._embed(skeleton, radius, propagation(link.reshape(-1, K)))
 
     def _embed(self, skeleton, radius, P):
         lead, K = skeleton.shape[:-2], skeleton.shape[-2]
         x = self.object_features(skeleton, radius).reshape(-1, K, self.config.object_features)  # (N, K, 4)
-        nodes = self.obj_gcn(x, P)  # (N, K, H)
-        eps = F.layer_norm(self.pool_proj(nodes.flatten(1)), (self.config.hidden,))  # (N, H)
-        return eps.view(*lead, -1)
-
-    def lift(self, latent):
-        """Object node embeddings (..., K, H) of a latent (..., H), as the scene layer reads them.
-
-        Each node gets the latent plus a node-specific part of zero node mean, so the node
-        mean *is* the latent and the scene embedding can carry it past the graph layer.
-        """
-        nodes = self.lift_proj(latent).unflatten(-1, (self.config.n_object_nodes, self.config.hidden))
-        return latent.unsqueeze(-2) + nodes - nodes.mean(-2, keepdim=True)  # (..., K, H)
-
-    def encode_objects(self, skeleton, radius, link):
-        """Object embeddings (..., K, H): homogeneous layer, pooled to E(s), lifted back to nodes."""
-        return self.lift(self.state_embedding(skeleton, radius, link))
+        z = F.layer_norm(self.obj_gcn(x, P), (self.config.hidden,))  # (N, K, H)
+        return z.view(*lead, K, -1)
 
     def encode_scene(self, obj_emb, link, pose, tool_id):
-        """Graph embedding E(p, s) (..., H) of object embeddings (..., K, H) with tool pose (..., Dmax)."""
+        """Graph token E(p, s) (..., H) and scene node embeddings (..., K, H) of object embeddings
+        (..., K, H) (or a flat latent) with tool pose (..., Dmax)."""
+        obj_emb = self.nodes(obj_emb)
         K = obj_emb.shape[-2]
         return self._scene(obj_emb, propagation(link.reshape(-1, K)), pose, tool_id)
 
@@ -251,47 +258,50 @@ class SoftGPT(nn.Module):
         tool_id = torch.as_tensor(tool_id, device=obj_emb.device).expand(lead)
         tool, tmask = manipulator_nodes(pose.reshape(-1, pose.shape[-1]), tool_id.reshape(-1),
                                         self.pos_mean, self.pos_std)  # (N, M, Ft), (N, M)
-        obj, tool = self.scene_gcn(obj_emb.reshape(-1, K, H), P, tool, tmask)
+        obj, tool = self.scene_gcn(obj_emb.reshape(-1, K, H), P, tool, tmask)  # (N, K, H), (N, M, H)
         tool_mean = (tool * tmask.unsqueeze(-1)).sum(1) / tmask.sum(1, keepdim=True)  # (N, H)
-        # readout plus a skip of the latent: with the readout zero at init, SoftGPT starts as
-        # persistence (eps~_{t+1} ~ eps_t) and learns the change
-        skip = obj_emb.reshape(-1, K, H).mean(1)  # (N, H): the latent (see lift)
-        g = self.scene_readout(torch.cat([obj.mean(1), tool_mean], -1)) + skip  # (N, H)
-        return g.view(*lead, H)
+        g = self.scene_readout(torch.cat([obj.mean(1), tool_mean], -1))  # (N, H)
+        return g.view(*lead, H), obj.view(*lead, K, H)
 
     # -------------------------------------------------------- dynamics verbs
-    def next(self, seq):
-        """Predicted next latents eps~_{t+1} (B, T, H) from scene embeddings E(p_{t+1}, s_t) (B, T, H)."""
+    def transformer(self, seq):
+        """GPT-2 over graph tokens (B, T, H) -> context (B, T, H), causal."""
         T = seq.shape[1]
         assert T <= self.config.window, f"sequence of {T} graphs exceeds the window {self.config.window}"
         x = seq + self.wpe(torch.arange(T, device=seq.device))  # (B, T, H)
         for block in self.h:
             x = block(x)
-        if not self.config.residual_head:
-            return self.ln_f(x)
-        return seq + self.head(self.ln_f(x))  # the scene embedding carries eps_t (see _scene)
+        return self.ln_f(x)
+
+    def step(self, state, scene_nodes, context):
+        """eps~_{t+1} (..., K, H) = eps_t + head(scene node embeddings, transformer context (..., H))."""
+        u = self.head_node(scene_nodes) + self.head_ctx(context).unsqueeze(-2)  # (..., K, H)
+        return state + self.head_out(F.gelu(u))
+
+    def next(self, state, seq, scene_nodes):
+        """Predicted next latents (B, T, K, H) from latents (B, T, K, H), graph tokens E(p_{t+1}, s_t)
+        (B, T, H) and scene node embeddings (B, T, K, H)."""
+        return self.step(state, scene_nodes, self.transformer(seq))
 
     def imagine(self, state, link, next_pose, tool_id, history=None):
         """One thinking step eps~_{t+1} = SoftGPT(eps_t, p_{t+1}), skipping the homogeneous layer.
 
-        state: a latent (B, H) (from state_embedding or a previous imagine) or object
+        state: a latent (B, K*H) (from state_embedding or a previous imagine) or object
         embeddings (B, K, H); link (B, K); next_pose (B, D); tool_id (B,) or int;
-        history: scene embeddings of earlier steps (B, T', H) or None.
-        Returns (next latent (B, H), history extended by this step and cropped to the
-        window) so the prediction can be fed straight back in.
+        history: graph tokens of earlier steps (B, T', H) or None.
+        Returns (next latent in the layout of ``state``, history extended by this step and
+        cropped to the window) so the prediction can be fed straight back in.
         """
-        obj_emb = self.lift(state) if state.dim() == 2 else state
-        g = self.encode_scene(obj_emb, link, next_pose, tool_id).unsqueeze(1)  # (B, 1, H)
-        seq = g if history is None else torch.cat([history, g], 1)[:, -self.config.window:]  # (B, T'+1, H)
-        return self.next(seq)[:, -1], seq
+        z = self.nodes(state)  # (B, K, H)
+        g, obj = self.encode_scene(z, link, next_pose, tool_id)  # (B, H), (B, K, H)
+        seq = g.unsqueeze(1) if history is None else torch.cat([history, g.unsqueeze(1)], 1)[:, -self.config.window:]
+        nxt = self.step(z, obj, self.transformer(seq)[:, -1])  # (B, K, H)
+        return nxt.reshape(state.shape), seq
 
     def decode(self, latent):
-        """Skeleton (..., K, 3) and radii (..., K) of a latent (..., H), in dough units."""
-        x = self._decode_normalised(latent)
+        """Skeleton (..., K, 3) and radii (..., K) of a latent (..., K*H) or (..., K, H), in dough units."""
+        x = self.decoder(self.nodes(latent))
         return x[..., :3] * self.pos_std + self.pos_mean, x[..., 3] * self.rad_std + self.rad_mean
-
-    def _decode_normalised(self, latent):
-        return self.decoder(latent).unflatten(-1, (self.config.n_object_nodes, self.config.object_features))
 
     # -------------------------------------------------------- training loss
     def forward(self, batch, aux_weight: float = 1.0, node_weight: float = 1.0):
@@ -306,25 +316,26 @@ class SoftGPT(nn.Module):
         """
         B, L1, K = batch["link"].shape
         P = propagation(batch["link"].reshape(-1, K)).view(B, L1, K, K)  # once for both layers
-        eps_all = self._embed(batch["skeleton"], batch["radius"], P.flatten(0, 1))  # (B, L+1, H)
-        eps, target = eps_all[:, :-1], eps_all[:, 1:].detach()
-        g = self._scene(self.lift(eps), P[:, :-1].flatten(0, 1), batch["next_pose"],
-                        batch["tool"].unsqueeze(1))  # (B, L, H)
-        pred = self.next(g)  # (B, L, H)
+        z_all = self._embed(batch["skeleton"], batch["radius"], P.flatten(0, 1))  # (B, L+1, K, H)
+        z, target = z_all[:, :-1], z_all[:, 1:].detach()
+        g, obj = self._scene(z, P[:, :-1].flatten(0, 1), batch["next_pose"], batch["tool"].unsqueeze(1))
+        pred = self.next(z, g, obj)  # (B, L, K, H)
         mask = batch["mask"]  # (B, L)
         n = mask.sum().clamp_min(1)
-        latent = (((pred - target) ** 2).mean(-1) * mask).sum() / n
+        latent = (((pred - target) ** 2).mean((-1, -2)) * mask).sum() / n
         truth = self.object_features(batch["skeleton"], batch["radius"])  # (B, L+1, K, 4)
 
-        x = self._decode_normalised(torch.cat([eps_all, pred], 1))  # (B, 2L+1, K, 4): E(s_t) then predictions
+        x = self.decoder(torch.cat([z_all, pred], 1))  # (B, 2L+1, K, 4): E(s_t) then predictions
         true = torch.cat([truth, truth[:, 1:]], 1)
         per_frame = chamfer(x, true, squared=True) + node_weight * (x - true).pow(2).sum(-1).mean(-1)
-        frame_mask = torch.cat([torch.ones_like(mask[:, :1]), mask], 1)  # (B, L+1)
-        recon = (per_frame[:, :L1] * frame_mask).sum() / frame_mask.sum()
+        frame_mask = batch.get("frame_mask")  # (B, L+1): real frames (front padding is not)
+        if frame_mask is None:
+            frame_mask = torch.cat([torch.ones_like(mask[:, :1]), mask], 1)
+        recon = (per_frame[:, :L1] * frame_mask).sum() / frame_mask.sum().clamp_min(1)
         pred_skel = (per_frame[:, L1:] * mask).sum() / n
         loss = latent + aux_weight * (recon + pred_skel)
         logs = {"losses/latent": latent, "losses/recon": recon, "losses/pred_skeleton": pred_skel,
-                "losses/total": loss, "stats/latent_std": eps.detach().flatten(0, -2).std(0, correction=0).mean()}
+                "losses/total": loss, "stats/latent_std": z.detach().flatten(0, -2).std(0, correction=0).mean()}
         return loss, {k: v.detach() for k, v in logs.items()}
 
 
@@ -341,8 +352,10 @@ def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
         raise UserError(f"{str(path)!r} is not a readable SoftGPT checkpoint ({e})") from None
     if not isinstance(ckpt, dict) or "model_config" not in ckpt:
         raise UserError(f"{str(path)!r} is not a SoftGPT checkpoint")
+    if "pool_proj.weight" in ckpt["model"]:
+        raise UserError(f"{str(path)!r} is a SoftGPT with the old pooled 32-number latent; this version's "
+                        f"latent is per node (worldmodel/README.md): run softgpt pretrain again")
     mc = dict(ckpt["model_config"])
-    mc.setdefault("residual_head", "head.weight" in ckpt["model"])  # checkpoints from before the head
     model = SoftGPT(SoftGPTConfig(**mc)).to(device)
     model.load_state_dict(ckpt["model"])
     return model.eval(), ckpt

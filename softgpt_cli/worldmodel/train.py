@@ -72,28 +72,49 @@ def train_step(model, batch, optimizer, scheduler=None, grad_clip: float = 1.0,
 
 
 # ---------------------------------------------------------------- data
-def load_graph_episodes(paths: list[Path], valid_fraction: float, eval_episodes: int):
-    """Episodes of every graph file, split per file by the file's own split seed -> (train, valid, info)."""
-    train, valid, hashes, keys_valid = [], [], [], []
+def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction: float, eval_episodes: int):
+    """Episodes of every graph file in three disjoint splits by episode -> (train, valid, test, info).
+
+    test: the file's own seeded split (``dataformat.split_episodes`` with ``test_fraction`` and
+    the file's ``split_seed``, so every run on the file holds out the same episodes), used only
+    for the reported metrics. valid: a seeded share of the rest, for early stopping.
+    """
+    splits = {"train": [], "valid": [], "test": []}
+    keys: dict[str, list[str]] = {"valid": [], "test": []}
+    hashes = []
     for path in paths:
         with fmt.open_dataset(path, "graph") as ds:
             refs = ds.episodes()
-            held = set(fmt.split_episodes([r.key for r in refs], valid_fraction,
-                                          int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))))
+            seed = int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))
+            test = set(fmt.split_episodes([r.key for r in refs], test_fraction, seed))
+            rest = [r.key for r in refs if r.key not in test]
+            valid = set(fmt.split_episodes(rest, valid_fraction / max(1e-9, 1 - test_fraction), seed + 1))
             for ref in refs:
                 ep = graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose", "contact")), ref.a)
-                (valid if ref.key in held else train).append(ep)
-                if ref.key in held:
-                    keys_valid.append(f"{path.name}:{ref.key}")
+                name = "test" if ref.key in test else "valid" if ref.key in valid else "train"
+                splits[name].append(ep)
+                if name != "train":
+                    keys[name].append(f"{path.name}:{ref.key}")
         hashes.append({"path": str(path), "sha256": fmt.file_sha256(path)})
-    if not train or not valid:
-        raise UserError(f"pretrain needs training and held-out episodes; {', '.join(map(str, paths))} "
-                        f"gave {len(train)} and {len(valid)} (record more episodes)")
-    K = {e["skeleton"].shape[1] for e in train + valid}
+    if not all(splits.values()):
+        raise UserError(f"pretrain needs training, validation and test episodes; {', '.join(map(str, paths))} "
+                        f"gave {', '.join(f'{len(v)} {k}' for k, v in splits.items())} (record more episodes)")
+    K = {e["skeleton"].shape[1] for v in splits.values() for e in v}
     if len(K) > 1:
         raise UserError(f"graph files mix skeletons of {sorted(K)} nodes; skeletonise them with one K")
-    return train, valid[:eval_episodes], {"dataset_hashes": hashes, "valid_episodes": keys_valid,
-                                           "n_object_nodes": K.pop()}
+    return (splits["train"], splits["valid"][:eval_episodes], splits["test"][:eval_episodes],
+            {"dataset_hashes": hashes, "valid_episodes": keys["valid"], "test_episodes": keys["test"],
+             "n_object_nodes": K.pop()})
+
+
+def split_sizes(**splits) -> dict[str, int]:
+    """Episodes and graphs (steps) per split, as flat metric keys."""
+    out = {}
+    for name, eps in splits.items():
+        out[f"split/{name}_episodes"] = len(eps)
+        out[f"split/{name}_graphs"] = int(sum(len(e["contact"]) for e in eps))
+        out[f"split/{name}_contact_graphs"] = int(sum(e["contact"].sum() for e in eps))
+    return out
 
 
 def _selection_score(model, valid) -> float:
@@ -176,12 +197,14 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
         torch.set_num_threads(cfg.threads)
     if cfg.batch_size % world:
         raise UserError(f"pretrain.batch_size {cfg.batch_size} must be divisible by the {world} processes")
-    train_eps, valid_eps, info = load_graph_episodes(graph_paths, cfg.valid_fraction, cfg.eval_episodes)
+    train_eps, valid_eps, test_eps, info = load_graph_episodes(graph_paths, cfg.valid_fraction, cfg.test_fraction,
+                                                               cfg.eval_episodes)
     # what the trained weights depend on: a rerun must match it to resume (threads and
     # checkpoint spacing are how the run executes, not what it computes)
     settings = {k: v for k, v in asdict(cfg).items() if k not in ("threads", "checkpoint_every")}
     run_config = {"pretrain": settings, "seed": seed, "dataset_hashes": [h["sha256"] for h in info["dataset_hashes"]]}
     train, valid = ShiftedDataset(train_eps, cfg.window, dev), ShiftedDataset(valid_eps, cfg.window, dev)
+    test = ShiftedDataset(test_eps, cfg.window, dev)
 
     torch.manual_seed(seed)
     model = SoftGPT(SoftGPTConfig(hidden=cfg.hidden, layers=cfg.layers, heads=cfg.heads, window=cfg.window,
@@ -217,7 +240,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     if rank == 0:
         log(f"SoftGPT {sum(p.numel() for p in model.parameters()):,} parameters; {train.n_graphs} training "
             f"graphs in {len(train_eps)} episodes ({len(train)} windows of {train.window}), "
-            f"{len(valid_eps)} held-out episodes; {world} process(es) on {dev}")
+            f"{len(valid_eps)} validation and {len(test_eps)} test episodes; {world} process(es) on {dev}")
     net = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -229,7 +252,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
             **model_record(model), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
             "step": step, "rng": _rng_state(gen), "run_config": run_config, "recipe": recipe.to_json(),
             "dataset_hashes": info["dataset_hashes"], "valid_episodes": info["valid_episodes"],
-            "history": history, "metrics": metrics or {}, "complete": complete, "world_size": world,
+            "test_episodes": info["test_episodes"], "history": history, "metrics": metrics or {}, "complete": complete, "world_size": world,
             "best_state": best["state"], "best_step": best["step"], "best_score": best["score"],
             "softgpt_version": __version__,
         })
@@ -262,17 +285,20 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
         return {}
     if cfg.keep_best and best["state"] is not None:
         model.load_state_dict(best["state"])
-        log(f"keeping the weights of step {best['step']} (held-out 1-step latent error "
+        log(f"keeping the weights of step {best['step']} (validation 1-step latent error "
             f"{best['score']:.3f} x persistence)")
-    metrics = rollout_metrics(model, valid, cfg.rollout_horizon)
+    # the reported figures are the test split's, which neither training nor the choice of step saw
+    metrics = {"split": "test", **rollout_metrics(model, test, cfg.rollout_horizon),
+               **split_sizes(train=train_eps, valid=valid_eps, test=test_eps)}
     metrics["best_step"] = best["step"] if cfg.keep_best else step
+    metrics["valid/latent_1step_vs_persistence"] = best["score"] if cfg.keep_best else _selection_score(model, valid)
     checkpoint(complete=True, metrics=metrics)
     write_metrics(output, step, metrics)
-    log(f"held-out rollouts ({len(valid_eps)} episodes):")
+    log(f"test split rollouts ({len(test_eps)} episodes, {metrics['frames/1step']} 1-step contact frames):")
     for line in format_metrics(metrics):
         log("  " + line)
     if metrics["frames/1step"] == 0:
-        warn("no held-out step has tool-dough contact, so the rollout metrics are empty")
+        warn("no test step has tool-dough contact, so the rollout metrics are empty")
     for h in sorted({1, metrics["horizon"]}):
         if metrics.get(f"skeleton/{h}step_gain", 1.0) <= 0 or metrics.get(f"latent/{h}step_gain", 1.0) <= 0:
             warn(f"SoftGPT does not beat persistence at {h} step(s); train longer or on more data")
