@@ -1,15 +1,25 @@
 #!/usr/bin/env python3
-"""Does the maximum-exploration agent explore? SAC against uniform random actions.
+"""Does the maximum-exploration agent explore? SAC against uniform random actions, over seeds.
 
-    python benchmarks/explore_vs_random.py [--episodes 24] [--last 8] [--cell knife/ball]
+    python benchmarks/explore_vs_random.py [--episodes 100] [--last 20] [--seeds 3]
+        [--cell knife/ball] [--set sim.n_particles=500 ...]
 
-Both agents run the same episode seeds for the same number of steps; the figure
-is the mean shape loss (10 density + 10 SDF) of each episode's final state
-against its own initial state, over the last ``--last`` episodes (the trained
-explorer's, and random's on the same seeds). Prints one JSON line.
+For each seed, both agents run the same episode seeds of one Table 1 cell with the
+same recipe (random: the explorer with learning switched off, so the same start
+pose and the same reward). Two figures per agent and seed:
+
+- shape change: the mean shape loss (10 density + 10 SDF) of an episode's final state
+  against its own initial state, over the last ``--last`` episodes;
+- contact share: the share of *all* recorded steps (every episode) whose step touched
+  the dough (what ``dataset info`` counts as samples).
+
+Prints one JSON line: per agent the mean and standard deviation over seeds of both,
+the per-seed ratios of shape change (SAC / random) with their mean and spread, the
+sizes, the wall time and the machine load.
 """
 import argparse
 import json
+import os
 import platform
 import tempfile
 import time
@@ -18,36 +28,53 @@ from pathlib import Path
 import numpy as np
 
 
-def final_shape_losses(path, tool, shape, last):
+def episode_figures(path, tool, shape, last):
+    """(final shape losses of the last ``last`` episodes, contact steps, all steps)."""
     from softgpt_cli import dataformat as fmt
     with fmt.open_dataset(path) as ds:
-        refs = ds.episodes(tool, shape)[-last:]
-        return [10 * ds.episode_attrs(r)["final_density_loss"] + 10 * ds.episode_attrs(r)["final_sdf_loss"]
-                for r in refs]
+        refs = ds.episodes(tool, shape)
+        losses = [10 * ds.episode_attrs(r)["final_density_loss"] + 10 * ds.episode_attrs(r)["final_sdf_loss"]
+                  for r in refs[-last:]]
+        contact = [np.asarray(ds.read(r, ("contact",))["contact"], bool) for r in refs]
+    return losses, int(sum(c.sum() for c in contact)), int(sum(len(c) for c in contact))
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--episodes", type=int, default=24)
-    ap.add_argument("--last", type=int, default=8)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=100, help="episodes per agent and seed")
+    ap.add_argument("--last", type=int, default=20, help="episodes at the end whose shape change counts")
+    ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--cell", default="knife/ball")
-    ap.add_argument("--set", dest="sets", action="append", default=[])
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="recipe override, repeatable")
     a = ap.parse_args()
+    from softgpt_cli.common import Console
     from softgpt_cli.config import load_recipe
     from softgpt_cli.explore.run import Job, explore
 
+    Console.quiet = True
     tool, shape = a.cell.split("/")
-    out = {"benchmark": "explore_vs_random", "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores",
-           "cell": a.cell, "episodes": a.episodes, "last": a.last}
+    per = {"sac": [], "random": []}
+    t_start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        for name, extra in (("sac", []), ("random", [f"explore.learning_starts={10**9}"])):
-            recipe = load_recipe(None, a.sets + extra)
-            t0 = time.perf_counter()
-            path = explore(Path(tmp) / f"{name}.h5", [Job(tool, shape, 0, a.episodes)], recipe, 0, "cpu")
-            losses = final_shape_losses(path, tool, shape, a.last)
-            out[name] = {"mean_final_shape_loss": float(np.mean(losses)), "std": float(np.std(losses)),
-                         "seconds": round(time.perf_counter() - t0, 1)}
-    out["ratio_sac_to_random"] = out["sac"]["mean_final_shape_loss"] / max(out["random"]["mean_final_shape_loss"], 1e-12)
+        for seed in range(a.seeds):
+            for name, extra in (("sac", []), ("random", [f"explore.learning_starts={10**9}"])):
+                recipe = load_recipe(None, a.sets + extra)
+                t0 = time.perf_counter()
+                path = explore(Path(tmp) / f"{name}{seed}.h5", [Job(tool, shape, 0, a.episodes)], recipe, seed, "cpu")
+                losses, n_contact, n_steps = episode_figures(path, tool, shape, a.last)
+                per[name].append({"shape_change": float(np.mean(losses)), "contact_share": n_contact / max(n_steps, 1),
+                                  "steps": n_steps, "seconds": round(time.perf_counter() - t0, 1)})
+    out = {"benchmark": "explore_vs_random", "cell": a.cell, "episodes": a.episodes, "last": a.last,
+           "seeds": a.seeds, "sets": a.sets,
+           "machine": f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"}
+    for name, rows in per.items():
+        out[name] = {k: {"mean": float(np.mean([r[k] for r in rows])), "std": float(np.std([r[k] for r in rows]))}
+                     for k in ("shape_change", "contact_share")}
+        out[name]["per_seed"] = rows
+    ratios = [s["shape_change"] / max(r["shape_change"], 1e-12) for s, r in zip(per["sac"], per["random"])]
+    out["shape_change_ratio"] = {"per_seed": ratios, "mean": float(np.mean(ratios)), "std": float(np.std(ratios))}
+    out["targets"] = {"shape_change_ratio": 1.5, "sac_contact_share": 0.7}
+    out["wall_s"] = round(time.perf_counter() - t_start, 1)
     print(json.dumps(out))
 
 

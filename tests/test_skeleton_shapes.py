@@ -81,3 +81,20 @@ def test_skeleton_inside_bounding_box(shape, request):
     cloud, s, r = request.getfixturevalue(shape)
     assert (s >= cloud.min(0) - 1e-6).all() and (s <= cloud.max(0) + 1e-6).all()
     assert (r > 0).all()
+
+
+def test_spheres_stay_thin_on_flattened_dough():
+    """A cake 0.05 thick: the paper's 8 corner samples let radii grow to ~sqrt(3) x the half-
+    thickness; the axis samples and the thickness term keep them near it (limited by P's spacing)."""
+    import dataclasses
+
+    from softgpt_cli.skeleton.shapes import box_cloud
+    h = 0.025
+    clouds = np.stack([box_cloud(P, (0.5, h, 0.5), (0.15, h, 0.15), np.random.default_rng(i)) for i in range(3)])
+    cfg = dataclasses.replace(FIT, epochs=2)
+    radii = {}
+    for name, kw in (("paper", dict(w_thickness=0.0, axis_samples=False)), ("thin", {})):
+        trainer, _ = fit(clouds[:2], dataclasses.replace(cfg, **kw), seed=0)
+        radii[name] = float(trainer.model.skeletonise(torch.from_numpy(clouds[2:]))[1].mean())
+    assert radii["paper"] > 1.6 * h, radii  # the failure this guards against
+    assert radii["thin"] < 0.9 * radii["paper"] and radii["thin"] < 1.7 * h, radii

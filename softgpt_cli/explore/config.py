@@ -31,5 +31,15 @@ class ExploreConfig:
     updates_per_step: int = 4
     """Gradient steps per environment step (4: an explorer that learns within a few dozen episodes;
     benchmarks/explore_vs_random.py)."""
+    start_clearance: float = 0.0
+    """Gap between tool and dough when an episode starts (dough units). The simulator's own start
+    (0.02 above the dough, or around it) made a random first step miss it about half the time."""
+    contact_weight: float = 10.0
+    """Weight of the explorer's pull towards the dough: + w (d_{t-1} - d_t), d the tool-dough distance
+    (sqrt of the contact loss). The env's own contact term (squared distances, weight 1) is about
+    1,000x smaller than its shape terms, so alone it draws nothing to the dough."""
+    contact_bonus: float = 0.1
+    """Reward per step that ends with the tool touching the dough (the shape change is about 0.05-0.4
+    per step), so the explorer stays where it can deform the dough."""
     record_particles: bool = False
     """Also store the full particle state of every frame."""

@@ -2,8 +2,9 @@
 
 Each episode's own initial state plays the target (paper section III-B): the
 environment (``DoughEnv(target="initial")``) rewards the growth of the shape loss
-10 density + 10 SDF against it, minus the change of the tool-dough contact loss
-so the tool is drawn to the dough.
+10 density + 10 SDF against it, minus the change of the tool-dough contact loss;
+the explorer adds a pull to the dough of the same size as the shape reward
+(``contact_shaping``) and starts the tool touching the dough (``start_clearance``).
 
 Resumable: after each episode the agent's checkpoint (with the finished
 episode inside it) is saved atomically, then the episode is written. A kill at
@@ -33,6 +34,16 @@ def features(obs: dict, t: int, horizon: int) -> np.ndarray:
     hist, _ = np.histogramdd(pts, bins=4, range=[(0, 1)] * 3)
     return np.concatenate([obs["pose"], pts.mean(0), pts.std(0), lo, hi,
                            hist.ravel() / len(pts), [t / horizon]]).astype(np.float32)
+
+
+def contact_shaping(before: dict, after: dict, weight: float, bonus: float) -> float:
+    """The explorer's pull to the dough: weight x (d_before - d_after) + bonus x contact.
+
+    d = sqrt(contact loss) is a distance in dough units, so the pull is potential-based (it
+    telescopes over an episode) and of the size of the shape reward, unlike the squared term.
+    """
+    d = lambda m: float(np.sqrt(max(m["contact_loss"], 0.0)))  # noqa: E731
+    return weight * (d(before) - d(after)) + bonus * float(bool(after["contact"]))
 
 
 def feature_dim(tool: str) -> int:
@@ -94,6 +105,8 @@ class CellExplorer:
         ex, horizon = self.recipe.explore, self.recipe.sim.horizon
         ep_seed = episode_seed(self.seed, self.shard[0], self.cell_index, index)
         obs, info = self.env.reset(seed=ep_seed)
+        p = self.env.particles()  # the same dough, the tool at the explorer's own clearance
+        obs, info = self.env.reset(options={"particles": p, "pose": self.env.tool.initial_pose(p, ex.start_clearance)})
         frames = {"points": [obs["points"]], "tool_pose": [obs["pose"]], "action": [], "reward": [], "contact": []}
         particles = [self.env.particles()] if ex.record_particles else None
         feat = features(obs, 0, horizon)
@@ -107,6 +120,7 @@ class CellExplorer:
                 warn(f"{self.job.tool}/{self.job.shape} episode {index}: simulator blew up at step {t}; "
                      f"episode ended, the bad frame is not recorded")
                 break
+            r += contact_shaping(prev, info, ex.contact_weight, ex.contact_bonus)
             next_feat = features(obs, t + 1, horizon)
             self.agent.buffer.add(feat, a, r, next_feat, float(terminated))
             self.agent.global_step += 1

@@ -27,5 +27,10 @@ class SkeletonConfig:
     """Weight of the point-to-sphere loss (paper: 0.3)."""
     w_radius: float = 0.4
     """Weight of the radius regulariser -mean(r) (paper: 0.4)."""
+    w_thickness: float = 1.0
+    """Weight of the thickness term mean(max(0, r - d)), d = distance from a sphere's centre to
+    the nearest cloud point, so radii do not inflate on flattened dough (0: the paper's losses)."""
+    axis_samples: bool = True
+    """Sample each sphere at the 6 axis directions too, not only the paper's 8 corners."""
     batch_frames: int = 16
     """Frames per inference batch when writing the graphs."""

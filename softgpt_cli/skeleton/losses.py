@@ -13,7 +13,10 @@ from softgpt_cli.skeleton.ops import dist_matrix, nearest, nearest_both
 
 _E = 1 / math.sqrt(3)
 CORNERS = torch.tensor([[x, y, z] for x in (_E, -_E) for y in (_E, -_E) for z in (_E, -_E)])
-"""The 8 directions c + r (+-1, +-1, +-1) / sqrt 3 of the sampling loss."""
+"""The 8 directions c + r (+-1, +-1, +-1) / sqrt 3 of the paper's sampling loss."""
+AXES = torch.cat([torch.eye(3), -torch.eye(3)])
+"""The 6 axis directions: with the corners alone a sphere of radius up to sqrt(3) h hides its
+samples inside a slab of half-thickness h, so flat dough gets fat spheres."""
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -29,9 +32,10 @@ def sphere_samples(skeleton: torch.Tensor, radius: torch.Tensor, dirs: torch.Ten
     return s.reshape(B, -1, 3)  # (B, K*U, 3)
 
 
-def sampling_loss(points, skeleton, radius) -> torch.Tensor:
-    """Chamfer between the cloud and 8 points on each skeletal sphere."""
-    return chamfer(sphere_samples(skeleton, radius, CORNERS), points)
+def sampling_loss(points, skeleton, radius, axis_samples: bool = False) -> torch.Tensor:
+    """Chamfer between the cloud and 8 (14 with ``axis_samples``) points on each skeletal sphere."""
+    dirs = torch.cat([CORNERS, AXES]) if axis_samples else CORNERS
+    return chamfer(sphere_samples(skeleton, radius, dirs), points)
 
 
 def point_to_sphere(points, skeleton, radius) -> torch.Tensor:
@@ -46,17 +50,34 @@ def sphere_to_point(points, skeleton, radius) -> torch.Tensor:
     return (d - radius).abs().mean()
 
 
-def skeleton_loss(points, skeleton, radius, w_p2s: float = 0.3, w_radius: float = 0.4):
-    """The main phase: sampling + 0.3 point-to-sphere (both ways) + 0.4 (-mean radius).
+def thickness_loss(points, skeleton, radius) -> torch.Tensor:
+    """Mean max(0, r - d) over spheres, d the distance from the centre to the nearest cloud point.
+
+    A sphere that pokes out of the dough pays for it in every direction. Without it, the
+    radius regulariser (slope 0.4) outweighs the two-sided sphere-to-point term (0.3) once
+    r > d, so radii keep growing on thin dough until the sampling loss notices.
+    """
+    d, _ = nearest(skeleton, points)  # (B, K)
+    return (radius - d).clamp_min(0).mean()
+
+
+def skeleton_loss(points, skeleton, radius, w_p2s: float = 0.3, w_radius: float = 0.4,
+                  w_thickness: float = 0.0, axis_samples: bool = False):
+    """The main phase: sampling + 0.3 point-to-sphere (both ways) + 0.4 (-mean radius)
+    [+ w_thickness x thickness, and axis-aligned samples: the thin-dough terms].
 
     Returns the total and a flat dict of its terms for the logger.
     """
-    ls = sampling_loss(points, skeleton, radius)
+    ls = sampling_loss(points, skeleton, radius, axis_samples)
     lp = point_to_sphere(points, skeleton, radius) + sphere_to_point(points, skeleton, radius)
     lr = -radius.mean()
     total = ls + w_p2s * lp + w_radius * lr
-    return total, {"losses/sampling": ls.item(), "losses/point2sphere": lp.item(),
-                   "losses/radius": lr.item(), "losses/total": total.item()}
+    logs = {"losses/sampling": ls.item(), "losses/point2sphere": lp.item(), "losses/radius": lr.item()}
+    if w_thickness > 0:
+        lt = thickness_loss(points, skeleton, radius)
+        total = total + w_thickness * lt
+        logs["losses/thickness"] = lt.item()
+    return total, {**logs, "losses/total": total.item()}
 
 
 def pretrain_loss(points, skeleton):

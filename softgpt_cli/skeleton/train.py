@@ -47,7 +47,7 @@ class SkeletonTrainer:
             loss, info = pretrain_loss(points, skeleton)
         else:
             loss, info = skeleton_loss(points, skeleton, radius, self.cfg.w_point2sphere,
-                                       self.cfg.w_radius)
+                                       self.cfg.w_radius, self.cfg.w_thickness, self.cfg.axis_samples)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()

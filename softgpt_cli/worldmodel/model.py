@@ -170,7 +170,7 @@ class SoftGPT(nn.Module):
         super().__init__()
         self.config = c = config
         H = c.hidden
-        # encoder: homogeneous layer -> per-node latent (LayerNorm) -> heterogeneous layer with the tool
+        # encoder: homogeneous layer -> per-node latent -> heterogeneous layer with the tool
         self.obj_gcn = GCNLayer(c.object_features, H)
         self.scene_gcn = HeteroGCNLayer(H, c.tool_features)
         self.scene_readout = nn.Linear(2 * H, H)  # [mean objects, mean tools] -> the graph's token
@@ -234,15 +234,16 @@ class SoftGPT(nn.Module):
         return self.encode_objects(skeleton, radius, link).flatten(-2)
 
     def encode_objects(self, skeleton, radius, link):
-        """Object node embeddings (..., K, H): the homogeneous layer, LayerNorm'd per node."""
+        """Object node embeddings (..., K, H): the homogeneous layer's output."""
         K = skeleton.shape[-2]
         return self._embed(skeleton, radius, propagation(link.reshape(-1, K)))
 
     def _embed(self, skeleton, radius, P):
         lead, K = skeleton.shape[:-2], skeleton.shape[-2]
         x = self.object_features(skeleton, radius).reshape(-1, K, self.config.object_features)  # (N, K, 4)
-        z = F.layer_norm(self.obj_gcn(x, P), (self.config.hidden,))  # (N, K, H)
-        return z.view(*lead, K, -1)
+        # no LayerNorm: per node it would remove the embedding's mean and scale, two of the
+        # four numbers a node carries (the decoder floor was 2-3x higher with it)
+        return self.obj_gcn(x, P).view(*lead, K, -1)  # (..., K, H)
 
     def encode_scene(self, obj_emb, link, pose, tool_id):
         """Graph token E(p, s) (..., H) and scene node embeddings (..., K, H) of object embeddings
@@ -307,7 +308,8 @@ class SoftGPT(nn.Module):
     def forward(self, batch, aux_weight: float = 1.0, node_weight: float = 1.0):
         """World-model loss of a graph.make_batch batch -> (loss, logs of detached scalars).
 
-        latent: MSE of the predicted eps~_{t+1} against E(s_{t+1}) (stop-gradient target).
+        latent: MSE of the predicted eps~_{t+1} against E(s_{t+1}) (stop-gradient target), divided by
+        the batch variance of the targets.
         recon / pred_skeleton: decoder loss of E(s_t) against s_t and of the prediction
         against s_{t+1}, on normalised (position, radius) nodes: squared Chamfer plus
         ``node_weight`` x the node-matched squared error (Point2Skeleton's slots keep their
@@ -322,7 +324,9 @@ class SoftGPT(nn.Module):
         pred = self.next(z, g, obj)  # (B, L, K, H)
         mask = batch["mask"]  # (B, L)
         n = mask.sum().clamp_min(1)
-        latent = (((pred - target) ** 2).mean((-1, -2)) * mask).sum() / n
+        # relative to the targets' spread, so shrinking the latent cannot lower it (no collapse by scale)
+        spread = target.var(dim=(0, 1, 2), correction=0).mean().clamp_min(1e-8)
+        latent = (((pred - target) ** 2).mean((-1, -2)) * mask).sum() / n / spread
         truth = self.object_features(batch["skeleton"], batch["radius"])  # (B, L+1, K, 4)
 
         x = self.decoder(torch.cat([z_all, pred], 1))  # (B, 2L+1, K, 4): E(s_t) then predictions
