@@ -53,12 +53,12 @@ def main() -> None:
     if a.device.startswith("cuda"):
         torch.cuda.synchronize()
         torch.cuda.reset_peak_memory_stats()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(a.steps):
         step()
     if a.device.startswith("cuda"):
         torch.cuda.synchronize()
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     graphs = a.steps * a.batch_size * data.window
     out = {
         "benchmark": "pretrain_throughput", "device": a.device, "threads": torch.get_num_threads(),
@@ -66,6 +66,8 @@ def main() -> None:
         "layers": model.config.layers, "hidden": model.config.hidden, "n_object_nodes": model.config.n_object_nodes,
         "parameters": sum(p.numel() for p in model.parameters()),
         "graph_steps_per_s": round(graphs / dt, 1), "step_ms": round(1000 * dt / a.steps, 2),
+        "graph_steps_per_cpu_s": round(graphs / cpu, 1),  # what the process's own cores gave, whatever else ran
+        "load_avg_1min": round(__import__("os").getloadavg()[0], 2),
         "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         "target_graph_steps_per_s": 5000,
     }
