@@ -10,6 +10,7 @@ class ExploreConfig:
         "samples": "[0, inf)", "episodes": "[1, inf)", "scale": "(0, 1000]", "hidden": "[1, 65536]",
         "lr": "(0, 1]", "gamma": "[0, 1]", "tau": "(0, 1]", "batch_size": "[1, inf)",
         "buffer_size": "[1, inf)", "learning_starts": "[0, inf)", "updates_per_step": "[0, 1000]",
+        "start_clearance": "[-0.05, 0.5]", "contact_weight": "[0, inf)", "contact_bonus": "[0, inf)",
     }
     samples: int = 0
     """Stop a cell at this many contact samples (0: use episodes)."""

@@ -9,7 +9,7 @@ class SkeletonConfig:
     RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
         "n_skeleton": "[2, 1024]", "epochs": "[0, inf)", "pretrain_epochs": "[0, inf)",
         "batch_size": "[1, inf)", "lr": "(0, 1]", "valid_fraction": "[0, 1)", "epoch_frames": "[0, inf)",
-        "w_point2sphere": "[0, inf)", "w_radius": "[0, inf)", "batch_frames": "[1, inf)",
+        "w_point2sphere": "[0, inf)", "w_radius": "[0, inf)", "w_thickness": "[0, inf)", "batch_frames": "[1, inf)",
     }
     n_skeleton: int = 30
     """K: skeletal points per frame."""

@@ -10,7 +10,7 @@ class PretrainConfig:
         "hidden": "[1, 65536]", "layers": "[1, 1024]", "heads": "[1, 1024]", "window": "[2, 100000]",
         "steps": "[1, inf)", "batch_size": "[1, inf)", "lr": "(0, 1]", "weight_decay": "[0, 1]",
         "warmup": "[0, inf)", "grad_clip": "(0, inf)", "valid_every": "[1, inf)", "aux_weight": "[0, inf)",
-        "node_weight": "[0, inf)", "rollout_horizon": "[1, 10000]", "valid_fraction": "[0, 1)",
+        "node_weight": "[0, inf)", "rollout_horizon": "[1, 10000]", "valid_fraction": "(0, 1)", "test_fraction": "(0, 1)",
         "checkpoint_every": "[1, inf)", "eval_episodes": "[1, inf)", "dropout": "[0, 1)",
         "threads": "[0, 1024]",
     }

@@ -79,6 +79,9 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
     the file's ``split_seed``, so every run on the file holds out the same episodes), used only
     for the reported metrics. valid: a seeded share of the rest, for early stopping.
     """
+    if valid_fraction + test_fraction >= 1:
+        raise UserError(f"pretrain.valid_fraction {valid_fraction} + pretrain.test_fraction {test_fraction} "
+                        f"leave no training episodes; make their sum less than 1")
     splits = {"train": [], "valid": [], "test": []}
     keys: dict[str, list[str]] = {"valid": [], "test": []}
     hashes = []
