@@ -84,6 +84,13 @@ def test_three_disjoint_splits_by_episode(trained, graphs):
     assert test == {f"{graphs.name}:{k}" for k in fmt.split_episodes(keys, 0.2, seed)}  # the file's own split
 
 
+def test_two_episodes_train_without_early_stopping(tmp_path):
+    two = write_graph_file(tmp_path / "two.h5", CELLS[:1], episodes=2, T=6, K=8)
+    m = pretrain([two], tmp_path / "m.pt", load_recipe(None, [*MICRO, "pretrain.steps=10"]), seed=0)
+    assert m["split"] == "test" and m["split/test_episodes"] == 1 and m["split/valid_episodes"] == 0
+    assert m["best_step"] == 10 and "valid/latent_1step_vs_persistence" not in m
+
+
 def test_beats_persistence_on_held_out_dynamics(trained):
     m = load_softgpt(trained[0])[1]["metrics"]
     assert m["frames/1step"] > 20 and m["frames/4step"] > 20
@@ -175,7 +182,7 @@ def test_bad_inputs_exit_2(small_graphs, tmp_path):
     assert res.exit_code == 2 and ".pt" in res.output
     one = write_graph_file(tmp_path / "one.h5", CELLS[:1], episodes=1, T=4, K=8)
     res = run("pretrain", one, "-o", tmp_path / "m.pt")
-    assert res.exit_code == 2 and "validation and test episodes" in res.output
+    assert res.exit_code == 2 and "training and test episodes" in res.output
 
 
 def test_interaction_input_is_skeletonised_first_and_reused(small_graphs, tmp_path, monkeypatch):

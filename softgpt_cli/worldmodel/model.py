@@ -309,7 +309,7 @@ class SoftGPT(nn.Module):
         """World-model loss of a graph.make_batch batch -> (loss, logs of detached scalars).
 
         latent: MSE of the predicted eps~_{t+1} against E(s_{t+1}) (stop-gradient target), divided by
-        the batch variance of the targets.
+        the variance of the window's targets.
         recon / pred_skeleton: decoder loss of E(s_t) against s_t and of the prediction
         against s_{t+1}, on normalised (position, radius) nodes: squared Chamfer plus
         ``node_weight`` x the node-matched squared error (Point2Skeleton's slots keep their
@@ -323,10 +323,12 @@ class SoftGPT(nn.Module):
         g, obj = self._scene(z, P[:, :-1].flatten(0, 1), batch["next_pose"], batch["tool"].unsqueeze(1))
         pred = self.next(z, g, obj)  # (B, L, K, H)
         mask = batch["mask"]  # (B, L)
-        n = mask.sum().clamp_min(1)
+        # every term is a mean over windows of a per-window mean, so a batch split across DDP
+        # ranks averages to the same loss whatever each window's share of padding
+        n = mask.sum(1).clamp_min(1)  # (B,) real steps per window
         # relative to the targets' spread, so shrinking the latent cannot lower it (no collapse by scale)
-        spread = target.var(dim=(0, 1, 2), correction=0).mean().clamp_min(1e-8)
-        latent = (((pred - target) ** 2).mean((-1, -2)) * mask).sum() / n / spread
+        spread = target.var(dim=(1, 2), correction=0).mean(-1).clamp_min(1e-8)  # (B,)
+        latent = ((((pred - target) ** 2).mean((-1, -2)) * mask).sum(1) / n / spread).mean()
         truth = self.object_features(batch["skeleton"], batch["radius"])  # (B, L+1, K, 4)
 
         x = self.decoder(torch.cat([z_all, pred], 1))  # (B, 2L+1, K, 4): E(s_t) then predictions
@@ -335,8 +337,8 @@ class SoftGPT(nn.Module):
         frame_mask = batch.get("frame_mask")  # (B, L+1): real frames (front padding is not)
         if frame_mask is None:
             frame_mask = torch.cat([torch.ones_like(mask[:, :1]), mask], 1)
-        recon = (per_frame[:, :L1] * frame_mask).sum() / frame_mask.sum().clamp_min(1)
-        pred_skel = (per_frame[:, L1:] * mask).sum() / n
+        recon = ((per_frame[:, :L1] * frame_mask).sum(1) / frame_mask.sum(1).clamp_min(1)).mean()
+        pred_skel = ((per_frame[:, L1:] * mask).sum(1) / n).mean()
         loss = latent + aux_weight * (recon + pred_skel)
         logs = {"losses/latent": latent, "losses/recon": recon, "losses/pred_skeleton": pred_skel,
                 "losses/total": loss, "stats/latent_std": z.detach().flatten(0, -2).std(0, correction=0).mean()}

@@ -77,7 +77,8 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
 
     test: the file's own seeded split (``dataformat.split_episodes`` with ``test_fraction`` and
     the file's ``split_seed``, so every run on the file holds out the same episodes), used only
-    for the reported metrics. valid: a seeded share of the rest, for early stopping.
+    for the reported metrics. valid: a seeded share of the rest, for early stopping (empty when
+    the files have too few episodes: then there is no early stopping).
     """
     if valid_fraction + test_fraction >= 1:
         raise UserError(f"pretrain.valid_fraction {valid_fraction} + pretrain.test_fraction {test_fraction} "
@@ -99,8 +100,8 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
                 if name != "train":
                     keys[name].append(f"{path.name}:{ref.key}")
         hashes.append({"path": str(path), "sha256": fmt.file_sha256(path)})
-    if not all(splits.values()):
-        raise UserError(f"pretrain needs training, validation and test episodes; {', '.join(map(str, paths))} "
+    if not splits["train"] or not splits["test"]:
+        raise UserError(f"pretrain needs training and test episodes (and validation episodes for early stopping); {', '.join(map(str, paths))} "
                         f"gave {', '.join(f'{len(v)} {k}' for k, v in splits.items())} (record more episodes)")
     K = {e["skeleton"].shape[1] for v in splits.values() for e in v}
     if len(K) > 1:
@@ -206,7 +207,11 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     # checkpoint spacing are how the run executes, not what it computes)
     settings = {k: v for k, v in asdict(cfg).items() if k not in ("threads", "checkpoint_every")}
     run_config = {"pretrain": settings, "seed": seed, "dataset_hashes": [h["sha256"] for h in info["dataset_hashes"]]}
-    train, valid = ShiftedDataset(train_eps, cfg.window, dev), ShiftedDataset(valid_eps, cfg.window, dev)
+    train = ShiftedDataset(train_eps, cfg.window, dev)
+    valid = ShiftedDataset(valid_eps, cfg.window, dev) if valid_eps else None
+    if valid is None and rank == 0:
+        warn(f"no validation episodes ({len(train_eps) + len(test_eps)} episodes in all): no early stopping, "
+             f"the last step's weights are kept; record more episodes")
     test = ShiftedDataset(test_eps, cfg.window, dev)
 
     torch.manual_seed(seed)
@@ -269,7 +274,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
                               cfg.aux_weight, cfg.node_weight)
             step += 1
             bar.advance(task)
-            if rank == 0 and (step % cfg.valid_every == 0 or step == cfg.steps):
+            if rank == 0 and valid is not None and (step % cfg.valid_every == 0 or step == cfg.steps):
                 logs.update(validation_loss(model, valid, cfg.batch_size, cfg.aux_weight, cfg.node_weight))
                 score = _selection_score(model, valid)
                 logs["valid/latent_1step_vs_persistence"] = score
@@ -293,8 +298,9 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     # the reported figures are the test split's, which neither training nor the choice of step saw
     metrics = {"split": "test", **rollout_metrics(model, test, cfg.rollout_horizon),
                **split_sizes(train=train_eps, valid=valid_eps, test=test_eps)}
-    metrics["best_step"] = best["step"] if cfg.keep_best else step
-    metrics["valid/latent_1step_vs_persistence"] = best["score"] if cfg.keep_best else _selection_score(model, valid)
+    metrics["best_step"] = best["step"] if cfg.keep_best and valid is not None else step
+    if valid is not None:
+        metrics["valid/latent_1step_vs_persistence"] = best["score"] if cfg.keep_best else _selection_score(model, valid)
     checkpoint(complete=True, metrics=metrics)
     write_metrics(output, step, metrics)
     log(f"test split rollouts ({len(test_eps)} episodes, {metrics['frames/1step']} 1-step contact frames):")
