@@ -10,6 +10,7 @@ class ExploreConfig:
         "samples": "[0, inf)", "episodes": "[1, inf)", "scale": "(0, 1000]", "hidden": "[1, 65536]",
         "lr": "(0, 1]", "gamma": "[0, 1]", "tau": "(0, 1]", "batch_size": "[1, inf)",
         "buffer_size": "[1, inf)", "learning_starts": "[0, inf)", "updates_per_step": "[0, 1000]",
+        "start_clearance": "[-0.05, 0.5]", "contact_weight": "[0, inf)", "contact_bonus": "[0, inf)",
     }
     samples: int = 0
     """Stop a cell at this many contact samples (0: use episodes)."""
@@ -36,5 +37,15 @@ class ExploreConfig:
     updates_per_step: int = 4
     """Gradient steps per environment step (4: an explorer that learns within a few dozen episodes;
     benchmarks/explore_vs_random.py)."""
+    start_clearance: float = 0.0
+    """Gap between tool and dough when an episode starts (dough units). The simulator's own start
+    (0.02 above the dough, or around it) made a random first step miss it about half the time."""
+    contact_weight: float = 10.0
+    """Weight of the explorer's pull towards the dough: + w (d_{t-1} - d_t), d the tool-dough distance
+    (sqrt of the contact loss). The env's own contact term (squared distances, weight 1) is about
+    1,000x smaller than its shape terms, so alone it draws nothing to the dough."""
+    contact_bonus: float = 0.1
+    """Reward per step that ends with the tool touching the dough (the shape change is about 0.05-0.4
+    per step), so the explorer stays where it can deform the dough."""
     record_particles: bool = False
     """Also store the full particle state of every frame."""

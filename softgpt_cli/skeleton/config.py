@@ -9,7 +9,7 @@ class SkeletonConfig:
     RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
         "n_skeleton": "[2, 1024]", "epochs": "[0, inf)", "pretrain_epochs": "[0, inf)",
         "batch_size": "[1, inf)", "lr": "(0, 1]", "valid_fraction": "[0, 1)", "epoch_frames": "[0, inf)",
-        "w_point2sphere": "[0, inf)", "w_radius": "[0, inf)", "batch_frames": "[1, inf)",
+        "w_point2sphere": "[0, inf)", "w_radius": "[0, inf)", "w_thickness": "[0, inf)", "batch_frames": "[1, inf)",
     }
     n_skeleton: int = 30
     """K: skeletal points per frame."""
@@ -32,5 +32,10 @@ class SkeletonConfig:
     """Weight of the point-to-sphere loss (paper: 0.3)."""
     w_radius: float = 0.4
     """Weight of the radius regulariser -mean(r) (paper: 0.4)."""
+    w_thickness: float = 1.0
+    """Weight of the thickness term mean(max(0, r - d)), d = distance from a sphere's centre to
+    the nearest cloud point, so radii do not inflate on flattened dough (0: the paper's losses)."""
+    axis_samples: bool = True
+    """Sample each sphere at the 6 axis directions too, not only the paper's 8 corners."""
     batch_frames: int = 16
     """Frames per inference batch when writing the graphs."""

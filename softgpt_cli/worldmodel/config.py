@@ -10,7 +10,7 @@ class PretrainConfig:
         "hidden": "[1, 65536]", "layers": "[1, 1024]", "heads": "[1, 1024]", "window": "[2, 100000]",
         "steps": "[1, inf)", "batch_size": "[1, inf)", "lr": "(0, 1]", "weight_decay": "[0, 1]",
         "warmup": "[0, inf)", "grad_clip": "(0, inf)", "valid_every": "[1, inf)", "aux_weight": "[0, inf)",
-        "node_weight": "[0, inf)", "rollout_horizon": "[1, 10000]", "valid_fraction": "[0, 1)",
+        "node_weight": "[0, inf)", "rollout_horizon": "[1, 10000]", "valid_fraction": "(0, 1)", "test_fraction": "(0, 1)",
         "checkpoint_every": "[1, inf)", "eval_episodes": "[1, inf)", "dropout": "[0, 1)",
         "threads": "[0, 1024]",
     }
@@ -42,12 +42,14 @@ class PretrainConfig:
     """Weight of the node-matched term beside Chamfer in the decoder loss (0: Chamfer only)."""
     rollout_horizon: int = 4
     """H for the open-loop rollout metric."""
-    valid_fraction: float = 0.2
-    """Share of episodes held out (seeded split)."""
+    valid_fraction: float = 0.15
+    """Share of episodes in the validation split (early stopping, the best step; seeded, by episode)."""
+    test_fraction: float = 0.2
+    """Share of episodes in the test split (the reported metrics only; the file's own seeded split)."""
     checkpoint_every: int = 100
     """Write the resumable checkpoint every this many steps (and at the end)."""
     eval_episodes: int = 64
-    """Held-out episodes (at most) for validation loss and rollout metrics."""
+    """Episodes (at most) of the validation and of the test split that are evaluated."""
     dropout: float = 0.0
     """Dropout in the transformer blocks while training (SoftGPTConfig.dropout)."""
     keep_best: bool = True
