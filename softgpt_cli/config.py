@@ -18,7 +18,7 @@ from softgpt_cli.errors import UserError
 from softgpt_cli.evaluate.config import EvaluateConfig, RunConfig
 from softgpt_cli.explore.config import ExploreConfig
 from softgpt_cli.finetune.config import FinetuneConfig
-from softgpt_cli.sim.config import SimConfig
+from softgpt_cli.sim.config import GoalConfig, SimConfig
 from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.worldmodel.config import PretrainConfig
 
@@ -28,6 +28,7 @@ class Recipe:
     name: str = "default"
     """A label recorded in every output file."""
     sim: SimConfig = field(default_factory=SimConfig)
+    goals: GoalConfig = field(default_factory=GoalConfig)
     explore: ExploreConfig = field(default_factory=ExploreConfig)
     skeleton: SkeletonConfig = field(default_factory=SkeletonConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)

@@ -33,7 +33,7 @@ from softgpt_cli import __version__
 from softgpt_cli.errors import UserError
 
 FORMAT_NAME = "softgpt-dataset"
-FORMAT_VERSION = "1.0.0"
+FORMAT_VERSION = "1.1.0"
 SUPPORTED_MAJOR = 1
 COMPRESSION = dict(compression="gzip", compression_opts=4, shuffle=True, fletcher32=True)
 
@@ -553,35 +553,53 @@ def merge(inputs: list[str | Path], output: str | Path, recipe_json: str | None 
 
 
 # ---------------------------------------------------------------- targets
-def write_target(path: str | Path, task: str, mass: np.ndarray, particles: np.ndarray,
-                 program: dict, recipe_json: str, seed: int) -> Path:
-    """A task target: the 64^3 mass grid and the particles the scripted program produced."""
+def write_bank(path: str | Path, task: str, settings: dict, goals: list[dict], recipe_json: str, seed: int,
+               complete: bool) -> Path:
+    """A task's goal bank (a ``target`` file, format 1.1): one group per goal under train/ or test/."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with _atomic_h5(path) as f:
-        for k, v in provenance("target", recipe_json, seed, [], {"task": task}).items():
+        for k, v in provenance("target", recipe_json, seed, [], settings).items():
             f.attrs[k] = v
         f.attrs["task"] = task
-        f.attrs["program"] = json.dumps(program, sort_keys=True)
-        f.create_dataset("mass", data=np.asarray(mass, np.float32), chunks=True, **COMPRESSION)
-        f.create_dataset("particles", data=np.asarray(particles, np.float32), chunks=True, **COMPRESSION)
+        f.attrs["complete"] = bool(complete)
+        for g in goals:
+            grp = f.create_group(f"{g['split']}/goal_{g['index']:06d}")
+            grp.attrs["seed"] = int(g["seed"])
+            grp.attrs["params"] = json.dumps(g["params"], sort_keys=True)
+            for name in GOAL_FIELDS:
+                grp.create_dataset(name, data=np.asarray(g[name], np.float32), **COMPRESSION)
     return path
 
 
-def read_target(path: str | Path) -> dict:
+GOAL_FIELDS = ("initial_particles", "initial_pose", "particles")
+
+
+def read_bank_record(path: str | Path) -> dict:
+    """{task, settings, complete, goals: [{split, index, seed, params, initial_particles, ...}]}."""
     with Dataset(path, "target") as ds:
-        return {
-            "task": str(ds.f.attrs["task"]),
-            "program": json.loads(ds.f.attrs["program"]),
-            "mass": ds.f["mass"][()],
-            "particles": ds.f["particles"][()],
-            "attrs": ds.attrs,
-        }
+        if "mass" in ds.f and "train" not in ds.f:
+            raise UserError(f"{str(path)!r} is a single-target file (format {ds.version}) without a goal bank; "
+                            f"remake it with softgpt make-targets --task {ds.f.attrs.get('task', 'TASK')}")
+        goals = []
+        for split in ("train", "test"):
+            for name, g in sorted(ds.f[split].items()) if split in ds.f else []:
+                try:
+                    arrays = {k: g[k][()] for k in GOAL_FIELDS}
+                except (OSError, KeyError) as e:
+                    raise UserError(f"{str(path)!r}: goal {split}/{name} is corrupt or incomplete ({e})") from None
+                goals.append({"split": split, "index": int(name.split("_")[1]), "seed": int(g.attrs["seed"]),
+                              "params": json.loads(g.attrs["params"]), **arrays})
+        return {"task": str(ds.f.attrs["task"]), "settings": ds.settings(),
+                "complete": bool(ds.f.attrs.get("complete", False)), "goals": goals}
 
 
 def _validate_target(ds: Dataset) -> list[str]:
     problems = []
-    for name in ("mass", "particles"):
+    if "train" not in ds.f:
+        return ["no train goals (a single-target file of format 1.0? remake it with softgpt make-targets)"]
+    names = [f"{sp}/{g}/{k}" for sp in ("train", "test") if sp in ds.f for g in ds.f[sp] for k in GOAL_FIELDS]
+    for name in names:
         if name not in ds.f:
             problems.append(f"dataset {name!r} missing")
             continue

@@ -205,7 +205,7 @@ def test_merge_two_shards(tmp_path):
 def test_merge_refuses_mixed_kinds_and_versions(tmp_path):
     write_interaction(tmp_path / "a.h5")
     write_interaction(tmp_path / "b.h5")
-    fmt.write_target(tmp_path / "t.h5", "rolling", np.zeros((4, 4, 4)), np.zeros((5, 3)), {}, "{}", 0)
+    fmt.write_bank(tmp_path / "t.h5", "rolling", {}, [], "{}", 0, complete=True)
     with pytest.raises(UserError, match="different kinds"):
         fmt.merge([tmp_path / "a.h5", tmp_path / "t.h5"], tmp_path / "m.h5")
     with h5py.File(tmp_path / "b.h5", "a") as f:

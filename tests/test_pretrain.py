@@ -149,7 +149,7 @@ def test_other_settings_refuse_to_resume(small_graphs, tmp_path):
 def test_bad_inputs_exit_2(small_graphs, tmp_path):
     res = run("pretrain", tmp_path / "missing.h5", "-o", tmp_path / "m.pt")
     assert res.exit_code == 2 and "does not exist" in res.output and "Traceback" not in res.output
-    target = fmt.write_target(tmp_path / "target.h5", "rolling", np.zeros((4, 4, 4)), np.zeros((5, 3)), {}, "{}", 0)
+    target = fmt.write_bank(tmp_path / "target.h5", "rolling", {}, [], "{}", 0, complete=True)
     res = run("pretrain", target, "-o", tmp_path / "m.pt")
     assert res.exit_code == 2 and "expected graph or interaction" in res.output
     (tmp_path / "junk.h5").write_text("junk")

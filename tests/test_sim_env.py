@@ -1,15 +1,13 @@
 """The gymnasium environments, shapes, surface clouds, targets and pictures, at tiny sizes."""
 import dataclasses
 
-import gymnasium
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 from softgpt_cli import world
 from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import SimConfig
-from softgpt_cli.sim.env import DoughEnv, env_id, make_task_env
+from softgpt_cli.sim.env import DoughEnv, env_id
 from softgpt_cli.sim.shapes import make_shape
 from softgpt_cli.sim.surface import surface_points
 
@@ -119,42 +117,21 @@ def test_render_pictures(env, tmp_path):
     assert env.render().shape[2] == 3
 
 
-def test_gymnasium_ids_use_the_committed_targets():
+def test_programs_keep_their_pose_changes_at_smaller_scales():
+    """A program's actions are split when the action scales shrink (goal banks: tests/test_goals.py)."""
+    from softgpt_cli.sim.targets import DEFAULT_PARAMS, scripted_actions
+
     assert env_id("rolling") == "softgpt/Rolling-v0"
-    env = gymnasium.make("softgpt/Cutting-v0", sim=TINY)
-    obs, info = env.reset(seed=1)
-    assert obs["points"].shape == (TINY.surface_points, 3)
-    assert info["norm_inc_iou"] == 0.0 and 0 < info["iou"]
-    _, reward, *_ = env.step(np.zeros(3, np.float32))
-    assert np.isfinite(reward)
-    env.close()
-
-
-def test_scripted_program_reaches_its_target(tmp_path):
-    """make-targets writes a file; the program, rerun on the same seed, ends at norm. inc. IoU 1."""
-    from softgpt_cli.sim.command import make_targets
-    from softgpt_cli.sim.targets import load_target, scripted_actions, scripted_policy
-
-    sets = ["--set", "sim.n_particles=800", "--set", "sim.lqt_points=3", "--set", "sim.move_scale=0.025",
-            "--set", "sim.horizon=16"]
-    result = CliRunner().invoke(make_targets, ["--task", "shaping", "-o", str(tmp_path), "--quiet", *sets])
-    assert result.exit_code == 0, result.output
-    target = load_target("shaping", tmp_path / "shaping.h5")
-    cfg = dataclasses.replace(TINY, horizon=16, move_scale=0.025, randomize=False)
+    cfg = dataclasses.replace(TINY, horizon=16, move_scale=0.025)
+    for task in world.TASKS:
+        assert len(scripted_actions(task, SimConfig())) <= 8
     assert len(scripted_actions("shaping", cfg)) == 2 * len(scripted_actions("shaping", SimConfig()))
-    env = DoughEnv("rolling-ball", "ball", cfg, target=target)
-    policy = scripted_policy("shaping", cfg)
-    obs, info = env.reset(seed=0)
-    for t in range(cfg.horizon):
-        obs, _, _, truncated, info = env.step(policy.act(obs, t))
-    assert truncated and info["norm_inc_iou"] == pytest.approx(1.0)
-    env.close()
-    with pytest.raises(UserError, match="make-targets"):
-        load_target("rolling", tmp_path / "rolling.h5")
+    assert scripted_actions("shaping", SimConfig(), DEFAULT_PARAMS["shaping"])[0].tolist() == [0, -1, 0]
+    with pytest.raises(UserError, match="sim.horizon"):
+        scripted_actions("shaping", dataclasses.replace(cfg, horizon=8))
 
 
-def test_make_task_env_takes_the_task_yield_stress():
-    env = make_task_env("rolling", dataclasses.replace(TINY, yield_stress=123.0))
-    assert env.cfg.yield_stress == world.TASKS["rolling"].yield_stress
-    assert env.tool_name == "rolling-pin" and env.shape == "ball"
-    env.close()
+def test_task_envs_take_the_task_yield_stress():
+    from softgpt_cli.sim.goals import task_sim  # make_task_env's settings (its goal banks: tests/test_goals.py)
+    assert task_sim("rolling", dataclasses.replace(TINY, yield_stress=123.0)).yield_stress == \
+        world.TASKS["rolling"].yield_stress

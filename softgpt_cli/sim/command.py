@@ -1,4 +1,4 @@
-"""``softgpt make-targets``: run each task's scripted program and write its target file.
+"""``softgpt make-targets``: make each task's goal bank (sim/goals.py) and write its file.
 
 Imports only click at module level; the simulator loads when the command runs.
 """
@@ -13,32 +13,41 @@ from softgpt_cli.world import TASKS
 
 @click.command("make-targets")
 @click.option("--task", type=click.Choice(["all", *TASKS]), default="all", show_default=True,
-              help="Which task's target to make.")
+              help="Which task's goal bank to make.")
 @click.option("--recipe", "recipe_path", type=click.Path(dir_okay=False),
               help="TOML recipe whose sim section sets the simulator (default sizes otherwise).")
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
               help="Override one recipe key, e.g. --set sim.n_particles=3000 (repeatable).")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the particles' sampling.")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Bank seed: the goals' start shapes and program parameters (< 100).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("-o", "--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Folder of the target files. [default: datasets/targets, or $SOFTGPT_TARGETS]")
+              help="Folder of the goal files. [default: datasets/targets, or $SOFTGPT_TARGETS]")
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
 def make_targets(task: str, recipe_path: str | None, sets: tuple[str, ...], seed: int, device: str,
                  out_dir: Path | None, quiet: bool):
-    """Make the task targets: the final state of each task's scripted tool program.
+    """Make the goal bank of each task at the recipe's sim settings.
 
-    Writes datasets/targets/TASK.h5 (mass grid, particles, the program and recipe)
-    and TASK.png (snapshots of the program), from the canonical initial shape. On
-    the CPU the same settings and seed give the same file on any thread count.
+    Each goal is the final state of the task's program with parameters drawn at
+    random (press depth, roll length, cut position, gather point, ...) from a start
+    shape of the training distribution; goals.train and goals.test goals from
+    disjoint seeds. Writes TASK.h5 (each goal's start, parameters and final state,
+    and the sim settings) and TASK.png (the first goal's program). A rerun with the
+    same settings continues an unfinished bank.
     """
     import time
 
     from softgpt_cli.config import load_recipe
-    from softgpt_cli.sim.targets import make_target_file
+    from softgpt_cli.errors import UserError
+    from softgpt_cli.sim.goals import make_bank
+    from softgpt_cli.sim.targets import target_path
 
+    if not 0 <= seed < 100:
+        raise UserError(f"--seed must be in 0..99 (goal seeds are disjoint per bank seed below 100), got {seed}")
     recipe = load_recipe(recipe_path, sets)
     for name in (TASKS if task == "all" else [task]):
         t0 = time.perf_counter()
-        path = make_target_file(name, recipe, seed, device, out_dir)
+        path = make_bank(target_path(name, out_dir), name, recipe, seed, device)
         if not quiet:
-            click.echo(f"{path}: {name} target ({time.perf_counter() - t0:.1f} s)")
+            click.echo(f"{path}: {name} goal bank, {recipe.goals.train} train + {recipe.goals.test} test goals "
+                       f"({time.perf_counter() - t0:.1f} s)")

@@ -49,3 +49,12 @@ class SimConfig:
     """Tool rotation per action at |a| = 1 (radians)."""
     gap_scale: float = 0.08
     """Change of the dual flats' gap per action at |a| = 1."""
+
+
+@dataclass(frozen=True)
+class GoalConfig:
+    """The goal bank of each task (sim/goals.py), made at the recipe's sim settings."""
+    train: int = 16
+    """Training goals per task (an episode starts from one drawn at random)."""
+    test: int = 16
+    """Test goals per task (evaluation cycles through them), from seeds disjoint from training's."""

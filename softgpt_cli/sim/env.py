@@ -19,8 +19,6 @@ Ids ``softgpt/Rolling-v0`` etc. are registered on import of this module
 """
 from __future__ import annotations
 
-import dataclasses
-
 import gymnasium
 import numpy as np
 from gymnasium import spaces
@@ -77,10 +75,13 @@ class DoughEnv(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """New episode: shape from the seed (randomised when sim.randomize), tool near the dough.
 
-        options: {"particles": (n,3)} and/or {"pose": (D,)} start from a given state.
+        options: {"particles": (n,3)} and/or {"pose": (D,)} start from a given state;
+        {"target": Target} sets the target from this episode on (goal banks: sim/goals.py).
         """
         super().reset(seed=seed)
         options = options or {}
+        if options.get("target") is not None:
+            self._target = self._resolve_target(options["target"])
         particles = options.get("particles")
         if particles is None:
             particles = make_shape(self.shape, self.cfg.n_particles, self.np_random, self.cfg.randomize,
@@ -191,11 +192,12 @@ class DoughEnv(gymnasium.Env):
         self.sim.close()
 
 
-def make_task_env(task: str, sim: SimConfig = SimConfig(), device: str = "cpu", **kw) -> DoughEnv:
-    """The environment of one of the paper's tasks, with the task's yield stress and target file."""
-    t = world.get_task(task)
-    sim = dataclasses.replace(sim, yield_stress=t.yield_stress)
-    return DoughEnv(t.tool, t.shape, sim, target=t.name, device=device, **kw)
+def make_task_env(task: str, sim: SimConfig = SimConfig(), device: str = "cpu", goals=None, split: str = "train",
+                  **kw):
+    """The environment of one of the paper's tasks: its yield stress, episodes drawn from a goal bank
+    (``goals``: a GoalBank or its file, default datasets/targets/TASK.h5; see sim/goals.py)."""
+    from softgpt_cli.sim.goals import GoalEnv
+    return GoalEnv(task, sim, goals, device, split, **kw)
 
 
 def env_id(task: str) -> str:

@@ -1,13 +1,13 @@
-"""Task targets: scripted tool programs, run in this simulator, and their target files.
+"""Task programs: scripted open-loop tool programs with parameters, and where goal files live.
 
-A target is reachable by construction: it is the final state of a scripted
-program (open-loop actions) run from the task's canonical initial shape. The
-program doubles as a reference policy (:func:`scripted_policy`), which evaluation
-runs on the same seeds as the learned policies.
+A goal is reachable by construction: it is the final state of the task's program,
+with parameters drawn in PARAM_RANGES, run from an initial shape of the training
+distribution (:mod:`softgpt_cli.sim.goals` makes and reads the goal banks). A
+program doubles as a reference policy (:func:`scripted_policy`): with the goal's own
+parameters it is the oracle, with DEFAULT_PARAMS the task's default program.
 
-Target files live in ``datasets/targets/{task}.h5`` (``SOFTGPT_TARGETS`` moves the
-folder) and go through ``softgpt_cli.dataformat``; ``softgpt make-targets``
-regenerates them.
+Goal files live in ``datasets/targets/{task}.h5`` by default (``SOFTGPT_TARGETS``
+moves the folder); ``softgpt make-targets`` makes them.
 """
 from __future__ import annotations
 
@@ -22,24 +22,53 @@ from softgpt_cli import world
 from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import SimConfig
 
-PROGRAM_VERSION = 1
-"""Bump when a program changes, so old target files are known to be stale."""
+PROGRAM_VERSION = 2
+"""Bump when a program changes, so old goal files are known to be stale (2: programs with parameters)."""
 
-# Actions at the default SimConfig scales (move 0.05, rotate 0.5 rad, gap 0.08 per action);
-# :func:`scripted_actions` rescales them for other recipes.
-_DOWN, _UP = -1.0, 1.0
-PROGRAMS: dict[str, list[tuple[float, ...]]] = {
-    # rolling pin [roll, yaw, vertical]: press down, rolling forward and back on the way.
-    "rolling": [(0, 0, _DOWN), (0, 0, _DOWN), (1, 0, _DOWN), (-1, 0, _DOWN),
-                (-1, 0, 0), (1, 0, 0), (1, 0, 0), (0, 0, _UP)],
-    # knife [dx, dy, dz]: straight down through the centre to the floor, hold, lift.
-    "cutting": [(0, _DOWN, 0)] * 5 + [(0, 0, 0), (0, _UP, 0), (0, _UP, 0)],
-    # dual flats [translation, rotation, gap]: close on the pieces, let go, lift away.
-    "gathering": [(0, 0, 0, 0, 0, 0, -1)] * 4 + [(0, 0, 0, 0, 0, 0, 1), (0, _UP, 0, 0, 0, 0, 0),
-                                                  (0, _UP, 0, 0, 0, 0, 0)],
-    # rolling ball [dx, dy, dz]: press down, trace a diamond around the centre, lift.
-    "shaping": [(0, _DOWN, 0)] * 3 + [(1, 0, 0), (-1, 0, 1), (-1, 0, -1), (1, 0, -1), (0, _UP, 0)],
+# Pose changes in action units at the default SimConfig scales (move 0.05, rotate 0.5 rad,
+# gap 0.08 per unit); :func:`scripted_actions` rescales them for other recipes. Each program
+# has parameters drawn from PARAM_RANGES for a goal bank; DEFAULT_PARAMS is the task's
+# default program (the one made the single targets before goal banks).
+_UP = 1.0
+PARAM_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    # rolling pin [roll, yaw, vertical]: press while rolling forward and back
+    "rolling": {"depth": (0.6, 1.0), "roll": (0.4, 1.0), "yaw": (-0.6, 0.6)},
+    # knife [dx, dy, dz]: move to the cut position on the way down, down to the floor, lift
+    "cutting": {"depth": (0.75, 1.0), "x": (-0.6, 0.6), "z": (-0.6, 0.6)},
+    # dual flats [translation, rotation, gap]: close on the pieces at a gather point, let go, lift
+    "gathering": {"close": (0.6, 1.0), "x": (-0.6, 0.6), "z": (-0.6, 0.6), "yaw": (-0.5, 0.5)},
+    # rolling ball [dx, dy, dz]: press at a point, trace a diamond of some radius, lift
+    "shaping": {"depth": (0.5, 1.0), "radius": (0.4, 1.0), "x": (-0.4, 0.4), "z": (-0.4, 0.4)},
 }
+DEFAULT_PARAMS: dict[str, dict[str, float]] = {
+    "rolling": {"depth": 1.0, "roll": 1.0, "yaw": 0.0},
+    "cutting": {"depth": 1.0, "x": 0.0, "z": 0.0},
+    "gathering": {"close": 1.0, "x": 0.0, "z": 0.0, "yaw": 0.0},
+    "shaping": {"depth": 1.0, "radius": 1.0, "x": 0.0, "z": 0.0},
+}
+
+
+def program(task: str, params: dict[str, float] | None = None) -> list[tuple[float, ...]]:
+    """The task's program (8 pose changes in action units at the default scales) for ``params``."""
+    name = world.get_task(task).name
+    p = {**DEFAULT_PARAMS[name], **(params or {})}
+    if name == "rolling":
+        d, L = -p["depth"], p["roll"]
+        return [(0, p["yaw"], d), (0, 0, d), (L, 0, d), (-L, 0, d), (-L, 0, 0), (L, 0, 0), (L, 0, 0), (0, 0, _UP)]
+    if name == "cutting":
+        d = -p["depth"]
+        return [(p["x"], d, p["z"])] + [(0, d, 0)] * 4 + [(0, 0, 0), (0, _UP, 0), (0, _UP, 0)]
+    if name == "gathering":
+        c = -p["close"]
+        return [(p["x"], 0, p["z"], 0, p["yaw"], 0, c)] + [(0, 0, 0, 0, 0, 0, c)] * 3 + \
+            [(0, 0, 0, 0, 0, 0, 1), (0, _UP, 0, 0, 0, 0, 0), (0, _UP, 0, 0, 0, 0, 0)]
+    d, r = -p["depth"], p["radius"]
+    return [(p["x"], d, p["z"]), (0, d, 0), (0, d, 0), (r, 0, 0), (-r, 0, r), (-r, 0, -r), (r, 0, -r), (0, _UP, 0)]
+
+
+def draw_params(task: str, rng: np.random.Generator) -> dict[str, float]:
+    """Program parameters drawn uniformly within the task's PARAM_RANGES."""
+    return {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in PARAM_RANGES[world.get_task(task).name].items()}
 
 
 def _scales(tool: str, cfg: SimConfig) -> np.ndarray:
@@ -48,8 +77,8 @@ def _scales(tool: str, cfg: SimConfig) -> np.ndarray:
     return ToolModel(tool, floor_y=0.0).action_scale(cfg.move_scale, cfg.rotate_scale, cfg.gap_scale)
 
 
-def scripted_actions(task: str, sim_cfg: SimConfig) -> list[np.ndarray]:
-    """The task's program as actions for ``sim_cfg``'s action scales.
+def scripted_actions(task: str, sim_cfg: SimConfig, params: dict | None = None) -> list[np.ndarray]:
+    """The task's program (with ``params``, default: DEFAULT_PARAMS) as actions for ``sim_cfg``'s scales.
 
     The program's pose changes are kept: with smaller scales an action is split
     into several. The list may be shorter than the horizon (the rest is no-ops).
@@ -58,7 +87,7 @@ def scripted_actions(task: str, sim_cfg: SimConfig) -> list[np.ndarray]:
     ref = _scales(t.tool, SimConfig())
     scale = _scales(t.tool, sim_cfg)
     out = []
-    for a in PROGRAMS[t.name]:
+    for a in program(t.name, params):
         change = np.asarray(a, np.float64) * ref
         parts = max(1, math.ceil(float(np.max(np.abs(change / scale))) - 1e-9))
         out += [(change / scale / parts).astype(np.float32)] * parts
@@ -71,9 +100,9 @@ def scripted_actions(task: str, sim_cfg: SimConfig) -> list[np.ndarray]:
 class ScriptedPolicy:
     """The target program as a policy: ``act(obs, t)`` ignores ``obs`` (open loop)."""
 
-    def __init__(self, task: str, sim_cfg: SimConfig):
+    def __init__(self, task: str, sim_cfg: SimConfig, params: dict | None = None):
         self.task = task
-        self.actions = scripted_actions(task, sim_cfg)
+        self.actions = scripted_actions(task, sim_cfg, params)
         self.action_dim = world.get_tool(world.get_task(task).tool).action_dim
 
     def act(self, obs, t: int) -> np.ndarray:
@@ -82,8 +111,8 @@ class ScriptedPolicy:
         return np.zeros(self.action_dim, np.float32)
 
 
-def scripted_policy(task: str, sim_cfg: SimConfig) -> ScriptedPolicy:
-    return ScriptedPolicy(task, sim_cfg)
+def scripted_policy(task: str, sim_cfg: SimConfig, params: dict | None = None) -> ScriptedPolicy:
+    return ScriptedPolicy(task, sim_cfg, params)
 
 
 def targets_dir() -> Path:
@@ -95,65 +124,7 @@ def target_path(task: str, directory: Path | None = None) -> Path:
     return (directory or targets_dir()) / f"{world.get_task(task).name}.h5"
 
 
-def generation_config(sim_cfg: SimConfig) -> SimConfig:
-    """The settings a target is made with: the recipe's, with the canonical (unrandomised) shape.
-
-    On the CPU the result does not depend on the thread count, so the same settings
-    and seed give the same file; on CUDA that needs sim.deterministic.
-    """
-    return dataclasses.replace(sim_cfg, randomize=False)
-
-
-def run_program(task: str, sim_cfg: SimConfig, seed: int, device: str = "cpu") -> tuple[np.ndarray, list]:
-    """Run the task's program for a whole episode; returns final particles and the frames."""
-    from softgpt_cli.sim.env import DoughEnv
-
-    t = world.get_task(task)
-    cfg = dataclasses.replace(sim_cfg, yield_stress=t.yield_stress)
-    env = DoughEnv(t.tool, t.shape, cfg, target="initial", device=device)
-    policy = ScriptedPolicy(task, cfg)
-    obs, info = env.reset(seed=seed)
-    frames = [(env.particles(), env.pose())]
-    for step in range(cfg.horizon):
-        obs, _, terminated, truncated, info = env.step(policy.act(obs, step))
-        if info["blowup"]:
-            raise RuntimeError(f"the {task} program blew the simulation up at step {step}")
-        frames.append((env.particles(), env.pose()))
-    particles = env.particles()
-    env.close()
-    return particles, frames
-
-
-def make_target_file(task: str, recipe, seed: int = 0, device: str = "cpu",
-                     directory: Path | None = None, picture: bool = True) -> Path:
-    """Run the program with ``recipe.sim`` and write the target file (and a PNG beside it)."""
-    from softgpt_cli import dataformat as fmt
-    from softgpt_cli.sim.metrics import mass_grid
-
-    t = world.get_task(task)
-    cfg = generation_config(recipe.sim)
-    particles, frames = run_program(t.name, cfg, seed, device)
-    program = {"version": PROGRAM_VERSION, "tool": t.tool, "shape": t.shape, "seed": seed,
-               "actions": [a.tolist() for a in scripted_actions(t.name, cfg)],
-               "sim": dataclasses.asdict(cfg)}
-    path = target_path(t.name, directory)
-    fmt.write_target(path, t.name, mass_grid(particles, cfg.grid), particles, program, recipe.to_json(), seed)
-    if picture:
-        from softgpt_cli.sim.render import render_sequence
-
-        render_sequence(frames, t.tool, path.with_suffix(".png"), [f"{task} {i}" for i in range(len(frames))])
-    return path
-
-
 def load_target(task: str, path: Path | None = None):
-    """The task's :class:`~softgpt_cli.sim.metrics.Target` from its file."""
-    from softgpt_cli import dataformat as fmt
-    from softgpt_cli.sim.metrics import Target
-
-    path = path or target_path(task)
-    if not path.exists():
-        raise UserError(f"target file {str(path)!r} does not exist; make it with: softgpt make-targets --task {task}")
-    d = fmt.read_target(path)
-    if d["task"] != task:
-        raise UserError(f"{str(path)!r} is the target of {d['task']!r}, not {task!r}")
-    return Target(d["mass"], d["particles"], name=task)
+    """The first training goal's :class:`~softgpt_cli.sim.metrics.Target` of the task's goal bank."""
+    from softgpt_cli.sim.goals import read_bank
+    return read_bank(path or target_path(task), task).split("train")[0].target

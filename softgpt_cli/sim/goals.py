@@ -1,0 +1,240 @@
+"""Goal banks: per task, goals made at the run's own sim settings, and the env that samples them.
+
+A goal is the final state of the task's program (``targets.program``) with parameters
+drawn at random in ``targets.PARAM_RANGES``, run from an initial shape of the
+training distribution (the env's randomised reset). It keeps its initial state, its
+program parameters and actions, and the bank keeps the sim settings that made it,
+so an episode can start from the goal's own start (the oracle reaches it by
+construction) and a bank made with other settings is refused.
+
+Training and test goals come from disjoint seeds (:func:`goal_seed`). The bank file
+is a ``target`` file (datasets/FORMAT.md, 1.1) written and read by
+``softgpt_cli.dataformat``; making it is resumable: the file is rewritten after
+each goal and a rerun with the same settings continues it.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+
+from softgpt_cli import world
+from softgpt_cli.errors import UserError
+
+SPLITS = ("train", "test")
+UNCHECKED = ("deterministic", "threads", "surface_points", "alpha", "tracked_surface", "randomize")
+"""Sim fields that do not change the physics of a goal's program (not compared between bank and env)."""
+
+
+def goal_seed(split: str, seed: int, index: int) -> int:
+    """Disjoint per split, bank seed (< 100) and goal (< 10^5), and from finetune's and evaluate's seeds."""
+    return (3 if split == "train" else 4) * 10**7 + seed * 10**5 + index
+
+
+def task_sim(task: str, sim_cfg):
+    """The sim settings of the task's episodes (its yield stress)."""
+    return dataclasses.replace(sim_cfg, yield_stress=world.get_task(task).yield_stress)
+
+
+def sim_settings(task: str, sim_cfg) -> dict:
+    """What a bank and an env must agree on: the task's sim settings less UNCHECKED."""
+    d = dataclasses.asdict(task_sim(task, sim_cfg))
+    return {k: v for k, v in d.items() if k not in UNCHECKED}
+
+
+@dataclass
+class Goal:
+    split: str
+    index: int
+    seed: int
+    params: dict
+    """The program parameters that made it (targets.program)."""
+    initial_particles: np.ndarray
+    initial_pose: np.ndarray
+    particles: np.ndarray
+    """The goal state: final particles of the program."""
+    grid: int = 64
+    _target: object = None
+
+    @property
+    def target(self):
+        """The goal as a metrics Target (made on first use)."""
+        if self._target is None:
+            from softgpt_cli.sim.metrics import Target
+            self._target = Target.from_particles(self.particles, self.grid, f"{self.split} goal {self.index}")
+        return self._target
+
+    def record(self) -> dict:
+        return {k: getattr(self, k) for k in ("split", "index", "seed", "params", "initial_particles",
+                                               "initial_pose", "particles")}
+
+
+@dataclass
+class GoalBank:
+    task: str
+    settings: dict
+    """Task, sim settings (sim_settings), goal counts, bank seed and program version."""
+    goals: list[Goal]
+    path: Path | None = None
+
+    def split(self, name: str) -> list[Goal]:
+        return [g for g in self.goals if g.split == name]
+
+    def check_sim(self, sim_cfg) -> None:
+        """Refuse an env whose sim settings differ from the bank's, in one line."""
+        want = sim_settings(self.task, sim_cfg)
+        have = self.settings["sim"]
+        diff = [f"{k} {have.get(k)!r} vs {want.get(k)!r}" for k in sorted(set(want) | set(have))
+                if have.get(k) != want.get(k)]
+        if diff:
+            where = f"{str(self.path)!r}" if self.path else "the goal bank"
+            raise UserError(f"{where} was made with other sim settings than this run's ({'; '.join(diff[:4])}"
+                            f"{'; ...' if len(diff) > 4 else ''}); make one for these settings with "
+                            f"softgpt make-targets --task {self.task} and the same recipe/--set options")
+
+
+def bank_settings(task: str, recipe, seed: int) -> dict:
+    from softgpt_cli.sim.targets import PROGRAM_VERSION
+    return {"task": world.get_task(task).name, "sim": sim_settings(task, recipe.sim),
+            "train": recipe.goals.train, "test": recipe.goals.test, "seed": seed,
+            "program_version": PROGRAM_VERSION}
+
+
+# ---------------------------------------------------------------- making goals
+def run_goal(env, task: str, sim_cfg, split: str, seed: int, index: int, attempts: int = 3) -> tuple[Goal, list]:
+    """One goal: a randomised start from the goal's seed, the program with drawn parameters.
+
+    Returns the goal and its frames (particles, pose). A blow-up draws new parameters.
+    """
+    from softgpt_cli.sim.targets import ScriptedPolicy, draw_params
+
+    s = goal_seed(split, seed, index)
+    rng = np.random.default_rng(s)
+    for _ in range(attempts):
+        params = draw_params(task, rng)
+        policy = ScriptedPolicy(task, sim_cfg, params)
+        obs, _ = env.reset(seed=s)
+        start, pose0 = env.particles().copy(), np.asarray(env.pose(), np.float32).copy()
+        frames = [(start, pose0)]
+        for t in range(env.max_steps):
+            obs, _, terminated, truncated, info = env.step(policy.act(obs, t))
+            if info["blowup"]:
+                break
+            frames.append((env.particles(), env.pose()))
+        else:
+            return Goal(split, index, s, params, start, pose0, env.particles().copy(), sim_cfg.grid), frames
+    raise RuntimeError(f"the {task} program blew the simulation up {attempts} times for goal {split} {index}")
+
+
+def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu", picture: bool = True,
+              progress=None) -> Path:
+    """Make (or continue) the task's goal bank at ``recipe.sim`` and write it to ``path``."""
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.sim.env import DoughEnv
+
+    t = world.get_task(task)
+    settings = bank_settings(task, recipe, seed)
+    path = Path(path)
+    done: list[Goal] = []
+    if path.exists():
+        try:
+            old = fmt.read_bank_record(path)
+        except UserError:
+            old = None  # an old or foreign file: made anew
+        if old is not None and old["settings"] == settings:
+            if old["complete"]:
+                return path
+            done = [Goal(grid=recipe.sim.grid, **g) for g in old["goals"]]
+    want = [(sp, i) for sp, n in (("train", recipe.goals.train), ("test", recipe.goals.test)) for i in range(n)]
+    have = {(g.split, g.index) for g in done}
+    cfg = task_sim(task, recipe.sim)
+    env = DoughEnv(t.tool, t.shape, cfg, target="initial", device=device)
+    first_frames = None
+    for sp, i in want:
+        if (sp, i) in have:
+            continue
+        goal, frames = run_goal(env, t.name, cfg, sp, seed, i)
+        first_frames = first_frames or frames
+        done.append(goal)
+        complete = len(done) == len(want)
+        fmt.write_bank(path, t.name, settings, [g.record() for g in done], recipe.to_json(), seed, complete)
+        if progress is not None:
+            progress(len(done), len(want))
+    env.close()
+    if picture and first_frames:
+        from softgpt_cli.sim.render import render_sequence
+        render_sequence(first_frames, t.tool, path.with_suffix(".png"),
+                        [f"{task} train goal 0, {i}" for i in range(len(first_frames))])
+    return path
+
+
+def read_bank(path: Path, task: str, sim_cfg=None) -> GoalBank:
+    """The task's goal bank from ``path``; with ``sim_cfg``, refused unless made with those settings."""
+    from softgpt_cli import dataformat as fmt
+
+    path = Path(path)
+    if not path.exists():
+        raise UserError(f"goal file {str(path)!r} does not exist; make it with: softgpt make-targets --task {task} "
+                        f"(with the run's recipe)")
+    d = fmt.read_bank_record(path)
+    if d["task"] != world.get_task(task).name:
+        raise UserError(f"{str(path)!r} holds goals of {d['task']!r}, not {task!r}")
+    if not d["complete"]:
+        raise UserError(f"{str(path)!r} is an unfinished goal bank; rerun softgpt make-targets --task {task}")
+    grid = d["settings"]["sim"].get("grid", 64)
+    goals = [Goal(grid=grid, **g) for g in d["goals"]]
+    bank = GoalBank(d["task"], d["settings"], goals, path)
+    if sim_cfg is not None:
+        bank.check_sim(sim_cfg)
+    return bank
+
+
+# ---------------------------------------------------------------- the goal-conditioned env
+class GoalEnv(gymnasium.Wrapper):
+    """A task's DoughEnv whose episodes are (start, goal) pairs of a goal bank.
+
+    ``reset(seed)`` draws a goal of ``split`` from the seed (``options={"goal": Goal}``
+    picks one) and starts from the goal's own initial state, with the goal as target.
+    Everything else is the wrapped DoughEnv's public API (step, particles, pose, ...).
+    """
+
+    def __init__(self, task: str, sim_cfg, bank: GoalBank | Path | str | None = None, device: str = "cpu",
+                 split: str = "train", **kw):
+        from softgpt_cli.sim.env import DoughEnv
+        from softgpt_cli.sim.targets import target_path
+
+        t = world.get_task(task)
+        cfg = task_sim(task, sim_cfg)
+        if not isinstance(bank, GoalBank):
+            bank = read_bank(Path(bank) if bank is not None else target_path(t.name), t.name)
+        bank.check_sim(cfg)
+        self.task, self.bank, self.split = t.name, bank, split
+        self.goals = bank.split(split)
+        if not self.goals:
+            raise UserError(f"{str(bank.path)!r} holds no {split} goals")
+        super().__init__(DoughEnv(t.tool, t.shape, cfg, target="initial", device=device, **kw))
+        self.goal: Goal | None = None
+
+    def __getattr__(self, name):
+        if name.startswith("_") or name == "env":
+            raise AttributeError(name)
+        return getattr(self.env, name)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        options = dict(options or {})
+        goal = options.pop("goal", None)
+        if goal is None:
+            goal = self.goals[int(np.random.default_rng(seed).integers(len(self.goals)))]
+        self.goal = goal
+        options.update(particles=goal.initial_particles, pose=goal.initial_pose, target=goal.target)
+        obs, info = self.env.reset(seed=seed, options=options)
+        return obs, info | {"goal": f"{goal.split}/{goal.index}"}
+
+    def step(self, action):
+        return self.env.step(action)
+
+    def close(self):
+        self.env.close()
