@@ -1,8 +1,8 @@
 """``softgpt finetune`` end to end at tiny sizes: the four variants, the log, resume, bad inputs.
 
 Tiny SoftGPT and skeleton checkpoints are built with their modules' own save
-functions (untrained: the loop does not care), and a tiny rolling target is
-written through the dataset module into a folder that SOFTGPT_TARGETS points at.
+functions (untrained: the loop does not care), and a tiny rolling
+goal bank is written through the dataset module into a folder that SOFTGPT_TARGETS points at.
 """
 from __future__ import annotations
 
@@ -34,8 +34,8 @@ def models(tmp_path_factory):
     """(softgpt.pt, skel.pt, targets folder) at tiny sizes."""
     import torch
     from softgpt_cli import dataformat as fmt
-    from softgpt_cli.config import Recipe
-    from softgpt_cli.sim.metrics import mass_grid
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.sim.goals import sim_settings
     from softgpt_cli.sim.shapes import make_shape
     from softgpt_cli.skeleton.config import SkeletonConfig
     from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict
@@ -49,10 +49,16 @@ def models(tmp_path_factory):
     cfg = SkeletonConfig()
     save_checkpoint(d / "skel.pt", checkpoint_dict(SkeletonTrainer(build_model(128, cfg, 0), cfg), 0, {}, []))
     targets = d / "targets"
-    particles = make_shape("cuboid", 300, np.random.default_rng(0), False, floor_y=0.03)
-    particles[:, 1] *= 0.5  # a flattened block: the "cake"
-    fmt.write_target(targets / "rolling.h5", "rolling", mass_grid(particles), particles, {"test": True},
-                     Recipe().to_json(), 0)
+    recipe = load_recipe(None, TINY)
+    goals = []
+    for i, split in enumerate(("train", "train", "test")):  # synthetic goals: a ball to a flattened block
+        start = make_shape("ball", 300, np.random.default_rng(i), True, floor_y=0.03)
+        cake = make_shape("cuboid", 300, np.random.default_rng(i), False, floor_y=0.03)
+        cake[:, 1] *= 0.5
+        goals.append({"split": split, "index": i if split == "train" else 0, "seed": i, "params": {},
+                      "initial_particles": start, "initial_pose": [0.5, 0.35, 0.5, 1, 0, 0, 0], "particles": cake})
+    settings = {"task": "rolling", "sim": sim_settings("rolling", recipe.sim)}
+    fmt.write_bank(targets / "rolling.h5", "rolling", settings, goals, recipe.to_json(), 0, complete=True)
     return d / "softgpt.pt", d / "skel.pt", targets
 
 
@@ -86,8 +92,12 @@ def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models,
 
     policy = load_policy(out)
     assert (policy.task, policy.variant, policy.episodes) == ("rolling", variant, 2)
-    env = make_task_env("rolling", policy.sim)
+    env = make_task_env("rolling", policy.sim, split="test")
     obs, _ = env.reset(seed=123)
+    with pytest.raises(RuntimeError, match="set_goal"):
+        policy.act(obs, 0)
+    from softgpt_cli.finetune.envio import goal_points
+    policy.set_goal(goal_points(env.goal, policy.sim))
     a = policy.act(obs, 0)
     assert a.shape == (3,) and np.all(np.abs(a) <= 1)
     np.testing.assert_array_equal(a, policy.act(obs, 0))  # deterministic

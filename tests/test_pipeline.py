@@ -45,12 +45,13 @@ def test_rerun_skips_finished_stages_and_completes_the_report(run_dir):
     after = json.loads((d / "run.json").read_text())["stages"]
     assert after["explore"] == before["explore"]
     assert fmt.file_sha256(d / "data" / "interaction.h5") == data_hash
-    for name in ("skeletonise", "pretrain", "finetune/rolling/sac/seed0", "finetune/rolling/full/seed0",
+    for name in ("skeletonise", "pretrain", "goals/rolling", "finetune/rolling/sac/seed0", "finetune/rolling/full/seed0",
                  "evaluate/rolling/full/seed0"):
         assert name in after
     report = (d / "report.md").read_text()
     for section in ("Exploration dataset", "Skeleton quality", "World model against persistence",
-                    "Learning curves", "Final metrics", "Time per stage", "scripted (reference)"):
+                    "Learning curves", "Final metrics", "Time per stage", "oracle (reference)",
+                    "default (reference)"):
         assert section in report
     assert (d / "figures" / "learning_curves.png").stat().st_size > 5000
     assert list((d / "figures").glob("snapshots_rolling_*.png"))
@@ -66,10 +67,12 @@ def test_evaluate_a_tiny_policy(run_dir, tmp_path):
                   "-o", str(tmp_path), "--recipe", str(TINY))
     assert res.returncode == 0, res.stderr
     summary = json.loads((tmp_path / "rolling.json").read_text())
-    assert set(summary["results"]) == {"policy", "scripted", "random"}
+    assert set(summary["results"]) == {"policy", "oracle", "default", "random"}
     for res_ in summary["results"].values():
         assert len(res_["per_episode"]["iou"]) == 2
         assert 0 <= res_["mean"]["norm_inc_iou"] <= 1
+    assert summary["results"]["oracle"]["mean"]["norm_inc_iou"] >= 0.9  # each goal's own program reaches it
+    assert summary["goals"] == ["test/0", "test/0"]  # the run's own bank, test goals only
     assert min(summary["seeds"]) >= 1_000_000  # disjoint from training seeds
     assert summary["parents"][0]["sha256"] == fmt.file_sha256(policy)
     assert fmt.validate(tmp_path / "rolling.h5") == []
@@ -86,6 +89,10 @@ def test_evaluate_wrong_task_and_missing_policy(run_dir, tmp_path):
     assert res.returncode == 2 and "does not exist" in res.stderr
     res = softgpt("evaluate", "--task", "baking", "-o", str(tmp_path))
     assert res.returncode == 2 and "unknown task 'baking'" in res.stderr
+    res = softgpt("finetune", "--task", "rolling", "--model", str(run_dir[0] / "models" / "softgpt.pt"),
+                  "--goals", str(run_dir[0] / "goals" / "rolling.h5"), "--recipe", str(TINY),
+                  "--set", "sim.n_particles=400", "-o", str(tmp_path / "p.pt"))
+    assert res.returncode == 2 and "other sim settings" in res.stderr and res.stderr.count("\n") == 1
 
 
 @pytest.mark.parametrize("override, message", [

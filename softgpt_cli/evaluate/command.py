@@ -13,13 +13,17 @@ from softgpt_cli.errors import UserError
 @click.option("--task", help="rolling, cutting, gathering or shaping.")
 @click.option("--policy", "policy_path", type=click.Path(path_type=Path),
               help="A finetuned policy.pt (default: the newest one for the task under runs/).")
-@click.option("--episodes", type=int, help="Test episodes (default: recipe evaluate.episodes).")
+@click.option("--episodes", type=int, help="Test episodes, cycling through the test goals "
+              "(default: recipe evaluate.episodes).")
+@click.option("--goals", "goals", type=click.Path(path_type=Path),
+              help="Goal bank whose test goals to use (default: the policy's, else datasets/targets/TASK.h5).")
 @click.option("--compare", "compare", multiple=True, type=click.Path(path_type=Path),
               help="Instead: draw learning curves from finetune logs in these runs/folders (repeatable).")
 @click.option("--threshold", type=float, help="With --compare: normalized incremental IoU to reach.")
 @stage_options(default_output="results")
-def evaluate(task, policy_path, episodes, compare, threshold, args):
-    """Run a policy (and the scripted and random references) on fresh test seeds."""
+def evaluate(task, policy_path, episodes, goals, compare, threshold, args):
+    """Run a policy on the test goals, beside the oracle (each goal's own program), the
+    task's default program and uniform random actions."""
     recipe = args.recipe()
     if episodes is not None and episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
@@ -49,7 +53,7 @@ def evaluate(task, policy_path, episodes, compare, threshold, args):
         log(f"evaluating the newest {task} policy: {policy_path}")
     elif not policy_path.is_file():
         raise UserError(f"policy file {str(policy_path)!r} does not exist")
-    summary = run_eval(task, policy_path, args.output, recipe, args.seed, args.device, episodes)
+    summary = run_eval(task, policy_path, args.output, recipe, args.seed, args.device, episodes, goals=goals)
     if not args.quiet:
         print_table(summary)
     click.echo(f"wrote {args.output / (task + '.json')}, {args.output / (task + '.h5')} and {summary['snapshots']}")

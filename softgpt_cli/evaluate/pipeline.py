@@ -11,6 +11,7 @@ Layout of RUN_DIR::
     data/interaction.h5            explore
     data/graphs.h5, graphs.skel.pt skeletonise (+ the visual model)
     models/softgpt.pt              pretrain (+ softgpt.metrics.json)
+    goals/TASK.h5                  the task's goal bank at the recipe's sim settings (+ .png)
     finetune/TASK/VARIANT/seedS/   policy.pt + policy.log.jsonl
     results/TASK/...               evaluate (per policy) + learning curves
     report.md, figures/            the report
@@ -88,6 +89,13 @@ class Pipeline:
         self.stage("pretrain", {"recipe": r.section_hash("pretrain"), "seed": self.seed}, [graphs], [model],
                    lambda: pretrain([graphs], model, r, self.seed, self.device))
 
+        from softgpt_cli.sim.goals import make_bank
+        banks = {}
+        for task in r.run.tasks:
+            banks[task] = d / "goals" / f"{task}.h5"
+            self.stage(f"goals/{task}", {"recipe": r.section_hash("sim", "goals"), "seed": self.seed}, [],
+                       [banks[task]], lambda t=task: make_bank(banks[t], t, r, self.seed, self.device))
+
         from softgpt_cli.finetune.run import finetune
         policies = []
         for task in r.run.tasks:
@@ -97,9 +105,9 @@ class Pipeline:
                     policies.append((task, variant, s, out))
                     self.stage(f"finetune/{task}/{variant}/seed{s}",
                                {"recipe": r.section_hash("sim", "finetune"), "variant": variant},
-                               [model, skel], [out],
+                               [model, skel, banks[task]], [out],
                                lambda t=task, v=variant, s=s, o=out: finetune(
-                                   t, v, model, skel, o, r, s, self.device))
+                                   t, v, model, skel, o, r, s, self.device, goals=banks[t]))
 
         from softgpt_cli.evaluate.run import evaluate
         results = {}
@@ -108,9 +116,9 @@ class Pipeline:
             first = (variant, s) == (r.run.variants[0], r.run.seeds[0])
             self.stage(f"evaluate/{task}/{variant}/seed{s}", {"recipe": r.section_hash("sim", "evaluate"),
                                                               "references": first},
-                       [pol], [out / f"{task}.json"],
+                       [pol, banks[task]], [out / f"{task}.json"],
                        lambda t=task, p=pol, o=out, f=first: evaluate(t, p, o, r, self.seed, self.device,
-                                                                      references=f))
+                                                                      references=f, goals=banks[t]))
             results[(task, variant, s)] = json.loads((out / f"{task}.json").read_text())
 
         from softgpt_cli.evaluate.report import write_report

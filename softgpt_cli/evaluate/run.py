@@ -1,10 +1,15 @@
-"""Evaluate policies on a task: metrics per episode, references, snapshots, a results file.
+"""Evaluate policies on a task's test goals: metrics per episode, references, snapshots, a results file.
 
-Every evaluation runs three policies on the same fresh test seeds (disjoint
-from training seeds): the policy under test, the scripted target program (the
-program that made the target, so the best one can expect) and uniformly random
-actions (the floor). Results go to ``{task}.json`` (summary) and ``{task}.h5``
-(kind ``evaluation``, per-step metrics), plus ``{task}_snapshots.png``.
+Every evaluation runs on the test goals of the task's goal bank (seeds disjoint
+from the training goals'), each episode from the goal's own start: the policy under
+test, conditioned on E(g), and three references on the same episodes:
+
+* ``oracle``: the goal's own program (its parameters), which reaches it by construction;
+* ``default``: the task's default program, not adapted to the goal;
+* ``random``: uniform random actions (the floor).
+
+Results go to ``{task}.json`` (summary) and ``{task}.h5`` (kind ``evaluation``,
+per-step metrics), plus ``{task}_snapshots.png``.
 """
 from __future__ import annotations
 
@@ -16,17 +21,23 @@ from typing import Callable
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli.common import warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
 from softgpt_cli.world import get_task
 
 METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 SNAPSHOT_FRAMES = 5
+ORACLE_MIN = 0.9
+"""The oracle must reach this normalized incremental IoU on average, or the goals are not reproducible."""
+
+Actor = Callable[[dict, int], np.ndarray]
+"""act(obs, t) -> action for one episode."""
 
 
-def run_episode(env, act: Callable[[dict, int], np.ndarray], seed: int, keep_frames: bool) -> dict:
-    """One test episode; per-step metric arrays (T+1) and rewards (T), frames if asked."""
-    obs, info = env.reset(seed=seed)
+def run_episode(env, act: Actor, seed: int, keep_frames: bool, goal=None) -> dict:
+    """One test episode (from ``goal``'s start when given); per-step metrics (T+1), rewards (T), frames."""
+    obs, info = env.reset(seed=seed, options=None if goal is None else {"goal": goal})
     rows = [info]
     rewards, frames = [], [(env.particles(), obs["pose"])] if keep_frames else []
     for t in range(env.max_steps):
@@ -54,51 +65,68 @@ def summarise(episodes: list[dict]) -> dict:
             "std": {k: float(np.std(v)) for k, v in final.items()}}
 
 
-def reference_policies(env, task: str, sim_cfg, seed: int) -> dict[str, Callable]:
-    """The scripted target program and uniform random actions."""
+def reference_policies(env, task: str, sim_cfg, seed: int) -> dict[str, Callable[[object], Actor]]:
+    """Per goal, an actor of each reference: the goal's own program, the default program, random actions."""
     from softgpt_cli.sim.targets import scripted_policy
 
-    program = scripted_policy(task, sim_cfg)
+    default = scripted_policy(task, sim_cfg)
     rng = np.random.default_rng(seed)
-    return {"scripted": lambda obs, t: program.act(obs, t),
-            "random": lambda obs, t: rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)}
+    return {"oracle": lambda goal: scripted_policy(task, sim_cfg, goal.params).act,
+            "default": lambda goal: default.act,
+            "random": lambda goal: lambda obs, t: rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)}
 
 
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
-             device: str, episodes: int | None = None, references: bool = True) -> dict:
-    """Evaluate ``policy_path`` (and the references) on ``task``; returns the summary."""
+             device: str, episodes: int | None = None, references: bool = True, goals: Path | None = None) -> dict:
+    """Evaluate ``policy_path`` (and the references) on ``task``'s test goals; returns the summary.
+
+    ``goals``: the goal bank (default: the one the policy was trained with, else the task's
+    file in datasets/targets); its sim settings must be the policy's (or the recipe's).
+    """
+    from softgpt_cli.finetune import envio
     from softgpt_cli.sim.engine import init_taichi
-    from softgpt_cli.sim.env import make_task_env
     from softgpt_cli.sim.render import render_sequence
 
     get_task(task)
     n = episodes or recipe.evaluate.episodes
     seeds = [recipe.evaluate.seed_offset + seed * 1000 + i for i in range(n)]
-    init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
-    policies: dict[str, Callable] = {}
-    parents = []
-    meta = {}
+    policies: dict[str, Callable[[object], Actor]] = {}
+    parents, meta, sim_cfg = [], {}, recipe.sim
     if policy_path is not None:
         from softgpt_cli.finetune.agent import load_policy
         policy = load_policy(policy_path, device)
-        if getattr(policy, "task", task) != task:
+        if policy.task != task:
             raise UserError(f"{str(policy_path)!r} is a policy for {policy.task!r}, not {task!r}")
-        sim_cfg = getattr(policy, "sim", recipe.sim)
-        policies["policy"] = lambda obs, t: policy.act(obs, t)
+        sim_cfg = policy.sim
+        if goals is None and policy.goals_path and Path(policy.goals_path).is_file():
+            goals = Path(policy.goals_path)
+
+        def conditioned(goal) -> Actor:
+            policy.set_goal(envio.goal_points(goal, sim_cfg))
+            return policy.act
+        policies["policy"] = conditioned
         parents = [policy_path]
-        meta = {"variant": getattr(policy, "variant", None)}
-    else:
-        sim_cfg = recipe.sim
-    env = make_task_env(task, sim_cfg, device)
+        meta = {"variant": policy.variant}
+    init_taichi(device, sim_cfg.deterministic, sim_cfg.threads)
+    env = envio.make_env(task, sim_cfg, device, goals, split="test")  # refuses a bank of other sim settings
+    parents.append(env.bank.path)
+    test_goals = [env.goals[i % len(env.goals)] for i in range(n)]
     if references or not policies:
         policies.update(reference_policies(env, task, sim_cfg, seed))
     out_dir.mkdir(parents=True, exist_ok=True)
     results, all_eps, t0 = {}, {}, time.perf_counter()
-    for name, act in policies.items():
-        all_eps[name] = [run_episode(env, act, s, keep_frames=(i == 0)) for i, s in enumerate(seeds)]
+    for name, make in policies.items():
+        all_eps[name] = [run_episode(env, make(g), s, keep_frames=(i == 0), goal=g)
+                         for i, (s, g) in enumerate(zip(seeds, test_goals))]
         results[name] = summarise(all_eps[name])
+    env.close()
+    if "oracle" in results and results["oracle"]["mean"]["norm_inc_iou"] < ORACLE_MIN:
+        warn(f"{task}: the oracle (each goal's own program) reaches only "
+             f"{results['oracle']['mean']['norm_inc_iou']:.3f} normalized incremental IoU (< {ORACLE_MIN}); "
+             f"the goals are not reproducible at these settings (sim.deterministic=true makes them so)")
     summary = {"task": task, "policy": str(policy_path) if policy_path else None, **meta,
                "parents": fmt.parent_record(parents), "seeds": seeds, "episodes": n,
+               "goals": [f"{g.split}/{g.index}" for g in test_goals],
                "results": results, "seconds": round(time.perf_counter() - t0, 2)}
     frames_by_policy = {k: v[0]["frames"] for k, v in all_eps.items()}
     snapshots = out_dir / f"{task}_snapshots.png"

@@ -17,8 +17,10 @@ from softgpt_cli.errors import UserError
               help="Point2Skeleton visual model [default: the one beside the SoftGPT's graph data].")
 @click.option("--variant", help="full, sac, s or sr (the paper's Fig. 3 curves) [default: recipe, full].")
 @click.option("--episodes", type=int, help="Real training episodes [default: recipe finetune.episodes].")
+@click.option("--goals", "goals", type=click.Path(path_type=Path),
+              help="Goal bank (softgpt make-targets) [default: datasets/targets/TASK.h5].")
 @stage_options(default_output="policy.pt")
-def finetune(task, model_path, skeleton_path, variant, episodes, args):
+def finetune(task, model_path, skeleton_path, variant, episodes, goals, args):
     """Learn a goal-oriented policy for TASK on the SoftGPT latent state (paper II-B).
 
     Writes the checkpoint (-o, also the evaluator's policy) and a learning log
@@ -39,5 +41,5 @@ def finetune(task, model_path, skeleton_path, variant, episodes, args):
     from softgpt_cli.finetune.run import finetune as run_finetune
 
     out = run_finetune(task, variant, model_path, skeleton_path, args.output, recipe, args.seed, args.device,
-                       episodes, args.overwrite)
+                       episodes, args.overwrite, goals)
     click.echo(f"wrote {out}")

@@ -1,4 +1,4 @@
-"""Where finetune meets the other stages' modules: simulator, targets, skeleton model files.
+"""Where finetune meets the other stages' modules: simulator, goal banks, skeleton model files.
 
 Kept in one place so the trainer and the evaluator's ``load_policy`` read
 the env and the model files one way.
@@ -9,10 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from softgpt_cli.errors import UserError
-
 GOAL_SURFACE_SEED = 0
-"""Seed of the surface resampling of the target (E(g) is encoded once per run)."""
+"""Seed of the surface resampling of a goal (E(g) is encoded once per goal)."""
 
 
 def init(device: str, sim_cfg) -> None:
@@ -20,21 +18,23 @@ def init(device: str, sim_cfg) -> None:
     init_taichi(device, sim_cfg.deterministic, sim_cfg.threads)
 
 
-def make_env(task: str, sim_cfg, device: str):
+def goals_path(task: str, goals: Path | None) -> Path:
+    """The goal bank given, else the task's default file (datasets/targets or $SOFTGPT_TARGETS)."""
+    from softgpt_cli.sim.targets import target_path
+    return Path(goals) if goals is not None else target_path(task)
+
+
+def make_env(task: str, sim_cfg, device: str, goals: Path | None = None, split: str = "train"):
+    """The task's goal-conditioned env on ``split``'s goals of the bank (sim settings checked)."""
     from softgpt_cli.sim.env import make_task_env
-    return make_task_env(task, sim_cfg, device)
+    return make_task_env(task, sim_cfg, device, goals=goals_path(task, goals), split=split)
 
 
-def goal_points(env, task: str, sim_cfg) -> np.ndarray:
-    """Surface cloud (P, 3) of the task target, resampled like an observation."""
+def goal_points(goal, sim_cfg) -> np.ndarray:
+    """Surface cloud (P, 3) of a goal's state, resampled like an observation."""
     from softgpt_cli.sim.surface import surface_points
-    if env.target is None:  # the env knows its target once reset
-        env.reset(seed=GOAL_SURFACE_SEED)
-    particles = env.target.particles
-    if particles is None:
-        raise UserError(f"the {task} target holds no particles, so its goal cannot be encoded; "
-                        f"remake it with softgpt make-targets")
-    return surface_points(particles, sim_cfg.surface_points, sim_cfg.alpha, np.random.default_rng(GOAL_SURFACE_SEED))
+    return surface_points(goal.particles, sim_cfg.surface_points, sim_cfg.alpha,
+                          np.random.default_rng(GOAL_SURFACE_SEED))
 
 
 def pose_fn(env):

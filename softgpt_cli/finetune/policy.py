@@ -1,7 +1,7 @@
 """A finetuned policy for evaluation: ``load_policy(path).act(obs, t) -> action``.
 
 The checkpoint carries everything the policy needs (skeleton model and encoder
-weights, the actor, the encoded goal), so it runs even where the model files it
+weights, the actor); ``set_goal`` encodes each episode's goal. So it runs even where the model files it
 was trained from are gone; their paths and hashes stay in it for provenance.
 """
 from __future__ import annotations
@@ -39,12 +39,19 @@ class Policy:
                            self.recipe.finetune.hidden).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
         self.actor.eval()
-        self.goal = np.asarray(ck["goal"], np.float32)
+        self.goals_path = ck["paths"].get("goals")
+        self.goal = None
+
+    def set_goal(self, points: np.ndarray) -> None:
+        """Condition on a goal: its surface cloud (P, 3) (``envio.goal_points``), encoded to E(g)."""
+        self.goal = self.perceive(points)["eps"]
 
     @torch.no_grad()
     def act(self, obs: dict, t: int) -> np.ndarray:
         """obs {"points" (P, 3), "pose" (D,)} at step t -> action in [-1, 1]^A (the tanh of the mean)."""
         from softgpt_cli.finetune.run import policy_obs
+        if self.goal is None:
+            raise RuntimeError("set_goal(points) before act(): the policy is goal-conditioned")
         eps = self.perceive(obs["points"])["eps"]
         o = policy_obs(eps, self.goal, obs["pose"], t, self.sim.horizon)
         _, _, mean = self.actor.sample(torch.as_tensor(o, dtype=torch.float32, device=self.device)[None])

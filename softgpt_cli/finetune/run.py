@@ -107,13 +107,15 @@ def _write_rows(path: Path, rows: list[dict]) -> None:
 class Models:
     """The pre-trained SoftGPT (loaded) and the skeleton model file, with both files' hashes."""
 
-    def __init__(self, model_path: Path, skeleton_path: Path | None, device: str):
+    def __init__(self, model_path: Path, skeleton_path: Path | None, device: str, goals_path: Path | None = None):
         from softgpt_cli.worldmodel.model import load_softgpt
-        self.model_path = model_path
+        self.model_path, self.goals_path = model_path, goals_path
         self.encoder, self.ckpt = load_softgpt(model_path, device)
         self.skeleton_path = resolve_skeleton(model_path, self.ckpt, skeleton_path)
         self.hashes = {"model_sha256": fmt.file_sha256(model_path),
                        "skeleton_sha256": fmt.file_sha256(self.skeleton_path)}
+        if goals_path is not None:
+            self.hashes["goals_sha256"] = fmt.file_sha256(goals_path)
 
 
 class Finetuner:
@@ -130,12 +132,13 @@ class Finetuner:
         self.tool = get_task(task).tool
         encoder = models.encoder
         skeleton_model, self.skeleton_record = envio.load_skeleton(models.skeleton_path, device)
-        self.paths = {"model": str(models.model_path), "skeleton": str(models.skeleton_path)}
+        self.paths = {"model": str(models.model_path), "skeleton": str(models.skeleton_path),
+                      "goals": str(models.goals_path)}
         self.hashes = models.hashes
         self.encoder_record = {k: models.ckpt[k] for k in ("model_config", "model")}
         self.perceive = Perception(skeleton_model, encoder, device)
-        self.env = envio.make_env(task, recipe.sim, device)
-        self.goal = self.perceive(envio.goal_points(self.env, task, recipe.sim))["eps"]
+        self.env = envio.make_env(task, recipe.sim, device, models.goals_path, "train")
+        self.goal, self._goal_eps = None, {}  # E(g) of the episode's goal; encoded once per goal
         ft, spec = recipe.finetune, TOOLS[self.tool]
         self.world_model = self.wm_optimizer = dynamics = None
         if self.variant.thinking:
@@ -161,12 +164,20 @@ class Finetuner:
     def obs_vector(self, frame: dict, pose, t: int) -> np.ndarray:
         return policy_obs(frame["eps"], self.goal, pose, t, self.recipe.sim.horizon)
 
+    def goal_embedding(self, goal) -> np.ndarray:
+        from softgpt_cli.finetune import envio
+        key = (goal.split, goal.index)
+        if key not in self._goal_eps:
+            self._goal_eps[key] = self.perceive(envio.goal_points(goal, self.recipe.sim))["eps"]
+        return self._goal_eps[key]
+
     def run_episode(self, index: int) -> dict:
         """One real episode with the schedule's updates; returns its log row."""
         from softgpt_cli.finetune.latent import graph_episode, train_world_model
         ft, agent = self.recipe.finetune, self.agent
         t0 = time.perf_counter()
-        obs, info = self.env.reset(seed=episode_seed(self.seed, index))
+        obs, info = self.env.reset(seed=episode_seed(self.seed, index))  # a (start, goal) pair of the bank
+        self.goal = self.goal_embedding(self.env.goal)
         frame = self.perceive(obs["points"])
         frames, poses, contacts, ret, stats = [frame], [obs["pose"]], [], 0.0, {}
         for t in range(self.recipe.sim.horizon):
@@ -197,7 +208,7 @@ class Finetuner:
             self.graph_episodes.append(graph_episode(frames, poses, contacts, self.tool))
         self.wall += time.perf_counter() - t0
         row = {"episode": index, "task": self.task, "variant": self.variant.name, "seed": self.seed,
-               "return": ret, **{m: float(info.get(m, float("nan"))) for m in METRICS},
+               "goal": f"{self.env.goal.split}/{self.env.goal.index}", "return": ret, **{m: float(info.get(m, float("nan"))) for m in METRICS},
                "steps": len(contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
                "updates": agent.n_updates, "wall_time": round(self.wall, 3)}
         return row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
@@ -214,7 +225,7 @@ class Finetuner:
                 "seed": self.seed, "settings": self.settings, "recipe": self.recipe.to_dict(),
                 "episodes_done": len(self.rows), "log_rows": list(self.rows), "log_len": len(self.rows),
                 "wall_time": self.wall, "paths": self.paths, "hashes": self.hashes,
-                "skeleton": self.skeleton_record, "encoder": self.encoder_record, "goal": self.goal,
+                "skeleton": self.skeleton_record, "encoder": self.encoder_record,
                 "agent": self.agent.state_dict(), "world_model": wm, "torch_version": torch.__version__}
 
     def restore(self, ck: dict) -> None:
@@ -244,8 +255,12 @@ def read_checkpoint(path: Path) -> dict:
 
 
 def finetune(task: str, variant: str | None, model_path, skeleton_path, output, recipe: Recipe, seed: int = 0,
-             device: str = "cpu", episodes: int | None = None, overwrite: bool = False) -> Path:
-    """Train (or continue) the goal-oriented policy of ``variant`` on ``task``; returns ``output``."""
+             device: str = "cpu", episodes: int | None = None, overwrite: bool = False, goals=None) -> Path:
+    """Train (or continue) the goal-oriented policy of ``variant`` on ``task``; returns ``output``.
+
+    Episodes are (start, goal) pairs of the training goals of ``goals`` (a goal bank file;
+    default: the task's file in datasets/targets), which must match ``recipe.sim``.
+    """
     get_task(task)
     variant = variant or recipe.finetune.variant
     get_variant(variant)
@@ -255,19 +270,22 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
         raise UserError(f"--episodes must be at least 1, got {n_episodes}")
     import torch
     from softgpt_cli.finetune import envio
+    from softgpt_cli.sim.goals import read_bank
+    goals = envio.goals_path(task, goals)
+    read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before anything loads
     envio.init(device, recipe.sim)
     threads = torch.get_num_threads()
     if recipe.finetune.torch_threads > 0:
         torch.set_num_threads(recipe.finetune.torch_threads)
     try:
         return _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes,
-                         overwrite)
+                         overwrite, goals)
     finally:
         torch.set_num_threads(threads)
 
 
-def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite):
-    models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device)
+def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite, goals):
+    models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device, goals)
     settings = settings_of(task, variant, recipe, seed, models.hashes)
     log_file = log_path_for(output)
     ck = None
