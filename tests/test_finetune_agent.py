@@ -33,6 +33,7 @@ class FakeDynamics(torch.nn.Module):
         super().__init__()
         self.net = torch.nn.Linear(F + D, F)
         self.calls = 0
+        self.depths = []
 
     def next_pose(self, pose, action):
         return pose + 0.1 * torch.nn.functional.pad(action, (0, pose.shape[-1] - action.shape[-1]))
@@ -40,7 +41,11 @@ class FakeDynamics(torch.nn.Module):
     def imagine(self, eps, link, next_pose, memory=None):
         self.calls += 1
         depth = 0 if memory is None else memory
+        self.depths.append(depth)
         return eps + self.net(torch.cat([eps, next_pose], -1)), depth + 1
+
+    def history(self, eps, link, next_pose):
+        return eps.shape[1]  # the memory here is the rollout's position
 
 
 def make_agent(variant="full", H=3, lam=0.5, seed=0):
@@ -48,11 +53,14 @@ def make_agent(variant="full", H=3, lam=0.5, seed=0):
                        dynamics=FakeDynamics(), seed=seed, buffer_size=1000)
 
 
-def fill(agent, n=200, seed=0):
+def fill(agent, n=200, seed=0, T=8):
+    """n transitions of episodes of T steps, each step's next_obs the next step's obs."""
     rng = np.random.default_rng(seed)
-    for _ in range(n):
-        agent.buffer.add(rng.random(O), rng.uniform(-1, 1, A), rng.random(), rng.random(O),
-                         0.0, rng.integers(0, K, K), rng.integers(0, K, K))
+    nxt = rng.random(O)
+    for i in range(n):
+        obs, nxt = nxt if i % T else rng.random(O), rng.random(O)
+        agent.buffer.add(obs, rng.uniform(-1, 1, A), rng.random(), nxt, float(i % T == T - 1),
+                         rng.integers(0, K, K), rng.integers(0, K, K), step=i % T)
 
 
 def test_think_gives_H_latent_states_and_gradients_reach_the_action():
@@ -147,3 +155,54 @@ def test_torch_pose_map_matches_the_simulator_tools(tool):
     ref = np.stack([tm.next_pose(p, a, scale) for p, a in zip(poses, acts)])
     out = fn(torch.tensor(poses, dtype=torch.float32), torch.tensor(acts, dtype=torch.float32))
     np.testing.assert_allclose(out.numpy(), ref, atol=1e-5)
+
+
+def test_thinking_batches_start_where_their_states_are_in_the_episode():
+    """Each update's rows share a step t; the target rollout starts at position t+1, the actor's at t."""
+    agent = make_agent("full", H=2)
+    fill(agent, n=160)
+    for _ in range(6):
+        agent.dynamics.depths.clear()
+        agent.update(16)
+        d = agent.dynamics.depths  # target rollout (H calls), then the actor's
+        assert len(d) == 4 and d[1] == d[0] + 1 and d[0] == d[2] + 1  # next_obs is one step later
+        assert 0 <= d[2] < 8
+    steps = [int(agent.buffer.step[agent.buffer.sample_same_step(32, agent.rng)][0]) for _ in range(200)]
+    assert set(steps) == set(range(8))  # every step is drawn
+
+
+def test_imagined_rollouts_continue_the_real_history_window():
+    """The first imagined latent from s_t with its real history is the world model's teacher-forced
+    prediction at position t of the real window, the position pretraining trained it at."""
+    from softgpt_cli.finetune.latent import SoftGPTDynamics
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
+
+    torch.manual_seed(0)
+    model = SoftGPT(SoftGPTConfig(hidden=F, layers=1, heads=2, window=8, n_object_nodes=K)).eval()
+    for p in (model.head.weight, model.scene_readout.weight):  # not persistence: positions matter
+        torch.nn.init.normal_(p, 0.0, 0.5)
+    dyn = SoftGPTDynamics(model, "knife", lambda pose, a: pose + 0.1 * torch.nn.functional.pad(a, (0, D - A)))
+    agent = ThinkingSAC(F, D, A, K, "full", hidden=16, think_horizon=2, dynamics=dyn, buffer_size=100)
+    rng = np.random.default_rng(0)
+    obs = np.concatenate([rng.normal(size=F), rng.normal(size=F), rng.uniform(0.3, 0.7, D), [0.0]])
+    eps, link, pose, acts = [], [], [], []
+    for t in range(4):  # one real episode, poses moved by the same map as thinking's
+        a = rng.uniform(-1, 1, A)
+        nxt = obs.copy()
+        nxt[:F], nxt[2 * F:2 * F + 3], nxt[-1] = rng.normal(size=F), obs[2 * F:2 * F + 3] + 0.1 * a, (t + 1) / 8
+        lk = rng.integers(0, K, K)
+        agent.buffer.add(obs, a, 0.0, nxt, 0.0, lk, lk, step=t)
+        eps.append(obs[:F]), link.append(lk), pose.append(nxt[2 * F:-1]), acts.append(a)
+        obs = nxt
+    t = 3
+    as_t = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32)  # noqa: E731
+    history = agent.real_history(np.array([t]), t, include_self=False)
+    assert history.shape == (1, t, F)
+    o_t = as_t(agent.buffer.obs[t])[None]
+    with torch.no_grad():
+        states, _, _ = agent.think(o_t, torch.as_tensor(link[t])[None].long(), as_t(acts[t])[None], history=history)
+        g = model.encode_scene(model.lift(as_t(eps)), torch.as_tensor(np.stack(link)).long(), as_t(pose), 1)
+        teacher = model.next(g[None])[0, t]  # the prediction pretraining makes at position t of this window
+        fresh, _, _ = agent.think(o_t, torch.as_tensor(link[t])[None].long(), as_t(acts[t])[None])
+    torch.testing.assert_close(agent.split(states)[0][0, 0], teacher, atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(agent.split(fresh)[0][0, 0], teacher, atol=1e-3)  # position 0 is not the same

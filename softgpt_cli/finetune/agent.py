@@ -41,6 +41,9 @@ class LatentDynamics(Protocol):
         """(B, F) latent, (B, K) links, (B, D) next pose, memory of the rollout so far (None at
         its start) -> ((B, F) predicted next latent, memory to pass to the next step)."""
 
+    def history(self, eps: torch.Tensor, link: torch.Tensor, next_pose: torch.Tensor):
+        """The memory of h real steps: (B, h, F) latents, (B, h, K) links, (B, h, D) next poses."""
+
     def parameters(self) -> Iterable[nn.Parameter]:
         ...
 
@@ -62,32 +65,52 @@ class RewardModel(nn.Module):
 
 
 class LatentReplayBuffer(ReplayBuffer):
-    """SAC's ring buffer plus the skeleton links of obs and next_obs (thinking needs the topology)."""
+    """SAC's ring buffer plus the skeleton links of obs and next_obs (thinking needs the topology)
+    and each transition's step in its episode (an episode's steps are consecutive rows, so the
+    real history that led to a state is the rows before it)."""
+
+    KEYS = ("obs", "act", "rew", "next_obs", "done", "link", "next_link")
 
     def __init__(self, obs_dim: int, act_dim: int, n_nodes: int, capacity: int):
         super().__init__(obs_dim, act_dim, capacity)
         self.link = np.zeros((capacity, n_nodes), np.int16)
         self.next_link = np.zeros((capacity, n_nodes), np.int16)
+        self.step = np.zeros(capacity, np.int32)
 
-    def add(self, obs, act, rew, next_obs, done, link=None, next_link=None) -> None:
+    def add(self, obs, act, rew, next_obs, done, link=None, next_link=None, step: int = 0) -> None:
         i = self.pos
         if link is not None:
             self.link[i], self.next_link[i] = link, next_link
+        self.step[i] = step
         super().add(obs, act, rew, next_obs, done)
 
     def sample(self, n: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        idx = rng.integers(0, self.size, n)
-        keys = ("obs", "act", "rew", "next_obs", "done", "link", "next_link")
-        return {k: torch.as_tensor(getattr(self, k)[idx]) for k in keys}
+        return self.gather(rng.integers(0, self.size, n))
+
+    def gather(self, idx: np.ndarray) -> dict[str, torch.Tensor]:
+        return {k: torch.as_tensor(getattr(self, k)[idx]) for k in self.KEYS} | {"idx": torch.as_tensor(idx)}
+
+    def sample_same_step(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n rows at one episode step t (that of a uniformly drawn row), each row still uniform overall.
+
+        A batch whose rows share t shares its history length, so thinking runs it as one batch.
+        Rows whose history was overwritten by the ring are left out.
+        """
+        t = self.step[rng.integers(0, self.size)]
+        age = (self.pos - 1 - np.arange(self.size)) % self.capacity  # 0: newest row
+        cand = np.flatnonzero((self.step[:self.size] == t) & (age + t < self.size))
+        return rng.choice(cand, n) if len(cand) else rng.integers(0, self.size, n)
 
     def state_dict(self) -> dict:
         d = super().state_dict()
-        d.update(link=self.link[:self.size].copy(), next_link=self.next_link[:self.size].copy())
+        d.update(link=self.link[:self.size].copy(), next_link=self.next_link[:self.size].copy(),
+                 step=self.step[:self.size].copy())
         return d
 
     def load_state_dict(self, d: dict) -> None:
         super().load_state_dict(d)
         self.link[:self.size], self.next_link[:self.size] = d["link"], d["next_link"]
+        self.step[:self.size] = d["step"]
 
 
 @contextlib.contextmanager
@@ -146,16 +169,20 @@ class ThinkingSAC(SAC):
         return self.reward_model(eps, goal)
 
     # ------------------------------------------------------------ thinking (eq. 3)
-    def think(self, obs: torch.Tensor, link: torch.Tensor, act: torch.Tensor, horizon: int | None = None):
+    def think(self, obs: torch.Tensor, link: torch.Tensor, act: torch.Tensor, horizon: int | None = None,
+              history=None):
         """Roll the world model and the policy H steps from (obs, act); no simulator steps.
 
+        ``history``: the world model's memory of the real steps that led to obs
+        (:meth:`real_history`), so the rollout continues at the position the state has in its
+        episode, as in pretraining; None starts at position 0.
         Returns obs (B, H, 2F+D+1) of the imagined states eps~_{t+1..t+H} (with their poses),
         the policy's actions there (B, H, A) and their log-probabilities (B, H).
         The link of the starting state is kept: the topology prior of imagined states.
         """
         H = self.H if horizon is None else horizon
         eps, goal, pose, time = self.split(obs)
-        a, memory, states, actions, logps = act, None, [], [], []
+        a, memory, states, actions, logps = act, history, [], [], []
         for _ in range(H):
             pose = self.dynamics.next_pose(pose, a)  # p_{n+1} from p_n and a_n
             eps, memory = self.dynamics.imagine(eps, link, pose, memory)  # eps~_{n+1} = SoftGPT(eps~_n, p_{n+1})
@@ -166,7 +193,20 @@ class ThinkingSAC(SAC):
         self.imagined_steps += obs.shape[0] * H
         return torch.stack(states, 1), torch.stack(actions, 1), torch.stack(logps, 1)
 
-    def values(self, obs, link, act, critics) -> list[torch.Tensor]:
+    @torch.no_grad()
+    def real_history(self, idx: np.ndarray, length: int, include_self: bool):
+        """World-model memory of the ``length`` real steps before rows ``idx`` (and the rows
+        themselves with ``include_self``: the history of their next_obs); None when empty."""
+        if length == 0:
+            return None
+        rows = (np.asarray(idx)[:, None] + np.arange(-length, 0) + int(include_self)) % self.buffer.capacity
+        dev = self.device
+        obs = torch.as_tensor(self.buffer.obs[rows], device=dev)  # (B, h, O)
+        nxt = torch.as_tensor(self.buffer.next_obs[rows], device=dev)
+        link = torch.as_tensor(self.buffer.link[rows], device=dev).long()  # (B, h, K)
+        return self.dynamics.history(self.split(obs)[0], link, self.split(nxt)[2])  # eps_k, link_k, p_{k+1}
+
+    def values(self, obs, link, act, critics, history=None) -> list[torch.Tensor]:
         """Q~_i(obs, act) for each critic (eq. 2); the plain Q_i when the variant does not think.
 
         V_n = sum_{k<=n} gamma^(k-1) r~_k + sum_{k<=n} gamma^k (-alpha log pi_k) + gamma^n Q_i(eps~_n, a_n),
@@ -176,7 +216,7 @@ class ThinkingSAC(SAC):
         q_real = [q(obs, act) for q in critics]
         if self.dynamics is None or self.H == 0:
             return q_real
-        states, actions, logps = self.think(obs, link, act)
+        states, actions, logps = self.think(obs, link, act, history=history)
         B, H = actions.shape[:2]
         eps, goal = self.split(states)[:2]
         disc = self.gamma ** torch.arange(H, device=obs.device, dtype=torch.float32)  # gamma^(k-1)
@@ -197,19 +237,20 @@ class ThinkingSAC(SAC):
         with torch.no_grad():
             nxt = batch["next_obs"]
             a2, logp2, _ = self.actor.sample(nxt)
-            q1, q2 = self.values(nxt, batch["next_link"], a2, (self.qf1_target, self.qf2_target))
+            q1, q2 = self.values(nxt, batch["next_link"], a2, (self.qf1_target, self.qf2_target),
+                                 batch.get("next_history"))
             eps2, goal = self.split(nxt)[:2]
             r = batch["rew"] + self.eta(eps2, goal)
             return r + self.gamma * (1 - batch["done"]) * (torch.min(q1, q2) - self.alpha * logp2)
 
-    def actor_objective(self, obs, link=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def actor_objective(self, obs, link=None, history=None) -> tuple[torch.Tensor, torch.Tensor]:
         """min Q~(eps_t, a~) + eta(eps_t | E(g)) - alpha log pi(a~), per sample, and log pi.
 
         eta(eps_t) does not depend on the action (it only shifts the reported loss);
         the imagined part carries the gradient through the world model into the action.
         """
         a, logp, _ = self.actor.sample(obs)
-        q1, q2 = self.values(obs, link, a, (self.qf1, self.qf2))
+        q1, q2 = self.values(obs, link, a, (self.qf1, self.qf2), history)
         eps, goal = self.split(obs)[:2]
         return torch.min(q1, q2) + self.eta(eps, goal).detach() - self.alpha * logp, logp
 
@@ -224,13 +265,25 @@ class ThinkingSAC(SAC):
 
     def update(self, batch_size: int) -> dict[str, float]:
         """One gradient step of reward model, critics, actor and entropy."""
-        batch = {k: v.to(self.device) for k, v in self.buffer.sample(batch_size, self.rng).items()}
+        thinking = self.dynamics is not None and self.H > 0
+        if thinking:  # one step t per batch: its rows share their history length
+            idx = self.buffer.sample_same_step(batch_size, self.rng)
+            batch = self.buffer.gather(idx)
+        else:
+            batch = self.buffer.sample(batch_size, self.rng)
+        batch = {k: v.to(self.device) for k, v in batch.items()}
         batch["link"], batch["next_link"] = batch["link"].long(), batch["next_link"].long()
+        history = None
+        if thinking:
+            t = int(self.buffer.step[idx[0]])
+            with frozen(self.dynamics):
+                history = self.real_history(idx, t, include_self=False)  # the steps before s_t
+                batch["next_history"] = self.real_history(idx, t + 1, include_self=True)  # ... before s_{t+1}
         info = self.reward_step(batch) if self.reward_model is not None else {}
         with frozen(self.dynamics, self.reward_model):
             info |= self.critic_step(batch["obs"], batch["act"], self.q_target(batch))
             with frozen(self.qf1, self.qf2):
-                info |= self.actor_step(*self.actor_objective(batch["obs"], batch["link"]))
+                info |= self.actor_step(*self.actor_objective(batch["obs"], batch["link"], history))
         self.soft_update()
         self.n_updates += 1
         info["charts/imagined_steps"] = float(self.imagined_steps)

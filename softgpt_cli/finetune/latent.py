@@ -78,6 +78,14 @@ class SoftGPTDynamics(nn.Module):
         tool = torch.full(eps.shape[:1], self.tool_id, dtype=torch.long, device=eps.device)
         return self.model.imagine(eps, link, next_pose, tool, history=memory)
 
+    def history(self, eps, link, next_pose):
+        """Memory (B, h, H) of h real steps (B, h, ...): each step's scene embedding, as imagine
+        extends its memory; a rollout from it continues at position h, as the real window did."""
+        B, h = eps.shape[:2]
+        tool = torch.full((B * h,), self.tool_id, dtype=torch.long, device=eps.device)
+        _, seq = self.model.imagine(eps.flatten(0, 1), link.flatten(0, 1), next_pose.flatten(0, 1), tool)  # (Bh, 1, H)
+        return seq.view(B, h, -1)
+
 
 # ---------------------------------------------------------------- world-model training
 def graph_episode(frames: list[dict], poses: list[np.ndarray], contacts: list[bool], tool: str) -> dict:

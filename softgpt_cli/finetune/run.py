@@ -189,7 +189,7 @@ class Finetuner:
                 break
             frame2 = self.perceive(obs2["points"])
             agent.buffer.add(o, a, r, self.obs_vector(frame2, obs2["pose"], t + 1), float(terminated),
-                             frame["link"], frame2["link"])
+                             frame["link"], frame2["link"], step=t)
             agent.global_step += 1
             ret += float(r)
             frames.append(frame2), poses.append(obs2["pose"]), contacts.append(bool(info2.get("contact", False)))
