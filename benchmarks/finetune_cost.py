@@ -5,8 +5,7 @@ env steps per second while finetuning, at the default sizes. Prints one JSON lin
 
 Models are freshly initialised at their default sizes (SoftGPT hidden 32, 12 layers,
 4 heads; Point2Skeleton for sim.surface_points points): cost does not depend on
-the weights. A rolling target is made in a temporary folder when none exists
-(datasets/targets or SOFTGPT_TARGETS). The env-rate runs use ``finetune.run.finetune`` itself (sac and full);
+the weights. A small rolling goal bank is made in a temporary folder. The env-rate runs use ``finetune.run.finetune`` itself (sac and full);
 its first episode includes Taichi's kernel compilation, so the rate is given with
 and without it.
 """
@@ -41,7 +40,7 @@ def make_models(folder: Path, recipe) -> tuple[Path, Path]:
 
 def update_ms(variant: str, model_path: Path, recipe, n: int) -> float:
     """Mean wall time of one ThinkingSAC.update on a full random buffer."""
-    from softgpt_cli.finetune.agent import ThinkingSAC
+    from softgpt_cli.finetune.agent import ThinkingSAC, obs_dim_of
     from softgpt_cli.finetune.latent import SoftGPTDynamics, world_model_for
     from softgpt_cli.finetune.poses import PoseFn
     from softgpt_cli.finetune.variants import VARIANTS
@@ -56,11 +55,12 @@ def update_ms(variant: str, model_path: Path, recipe, n: int) -> float:
                                                      recipe.sim.gap_scale)))
     F, K = encoder.config.hidden, encoder.config.n_object_nodes
     agent = ThinkingSAC(F, 7, 3, K, variant, ft.hidden, ft.lr, ft.gamma, ft.tau, 4096, ft.think_horizon, ft.lam,
-                        dyn if VARIANTS[variant].thinking else None)
+                        dyn if VARIANTS[variant].thinking else None, horizon=recipe.sim.horizon)
     rng = np.random.default_rng(0)
-    for _ in range(1024):
-        agent.buffer.add(rng.normal(size=2 * F + 7), rng.uniform(-1, 1, 3), rng.normal(), rng.normal(size=2 * F + 7),
-                         0.0, rng.integers(0, K, K), rng.integers(0, K, K))
+    O = obs_dim_of(F, 7)
+    for i in range(1024):
+        agent.buffer.add(rng.normal(size=O), rng.uniform(-1, 1, 3), rng.normal(), rng.normal(size=O),
+                         0.0, rng.integers(0, K, K), rng.integers(0, K, K), step=i % recipe.sim.horizon)
     agent.update(ft.batch_size)  # warm-up
     t0 = time.perf_counter()
     for _ in range(n):
@@ -74,18 +74,19 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=4)
     ap.add_argument("--set", dest="sets", action="append", default=[])
     a = ap.parse_args()
+    from dataclasses import replace
     from softgpt_cli.common import Console
     from softgpt_cli.config import load_recipe
+    from softgpt_cli.sim.config import GoalConfig
 
     Console.quiet = True
     recipe = load_recipe(None, a.sets)
     if recipe.finetune.torch_threads > 0:
         torch.set_num_threads(recipe.finetune.torch_threads)
     with tempfile.TemporaryDirectory() as tmp:
-        from softgpt_cli.sim.targets import make_target_file, target_path
-        if not target_path("rolling").exists():  # make one for this run only
-            os.environ["SOFTGPT_TARGETS"] = tmp
-            make_target_file("rolling", recipe, directory=Path(tmp), picture=False)
+        from softgpt_cli.sim.goals import make_bank
+        os.environ["SOFTGPT_TARGETS"] = tmp  # a small goal bank at these settings, for this run only
+        make_bank(Path(tmp) / "rolling.h5", "rolling", replace(recipe, goals=GoalConfig(2, 1)), picture=False)
         model, skel = make_models(Path(tmp), recipe)
         ms = {v: update_ms(v, model, recipe, a.updates) for v in ("sac", "full")}
         rates = {v: env_rate(v, model, skel, Path(tmp) / v / "policy.pt", recipe, a.episodes) for v in ("sac", "full")}

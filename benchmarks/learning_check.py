@@ -1,0 +1,138 @@
+"""Does a policy learn? SAC on each task beside the oracle, the default program and random actions.
+
+Per task and seed: a goal bank at the recipe's sim settings (bank seed = the seed, so
+every seed has its own training goals and its own fresh test goals), ``--episodes``
+real episodes of ``softgpt finetune --variant sac`` on the training goals, then
+``softgpt evaluate`` on ``--test-goals`` test goals with the three references.
+Prints one JSON line per task: normalized incremental IoU (final state) of the
+policy, the oracle, the default program and random, mean and std over seeds, the
+targets of issue #16 (policy >= 3x random; policy >= half the oracle) and the time
+spent per phase.
+
+    .venv/bin/python benchmarks/learning_check.py [--tasks rolling,cutting,gathering,shaping] [--episodes 100]
+        [--seeds 3] [--train-goals 16] [--test-goals 16] [--model softgpt.pt --skeleton-model graphs.skel.pt]
+        [--work DIR] [--set KEY=VALUE ...]
+
+Perception (skeleton model and encoder) is frozen while finetuning: pass the models of
+a real run (``runs/quick/models/softgpt.pt`` and ``runs/quick/data/graphs.skel.pt``);
+without them freshly initialised ones are used (the JSON says which). The work folder
+keeps banks, policies and results, so a rerun resumes where it stopped.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+REFERENCES = ("oracle", "default", "random")
+
+
+def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: int, model: Path, skel: Path,
+               work: Path) -> dict:
+    from softgpt_cli.evaluate.run import evaluate
+    from softgpt_cli.finetune.run import finetune
+    from softgpt_cli.sim.goals import make_bank
+
+    secs = {"goals": 0.0, "finetune": 0.0, "evaluate": 0.0}
+    scores: dict[str, list[float]] = {k: [] for k in ("policy", *REFERENCES)}
+    train_first, train_last = [], []
+    for s in seeds:
+        d = work / task / f"seed{s}"
+        t0 = time.perf_counter()
+        bank = make_bank(d / "goals.h5", task, recipe, seed=s, picture=False)
+        t1 = time.perf_counter()
+        policy = finetune(task, "sac", model, skel, d / "policy.pt", recipe, seed=s, episodes=episodes, goals=bank)
+        t2 = time.perf_counter()
+        summary = evaluate(task, policy, d / "results", recipe, seed=s, device="cpu", episodes=test_goals,
+                           goals=bank)
+        secs["goals"] += t1 - t0
+        secs["finetune"] += t2 - t1
+        secs["evaluate"] += time.perf_counter() - t2
+        for name in scores:
+            scores[name].append(summary["results"][name]["mean"]["norm_inc_iou"])
+        rows = [json.loads(x) for x in (d / "policy.log.jsonl").read_text().splitlines() if x.strip()]
+        k = max(1, len(rows) // 5)  # first and last fifth of the training episodes
+        train_first.append(float(np.mean([r["norm_inc_iou"] for r in rows[:k]])))
+        train_last.append(float(np.mean([r["norm_inc_iou"] for r in rows[-k:]])))
+    mean = {k: float(np.mean(v)) for k, v in scores.items()}
+    return {
+        "task": task,
+        "norm_inc_iou": {k: {"mean": round(mean[k], 4), "std": round(float(np.std(v)), 4),
+                             "per_seed": [round(x, 4) for x in v]} for k, v in scores.items()},
+        "training_norm_inc_iou": {"first_fifth": round(float(np.mean(train_first)), 4),
+                                  "last_fifth": round(float(np.mean(train_last)), 4)},
+        "policy_over_random": round(mean["policy"] / mean["random"], 2) if mean["random"] > 1e-6 else None,
+        "policy_over_oracle": round(mean["policy"] / mean["oracle"], 3) if mean["oracle"] > 1e-6 else None,
+        "targets": {"3x_random": mean["policy"] >= 3 * mean["random"],
+                    "half_oracle": mean["policy"] >= 0.5 * mean["oracle"],
+                    "oracle_at_least_0.9": mean["oracle"] >= 0.9},
+        "seconds": {k: round(v, 1) for k, v in secs.items()},
+        "seconds_per_unit": {"goal": round(secs["goals"] / (len(seeds) * (recipe.goals.train + recipe.goals.test)), 2),
+                             "training_episode": round(secs["finetune"] / (len(seeds) * episodes), 2),
+                             "test_episode": round(secs["evaluate"] / (len(seeds) * test_goals * 4), 2)},
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", default="rolling,cutting,gathering,shaping")
+    ap.add_argument("--episodes", type=int, default=100, help="Real training episodes per seed.")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--train-goals", type=int, default=16)
+    ap.add_argument("--test-goals", type=int, default=16, help="Fresh test goals per seed (one episode each).")
+    ap.add_argument("--model", type=Path, help="SoftGPT checkpoint whose encoder is the frozen perception.")
+    ap.add_argument("--skeleton-model", type=Path, help="Point2Skeleton model file (with --model).")
+    ap.add_argument("--work", type=Path, help="Work folder (resumable) [default: a temporary one].")
+    ap.add_argument("--set", dest="sets", action="append", default=[])
+    a = ap.parse_args()
+
+    import torch
+    from softgpt_cli.common import Console
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.sim.config import GoalConfig
+    from softgpt_cli.world import get_task
+
+    Console.quiet = True
+    recipe = load_recipe(None, a.sets)
+    recipe = replace(recipe, goals=GoalConfig(a.train_goals, a.test_goals))
+    tasks = [get_task(t).name for t in a.tasks.split(",")]
+    tmp = None
+    work = a.work
+    if work is None:
+        tmp = tempfile.TemporaryDirectory()
+        work = Path(tmp.name)
+    work.mkdir(parents=True, exist_ok=True)
+    if a.model is None:
+        sys.path.insert(0, str(Path(__file__).parent))
+        from finetune_cost import make_models  # untrained default-size models, saved by their modules
+        model, skel = make_models(work, recipe)
+        perception = "untrained"
+    else:
+        model, skel, perception = a.model, a.skeleton_model, str(a.model)
+    if recipe.finetune.torch_threads > 0:
+        torch.set_num_threads(recipe.finetune.torch_threads)
+    sim = recipe.sim
+    for task in tasks:
+        t0 = time.perf_counter()
+        out = check_task(task, recipe, list(range(a.seeds)), a.episodes, a.test_goals, model, skel, work)
+        print(json.dumps({"benchmark": "learning_check", **out, "variant": "sac", "episodes": a.episodes,
+                          "seeds": a.seeds, "train_goals": a.train_goals, "test_goals": a.test_goals,
+                          "perception": perception,
+                          "sizes": {"n_particles": sim.n_particles, "grid": sim.grid, "lqt_points": sim.lqt_points,
+                                    "substeps": sim.substeps, "dt": sim.dt, "horizon": sim.horizon},
+                          "finetune": {"alpha0": recipe.finetune.alpha0,
+                                       "target_entropy": recipe.finetune.target_entropy,
+                                       "plain_updates_per_step": recipe.finetune.plain_updates_per_step},
+                          "wall_s": round(time.perf_counter() - t0, 1)}), flush=True)
+    if tmp is not None:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
