@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 
 import gymnasium
+import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -78,7 +79,7 @@ def test_other_sim_settings_and_old_files_are_refused(bank_dir, tmp_path):
     with pytest.raises(UserError, match="holds goals of 'shaping', not 'rolling'"):
         make_task_env("rolling", SIM, goals=bank_dir / "shaping.h5")
     old = tmp_path / "old.h5"  # a format 1.0 single-target file
-    with fmt._atomic_h5(old) as f:
+    with h5py.File(old, "w") as f:
         for k, v in fmt.provenance("target", "{}", 0, [], {}).items():
             f.attrs[k] = v
         f.attrs["format_version"], f.attrs["task"] = "1.0.0", "shaping"
