@@ -28,7 +28,7 @@ class Perception:
     def __init__(self, skeleton_model, encoder, device="cpu"):
         self.skeleton_model, self.encoder = skeleton_model.eval(), encoder.eval()
         self.device = torch.device(device)
-        self.latent_dim = encoder.config.hidden
+        self.latent_dim = getattr(encoder, "latent_dim", encoder.config.hidden)  # the model's, when it says
         self.n_nodes = encoder.config.n_object_nodes
 
     @torch.no_grad()

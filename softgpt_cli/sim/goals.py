@@ -129,10 +129,10 @@ def run_goal(env, task: str, sim_cfg, split: str, seed: int, index: int, attempt
     raise RuntimeError(f"the {task} program blew the simulation up {attempts} times for goal {split} {index}")
 
 
-def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu", picture: bool = True,
-              progress=None) -> Path:
+def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu", picture: bool = True) -> Path:
     """Make (or continue) the task's goal bank at ``recipe.sim`` and write it to ``path``."""
     from softgpt_cli import dataformat as fmt
+    from softgpt_cli.common import Console
     from softgpt_cli.sim.env import DoughEnv
 
     t = world.get_task(task)
@@ -152,22 +152,24 @@ def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu",
     have = {(g.split, g.index) for g in done}
     cfg = task_sim(task, recipe.sim)
     env = DoughEnv(t.tool, t.shape, cfg, target="initial", device=device)
-    first_frames = None
-    for sp, i in want:
-        if (sp, i) in have:
-            continue
-        goal, frames = run_goal(env, t.name, cfg, sp, seed, i)
-        first_frames = first_frames or frames
-        done.append(goal)
-        complete = len(done) == len(want)
-        fmt.write_bank(path, t.name, settings, [g.record() for g in done], recipe.to_json(), seed, complete)
-        if progress is not None:
-            progress(len(done), len(want))
+    first = None
+    with Console.progress() as progress:
+        bar = progress.add_task(f"goals {t.name}", total=len(want), completed=len(have))
+        for sp, i in want:
+            if (sp, i) in have:
+                continue
+            goal, frames = run_goal(env, t.name, cfg, sp, seed, i)
+            first = first or (goal, frames)
+            done.append(goal)
+            fmt.write_bank(path, t.name, settings, [g.record() for g in done], recipe.to_json(), seed,
+                           complete=len(done) == len(want))  # rewritten per goal: a kill loses one goal
+            progress.update(bar, completed=len(done))
     env.close()
-    if picture and first_frames:
+    if picture and first:
         from softgpt_cli.sim.render import render_sequence
-        render_sequence(first_frames, t.tool, path.with_suffix(".png"),
-                        [f"{task} train goal 0, {i}" for i in range(len(first_frames))])
+        goal, frames = first
+        render_sequence(frames, t.tool, path.with_suffix(".png"),
+                        [f"{task} {goal.split} goal {goal.index}, t={i}" for i in range(len(frames))])
     return path
 
 
