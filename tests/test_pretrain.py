@@ -68,7 +68,7 @@ def test_cli_writes_checkpoint_and_metrics(trained, graphs):
     saved = json.loads(out.with_name("softgpt.metrics.json").read_text())
     assert saved["skeleton/4step_model"] == pytest.approx(ckpt["metrics"]["skeleton/4step_model"])
     again = run("pretrain", graphs, "-o", out, *sets(*TINY))  # finished: nothing to redo
-    assert again.exit_code == 0 and "already trained" in again.output
+    assert again.exit_code == 0 and "already complete" in again.output
 
 
 def test_beats_persistence_on_held_out_dynamics(trained):
@@ -142,6 +142,7 @@ def test_other_settings_refuse_to_resume(small_graphs, tmp_path):
     assert run("pretrain", small_graphs, "-o", out, "--quiet", *sets(*MICRO, "pretrain.steps=3")).exit_code == 0
     res = run("pretrain", small_graphs, "-o", out, *sets(*MICRO, "pretrain.steps=4"))
     assert res.exit_code == 2 and "other settings" in res.output
+    assert "pretrain.steps: 3 in the file, 4 now" in res.output  # names the key with both values
     res = run("pretrain", small_graphs, "-o", out, "--overwrite", "--quiet", *sets(*MICRO, "pretrain.steps=4"))
     assert res.exit_code == 0 and _state(out)["step"] == 4
 
