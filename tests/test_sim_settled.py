@@ -52,11 +52,16 @@ def test_a_zero_action_barely_changes_the_settled_dough():
 
 
 @pytest.mark.parametrize("task", list(world.TASKS))
-def test_gymnasium_env_checker_passes_without_warnings(task):
+def test_gymnasium_env_checker_passes_without_warnings(task, tmp_path):
     from gymnasium.utils.env_checker import check_env
 
-    sim = SimConfig(n_particles=600, lqt_points=2, horizon=2, surface_points=64, settle_time=0.01)
-    env = gymnasium.make(env_id(task), sim=sim)
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.sim.goals import make_bank
+
+    recipe = load_recipe(sets=["sim.n_particles=600", "sim.lqt_points=2", "sim.horizon=8",
+                               "sim.surface_points=64", "sim.settle_time=0.01", "goals.train=1", "goals.test=1"])
+    bank = make_bank(tmp_path / f"{task}.h5", task, recipe, picture=False)  # a task's id needs a goal bank
+    env = gymnasium.make(env_id(task), sim=recipe.sim, goals=bank)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any checker warning fails the test
         check_env(env.unwrapped, skip_render_check=True)

@@ -169,3 +169,12 @@ def lame(E: float, nu: float) -> tuple[float, float]:
 def particles_per_cell(cfg: SimConfig, shape: str) -> float:
     """Particles per occupied grid cell of ``shape``'s canonical start: n dx^3 / volume."""
     return cfg.n_particles / (SHAPE_VOLUMES[shape] * cfg.grid ** 3)
+
+@dataclass(frozen=True)
+class GoalConfig:
+    """The goal bank of each task (sim/goals.py), made at the recipe's sim settings."""
+    RANGES = {"train": "[1, 99999]", "test": "[1, 99999]"}  # goal_seed keeps < 10^5 goals per split disjoint
+    train: int = 16
+    """Training goals per task (an episode starts from one drawn at random)."""
+    test: int = 16
+    """Test goals per task (evaluation cycles through them), from seeds disjoint from training's."""
