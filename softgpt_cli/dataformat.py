@@ -15,6 +15,7 @@ The contract is specified in ``datasets/FORMAT.md``. In short:
 """
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import fcntl
 import hashlib
@@ -30,6 +31,7 @@ import h5py
 import numpy as np
 
 from softgpt_cli import __version__
+from softgpt_cli.checkpoint import atomic_write, replacing
 from softgpt_cli.errors import UserError
 
 FORMAT_NAME = "softgpt-dataset"
@@ -111,35 +113,11 @@ def provenance(kind: str, recipe_json: str, seed: int, parents: list[dict], sett
     }
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
+@contextlib.contextmanager
 def _atomic_h5(path: Path):
-    """Context manager: an h5py file written at ``path.tmp`` and replaced into place on success."""
-
-    class _Ctx:
-        def __enter__(self):
-            self.tmp = path.with_name(path.name + ".tmp")
-            self.f = h5py.File(self.tmp, "w")
-            return self.f
-
-        def __exit__(self, et, ev, tb):
-            self.f.close()
-            if et is not None:
-                self.tmp.unlink(missing_ok=True)
-                return False
-            with open(self.tmp, "rb") as fh:
-                os.fsync(fh.fileno())
-            os.replace(self.tmp, path)
-            _fsync_dir(path.parent)
-            return False
-
-    return _Ctx()
+    """Context manager: an h5py file written beside ``path`` and replaced into place on success."""
+    with replacing(path) as tmp, h5py.File(tmp, "w") as f:
+        yield f
 
 
 def episode_name(index: int) -> str:
@@ -405,9 +383,7 @@ class DatasetWriter:
             if m["kind"] != kind or m["settings"] != self._settings:
                 raise UserError(self._mismatch(m["kind"], json.loads(m["settings"])))
         else:
-            tmp = manifest.with_suffix(".tmp")
-            tmp.write_text(json.dumps({"kind": kind, "settings": self._settings}))
-            os.replace(tmp, manifest)
+            atomic_write(manifest, json.dumps({"kind": kind, "settings": self._settings}))
         for stale in self.parts.glob("*.h5.tmp"):  # a partial episode from a killed run
             stale.unlink()
 

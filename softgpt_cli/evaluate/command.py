@@ -5,6 +5,7 @@ from pathlib import Path
 
 import click
 
+from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.common import log, stage_options
 from softgpt_cli.errors import UserError
 
@@ -30,7 +31,7 @@ def evaluate(task, policy_path, episodes, compare, threshold, args):
         png = curves.plot(cs, args.output / "learning_curves.png", thr)
         table = curves.episodes_to_threshold(cs, thr)
         md = curves.table_markdown(table, thr)
-        (args.output / "learning_curves.md").write_text(md + "\n")
+        atomic_write(args.output / "learning_curves.md", md + "\n")
         click.echo(md)
         click.echo(f"wrote {png}")
         return

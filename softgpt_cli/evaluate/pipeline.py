@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 from typing import Callable
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.common import log
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
@@ -45,9 +45,7 @@ class Pipeline:
         self.manifest = json.loads(self.manifest_path.read_text()) if self.manifest_path.exists() else {"stages": {}}
 
     def _save(self) -> None:
-        tmp = self.manifest_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.manifest, indent=1))
-        os.replace(tmp, self.manifest_path)
+        atomic_write(self.manifest_path, json.dumps(self.manifest, indent=1))
 
     def stage(self, name: str, settings: dict, inputs: list[Path], outputs: list[Path],
               fn: Callable[[], None]) -> bool:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from softgpt_cli import __version__
 from softgpt_cli import dataformat as fmt
+from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.evaluate import curves as cv
 from softgpt_cli.world import SHAPES, TABLE1, TOOLS
 
@@ -158,8 +159,6 @@ Did SoftGPT-full need fewer real episodes than SAC?
 
 {chr(10).join(timing)}
 """
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    (d / "learning_curves.json").write_text(json.dumps(table, indent=1))
+    atomic_write(path, text)
+    atomic_write(d / "learning_curves.json", json.dumps(table, indent=1))
     return path

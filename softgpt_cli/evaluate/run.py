@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
 from softgpt_cli.world import get_task
@@ -67,20 +68,15 @@ def reference_policies(env, task: str, sim_cfg, seed: int) -> dict[str, Callable
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
              device: str, episodes: int | None = None, references: bool = True) -> dict:
     """Evaluate ``policy_path`` (and the references) on ``task``; returns the summary."""
-    from softgpt_cli.sim.engine import init_taichi
-    from softgpt_cli.sim.env import make_task_env
-    from softgpt_cli.sim.render import render_sequence
-
     get_task(task)
     n = episodes or recipe.evaluate.episodes
     seeds = [recipe.evaluate.seed_offset + seed * 1000 + i for i in range(n)]
-    init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
     policies: dict[str, Callable] = {}
     parents = []
     meta = {}
     if policy_path is not None:
-        from softgpt_cli.finetune.agent import load_policy
-        policy = load_policy(policy_path, device)
+        from softgpt_cli.finetune.policy import load_policy
+        policy = load_policy(policy_path, device)  # before Taichi starts: a wrong file is refused at once
         if getattr(policy, "task", task) != task:
             raise UserError(f"{str(policy_path)!r} is a policy for {policy.task!r}, not {task!r}")
         sim_cfg = getattr(policy, "sim", recipe.sim)
@@ -89,6 +85,10 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
         meta = {"variant": getattr(policy, "variant", None)}
     else:
         sim_cfg = recipe.sim
+    from softgpt_cli.sim.engine import init_taichi
+    from softgpt_cli.sim.env import make_task_env
+    from softgpt_cli.sim.render import render_sequence
+    init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
     env = make_task_env(task, sim_cfg, device)
     if references or not policies:
         policies.update(reference_policies(env, task, sim_cfg, seed))
@@ -119,9 +119,7 @@ def _write_results(out_dir, task, summary, all_eps, recipe, seed, parents) -> No
             w.write_episode(task, name, {k: e[k] for k in (*METRICS, "reward")}, {"seed": s})
     w.finalize()
     js = out_dir / f"{task}.json"
-    tmp = js.with_suffix(".tmp")
-    tmp.write_text(json.dumps(summary, indent=1))
-    os.replace(tmp, js)
+    atomic_write(js, json.dumps(summary, indent=1))
 
 
 def _snapshots(render_sequence, frames_by_policy: dict, tool: str, path: Path, task: str) -> None:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
-from softgpt_cli.checkpoint import save_checkpoint
+from softgpt_cli.checkpoint import as_numpy, load_checkpoint, save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.world import TABLE1, TOOLS, cells, check_pair
@@ -79,10 +79,9 @@ class CellExplorer:
         self.next_index = 0
         self.pending = None
         if ckpt_path.exists():
-            import torch
-            ck = torch.load(ckpt_path, weights_only=False)
+            ck = load_checkpoint(ckpt_path, "explore agent checkpoint", keys=("agent", "pending"))
             self.agent.load_state_dict(ck["agent"])
-            self.episodes_done, self.pending = ck["episodes_done"], ck["pending"]
+            self.episodes_done, self.pending = ck["episodes_done"], as_numpy(ck["pending"])
             self.next_index = ck["next_index"]
 
     def save(self, pending) -> None:

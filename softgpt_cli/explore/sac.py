@@ -80,7 +80,7 @@ class ReplayBuffer:
     def load_state_dict(self, d: dict) -> None:
         n = d["size"]
         for k in ("obs", "next_obs", "act", "rew", "done"):
-            getattr(self, k)[:n] = d[k]
+            getattr(self, k)[:n] = np.asarray(d[k])  # a tensor once saved (checkpoint.as_tensors)
         self.pos, self.size = d["pos"], n
 
 

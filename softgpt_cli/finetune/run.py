@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
-from softgpt_cli.checkpoint import save_checkpoint
+from softgpt_cli.checkpoint import as_numpy, atomic_write, load_checkpoint, save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
@@ -92,9 +92,7 @@ def _append_row(path: Path, row: dict) -> None:
 
 
 def _write_rows(path: Path, rows: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    os.replace(tmp, path)
+    atomic_write(path, "".join(json.dumps(r) + "\n" for r in rows))
 
 
 class Models:
@@ -214,19 +212,12 @@ class Finetuner:
             self.world_model.load_state_dict(wm["model"])
             self.wm_optimizer.load_state_dict(wm["optimizer"])
             self.wm_rng.bit_generator.state = wm["rng"]
-            self.graph_episodes = list(wm["episodes"])
+            self.graph_episodes = as_numpy(list(wm["episodes"]))
 
 
 def read_checkpoint(path: Path) -> dict:
     """A finetune checkpoint dict, or a UserError saying what the file is not."""
-    import torch
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise UserError(f"{str(path)!r} is not a readable finetune checkpoint ({e})") from None
-    if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
-        raise UserError(f"{str(path)!r} is not a finetune checkpoint (policy.pt from softgpt finetune)")
-    return ck
+    return load_checkpoint(path, "finetune checkpoint (policy.pt from softgpt finetune)", kind=CHECKPOINT_KIND)
 
 
 def finetune(task: str, variant: str | None, model_path, skeleton_path, output, recipe: Recipe, seed: int = 0,
@@ -240,8 +231,6 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
     if n_episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {n_episodes}")
     import torch
-    from softgpt_cli.finetune import envio
-    envio.init(device, recipe.sim)
     threads = torch.get_num_threads()
     if recipe.finetune.torch_threads > 0:
         torch.set_num_threads(recipe.finetune.torch_threads)
@@ -253,7 +242,9 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
 
 
 def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite):
+    from softgpt_cli.finetune import envio
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device)
+    envio.init(device, recipe.sim)  # after the model files: a wrong file is refused before Taichi starts
     settings = settings_of(task, variant, recipe, seed, models.hashes)
     log_file = log_path_for(output)
     ck = None

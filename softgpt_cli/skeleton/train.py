@@ -8,7 +8,6 @@ epoch and resuming from that checkpoint. Each epoch's frame order is drawn from
 """
 from __future__ import annotations
 
-import random
 from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
@@ -17,7 +16,8 @@ import numpy as np
 import torch
 
 from softgpt_cli import __version__
-from softgpt_cli.checkpoint import save_checkpoint
+from softgpt_cli.checkpoint import load_checkpoint as _load
+from softgpt_cli.checkpoint import rng_state, save_checkpoint, set_rng_state
 from softgpt_cli.errors import UserError
 from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.skeleton.losses import pretrain_loss, skeleton_loss
@@ -103,27 +103,6 @@ def fit(points: np.ndarray, cfg: SkeletonConfig, seed: int = 0, device: str = "c
 
 
 # ---------------------------------------------------------------- checkpoint
-def rng_state() -> dict:
-    """torch, numpy and python RNG states, as tensors and plain types (weights_only-safe)."""
-    name, keys, pos, has_gauss, gauss = np.random.get_state()
-    state = {"torch": torch.get_rng_state(),
-             "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": pos,
-                       "has_gauss": has_gauss, "gauss": gauss},
-             "python": list(random.getstate()[1])}
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    n = state["numpy"]
-    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
-    random.setstate((3, tuple(state["python"]), None))
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
-
-
 def checkpoint_dict(trainer: SkeletonTrainer, epoch: int, run_config: dict, history: list) -> dict:
     """The one checkpoint dict: model config, weights, optimiser, epoch, RNG, run config."""
     return {
@@ -143,16 +122,7 @@ def checkpoint_dict(trainer: SkeletonTrainer, epoch: int, run_config: dict, hist
 
 def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:
     """The checkpoint dict at ``path``; a missing or foreign file is a UserError."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"model checkpoint {str(path)!r} does not exist")
-    try:
-        ck = torch.load(path, map_location=device, weights_only=True)
-    except Exception as e:  # torch raises several types for a non-checkpoint file
-        raise UserError(f"{str(path)!r} is not a readable torch checkpoint ({type(e).__name__})") from None
-    if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
-        raise UserError(f"{str(path)!r} is not a SoftGPT skeleton model checkpoint")
-    return ck
+    return _load(path, "SoftGPT skeleton model checkpoint", kind=CHECKPOINT_KIND, device=device)
 
 
 def model_from_checkpoint(ck: dict, device: str = "cpu") -> Point2Skeleton:

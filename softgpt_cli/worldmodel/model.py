@@ -25,6 +25,9 @@ from softgpt_cli.worldmodel.graph import (MAX_TOOL_NODES, POSE_DIM, TOOL_FEATURE
                                           propagation)
 from softgpt_cli.world import TOOLS
 
+CHECKPOINT_KIND = "softgpt-world-model"
+"""The "kind" entry of a SoftGPT checkpoint (pretrain's output)."""
+
 
 # ---------------------------------------------------------------- graph layers
 class GCNLayer(nn.Module):
@@ -331,16 +334,10 @@ class SoftGPT(nn.Module):
 # ---------------------------------------------------------------- checkpoint
 def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
     """Rebuild the model from a checkpoint's config and weights -> (model in eval mode, ckpt dict)."""
-    from softgpt_cli.errors import UserError
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"SoftGPT checkpoint {str(path)!r} does not exist; run softgpt pretrain first")
-    try:
-        ckpt = torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise UserError(f"{str(path)!r} is not a readable SoftGPT checkpoint ({e})") from None
-    if not isinstance(ckpt, dict) or "model_config" not in ckpt:
-        raise UserError(f"{str(path)!r} is not a SoftGPT checkpoint")
+    from softgpt_cli.checkpoint import load_checkpoint
+    # None: files from before the kind was recorded (a skeleton model or a policy has its own kind)
+    ckpt = load_checkpoint(path, "SoftGPT checkpoint", kind=(CHECKPOINT_KIND, None),
+                           keys=("model_config", "model"), hint="run softgpt pretrain first", device=device)
     mc = dict(ckpt["model_config"])
     mc.setdefault("residual_head", "head.weight" in ckpt["model"])  # checkpoints from before the head
     model = SoftGPT(SoftGPTConfig(**mc)).to(device)
@@ -350,4 +347,4 @@ def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
 
 def model_record(model: SoftGPT) -> dict:
     """The model part of a checkpoint dict."""
-    return {"model_config": asdict(model.config), "model": model.state_dict()}
+    return {"kind": CHECKPOINT_KIND, "model_config": asdict(model.config), "model": model.state_dict()}

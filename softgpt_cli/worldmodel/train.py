@@ -12,11 +12,9 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from softgpt_cli import __version__
@@ -25,8 +23,8 @@ from softgpt_cli.common import Console, log, warn
 from softgpt_cli.errors import UserError
 from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features
 from softgpt_cli.worldmodel.metrics import format_metrics, rollout_metrics, validation_loss
-from softgpt_cli.checkpoint import save_checkpoint
-from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record
+from softgpt_cli.checkpoint import atomic_write, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from softgpt_cli.worldmodel.model import CHECKPOINT_KIND, SoftGPT, SoftGPTConfig, model_record
 
 
 # ---------------------------------------------------------------- the pieces finetune reuses
@@ -124,18 +122,6 @@ def _dist_setup(device: str):
     return dist.get_rank(), world, dev
 
 
-def _rng_state(gen: torch.Generator) -> dict:
-    return {"sampler": gen.get_state(), "torch": torch.get_rng_state(), "numpy": np.random.get_state(),
-            "python": random.getstate()}
-
-
-def _set_rng_state(gen: torch.Generator, st: dict) -> None:
-    gen.set_state(st["sampler"])
-    torch.set_rng_state(st["torch"])
-    np.random.set_state(st["numpy"])
-    random.setstate(st["python"])
-
-
 def metrics_path(output: Path) -> Path:
     """softgpt.pt -> softgpt.metrics.json, beside the checkpoint."""
     return output.with_name(output.stem + ".metrics.json")
@@ -144,22 +130,16 @@ def metrics_path(output: Path) -> Path:
 def write_metrics(output: Path, step: int, metrics: dict) -> Path:
     """The metrics file beside the checkpoint, written atomically."""
     path = metrics_path(output)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps({"checkpoint": str(output), "step": step, **metrics}, indent=1))
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, json.dumps({"checkpoint": str(output), "step": step, **metrics}, indent=1))
 
 
 def _load_resumable(output: Path) -> dict:
-    try:  # on the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest
-        ckpt = torch.load(output, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise UserError(f"{str(output)!r} exists but is not a readable checkpoint ({e}); "
-                        f"pass --overwrite to replace it") from None
-    if not isinstance(ckpt, dict) or "run_config" not in ckpt:
-        raise UserError(f"{str(output)!r} exists and is not a SoftGPT pretrain checkpoint; "
-                        f"choose another -o or pass --overwrite")
-    return ckpt
+    # on the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest
+    try:
+        return load_checkpoint(output, "SoftGPT pretrain checkpoint", kind=(CHECKPOINT_KIND, None),
+                               keys=("run_config",))
+    except UserError as e:
+        raise UserError(f"{e}; choose another -o or pass --overwrite to replace it") from None
 
 
 # ---------------------------------------------------------------- the loop
@@ -201,7 +181,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
-        _set_rng_state(gen, ckpt["rng"])
+        set_rng_state(ckpt["rng"], gen)
         step, history = ckpt["step"], ckpt["history"]
         best = {"state": ckpt.get("best_state"), "step": ckpt.get("best_step"),
                 "score": ckpt.get("best_score", math.inf)}
@@ -227,7 +207,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     def checkpoint(complete=False, metrics=None):
         save_checkpoint(output, {
             **model_record(model), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-            "step": step, "rng": _rng_state(gen), "run_config": run_config, "recipe": recipe.to_json(),
+            "step": step, "rng": rng_state(gen), "run_config": run_config, "recipe": recipe.to_json(),
             "dataset_hashes": info["dataset_hashes"], "valid_episodes": info["valid_episodes"],
             "history": history, "metrics": metrics or {}, "complete": complete, "world_size": world,
             "best_state": best["state"], "best_step": best["step"], "best_score": best["score"],
