@@ -1,11 +1,13 @@
-"""Maximum-exploration SAC settings."""
+"""Maximum-exploration SAC settings (the SAC fields themselves are ``rl.config.SACConfig``'s)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from softgpt_cli.rl.config import SACConfig
+
 
 @dataclass(frozen=True)
-class ExploreConfig:
+class ExploreConfig(SACConfig):
     samples: int = 0
     """Stop a cell at this many contact samples (0: use episodes)."""
     episodes: int = 4
@@ -14,20 +16,6 @@ class ExploreConfig:
     """Keep steps without tool-dough contact in the file (they are counted separately)."""
     scale: float = 1.0
     """With --all: multiply Table 1's counts by this."""
-    hidden: int = 256
-    """Hidden width of actor and critics."""
-    lr: float = 3e-4
-    """Adam learning rate of actor and critics."""
-    gamma: float = 0.9
-    """Discount."""
-    tau: float = 0.005
-    """Target network Polyak factor."""
-    batch_size: int = 64
-    """SAC minibatch."""
-    buffer_size: int = 100000
-    """Replay buffer capacity (transitions)."""
-    learning_starts: int = 16
-    """Random actions before the first update."""
     updates_per_step: int = 4
     """Gradient steps per environment step (4: an explorer that learns within a few dozen episodes;
     benchmarks/explore_vs_random.py)."""

@@ -65,7 +65,7 @@ class CellExplorer:
 
     def __init__(self, job: Job, recipe: Recipe, seed: int, shard: tuple[int, int], device: str,
                  ckpt_path: Path):
-        from softgpt_cli.explore.sac import SAC
+        from softgpt_cli.rl.sac import SAC
         from softgpt_cli.sim.env import DoughEnv
 
         self.job, self.recipe, self.seed, self.shard = job, recipe, seed, shard

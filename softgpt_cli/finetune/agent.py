@@ -3,7 +3,7 @@
 An observation is one flat vector ``[eps (F), E(g) (F), pose (D)]``: the frozen
 encoder's embedding of the dough, the embedding of the task target, and the
 current tool pose (the action is an increment, so the next pose is relative to
-it). On top of explore's :class:`~softgpt_cli.explore.sac.SAC` this agent adds
+it). On top of explore's :class:`~softgpt_cli.rl.sac.SAC` this agent adds
 
 * a latent goal-oriented reward model eta(eps | E(g)), regressed on the real
   rewards and added to the Q target and to the policy objective (eq. 1);
@@ -27,7 +27,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from softgpt_cli.explore.sac import SAC, ReplayBuffer, mlp
+from softgpt_cli.rl.sac import SAC, ReplayBuffer, mlp
 from softgpt_cli.finetune.variants import VARIANTS
 
 

@@ -1,4 +1,4 @@
-"""Goal-oriented SAC with thinking (paper section II-B).
+"""Goal-oriented SAC with thinking (paper section II-B); the SAC fields are ``rl.config.SACConfig``'s.
 
 Defaults are sized for a 2-core CPU, where an episode is only ``sim.horizon`` = 8
 agent steps; ``recipes/paper.toml`` restores the paper's 250 / 500-step schedule.
@@ -7,27 +7,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from softgpt_cli.rl.config import SACConfig
+
 
 @dataclass(frozen=True)
-class FinetuneConfig:
+class FinetuneConfig(SACConfig):
     episodes: int = 10
     """Real training episodes."""
     variant: str = "full"
     """full | sac | s | sr (the paper's learning-efficiency figure)."""
-    hidden: int = 256
-    """Hidden width of actor, critics and reward model."""
-    lr: float = 3e-4
-    """Adam learning rate."""
-    gamma: float = 0.9
-    """Discount."""
-    tau: float = 0.005
-    """Target network Polyak factor."""
-    batch_size: int = 64
-    """Minibatch."""
-    buffer_size: int = 100000
-    """Replay capacity."""
-    learning_starts: int = 16
-    """Random actions before the first update."""
     update_every: int = 8
     """Actor, critic and reward model update interval, in env steps (paper: 250)."""
     updates_per_interval: int = 8

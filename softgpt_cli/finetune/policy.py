@@ -19,7 +19,7 @@ class Policy:
 
     def __init__(self, ck: dict, device: str = "cpu"):
         from softgpt_cli.config import recipe_from_dict
-        from softgpt_cli.explore.sac import Actor
+        from softgpt_cli.rl.sac import Actor
         from softgpt_cli.finetune.envio import skeleton_from_record
         from softgpt_cli.finetune.latent import Perception
         from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig

@@ -1,0 +1,22 @@
+"""The settings every SAC agent has; explore's and finetune's configs extend them."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    hidden: int = 256
+    """Hidden width of actor and critics (and of finetune's reward model)."""
+    lr: float = 3e-4
+    """Adam learning rate of actor and critics."""
+    gamma: float = 0.9
+    """Discount."""
+    tau: float = 0.005
+    """Target network Polyak factor."""
+    batch_size: int = 64
+    """SAC minibatch."""
+    buffer_size: int = 100000
+    """Replay buffer capacity (transitions)."""
+    learning_starts: int = 16
+    """Random actions before the first update."""
