@@ -156,7 +156,7 @@ _COMMANDS = [
     ("softgpt_cli.worldmodel.command", "pretrain"),
     ("softgpt_cli.finetune.command", "finetune"),
     ("softgpt_cli.evaluate.command", "evaluate"),
-    ("softgpt_cli.evaluate.pipeline_command", "run"),
+    ("softgpt_cli.pipeline.command", "run"),
     ("softgpt_cli.sim.command", "make_targets"),
 ]
 _register()

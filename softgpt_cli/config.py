@@ -15,9 +15,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from softgpt_cli.errors import UserError
-from softgpt_cli.evaluate.config import EvaluateConfig, RunConfig
+from softgpt_cli.evaluate.config import EvaluateConfig
 from softgpt_cli.explore.config import ExploreConfig
 from softgpt_cli.finetune.config import FinetuneConfig
+from softgpt_cli.pipeline.config import RunConfig
 from softgpt_cli.sim.config import SimConfig
 from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.worldmodel.config import PretrainConfig

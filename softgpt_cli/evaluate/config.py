@@ -1,4 +1,4 @@
-"""Evaluation and whole-pipeline settings."""
+"""Evaluation settings."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -12,17 +12,3 @@ class EvaluateConfig:
     """Test seeds start here, disjoint from training seeds."""
     threshold: float = 0.3
     """Normalized incremental IoU a variant must reach for the episodes-to-threshold table."""
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    tasks: tuple[str, ...] = ("rolling",)
-    """Tasks to finetune and evaluate."""
-    variants: tuple[str, ...] = ("sac", "s", "sr", "full")
-    """Finetune variants to compare."""
-    seeds: tuple[int, ...] = (0,)
-    """Finetune seeds per variant."""
-    cells: tuple[str, ...] = ()
-    """Table 1 cells to explore as 'tool/shape' (empty: every cell)."""
-    explore_samples: int = 0
-    """Contact samples per cell (0: use explore.episodes; -1: Table 1's counts x explore.scale)."""

@@ -29,7 +29,7 @@ def run(recipe_path, output, sets, seed, device, quiet):
     if not recipe_path.is_file():
         raise UserError(f"recipe file {str(recipe_path)!r} does not exist")
     recipe = load_recipe(recipe_path, sets)
-    from softgpt_cli.evaluate.pipeline import Pipeline
+    from softgpt_cli.pipeline.run import Pipeline
 
     report = Pipeline(recipe, output or Path("runs") / recipe.name, seed, device).run()
     click.echo(f"wrote {report}")

@@ -111,7 +111,7 @@ class Pipeline:
                                                                       references=f))
             results[(task, variant, s)] = json.loads((out / f"{task}.json").read_text())
 
-        from softgpt_cli.evaluate.report import write_report
+        from softgpt_cli.pipeline.report import write_report
         report = d / "report.md"
         t0 = time.perf_counter()
         write_report(report, self, data, graphs, model, results)

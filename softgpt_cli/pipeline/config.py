@@ -1,0 +1,18 @@
+"""Whole-pipeline settings (``softgpt run``)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    tasks: tuple[str, ...] = ("rolling",)
+    """Tasks to finetune and evaluate."""
+    variants: tuple[str, ...] = ("sac", "s", "sr", "full")
+    """Finetune variants to compare."""
+    seeds: tuple[int, ...] = (0,)
+    """Finetune seeds per variant."""
+    cells: tuple[str, ...] = ()
+    """Table 1 cells to explore as 'tool/shape' (empty: every cell)."""
+    explore_samples: int = 0
+    """Contact samples per cell (0: use explore.episodes; -1: Table 1's counts x explore.scale)."""
