@@ -43,16 +43,15 @@ def update_ms(variant: str, model_path: Path, recipe, n: int) -> float:
     """Mean wall time of one ThinkingSAC.update on a full random buffer."""
     from softgpt_cli.finetune.agent import ThinkingSAC
     from softgpt_cli.finetune.latent import SoftGPTDynamics, world_model_for
-    from softgpt_cli.finetune.poses import PoseFn
     from softgpt_cli.finetune.variants import VARIANTS
-    from softgpt_cli.sim.tools import ToolModel
+    from softgpt_cli.world import make_tool
     from softgpt_cli.worldmodel.model import load_softgpt
 
     ft = recipe.finetune
     encoder, _ = load_softgpt(model_path)
-    tm = ToolModel("rolling-pin", 0.0)
+    tm = make_tool("rolling-pin", 0.0)
     dyn = SoftGPTDynamics(world_model_for(VARIANTS[variant], encoder, 0), "rolling-pin",
-                          PoseFn(tm, tm.action_scale(recipe.sim.move_scale, recipe.sim.rotate_scale,
+                          tm.pose_fn(tm.action_scale(recipe.sim.move_scale, recipe.sim.rotate_scale,
                                                      recipe.sim.gap_scale)))
     F, K = encoder.config.hidden, encoder.config.n_object_nodes
     agent = ThinkingSAC(F, 7, 3, K, variant, ft.hidden, ft.lr, ft.gamma, ft.tau, 4096, ft.think_horizon, ft.lam,

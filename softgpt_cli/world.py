@@ -1,4 +1,4 @@
-"""The paper's world as data: tools, initial shapes, Table 1 and the four tasks.
+"""The paper's world as data: the tool registry, initial shapes, Table 1 and the four tasks.
 
 Everything that names a tool, a shape or a task goes through this module, so a
 typo is caught in one place with a message that lists what is valid.
@@ -8,32 +8,45 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from softgpt_cli.errors import UserError
+from softgpt_cli.tools.base import Tool
+from softgpt_cli.tools.dual_flats import DualFlats
+from softgpt_cli.tools.knife import Knife
+from softgpt_cli.tools.rolling_ball import RollingBall
+from softgpt_cli.tools.rolling_pin import RollingPin
 
 
-@dataclass(frozen=True)
-class Tool:
-    name: str
-    action_dim: int
-    """Dimension of the agent's action (the increment that defines the next pose)."""
-    pose_dim: int
-    """Dimension of the recorded pose: position (3) + quaternion wxyz (4) [+ gap (1)]."""
-    n_nodes: int
-    """Manipulator nodes in the scene graph (dual flats are two plates)."""
-    has_gap: bool
-    description: str
+TOOLS: dict[str, Tool] = {}
+"""The registered tools by name (instances over a floor at height 0: their specs and geometry)."""
+TOOL_INDEX: dict[str, int] = {}
+"""Stable integer id of each tool, used for the one-hot tool-type encoding (registration order)."""
 
 
-TOOLS: dict[str, Tool] = {
-    t.name: t
-    for t in (
-        Tool("rolling-pin", 3, 7, 1, False, "capsule; roll about its axis, yaw, vertical motion"),
-        Tool("knife", 3, 7, 1, False, "thin blade box; translation"),
-        Tool("dual-flats", 7, 8, 2, True, "two facing plates; translation, rotation, gap"),
-        Tool("rolling-ball", 3, 7, 1, False, "sphere; translation"),
-    )
-}
-TOOL_INDEX = {name: i for i, name in enumerate(TOOLS)}
-"""Stable integer id of each tool, used for the one-hot tool-type encoding."""
+def register_tool(cls: type[Tool]) -> Tool:
+    """Make a :class:`~softgpt_cli.tools.base.Tool` subclass known by its name; returns its instance."""
+    if cls.name in TOOLS:
+        raise ValueError(f"a tool named {cls.name!r} is already registered")
+    TOOLS[cls.name] = cls()
+    TOOL_INDEX[cls.name] = len(TOOL_INDEX)
+    return TOOLS[cls.name]
+
+
+def unregister_tool(name: str) -> None:
+    """Forget the last registered tool (a test's toy tool); the paper's four stay."""
+    if list(TOOL_INDEX)[-1] != name or name in PAPER_TOOLS:
+        raise ValueError(f"only the last registered non-paper tool can be unregistered, not {name!r}")
+    del TOOLS[name], TOOL_INDEX[name]
+
+
+for _cls in (RollingPin, Knife, DualFlats, RollingBall):  # this order is the one-hot order of old files
+    register_tool(_cls)
+PAPER_TOOLS = tuple(TOOLS)
+"""The paper's four tools."""
+
+
+def make_tool(name: str, floor_y: float = 0.0) -> Tool:
+    """The tool ``name`` over a floor at height ``floor_y`` (what the simulator places)."""
+    return type(get_tool(name))(floor_y)
+
 
 SHAPES: tuple[str, ...] = ("ball", "two-balls", "cuboid", "random")
 
@@ -83,7 +96,7 @@ def get_task(name: str) -> Task:
 
 
 def valid_shapes(tool: str) -> list[str]:
-    return [s for s in SHAPES if (tool, s) in TABLE1]
+    return [s for s in SHAPES if s in get_tool(tool).shapes]
 
 
 def check_pair(tool: str, shape: str) -> tuple[Tool, str]:
@@ -91,7 +104,7 @@ def check_pair(tool: str, shape: str) -> tuple[Tool, str]:
     t = get_tool(tool)
     if shape not in SHAPES:
         raise UserError(f"unknown shape {shape!r}; valid shapes: {', '.join(SHAPES)}")
-    if (tool, shape) not in TABLE1:
+    if shape not in t.shapes:
         raise UserError(
             f"tool {tool!r} is not paired with shape {shape!r} in Table 1; "
             f"valid shapes for {tool}: {', '.join(valid_shapes(tool))}"

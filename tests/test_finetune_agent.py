@@ -128,13 +128,13 @@ def test_state_dict_round_trip_acts_the_same():
 
 
 @pytest.mark.parametrize("tool", list(TOOLS))
-def test_torch_pose_map_matches_the_simulator_tools(tool):
-    from softgpt_cli.finetune.poses import PoseFn
-    from softgpt_cli.sim.tools import ToolModel
+def test_thinking_pose_map_is_the_simulators(tool):
+    """The float32 batch map thinking differentiates through equals the env's float64 one."""
+    from softgpt_cli.world import make_tool
 
-    tm = ToolModel(tool, 0.03)
+    tm = make_tool(tool, 0.03)
     scale = tm.action_scale(0.02, 0.1, 0.02)
-    fn = PoseFn(tm, scale)
+    fn = tm.pose_fn(scale)
     rng = np.random.default_rng(0)
     spec = TOOLS[tool]
     q = rng.normal(size=(40, 4))

@@ -46,9 +46,11 @@ def test_surface_points_lie_on_the_shell():
 
 @pytest.mark.parametrize("tool", list(world.TOOLS))
 def test_actions_keep_poses_in_the_workspace(tool):
-    from softgpt_cli.sim import tools
+    from softgpt_cli import quat
+    from softgpt_cli.tools import base as tools
+    from softgpt_cli.tools.dual_flats import MAX_GAP, MIN_GAP
 
-    model = tools.ToolModel(tool, floor_y=3 / 64)
+    model = world.make_tool(tool, floor_y=3 / 64)
     scale = model.action_scale(0.05, 0.5, 0.08)
     rng = np.random.default_rng(0)
     pose = model.initial_pose(make_shape("ball", 500, rng, False))
@@ -58,9 +60,9 @@ def test_actions_keep_poses_in_the_workspace(tool):
         assert model.y_min <= pose[1] <= tools.Y_MAX
         assert np.linalg.norm(pose[3:7]) == pytest.approx(1.0)
         if model.has_gap:
-            assert tools.MIN_GAP <= pose[7] <= tools.MAX_GAP
+            assert MIN_GAP <= pose[7] <= MAX_GAP
     if tool == "rolling-pin":  # rolls and yaws only: the axis stays horizontal
-        assert abs(tools.qmat(pose[3:7])[1, 0]) < 1e-9
+        assert abs(quat.qmat(pose[3:7])[1, 0]) < 1e-9
 
 
 def test_spaces_reset_and_step(env):

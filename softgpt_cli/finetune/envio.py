@@ -39,8 +39,7 @@ def goal_points(env, task: str, sim_cfg) -> np.ndarray:
 
 def pose_fn(env):
     """The env's action -> next-pose mapping as a batched torch function."""
-    from softgpt_cli.finetune.poses import PoseFn
-    return PoseFn(env.tool, env.scale)
+    return env.tool.pose_fn(env.scale)
 
 
 # ---------------------------------------------------------------- skeleton model files

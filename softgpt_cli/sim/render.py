@@ -5,16 +5,18 @@ from pathlib import Path
 
 import numpy as np
 
-from softgpt_cli.sim.tools import PRIMITIVES, ToolModel, qmat, surface_samples
+from softgpt_cli.quat import qmat
+from softgpt_cli.tools.base import surface_samples
+from softgpt_cli.world import make_tool
 
 MAX_DRAWN = 4000
 """Particles drawn per panel (an even subsample above this keeps files small)."""
 
 
 def _tool_points(tool_name: str, pose) -> np.ndarray:
-    model = ToolModel(tool_name, floor_y=0.0)
+    model = make_tool(tool_name, floor_y=0.0)
     centres, quats = model.prim_poses(np.asarray(pose, float))
-    pts = [surface_samples(p) @ qmat(q).T + c for p, c, q in zip(PRIMITIVES[tool_name], centres, quats)]
+    pts = [surface_samples(p) @ qmat(q).T + c for p, c, q in zip(model.primitives, centres, quats)]
     return np.concatenate(pts)
 
 

@@ -11,7 +11,7 @@ import numpy as np
 
 from softgpt_cli import world
 from softgpt_cli.errors import UserError
-from softgpt_cli.sim.tools import FLOOR_BOUND
+from softgpt_cli.tools.base import FLOOR_BOUND
 
 FLOOR_Y = FLOOR_BOUND / 64
 """Height of the floor (the inner face of the bottom wall) at the 64^3 grid."""

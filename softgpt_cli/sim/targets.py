@@ -43,9 +43,7 @@ PROGRAMS: dict[str, list[tuple[float, ...]]] = {
 
 
 def _scales(tool: str, cfg: SimConfig) -> np.ndarray:
-    from softgpt_cli.sim.tools import ToolModel
-
-    return ToolModel(tool, floor_y=0.0).action_scale(cfg.move_scale, cfg.rotate_scale, cfg.gap_scale)
+    return world.get_tool(tool).action_scale(cfg.move_scale, cfg.rotate_scale, cfg.gap_scale)
 
 
 def scripted_actions(task: str, sim_cfg: SimConfig) -> list[np.ndarray]:

@@ -1,8 +1,8 @@
 """The heterogeneous scene graph G(p_{t+1}, s_t, e_t) and the shifted dataset (paper II-A).
 
 Object subgraph: K skeletal nodes (position, radius) with the undirected edges
-{(i, link[i])} + reverses. Manipulator nodes: one per tool plate (dual flats have
-two) with pose features and a one-hot tool type; manipulator-object edges are
+{(i, link[i])} + reverses. Manipulator nodes: where each tool puts them
+(``Tool.graph_nodes``; dual flats have two) with pose features and a one-hot tool type; manipulator-object edges are
 fully connected, so they need no storage. Everything is dense and batched: a
 fixed K makes a (B, K, K) adjacency cheaper than any sparse format.
 
@@ -22,7 +22,8 @@ POSE_DIM = max(t.pose_dim for t in TOOLS.values())
 MAX_TOOL_NODES = max(t.n_nodes for t in TOOLS.values())
 """Manipulator node slots per graph; unused slots are masked."""
 TOOL_FEATURES = 3 + 4 + 1 + 1 + len(TOOLS)
-"""Per manipulator node: position, quaternion, gap, plate side (-1/0/+1), one-hot tool type."""
+"""Per manipulator node: position, quaternion, gap, plate side (-1/0/+1), one-hot tool type
+(the paper's four tools; a model's own count is ``SoftGPTConfig.tool_features``)."""
 
 
 # ---------------------------------------------------------------- object subgraph
@@ -55,12 +56,6 @@ def propagation(link: torch.Tensor) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------- manipulator nodes
-def _plate_axis(quat: torch.Tensor) -> torch.Tensor:
-    """The tool's local x axis R(q) e_x for unit quaternions wxyz (..., 4) -> (..., 3)."""
-    w, x, y, z = quat.unbind(-1)
-    return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
-
-
 def tool_tables(device=None) -> tuple[torch.Tensor, torch.Tensor]:
     """Per tool id (TOOL_INDEX order): manipulator node count and whether the pose has a gap."""
     tools = sorted(TOOLS.values(), key=lambda t: TOOL_INDEX[t.name])
@@ -70,33 +65,46 @@ def tool_tables(device=None) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def manipulator_nodes(pose: torch.Tensor, tool_id: torch.Tensor, pos_mean: torch.Tensor,
-                      pos_std: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                      pos_std: torch.Tensor, n_tools: int | None = None,
+                      slots: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Manipulator node features (..., M, F) and mask (..., M) from poses (..., Dmax).
 
-    A two-node tool (dual flats) has one node per plate, at the plate's inner face:
-    centre -/+ gap/2 along the tool's local x axis (sim.tools puts the plates there,
-    their centres half a thickness further out). Positions are normalised like the
-    object nodes so the encoder sees tool and dough in one frame.
+    Each tool places its own nodes (``Tool.graph_nodes``: the dual flats one per
+    plate, at its inner face); a batch may mix tools. Positions are normalised like
+    the object nodes so the encoder sees tool and dough in one frame. ``n_tools`` and
+    ``slots`` (M) are the model's one-hot width and node slots (default: the registry's).
     """
-    n_nodes, has_gap = tool_tables(pose.device)
+    n_tools = len(TOOLS) if n_tools is None else n_tools
+    M = MAX_TOOL_NODES if slots is None else slots
     tool_id = tool_id.long()
-    pos, quat, gap = pose[..., :3], pose[..., 3:7], pose[..., 7:8]
-    two = (n_nodes[tool_id] == 2).unsqueeze(-1)  # (..., 1)
-    gap = gap * has_gap[tool_id].unsqueeze(-1)
-    side = torch.tensor([-1.0, 1.0], device=pose.device) * two  # (..., M): 0 for one-node tools
-    centre = pos.unsqueeze(-2) + (side.unsqueeze(-1) * gap.unsqueeze(-1) / 2
-                                  * _plate_axis(quat).unsqueeze(-2))  # (..., M, 3)
-    onehot = torch.nn.functional.one_hot(tool_id, len(TOOLS)).float()  # (..., n_tools)
-    M = MAX_TOOL_NODES
+    lead = pose.shape[:-1]
+    centre, side = pose.new_zeros(*lead, M, 3), pose.new_zeros(*lead, M)
+    gap = pose.new_zeros(*lead, 1)
+    for name, i in TOOL_INDEX.items():
+        if i >= n_tools:
+            continue
+        c, sd = TOOLS[name].graph_nodes(pose)  # (..., n, 3), (n,)
+        n = c.shape[-2]
+        sel = (tool_id == i).unsqueeze(-1)  # (..., 1)
+        centre = torch.where(sel.unsqueeze(-1), torch.nn.functional.pad(c, (0, 0, 0, M - n)), centre)
+        side = torch.where(sel, torch.nn.functional.pad(sd, (0, M - n)).expand(*lead, M), side)
+        gap = torch.where(sel, TOOLS[name].graph_gap(pose), gap)
+    onehot = torch.nn.functional.one_hot(tool_id, n_tools).float()  # (..., n_tools)
     feats = torch.cat([
         (centre - pos_mean) / pos_std,
-        quat.unsqueeze(-2).expand(*quat.shape[:-1], M, 4),
-        (gap / pos_std.mean()).unsqueeze(-2).expand(*gap.shape[:-1], M, 1),
-        side.expand(*pose.shape[:-1], M).unsqueeze(-1),
-        onehot.unsqueeze(-2).expand(*onehot.shape[:-1], M, len(TOOLS)),
+        pose[..., 3:7].unsqueeze(-2).expand(*lead, M, 4),
+        (gap / pos_std.mean()).unsqueeze(-2).expand(*lead, M, 1),
+        side.unsqueeze(-1),
+        onehot.unsqueeze(-2).expand(*lead, M, n_tools),
     ], -1)  # (..., M, F)
+    n_nodes = torch.tensor([TOOLS[name].n_nodes for name in list(TOOL_INDEX)[:n_tools]], device=pose.device)
     mask = torch.arange(M, device=pose.device) < n_nodes[tool_id].unsqueeze(-1)  # (..., M)
     return feats, mask.float()
+
+
+def tool_features(n_tools: int) -> int:
+    """Features per manipulator node with ``n_tools`` tool types."""
+    return 3 + 4 + 1 + 1 + n_tools
 
 
 # ---------------------------------------------------------------- episodes

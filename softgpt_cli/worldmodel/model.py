@@ -21,8 +21,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from softgpt_cli.worldmodel.graph import (MAX_TOOL_NODES, POSE_DIM, TOOL_FEATURES, manipulator_nodes,
-                                          propagation)
+from softgpt_cli.worldmodel.graph import MAX_TOOL_NODES, POSE_DIM, manipulator_nodes, propagation, tool_features
 from softgpt_cli.world import TOOLS
 
 CHECKPOINT_KIND = "softgpt-world-model"
@@ -129,14 +128,14 @@ class SoftGPTConfig:
     """K: skeletal nodes per object subgraph (paper: 30)."""
     object_features: int = 4
     """Per object node: position (3) and radius (1)."""
-    tool_features: int = TOOL_FEATURES
-    """Per manipulator node: position, quaternion, gap, plate side, one-hot tool type."""
-    tool_nodes: int = MAX_TOOL_NODES
-    """Manipulator node slots (dual flats: two plates)."""
-    pose_dim: int = POSE_DIM
-    """Dmax of the poses the verbs take (zero-padded)."""
-    n_tools: int = len(TOOLS)
-    """Tool types in the one-hot encoding (world.TOOL_INDEX order)."""
+    tool_features: int = 0
+    """Per manipulator node: position, quaternion, gap, plate side, one-hot tool type (0: from n_tools)."""
+    tool_nodes: int = 0
+    """Manipulator node slots (dual flats: two plates; 0: the most any registered tool has)."""
+    pose_dim: int = 0
+    """Dmax of the poses the verbs take (zero-padded; 0: the longest registered pose)."""
+    n_tools: int = 0
+    """Tool types in the one-hot encoding (world.TOOL_INDEX order; 0: the registered tools)."""
     decoder_hidden: int = 128
     """Hidden width of the anti-collapse skeleton decoder."""
     dropout: float = 0.0
@@ -144,6 +143,17 @@ class SoftGPTConfig:
     residual_head: bool = True
     """eps~_{t+1} = E(p_{t+1}, s_t) + head(ln_f(x)) with a zero-initialised head, so an untrained
     model is exactly persistence; False: the bare GPT-2's ln_f output (checkpoints before it)."""
+
+    def __post_init__(self):
+        # The tool-dependent sizes default to the registry at construction (a checkpoint stores them).
+        if not self.n_tools:
+            self.n_tools = len(TOOLS)
+        if not self.tool_features:
+            self.tool_features = tool_features(self.n_tools)
+        if not self.tool_nodes:
+            self.tool_nodes = max(MAX_TOOL_NODES, *(t.n_nodes for t in TOOLS.values()))
+        if not self.pose_dim:
+            self.pose_dim = max(POSE_DIM, *(t.pose_dim for t in TOOLS.values()))
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Tensor:
@@ -252,8 +262,8 @@ class SoftGPT(nn.Module):
         if pose.shape[-1] < self.config.pose_dim:
             pose = F.pad(pose, (0, self.config.pose_dim - pose.shape[-1]))
         tool_id = torch.as_tensor(tool_id, device=obj_emb.device).expand(lead)
-        tool, tmask = manipulator_nodes(pose.reshape(-1, pose.shape[-1]), tool_id.reshape(-1),
-                                        self.pos_mean, self.pos_std)  # (N, M, Ft), (N, M)
+        tool, tmask = manipulator_nodes(pose.reshape(-1, pose.shape[-1]), tool_id.reshape(-1), self.pos_mean,
+                                        self.pos_std, self.config.n_tools, self.config.tool_nodes)  # (N, M, Ft), (N, M)
         obj, tool = self.scene_gcn(obj_emb.reshape(-1, K, H), P, tool, tmask)
         tool_mean = (tool * tmask.unsqueeze(-1)).sum(1) / tmask.sum(1, keepdim=True)  # (N, H)
         # readout plus a skip of the latent: with the readout zero at init, SoftGPT starts as

@@ -1,0 +1,1 @@
+"""The tools, one module each (``base.Tool`` says what a tool is); ``world.TOOLS`` registers them."""
