@@ -13,6 +13,7 @@ and without it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import tempfile
@@ -30,9 +31,7 @@ def make_models(folder: Path, recipe) -> tuple[Path, Path]:
     from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record
 
     torch.manual_seed(0)
-    p = recipe.pretrain
-    model = SoftGPT(SoftGPTConfig(hidden=p.hidden, layers=p.layers, heads=p.heads, window=p.window,
-                                  n_object_nodes=recipe.skeleton.n_skeleton))
+    model = SoftGPT(dataclasses.replace(recipe.pretrain.model, n_object_nodes=recipe.skeleton.n_skeleton))
     save_checkpoint(folder / "softgpt.pt", {**model_record(model), "dataset_hashes": []})
     trainer = SkeletonTrainer(build_model(recipe.sim.surface_points, recipe.skeleton, 0), recipe.skeleton)
     save_checkpoint(folder / "skel.pt", checkpoint_dict(trainer, 0, {}, []))
@@ -92,7 +91,7 @@ def main() -> None:
         "benchmark": "finetune_cost", "torch_threads": torch.get_num_threads(),
         "sizes": {"n_particles": recipe.sim.n_particles, "lqt_points": recipe.sim.lqt_points,
                   "horizon": recipe.sim.horizon, "surface_points": recipe.sim.surface_points,
-                  "softgpt_layers": recipe.pretrain.layers, "softgpt_hidden": recipe.pretrain.hidden,
+                  "softgpt_layers": recipe.pretrain.model.layers, "softgpt_hidden": recipe.pretrain.model.hidden,
                   "agent_hidden": recipe.finetune.hidden, "batch_size": recipe.finetune.batch_size,
                   "think_horizon": recipe.finetune.think_horizon, "update_every": recipe.finetune.update_every,
                   "updates_per_interval": recipe.finetune.updates_per_interval},

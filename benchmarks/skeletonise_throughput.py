@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from softgpt_cli.skeleton.config import SkeletonConfig
-from softgpt_cli.skeleton.shapes import rolling_episode
+from softgpt_cli.skeleton.synthetic import rolling_episode
 from softgpt_cli.skeleton.train import SkeletonTrainer, build_model
 
 

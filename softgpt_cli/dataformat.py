@@ -171,15 +171,25 @@ def _write_episode_group(g: h5py.Group, kind: str, data: dict, attrs: dict) -> N
 # ---------------------------------------------------------------- reading
 @dataclass(frozen=True)
 class EpisodeRef:
-    a: str
-    """Tool (interaction, graph) or task (evaluation)."""
-    b: str
-    """Shape (interaction, graph) or policy (evaluation)."""
+    tool: str
+    """Tool (interaction, graph); an evaluation file keeps the task here (see ``task``)."""
+    shape: str
+    """Shape (interaction, graph); an evaluation file keeps the policy here (see ``policy``)."""
     name: str
 
     @property
     def key(self) -> str:
-        return f"{self.a}/{self.b}/{self.name}"
+        return f"{self.tool}/{self.shape}/{self.name}"
+
+    @property
+    def task(self) -> str:
+        """The task of an evaluation file's episode."""
+        return self.tool
+
+    @property
+    def policy(self) -> str:
+        """The policy (or reference) of an evaluation file's episode."""
+        return self.shape
 
 
 def _open_h5(path: Path) -> h5py.File:
@@ -266,6 +276,10 @@ class Dataset:
         return {k: (v.item() if isinstance(v, np.generic) else v)
                 for k, v in self.f[ref.key].attrs.items()}
 
+    def field_shape(self, ref: EpisodeRef, field: str) -> tuple[int, ...]:
+        """The array shape of one field of an episode, without reading it."""
+        return tuple(self.f[ref.key][field].shape)
+
     def read(self, ref: EpisodeRef, fields: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         g = self.f[ref.key]
         names = list(fields) if fields is not None else list(g.keys())
@@ -291,7 +305,7 @@ class Dataset:
         comp: dict = {}
         for ref in self.episodes():
             at = self.f[ref.key].attrs
-            c = comp.setdefault((ref.a, ref.b), {"episodes": 0, "steps": 0, "contact": 0})
+            c = comp.setdefault((ref.tool, ref.shape), {"episodes": 0, "steps": 0, "contact": 0})
             c["episodes"] += 1
             c["steps"] += int(at.get("length", 0))
             c["contact"] += int(at.get("n_contact", 0))
@@ -518,9 +532,9 @@ def merge(inputs: list[str | Path], output: str | Path, recipe_json: str | None 
         for p in inputs:
             with Dataset(p) as ds:
                 for ref in ds.episodes():
-                    i = counters.get((ref.a, ref.b), 0)
-                    counters[(ref.a, ref.b)] = i + 1
-                    dst = out.require_group(f"{ref.a}/{ref.b}")
+                    i = counters.get((ref.tool, ref.shape), 0)
+                    counters[(ref.tool, ref.shape)] = i + 1
+                    dst = out.require_group(f"{ref.tool}/{ref.shape}")
                     ds.f.copy(ds.f[ref.key], dst, episode_name(i))
                     dst[episode_name(i)].attrs["source"] = f"{p}:{ref.key}"
         out.attrs["split_seed"] = int(first["seed"])

@@ -63,7 +63,7 @@ def read_log(path: Path) -> list[dict]:
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models, tmp_path, monkeypatch):
     from softgpt_cli.config import load_recipe
-    from softgpt_cli.finetune.agent import load_policy
+    from softgpt_cli.finetune.policy import load_policy
     from softgpt_cli.finetune.run import finetune
     from softgpt_cli.sim.env import DoughEnv, make_task_env
 
@@ -172,7 +172,7 @@ def test_bad_inputs_exit_2_with_one_line(args, message, models, tmp_path, monkey
 
 def test_load_policy_refuses_other_files(models):
     from softgpt_cli.errors import UserError
-    from softgpt_cli.finetune.agent import load_policy
+    from softgpt_cli.finetune.policy import load_policy
 
     with pytest.raises(UserError, match="not a finetune checkpoint"):
         load_policy(models[0])

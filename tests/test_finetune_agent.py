@@ -145,3 +145,30 @@ def test_thinking_pose_map_is_the_simulators(tool):
     ref = np.stack([tm.next_pose(p, a, scale) for p, a in zip(poses, acts)])
     out = fn(torch.tensor(poses, dtype=torch.float32), torch.tensor(acts, dtype=torch.float32))
     np.testing.assert_allclose(out.numpy(), ref, atol=1e-5)
+
+
+def test_finetune_world_model_step_is_pretrains_and_honours_node_weight():
+    """finetune trains SoftGPT with pretrain's own step: pretrain.node_weight changes the update."""
+    import dataclasses
+
+    from softgpt_cli.finetune.latent import train_world_model
+    from softgpt_cli.worldmodel.config import PretrainConfig
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
+    from softgpt_cli.worldmodel.train import make_optimizer
+
+    rng = np.random.default_rng(0)
+    T, K = 5, 6
+    ep = {"skeleton": rng.random((T + 1, K, 3), dtype=np.float32),
+          "radius": rng.random((T + 1, K), dtype=np.float32) * 0.05,
+          "link": rng.integers(0, K, (T + 1, K)), "pose": rng.random((T + 1, 8), dtype=np.float32),
+          "contact": np.ones(T, bool), "tool": np.int64(0)}
+    after = []
+    for node_weight in (0.0, 1.0):
+        torch.manual_seed(0)
+        model = SoftGPT(SoftGPTConfig(hidden=16, layers=1, heads=2, window=3, n_object_nodes=K))
+        cfg = dataclasses.replace(PretrainConfig(), node_weight=node_weight)
+        logs = train_world_model(model, make_optimizer(model, 1e-2, 0.0), [ep], 2, 4,
+                                 np.random.default_rng(1), cfg)
+        assert set(logs) >= {"world_model/latent", "world_model/total"}
+        after.append(torch.cat([p.detach().flatten() for p in model.parameters()]))
+    assert not torch.allclose(after[0], after[1])

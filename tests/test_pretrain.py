@@ -19,10 +19,10 @@ from softgpt_cli.worldmodel.synthetic import blob, write_graph_file
 from softgpt_cli.worldmodel.train import pretrain
 
 CELLS = (("rolling-pin", "ball"), ("dual-flats", "two-balls"), ("knife", "cuboid"))
-TINY = ["pretrain.layers=2", "pretrain.heads=2", "pretrain.window=8", "pretrain.batch_size=32",
+TINY = ["pretrain.model.layers=2", "pretrain.model.heads=2", "pretrain.model.window=8", "pretrain.batch_size=32",
         "pretrain.warmup=20", "pretrain.steps=300", "pretrain.valid_every=100", "pretrain.checkpoint_every=100",
         "pretrain.threads=1"]
-MICRO = ["pretrain.hidden=16", "pretrain.layers=1", "pretrain.heads=2", "pretrain.window=6",
+MICRO = ["pretrain.model.hidden=16", "pretrain.model.layers=1", "pretrain.model.heads=2", "pretrain.model.window=6",
          "pretrain.batch_size=8", "pretrain.warmup=5", "pretrain.valid_every=10", "pretrain.checkpoint_every=10",
          "pretrain.threads=1"]
 
@@ -203,7 +203,7 @@ def test_interaction_file_through_the_real_skeletonise_stage(tmp_path):
     from tests.helpers import write_interaction
     data = tmp_path / "data.h5"
     write_interaction(data, cells=(("knife", "ball"), ("rolling-pin", "ball")), episodes=3, T=4)
-    args = ["pretrain", data, "-o", tmp_path / "m.pt", *sets(*MICRO, "pretrain.window=4", "pretrain.steps=3",
+    args = ["pretrain", data, "-o", tmp_path / "m.pt", *sets(*MICRO, "pretrain.model.window=4", "pretrain.steps=3",
                                                             "skeleton.epochs=1", "skeleton.pretrain_epochs=1")]
     res = run(*args)
     assert res.exit_code == 0, res.output

@@ -9,7 +9,7 @@ from softgpt_cli.worldmodel.model import load_softgpt
 from softgpt_cli.worldmodel.synthetic import write_graph_file
 from softgpt_cli.worldmodel.train import pretrain
 
-MICRO = ["pretrain.hidden=16", "pretrain.layers=1", "pretrain.heads=2", "pretrain.window=6",
+MICRO = ["pretrain.model.hidden=16", "pretrain.model.layers=1", "pretrain.model.heads=2", "pretrain.model.window=6",
          "pretrain.batch_size=8", "pretrain.warmup=2", "pretrain.valid_every=5", "pretrain.checkpoint_every=5",
          "pretrain.steps=6", "pretrain.threads=1"]
 

@@ -16,7 +16,7 @@ from softgpt_cli import dataformat as fmt
 from softgpt_cli.cli import cli
 from softgpt_cli.skeleton import edges, links, load_skeleton_model
 from softgpt_cli.skeleton.config import SkeletonConfig
-from softgpt_cli.skeleton.shapes import write_interaction_file
+from softgpt_cli.skeleton.synthetic import write_interaction_file
 from softgpt_cli.skeleton.train import fit
 
 TINY = ["--set", "skeleton.epoch_frames=32", "--set", "skeleton.batch_size=16"]

@@ -7,7 +7,7 @@ from softgpt_cli.skeleton.graph import edges, links
 from softgpt_cli.skeleton.losses import chamfer, quality, union_surface
 from softgpt_cli.skeleton.model import Point2Skeleton, SkeletonModelConfig
 from softgpt_cli.skeleton.ops import ball_query, farthest_point_sample, gather, nearest
-from softgpt_cli.skeleton.shapes import sphere_cloud
+from softgpt_cli.skeleton.synthetic import sphere_cloud
 
 
 def fps_reference(x: np.ndarray, n: int) -> list[int]:

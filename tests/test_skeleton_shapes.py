@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from softgpt_cli.skeleton.config import SkeletonConfig
-from softgpt_cli.skeleton.shapes import capsule_cloud, sphere_cloud, two_balls_cloud
+from softgpt_cli.skeleton.synthetic import capsule_cloud, sphere_cloud, two_balls_cloud
 from softgpt_cli.skeleton.train import fit
 
 P = 256

@@ -242,8 +242,3 @@ class ThinkingSAC(SAC):
             self.reward_model.load_state_dict(d["reward_model"])
             self.r_optimizer.load_state_dict(d["r_optimizer"])
 
-
-def load_policy(path, device: str = "cpu"):
-    """The evaluator's entry point (lives in :mod:`softgpt_cli.finetune.policy`)."""
-    from softgpt_cli.finetune.policy import load_policy as _load
-    return _load(path, device)

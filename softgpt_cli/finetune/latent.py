@@ -92,20 +92,20 @@ def graph_episode(frames: list[dict], poses: list[np.ndarray], contacts: list[bo
 
 
 def train_world_model(model, optimizer, episodes: list[dict], steps: int, batch_size: int,
-                      rng: np.random.Generator, aux_weight: float, grad_clip: float) -> dict[str, float]:
-    """``steps`` Adam steps of SoftGPT's own loss on windows of the run's real episodes."""
+                      rng: np.random.Generator, pretrain) -> dict[str, float]:
+    """``steps`` of pretrain's own ``train_step`` on windows of the run's real episodes.
+
+    ``pretrain`` (a PretrainConfig) gives the loss weights and the clip, as in pre-training.
+    """
     from softgpt_cli.worldmodel.graph import ShiftedDataset
+    from softgpt_cli.worldmodel.train import train_step
     device = next(model.parameters()).device
     data = ShiftedDataset(episodes, model.config.window, device=device)
-    params = [p for p in model.parameters() if p.requires_grad]
     logs: dict[str, float] = {}
     model.train()
     for _ in range(steps):
         idx = torch.as_tensor(rng.integers(0, len(data), batch_size), device=device)
-        loss, out = model(data.batch(idx), aux_weight=aux_weight)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(params, grad_clip)
-        optimizer.step()
-        logs = {f"world_model/{k.split('/')[-1]}": float(v) for k, v in out.items()}
+        out = train_step(model, data.batch(idx), optimizer, grad_clip=pretrain.grad_clip,
+                         aux_weight=pretrain.aux_weight, node_weight=pretrain.node_weight)
+        logs = {f"world_model/{k.split('/')[-1]}": v for k, v in out.items() if k.startswith("losses/")}
     return logs

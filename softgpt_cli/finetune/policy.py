@@ -11,7 +11,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from softgpt_cli.checkpoint import load_checkpoint
 from softgpt_cli.errors import UserError
+
+CHECKPOINT_KIND = "softgpt-finetune-policy"
+"""The "kind" entry of a finetune checkpoint (policy.pt)."""
 
 
 class Policy:
@@ -20,7 +24,7 @@ class Policy:
     def __init__(self, ck: dict, device: str = "cpu"):
         from softgpt_cli.config import recipe_from_dict
         from softgpt_cli.rl.sac import Actor
-        from softgpt_cli.finetune.envio import skeleton_from_record
+        from softgpt_cli.finetune.inputs import skeleton_from_record
         from softgpt_cli.finetune.latent import Perception
         from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
         from softgpt_cli.world import TOOLS, get_task
@@ -49,9 +53,13 @@ class Policy:
         return mean[0].cpu().numpy()
 
 
+def read_checkpoint(path: Path) -> dict:
+    """A finetune checkpoint dict, or a UserError saying what the file is not."""
+    return load_checkpoint(path, "finetune checkpoint (policy.pt from softgpt finetune)", kind=CHECKPOINT_KIND)
+
+
 def load_policy(path, device: str = "cpu") -> Policy:
     """Rebuild a finetuned policy from its checkpoint (softgpt finetune's output)."""
-    from softgpt_cli.finetune.run import read_checkpoint
     path = Path(path)
     if not path.is_file():
         raise UserError(f"policy file {str(path)!r} does not exist")

@@ -24,14 +24,14 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
-from softgpt_cli.checkpoint import as_numpy, atomic_write, load_checkpoint, save_checkpoint
+from softgpt_cli.checkpoint import as_numpy, atomic_write, save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
+from softgpt_cli.finetune.policy import CHECKPOINT_KIND, read_checkpoint
 from softgpt_cli.finetune.variants import get_variant
 from softgpt_cli.world import TOOLS, get_task
 
-CHECKPOINT_KIND = "softgpt-finetune-policy"
 METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 
 
@@ -114,26 +114,26 @@ class Finetuner:
         import torch
         from softgpt_cli.finetune.agent import ThinkingSAC
         from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics, world_model_for
-        from softgpt_cli.finetune import envio
+        from softgpt_cli.finetune import inputs
 
         self.task, self.variant, self.recipe, self.seed = task, get_variant(variant), recipe, seed
         self.device = device
         self.tool = get_task(task).tool
         encoder = models.encoder
-        skeleton_model, self.skeleton_record = envio.load_skeleton(models.skeleton_path, device)
+        skeleton_model, self.skeleton_record = inputs.load_skeleton(models.skeleton_path, device)
         self.paths = {"model": str(models.model_path), "skeleton": str(models.skeleton_path)}
         self.hashes = models.hashes
         self.encoder_record = {k: models.ckpt[k] for k in ("model_config", "model")}
         self.perceive = Perception(skeleton_model, encoder, device)
-        self.env = envio.make_env(task, recipe.sim, device)
-        self.goal = self.perceive(envio.goal_points(self.env, task, recipe.sim))["eps"]
+        self.env = inputs.make_env(task, recipe.sim, device)
+        self.goal = self.perceive(inputs.goal_points(self.env, task, recipe.sim))["eps"]
         ft, spec = recipe.finetune, TOOLS[self.tool]
         self.world_model = self.wm_optimizer = dynamics = None
         if self.variant.thinking:
             self.world_model = world_model_for(self.variant, encoder, seed)
             params = [p for p in self.world_model.parameters() if p.requires_grad]
             self.wm_optimizer = torch.optim.Adam(params, lr=ft.softgpt_lr)
-            dynamics = SoftGPTDynamics(self.world_model, self.tool, envio.pose_fn(self.env))
+            dynamics = SoftGPTDynamics(self.world_model, self.tool, inputs.pose_fn(self.env))
         self.agent = ThinkingSAC(self.perceive.latent_dim, spec.pose_dim, spec.action_dim, self.perceive.n_nodes,
                                  variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
                                  ft.lam, dynamics, seed=seed, device=device)
@@ -177,7 +177,7 @@ class Finetuner:
             if self.world_model is not None and step % ft.softgpt_every == 0 and self.graph_episodes:
                 stats |= train_world_model(self.world_model, self.wm_optimizer, self.graph_episodes,
                                            ft.softgpt_updates, ft.softgpt_batch_size, self.wm_rng,
-                                           self.recipe.pretrain.aux_weight, self.recipe.pretrain.grad_clip)
+                                           self.recipe.pretrain)
             if terminated or truncated:
                 break
         if self.world_model is not None and contacts:
@@ -215,11 +215,6 @@ class Finetuner:
             self.graph_episodes = as_numpy(list(wm["episodes"]))
 
 
-def read_checkpoint(path: Path) -> dict:
-    """A finetune checkpoint dict, or a UserError saying what the file is not."""
-    return load_checkpoint(path, "finetune checkpoint (policy.pt from softgpt finetune)", kind=CHECKPOINT_KIND)
-
-
 def finetune(task: str, variant: str | None, model_path, skeleton_path, output, recipe: Recipe, seed: int = 0,
              device: str = "cpu", episodes: int | None = None, overwrite: bool = False) -> Path:
     """Train (or continue) the goal-oriented policy of ``variant`` on ``task``; returns ``output``."""
@@ -242,9 +237,9 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
 
 
 def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite):
-    from softgpt_cli.finetune import envio
+    from softgpt_cli.finetune import inputs
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device)
-    envio.init(device, recipe.sim)  # after the model files: a wrong file is refused before Taichi starts
+    inputs.init(device, recipe.sim)  # after the model files: a wrong file is refused before Taichi starts
     settings = settings_of(task, variant, recipe, seed, models.hashes)
     log_file = log_path_for(output)
     ck = None

@@ -68,7 +68,7 @@ class DoughEnv(gymnasium.Env):
             return target.rescaled(self.cfg.n_particles * particle_mass(self.cfg.grid))
         if target == "initial":
             return "initial"
-        from softgpt_cli.sim.targets import load_target
+        from softgpt_cli.sim.target_files import load_target
 
         return load_target(world.get_task(target).name).rescaled(
             self.cfg.n_particles * particle_mass(self.cfg.grid))

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ import numpy as np
 from softgpt_cli import world
 from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import SimConfig
+from softgpt_cli.sim.target_files import load_target, target_path, targets_dir  # noqa: F401 (their home)
 
 PROGRAM_VERSION = 1
 """Bump when a program changes, so old target files are known to be stale."""
@@ -84,15 +84,6 @@ def scripted_policy(task: str, sim_cfg: SimConfig) -> ScriptedPolicy:
     return ScriptedPolicy(task, sim_cfg)
 
 
-def targets_dir() -> Path:
-    env = os.environ.get("SOFTGPT_TARGETS")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "datasets" / "targets"
-
-
-def target_path(task: str, directory: Path | None = None) -> Path:
-    return (directory or targets_dir()) / f"{world.get_task(task).name}.h5"
-
-
 def generation_config(sim_cfg: SimConfig) -> SimConfig:
     """The settings a target is made with: the recipe's, with the canonical (unrandomised) shape.
 
@@ -141,17 +132,3 @@ def make_target_file(task: str, recipe, seed: int = 0, device: str = "cpu",
 
         render_sequence(frames, t.tool, path.with_suffix(".png"), [f"{task} {i}" for i in range(len(frames))])
     return path
-
-
-def load_target(task: str, path: Path | None = None):
-    """The task's :class:`~softgpt_cli.sim.metrics.Target` from its file."""
-    from softgpt_cli import dataformat as fmt
-    from softgpt_cli.sim.metrics import Target
-
-    path = path or target_path(task)
-    if not path.exists():
-        raise UserError(f"target file {str(path)!r} does not exist; make it with: softgpt make-targets --task {task}")
-    d = fmt.read_target(path)
-    if d["task"] != task:
-        raise UserError(f"{str(path)!r} is the target of {d['task']!r}, not {task!r}")
-    return Target(d["mass"], d["particles"], name=task)

@@ -150,7 +150,7 @@ def _trained_model(job: Job, ds, refs, input_sha: str, work_dir: Path) -> Path:
 
 def _check_points(ds, refs, model) -> None:
     need = model.config.npoint[0]
-    p = min(ds.f[r.key]["points"].shape[1] for r in refs)
+    p = min(ds.field_shape(r, "points")[1] for r in refs)
     if p < need:
         raise UserError(f"the input's clouds have {p} points; the skeleton model needs at least {need}")
 
@@ -180,7 +180,7 @@ def _write_graphs(ds, refs, model, writer, job: Job) -> None:
     the n already written are the cell's first n."""
     cells: dict[tuple[str, str], list] = {}
     for r in refs:
-        cells.setdefault((r.a, r.b), []).append(r)
+        cells.setdefault((r.tool, r.shape), []).append(r)
     todo = [r for (a, b), rs in cells.items() for r in rs[len(writer.episodes(a, b)):]]
     if len(todo) < len(refs):
         log(f"resuming: {len(refs) - len(todo)} of {len(refs)} episodes already written")
@@ -190,7 +190,7 @@ def _write_graphs(ds, refs, model, writer, job: Job) -> None:
             ep = ds.read(ref, ["points", *COPIED])
             s, r, link = skeletonise_frames(model, ep["points"], job.cfg.batch_frames, job.device)
             data = {"skeleton": s, "radius": r, "link": link, **{k: ep[k] for k in COPIED}}
-            writer.write_episode(ref.a, ref.b, data, {"source": ref.key})
+            writer.write_episode(ref.tool, ref.shape, data, {"source": ref.key})
             bar.advance(task)
 
 

@@ -65,7 +65,7 @@ def pretrain(inputs, args):
     from softgpt_cli.worldmodel import train
 
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    rank = train._dist_setup(args.device)[0] if distributed else 0
+    rank = train.dist_setup(args.device)[0] if distributed else 0
     graphs = []
     for p, kind in zip(inputs, kinds):
         if kind == "graph":

@@ -1,19 +1,63 @@
-"""SoftGPT pre-training settings (model sizes live in the model's own config)."""
+"""SoftGPT's model config and its pre-training settings (which hold it as ``pretrain.model``)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+from softgpt_cli.world import TOOLS
+
+
+def tool_features(n_tools: int) -> int:
+    """Features per manipulator node: position, quaternion, gap, plate side, one-hot of ``n_tools``."""
+    return 3 + 4 + 1 + 1 + n_tools
+
+
+@dataclass(frozen=True)
+class SoftGPTConfig:
+    hidden: int = 32
+    """Hidden size of both graph layers, the latent state and the transformer (paper: 32)."""
+    layers: int = 12
+    """Transformer blocks (paper: 12)."""
+    heads: int = 4
+    """Attention heads (paper: 4)."""
+    window: int = 16
+    """Longest sequence of graphs the transformer sees (learned positions)."""
+    n_object_nodes: int = 30
+    """K: skeletal nodes per object subgraph (paper: 30)."""
+    object_features: int = 4
+    """Per object node: position (3) and radius (1)."""
+    tool_features: int = 0
+    """Per manipulator node: position, quaternion, gap, plate side, one-hot tool type (0: from n_tools)."""
+    tool_nodes: int = 0
+    """Manipulator node slots (dual flats: two plates; 0: the most any registered tool has)."""
+    pose_dim: int = 0
+    """Dmax of the poses the verbs take (zero-padded; 0: the longest registered pose)."""
+    n_tools: int = 0
+    """Tool types in the one-hot encoding (world.TOOL_INDEX order; 0: the registered tools)."""
+    decoder_hidden: int = 128
+    """Hidden width of the anti-collapse skeleton decoder."""
+    dropout: float = 0.0
+    """Dropout in the GPT-2 blocks (attention weights, both residual branches) while training."""
+    residual_head: bool = True
+    """eps~_{t+1} = E(p_{t+1}, s_t) + head(ln_f(x)) with a zero-initialised head, so an untrained
+    model is exactly persistence; False: the bare GPT-2's ln_f output (checkpoints before it)."""
+
+    def __post_init__(self):
+        # The tool-dependent sizes default to the registry at construction (a checkpoint stores them).
+        resolved = {"n_tools": self.n_tools or len(TOOLS)}
+        resolved["tool_features"] = self.tool_features or tool_features(resolved["n_tools"])
+        resolved["tool_nodes"] = self.tool_nodes or max(t.n_nodes for t in TOOLS.values())
+        resolved["pose_dim"] = self.pose_dim or max(t.pose_dim for t in TOOLS.values())
+        for k, v in resolved.items():
+            object.__setattr__(self, k, v)
+
+
 
 
 @dataclass(frozen=True)
 class PretrainConfig:
-    hidden: int = 32
-    """Hidden size of the graph encoder and the transformer."""
-    layers: int = 12
-    """Transformer blocks."""
-    heads: int = 4
-    """Attention heads."""
-    window: int = 16
-    """L: frames per training window."""
+    model: SoftGPTConfig = field(default_factory=SoftGPTConfig)
+    """The model's sizes (pretrain.model.hidden, .layers, .heads, .window = L, the frames per
+    training window, .dropout while training); n_object_nodes is taken from the graph data."""
     steps: int = 400
     """Optimiser steps."""
     batch_size: int = 32
@@ -40,8 +84,6 @@ class PretrainConfig:
     """Write the resumable checkpoint every this many steps (and at the end)."""
     eval_episodes: int = 64
     """Held-out episodes (at most) for validation loss and rollout metrics."""
-    dropout: float = 0.0
-    """Dropout in the transformer blocks while training (SoftGPTConfig.dropout)."""
     keep_best: bool = True
     """Keep the weights of the validation with the lowest held-out 1-step latent error relative to
     persistence (contact steps) and end the run with them: the checkpoint's ``model`` and the

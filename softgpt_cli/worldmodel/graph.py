@@ -16,12 +16,13 @@ import numpy as np
 import torch
 
 from softgpt_cli.world import TOOL_INDEX, TOOLS
+from softgpt_cli.worldmodel.config import tool_features
 
 POSE_DIM = max(t.pose_dim for t in TOOLS.values())
 """Dmax: poses are zero-padded to this (position 3, quaternion 4, gap 1)."""
 MAX_TOOL_NODES = max(t.n_nodes for t in TOOLS.values())
 """Manipulator node slots per graph; unused slots are masked."""
-TOOL_FEATURES = 3 + 4 + 1 + 1 + len(TOOLS)
+TOOL_FEATURES = tool_features(len(TOOLS))
 """Per manipulator node: position, quaternion, gap, plate side (-1/0/+1), one-hot tool type
 (the paper's four tools; a model's own count is ``SoftGPTConfig.tool_features``)."""
 
@@ -100,11 +101,6 @@ def manipulator_nodes(pose: torch.Tensor, tool_id: torch.Tensor, pos_mean: torch
     n_nodes = torch.tensor([TOOLS[name].n_nodes for name in list(TOOL_INDEX)[:n_tools]], device=pose.device)
     mask = torch.arange(M, device=pose.device) < n_nodes[tool_id].unsqueeze(-1)  # (..., M)
     return feats, mask.float()
-
-
-def tool_features(n_tools: int) -> int:
-    """Features per manipulator node with ``n_tools`` tool types."""
-    return 3 + 4 + 1 + 1 + n_tools
 
 
 # ---------------------------------------------------------------- episodes

@@ -21,8 +21,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from softgpt_cli.worldmodel.graph import MAX_TOOL_NODES, POSE_DIM, manipulator_nodes, propagation, tool_features
-from softgpt_cli.world import TOOLS
+from softgpt_cli.worldmodel.config import SoftGPTConfig  # noqa: F401 (the model's config, imported from here too)
+from softgpt_cli.worldmodel.graph import manipulator_nodes, propagation
 
 CHECKPOINT_KIND = "softgpt-world-model"
 """The "kind" entry of a SoftGPT checkpoint (pretrain's output)."""
@@ -114,46 +114,7 @@ class Block(nn.Module):
 
 
 # ---------------------------------------------------------------- config
-@dataclass
-class SoftGPTConfig:
-    hidden: int = 32
-    """Hidden size of both graph layers, the latent state and the transformer (paper: 32)."""
-    layers: int = 12
-    """Transformer blocks (paper: 12)."""
-    heads: int = 4
-    """Attention heads (paper: 4)."""
-    window: int = 16
-    """Longest sequence of graphs the transformer sees (learned positions)."""
-    n_object_nodes: int = 30
-    """K: skeletal nodes per object subgraph (paper: 30)."""
-    object_features: int = 4
-    """Per object node: position (3) and radius (1)."""
-    tool_features: int = 0
-    """Per manipulator node: position, quaternion, gap, plate side, one-hot tool type (0: from n_tools)."""
-    tool_nodes: int = 0
-    """Manipulator node slots (dual flats: two plates; 0: the most any registered tool has)."""
-    pose_dim: int = 0
-    """Dmax of the poses the verbs take (zero-padded; 0: the longest registered pose)."""
-    n_tools: int = 0
-    """Tool types in the one-hot encoding (world.TOOL_INDEX order; 0: the registered tools)."""
-    decoder_hidden: int = 128
-    """Hidden width of the anti-collapse skeleton decoder."""
-    dropout: float = 0.0
-    """Dropout in the GPT-2 blocks (attention weights, both residual branches) while training."""
-    residual_head: bool = True
-    """eps~_{t+1} = E(p_{t+1}, s_t) + head(ln_f(x)) with a zero-initialised head, so an untrained
-    model is exactly persistence; False: the bare GPT-2's ln_f output (checkpoints before it)."""
-
-    def __post_init__(self):
-        # The tool-dependent sizes default to the registry at construction (a checkpoint stores them).
-        if not self.n_tools:
-            self.n_tools = len(TOOLS)
-        if not self.tool_features:
-            self.tool_features = tool_features(self.n_tools)
-        if not self.tool_nodes:
-            self.tool_nodes = max(MAX_TOOL_NODES, *(t.n_nodes for t in TOOLS.values()))
-        if not self.pose_dim:
-            self.pose_dim = max(POSE_DIM, *(t.pose_dim for t in TOOLS.values()))
+# SoftGPTConfig lives in worldmodel/config.py (torch-free: recipes hold it as pretrain.model).
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Tensor:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
@@ -79,7 +79,7 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, eval_episodes:
             held = set(fmt.split_episodes([r.key for r in refs], valid_fraction,
                                           int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))))
             for ref in refs:
-                ep = graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose", "contact")), ref.a)
+                ep = graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose", "contact")), ref.tool)
                 (valid if ref.key in held else train).append(ep)
                 if ref.key in held:
                     keys_valid.append(f"{path.name}:{ref.key}")
@@ -102,7 +102,7 @@ def _selection_score(model, valid) -> float:
 
 
 # ---------------------------------------------------------------- distributed
-def _dist_setup(device: str):
+def dist_setup(device: str):
     """(rank, world, device) under torchrun (WORLD_SIZE > 1), else (0, 1, device)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if device == "cuda" and not torch.cuda.is_available():
@@ -151,7 +151,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     kill would (tests use it). Returns the final metrics (empty when stopped).
     """
     cfg = recipe.pretrain
-    rank, world, dev = _dist_setup(device)
+    rank, world, dev = dist_setup(device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     if cfg.batch_size % world:
@@ -161,11 +161,11 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     # checkpoint spacing are how the run executes, not what it computes)
     settings = {k: v for k, v in asdict(cfg).items() if k not in ("threads", "checkpoint_every")}
     run_config = {"pretrain": settings, "seed": seed, "dataset_hashes": [h["sha256"] for h in info["dataset_hashes"]]}
-    train, valid = ShiftedDataset(train_eps, cfg.window, dev), ShiftedDataset(valid_eps, cfg.window, dev)
+    window = cfg.model.window
+    train, valid = ShiftedDataset(train_eps, window, dev), ShiftedDataset(valid_eps, window, dev)
 
     torch.manual_seed(seed)
-    model = SoftGPT(SoftGPTConfig(hidden=cfg.hidden, layers=cfg.layers, heads=cfg.heads, window=cfg.window,
-                                  n_object_nodes=info["n_object_nodes"], dropout=cfg.dropout))
+    model = SoftGPT(replace(cfg.model, n_object_nodes=info["n_object_nodes"]))
     model.set_feature_stats(feature_stats(train_eps))
     model.to(dev)
     optimizer = make_optimizer(model, cfg.lr, cfg.weight_decay)
