@@ -14,7 +14,7 @@ exactly as in the paper's encoder figure (right half).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
