@@ -8,6 +8,8 @@ from softgpt_cli.rl.config import SACConfig
 
 @dataclass(frozen=True)
 class ExploreConfig(SACConfig):
+    RANGES = {**SACConfig.RANGES,  # valid values, checked when a recipe is loaded (not a field)
+              "samples": "[0, inf)", "episodes": "[1, inf)", "scale": "(0, 1000]", "updates_per_step": "[0, 1000]"}
     samples: int = 0
     """Stop a cell at this many contact samples (0: use episodes)."""
     episodes: int = 4

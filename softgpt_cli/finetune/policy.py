@@ -1,4 +1,4 @@
-"""A finetuned policy for evaluation: ``load_policy(path).act(obs) -> action``.
+"""A finetuned policy for evaluation: ``load_policy(path).act(obs, t) -> action``.
 
 The checkpoint carries everything the policy needs (skeleton model and encoder
 weights, the actor, the encoded goal), so it runs even where the model files it
@@ -16,6 +16,8 @@ from softgpt_cli.errors import UserError
 
 CHECKPOINT_KIND = "softgpt-finetune-policy"
 """The "kind" entry of a finetune checkpoint (policy.pt)."""
+CHECKPOINT_VERSION = 2
+"""2: the observation carries t/T and the goal is per episode (goal banks)."""
 
 
 class Policy:
@@ -24,6 +26,7 @@ class Policy:
     def __init__(self, ck: dict, device: str = "cpu"):
         from softgpt_cli.config import recipe_from_dict
         from softgpt_cli.rl.sac import Actor
+        from softgpt_cli.finetune.agent import obs_dim_of
         from softgpt_cli.finetune.inputs import skeleton_from_record
         from softgpt_cli.finetune.latent import Perception
         from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
@@ -38,24 +41,29 @@ class Policy:
         encoder.load_state_dict(ck["encoder"]["model"])
         self.perceive = Perception(skeleton_from_record(ck["skeleton"], device), encoder, device)
         tool = TOOLS[get_task(self.task).tool]
-        self.actor = Actor(2 * self.perceive.latent_dim + tool.pose_dim, tool.action_dim,
+        self.actor = Actor(obs_dim_of(self.perceive.latent_dim, tool.pose_dim), tool.action_dim,
                            self.recipe.finetune.hidden).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
         self.actor.eval()
         self.goal = np.asarray(ck["goal"], np.float32)
 
     @torch.no_grad()
-    def act(self, obs: dict) -> np.ndarray:
-        """obs {"points" (P, 3), "pose" (D,)} -> action in [-1, 1]^A (the tanh of the mean)."""
+    def act(self, obs: dict, t: int) -> np.ndarray:
+        """obs {"points" (P, 3), "pose" (D,)} at step t -> action in [-1, 1]^A (the tanh of the mean)."""
+        from softgpt_cli.finetune.run import policy_obs
         eps = self.perceive(obs["points"])["eps"]
-        o = np.concatenate([eps, self.goal, np.asarray(obs["pose"], np.float32)])
+        o = policy_obs(eps, self.goal, obs["pose"], t, self.sim.horizon)
         _, _, mean = self.actor.sample(torch.as_tensor(o, dtype=torch.float32, device=self.device)[None])
         return mean[0].cpu().numpy()
 
 
 def read_checkpoint(path: Path) -> dict:
     """A finetune checkpoint dict, or a UserError saying what the file is not."""
-    return load_checkpoint(path, "finetune checkpoint (policy.pt from softgpt finetune)", kind=CHECKPOINT_KIND)
+    ck = load_checkpoint(path, "finetune checkpoint (policy.pt from softgpt finetune)", kind=CHECKPOINT_KIND)
+    if ck.get("format_version") != CHECKPOINT_VERSION:
+        raise UserError(f"{str(path)!r} is a finetune checkpoint of version {ck.get('format_version')}, "
+                        f"this softgpt reads version {CHECKPOINT_VERSION}; finetune it again with --overwrite")
+    return ck
 
 
 def load_policy(path, device: str = "cpu") -> Policy:

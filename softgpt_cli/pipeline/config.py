@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class RunConfig:
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "seeds": "[0, inf)", "explore_samples": "[-1, inf)",
+    }
     tasks: tuple[str, ...] = ("rolling",)
     """Tasks to finetune and evaluate."""
     variants: tuple[str, ...] = ("sac", "s", "sr", "full")

@@ -6,6 +6,10 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class SACConfig:
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "hidden": "[1, 65536]", "lr": "(0, 1]", "gamma": "[0, 1]", "tau": "(0, 1]", "batch_size": "[1, inf)",
+        "buffer_size": "[1, inf)", "learning_starts": "[0, inf)",
+    }
     hidden: int = 256
     """Hidden width of actor and critics (and of finetune's reward model)."""
     lr: float = 3e-4

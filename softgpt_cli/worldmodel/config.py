@@ -13,6 +13,12 @@ def tool_features(n_tools: int) -> int:
 
 @dataclass(frozen=True)
 class SoftGPTConfig:
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "hidden": "[1, 65536]", "layers": "[1, 1024]", "heads": "[1, 1024]", "window": "[2, 100000]",
+        "n_object_nodes": "[1, 100000]", "object_features": "[4, 4]", "tool_features": "[0, 100000]",
+        "tool_nodes": "[0, 1024]", "pose_dim": "[0, 1024]", "n_tools": "[0, 1024]", "decoder_hidden": "[1, 65536]",
+        "dropout": "[0, 1)",
+    }
     hidden: int = 32
     """Hidden size of both graph layers, the latent state and the transformer (paper: 32)."""
     layers: int = 12
@@ -55,9 +61,12 @@ class SoftGPTConfig:
 
 @dataclass(frozen=True)
 class PretrainConfig:
-    model: SoftGPTConfig = field(default_factory=SoftGPTConfig)
-    """The model's sizes (pretrain.model.hidden, .layers, .heads, .window = L, the frames per
-    training window, .dropout while training); n_object_nodes is taken from the graph data."""
+    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
+        "steps": "[1, inf)", "batch_size": "[1, inf)", "lr": "(0, 1]", "weight_decay": "[0, 1]",
+        "warmup": "[0, inf)", "grad_clip": "(0, inf)", "valid_every": "[1, inf)", "aux_weight": "[0, inf)",
+        "node_weight": "[0, inf)", "rollout_horizon": "[1, 10000]", "valid_fraction": "[0, 1)",
+        "checkpoint_every": "[1, inf)", "eval_episodes": "[1, inf)", "threads": "[0, 1024]",
+    }
     steps: int = 400
     """Optimiser steps."""
     batch_size: int = 32
@@ -91,3 +100,6 @@ class PretrainConfig:
     threads: int = 1
     """CPU threads for torch (0: torch's default, all cores). One thread is ~35% slower on an
     idle 2-core machine but 20x faster when other jobs share it (the model's ops are tiny)."""
+    model: SoftGPTConfig = field(default_factory=SoftGPTConfig)
+    """The model's sizes (pretrain.model.hidden, .layers, .heads, .window = L, the frames per
+    training window, .dropout while training); n_object_nodes is taken from the graph data."""
