@@ -183,6 +183,7 @@ def field_docs(cls) -> dict[str, str]:
 
 
 def _own_field_docs(body) -> dict[str, str]:
+    import ast
     out = {}
     for node, nxt in zip(body, body[1:]):
         if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(nxt, ast.Expr)

@@ -59,8 +59,8 @@ def import_graph(module_level: bool = True) -> dict[str, set[str]]:
                 if t and t != mod:
                     graph[mod].add(t)
                     parent = t.rpartition(".")[0]
-                    while parent:  # importing a.b runs a/__init__.py first
-                        if parent != mod and parent in files:
+                    while parent:  # importing a.b runs a/__init__.py first (unless we are inside a)
+                        if parent in files and not (mod + ".").startswith(parent + "."):
                             graph[mod].add(parent)
                         parent = parent.rpartition(".")[0]
     return graph
@@ -104,6 +104,6 @@ def test_the_checker_finds_a_cycle():
     assert find_cycle({"a": {"b"}, "b": set()}) is None
     graph = import_graph()
     assert "softgpt_cli.world" in graph["softgpt_cli.sim.env"]  # it reads real imports
-    assert "softgpt_cli.sim" in graph["softgpt_cli.sim.env"]  # and counts package __init__s
+    assert "softgpt_cli.skeleton" in graph["softgpt_cli.finetune.latent"]  # and counts package __init__s
     assert "softgpt_cli.sim.engine" not in graph["softgpt_cli.sim.env"]  # imported inside __init__ only
     assert "softgpt_cli.sim.engine" in import_graph(module_level=False)["softgpt_cli.sim.env"]

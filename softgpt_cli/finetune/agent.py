@@ -50,6 +50,11 @@ def obs_dim_of(latent_dim: int, pose_dim: int) -> int:
     return 2 * latent_dim + pose_dim + 1
 
 
+def policy_obs(eps, goal, pose, t: int, horizon: int) -> np.ndarray:
+    """The policy's observation [eps, E(g), pose, t/T] (obs_dim_of numbers)."""
+    return np.concatenate([eps, goal, np.asarray(pose, np.float32), [t / horizon]]).astype(np.float32)
+
+
 class RewardModel(nn.Module):
     """eta(eps | E(g)): the latent goal-oriented reward, an MLP on [eps, E(g)]."""
 

@@ -50,7 +50,7 @@ class Policy:
     @torch.no_grad()
     def act(self, obs: dict, t: int) -> np.ndarray:
         """obs {"points" (P, 3), "pose" (D,)} at step t -> action in [-1, 1]^A (the tanh of the mean)."""
-        from softgpt_cli.finetune.run import policy_obs
+        from softgpt_cli.finetune.agent import policy_obs
         eps = self.perceive(obs["points"])["eps"]
         o = policy_obs(eps, self.goal, obs["pose"], t, self.sim.horizon)
         _, _, mean = self.actor.sample(torch.as_tensor(o, dtype=torch.float32, device=self.device)[None])

@@ -28,6 +28,7 @@ from softgpt_cli.checkpoint import as_numpy, atomic_write, save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
+from softgpt_cli.finetune.agent import policy_obs  # noqa: F401 (also imported from here)
 from softgpt_cli.finetune.policy import CHECKPOINT_KIND, CHECKPOINT_VERSION, read_checkpoint
 from softgpt_cli.finetune.variants import get_variant
 from softgpt_cli.world import TOOLS, get_task
@@ -38,11 +39,6 @@ METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 def episode_seed(seed: int, episode: int) -> int:
     """Training seeds: disjoint from evaluate's (1e6 + ...) for episode < 1e5 and seed < 90."""
     return 10**7 + seed * 10**5 + episode
-
-
-def policy_obs(eps, goal, pose, t: int, horizon: int) -> np.ndarray:
-    """The policy's observation [eps, E(g), pose, t/T] (agent.obs_dim_of)."""
-    return np.concatenate([eps, goal, np.asarray(pose, np.float32), [t / horizon]]).astype(np.float32)
 
 
 def log_path_for(output: Path) -> Path:
