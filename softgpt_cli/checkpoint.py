@@ -8,7 +8,8 @@ opened. :func:`save_checkpoint` stores numpy arrays as tensors (``as_numpy`` tur
 them back) and :func:`rng_state` keeps the RNG states in that form.
 
 Every stage replaces its files with :func:`atomic_write`: a kill leaves the old
-file or the new one, never half of one.
+file or the new one, never half of one. numpy and torch are imported inside the
+functions: the CLI imports this module, and ``softgpt --help`` must stay light.
 """
 from __future__ import annotations
 
@@ -17,8 +18,6 @@ import os
 import random
 from pathlib import Path
 from typing import Callable, Iterator
-
-import numpy as np
 
 from softgpt_cli.errors import UserError
 
@@ -73,6 +72,7 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[Path], None]) -
 # ---------------------------------------------------------------- tensors only
 def as_tensors(obj):
     """``obj`` with numpy arrays as tensors and numpy scalars as Python scalars (weights_only-safe)."""
+    import numpy as np
     import torch
     if isinstance(obj, np.ndarray):
         return torch.from_numpy(np.ascontiguousarray(obj))
@@ -149,6 +149,7 @@ def rng_state(generator=None) -> dict:
 
     ``generator`` (a torch.Generator or a numpy Generator) is captured too, as "generator".
     """
+    import numpy as np
     import torch
     name, keys, pos, has_gauss, gauss = np.random.get_state()
     state = {"torch": torch.get_rng_state(),
@@ -166,6 +167,7 @@ def rng_state(generator=None) -> dict:
 
 def set_rng_state(state: dict, generator=None) -> None:
     """Restore what :func:`rng_state` captured (the generator into ``generator``)."""
+    import numpy as np
     import torch
     torch.set_rng_state(state["torch"])
     n = state["numpy"]

@@ -4,10 +4,9 @@ Written once in torch (differentiable, so thinking can take gradients through a
 tool's motion). numpy arrays in give numpy arrays out, computed in float64
 through the same functions, for the simulator and the metrics. The Taichi kernels
 keep their own ``ti.func`` copies (sim/ti_math.py), which cannot call Python.
+numpy and torch are imported when first used (world.py imports the tools, which import this).
 """
 from __future__ import annotations
-
-import numpy as np
 
 
 def _torch():
@@ -18,6 +17,7 @@ def _torch():
 def _numpy_in(fn):
     """Let ``fn`` (torch in, torch out) take and return numpy arrays too (float64)."""
     def wrapped(*args):
+        import numpy as np
         if any(isinstance(a, _torch().Tensor) for a in args):
             return fn(*args)
         out = fn(*(_torch().as_tensor(np.asarray(a, np.float64)) for a in args))

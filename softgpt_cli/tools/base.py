@@ -14,13 +14,14 @@ because thinking differentiates through it; the simulator's numpy
 Adding a tool: subclass :class:`Tool` in its own module, set the class attributes,
 write ``move`` (and ``action_scale`` if the action is not a plain translation), and
 ``world.register_tool`` it (tests/test_fifth_tool.py does this with a press plate).
+
+numpy and torch are imported inside the methods: world.py registers the tools when
+it is imported, and ``softgpt --help`` imports world.py, so it must stay light.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import ClassVar
-
-import numpy as np
 
 from softgpt_cli import quat
 
@@ -84,6 +85,7 @@ class Tool:
     # ---------------------------------------------------------------- geometry (numpy)
     def prim_poses(self, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centres (k,3) and quaternions (k,4) of the primitives at a tool pose (default: all at the pose)."""
+        import numpy as np
         p, q = np.asarray(pose[:3], float), np.asarray(pose[3:7], float)
         q = q / np.linalg.norm(q)
         k = len(self.primitives)
@@ -91,6 +93,7 @@ class Tool:
 
     def sdf(self, pose: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Signed distance (k, N) from each primitive to ``points`` (N,3); negative inside."""
+        import numpy as np
         centres, quats = self.prim_poses(pose)
         out = []
         for prim, c, q in zip(self.primitives, centres, quats):
@@ -101,6 +104,7 @@ class Tool:
     # ---------------------------------------------------------------- actions (torch, once)
     def action_scale(self, move: float, rotate: float, gap: float) -> np.ndarray:
         """Pose change per unit action, per action dimension (default: a translation)."""
+        import numpy as np
         return np.array([move] * self.action_dim)
 
     def move(self, p, q, extra, a):
@@ -120,26 +124,31 @@ class Tool:
 
     def next_pose(self, pose: np.ndarray, action: np.ndarray, scale: np.ndarray) -> np.ndarray:
         """The pose one action ahead (numpy, float64): :meth:`next_pose_torch` on one pose."""
+        import numpy as np
         torch = quat._torch()
         t = lambda x: torch.as_tensor(np.asarray(x, np.float64))  # noqa: E731
         return self.next_pose_torch(t(pose), t(action), t(scale)).numpy()
 
     def pose_fn(self, scale):
         """The action -> next-pose map as a batched float32 torch function (what thinking calls)."""
+        import numpy as np
         scale = np.asarray(scale, np.float32)
         return lambda pose, action: self.next_pose_torch(pose, action, scale)
 
     # ---------------------------------------------------------------- workspace
     def workspace(self) -> tuple[np.ndarray, np.ndarray]:
         """Lowest and highest tool centre (3,) each."""
+        import numpy as np
         return (np.array([WORKSPACE_XZ[0], self.y_min, WORKSPACE_XZ[0]]),
                 np.array([WORKSPACE_XZ[1], Y_MAX, WORKSPACE_XZ[1]]))
 
     def clip_position(self, p: np.ndarray) -> np.ndarray:
+        import numpy as np
         return np.clip(p, *self.workspace())
 
     def initial_pose(self, particles: np.ndarray, clearance: float = 0.02) -> np.ndarray:
         """A pose near the dough but not touching it (default: above it)."""
+        import numpy as np
         lo, hi = particles.min(0), particles.max(0)
         centre = 0.5 * (lo + hi)
         p = np.array([centre[0], hi[1] + self.primitives[0].half_height + clearance, centre[2]])
@@ -148,17 +157,20 @@ class Tool:
     # ---------------------------------------------------------------- planning coordinates (LQT)
     def to_plan(self, pose: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """Plan vector of ``pose``: position, rotation vector relative to ``ref``'s orientation [, gap]."""
+        import numpy as np
         r = quat.qlog(quat.qmul(np.asarray(pose[3:7], float), quat.qconj(np.asarray(ref[3:7], float))))
         extra = [pose[7]] if self.has_gap else []
         return np.concatenate([pose[:3], r, extra])
 
     def from_plan(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`to_plan` (position re-clipped, extra numbers kept in range)."""
+        import numpy as np
         q = quat.qmul(quat.qexp(x[3:6]), np.asarray(ref[3:7], float))
         return np.concatenate([self.clip_position(x[:3]), q / np.linalg.norm(q), self.clip_extra(x[6:])])
 
     def clip_extra(self, extra: np.ndarray) -> np.ndarray:
         """Keep the extra pose numbers (after the quaternion) in range (default: there are none)."""
+        import numpy as np
         return np.asarray(extra, float)[:0]
 
     # ---------------------------------------------------------------- scene-graph nodes (torch)
@@ -176,6 +188,7 @@ class Tool:
 
 def primitive_sdf(prim: Primitive, p: np.ndarray) -> np.ndarray:
     """Signed distance of local points ``p`` (N,3) to one primitive."""
+    import numpy as np
     s = prim.size
     if prim.kind == "sphere":
         return np.linalg.norm(p, axis=1) - s[0]
@@ -189,6 +202,7 @@ def primitive_sdf(prim: Primitive, p: np.ndarray) -> np.ndarray:
 
 def surface_samples(prim: Primitive, n: int = 24) -> np.ndarray:
     """Points on a primitive's surface in its local frame (for pictures)."""
+    import numpy as np
     s = prim.size
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n), np.linspace(-1, 1, n))
     if prim.kind == "sphere":

@@ -1,8 +1,6 @@
 """The dual flats: two facing plates, translated, rotated, opened and closed (pose[7] = gap)."""
 from __future__ import annotations
 
-import numpy as np
-
 from softgpt_cli import quat
 from softgpt_cli.tools.base import Primitive, Tool
 
@@ -22,6 +20,7 @@ class DualFlats(Tool):
     shapes = ("two-balls", "random")
 
     def prim_poses(self, pose):
+        import numpy as np
         p, q = np.asarray(pose[:3], float), np.asarray(pose[3:7], float)
         q = q / np.linalg.norm(q)
         # The plates sit either side of the centre along local x, inner faces ``gap`` apart.
@@ -30,16 +29,19 @@ class DualFlats(Tool):
 
     def action_scale(self, move, rotate, gap):
         """[translation (m) x3, rotation vector (rad) x3, gap (m)] per unit action."""
+        import numpy as np
         return np.array([move] * 3 + [rotate] * 3 + [gap])
 
     def move(self, p, q, extra, a):
         return p + a[..., :3], quat.qmul(quat.qexp(a[..., 3:6]), q), (extra + a[..., 6:7]).clamp(MIN_GAP, MAX_GAP)
 
     def clip_extra(self, extra):
+        import numpy as np
         return np.clip(np.asarray(extra, float)[:1], MIN_GAP, MAX_GAP)
 
     def initial_pose(self, particles, clearance=0.02):
         """Plates upright either side of the dough along x, bottoms just above the floor."""
+        import numpy as np
         lo, hi = particles.min(0), particles.max(0)
         centre = 0.5 * (lo + hi)
         gap = float(np.clip(hi[0] - lo[0] + 2 * clearance, MIN_GAP, MAX_GAP))

@@ -1,8 +1,6 @@
 """The rolling pin: a capsule rolled about its axis, yawed, moved up and down."""
 from __future__ import annotations
 
-import numpy as np
-
 from softgpt_cli import quat
 from softgpt_cli.tools.base import Primitive, Tool
 
@@ -16,6 +14,7 @@ class RollingPin(Tool):
 
     def action_scale(self, move, rotate, gap):
         """[roll angle (rad), yaw (rad), vertical (m)] per unit action."""
+        import numpy as np
         return np.array([move / self.primitives[0].size[1], rotate, move])
 
     def move(self, p, q, extra, a):
