@@ -42,7 +42,7 @@ def main():
 
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.config import load_recipe
-    from softgpt_cli.explore import sac
+    from softgpt_cli.rl import sac
     from softgpt_cli.explore.run import Job, explore
     from softgpt_cli.sim import engine, env as env_mod, metrics
 

@@ -12,6 +12,7 @@ and without it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import tempfile
@@ -29,9 +30,7 @@ def make_models(folder: Path, recipe) -> tuple[Path, Path]:
     from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record
 
     torch.manual_seed(0)
-    p = recipe.pretrain
-    model = SoftGPT(SoftGPTConfig(hidden=p.hidden, layers=p.layers, heads=p.heads, window=p.window,
-                                  n_object_nodes=recipe.skeleton.n_skeleton))
+    model = SoftGPT(dataclasses.replace(recipe.pretrain.model, n_object_nodes=recipe.skeleton.n_skeleton))
     save_checkpoint(folder / "softgpt.pt", {**model_record(model), "dataset_hashes": []})
     trainer = SkeletonTrainer(build_model(recipe.sim.surface_points, recipe.skeleton, 0), recipe.skeleton)
     save_checkpoint(folder / "skel.pt", checkpoint_dict(trainer, 0, {}, []))
@@ -42,16 +41,15 @@ def update_ms(variant: str, model_path: Path, recipe, n: int) -> float:
     """Mean wall time of one ThinkingSAC.update on a full random buffer."""
     from softgpt_cli.finetune.agent import ThinkingSAC, obs_dim_of
     from softgpt_cli.finetune.latent import SoftGPTDynamics, world_model_for
-    from softgpt_cli.finetune.poses import PoseFn
     from softgpt_cli.finetune.variants import VARIANTS
-    from softgpt_cli.sim.tools import ToolModel
+    from softgpt_cli.world import make_tool
     from softgpt_cli.worldmodel.model import load_softgpt
 
     ft = recipe.finetune
     encoder, _ = load_softgpt(model_path)
-    tm = ToolModel("rolling-pin", 0.0)
+    tm = make_tool("rolling-pin", 0.0)
     dyn = SoftGPTDynamics(world_model_for(VARIANTS[variant], encoder, 0), "rolling-pin",
-                          PoseFn(tm, tm.action_scale(recipe.sim.move_scale, recipe.sim.rotate_scale,
+                          tm.pose_fn(tm.action_scale(recipe.sim.move_scale, recipe.sim.rotate_scale,
                                                      recipe.sim.gap_scale)))
     F, K = encoder.latent_dim, encoder.config.n_object_nodes
     agent = ThinkingSAC(F, 7, 3, K, variant, ft.hidden, ft.lr, ft.gamma, ft.tau, 4096, ft.think_horizon, ft.lam,
@@ -94,7 +92,7 @@ def main() -> None:
         "benchmark": "finetune_cost", "torch_threads": torch.get_num_threads(),
         "sizes": {"n_particles": recipe.sim.n_particles, "lqt_points": recipe.sim.lqt_points,
                   "horizon": recipe.sim.horizon, "surface_points": recipe.sim.surface_points,
-                  "softgpt_layers": recipe.pretrain.layers, "softgpt_hidden": recipe.pretrain.hidden,
+                  "softgpt_layers": recipe.pretrain.model.layers, "softgpt_hidden": recipe.pretrain.model.hidden,
                   "agent_hidden": recipe.finetune.hidden, "batch_size": recipe.finetune.batch_size,
                   "think_horizon": recipe.finetune.think_horizon, "update_every": recipe.finetune.update_every,
                   "updates_per_interval": recipe.finetune.updates_per_interval},

@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from softgpt_cli.errors import UserError
-from softgpt_cli.evaluate.config import EvaluateConfig, RunConfig
+from softgpt_cli.evaluate.config import EvaluateConfig
 from softgpt_cli.explore.config import ExploreConfig
 from softgpt_cli.finetune.config import FinetuneConfig
+from softgpt_cli.pipeline.config import RunConfig
 from softgpt_cli.sim.config import GoalConfig, SimConfig
 from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.worldmodel.config import PretrainConfig
@@ -183,12 +184,21 @@ def recipe_from_dict(d: dict) -> Recipe:
 
 
 def field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of dataclass ``cls`` (read from its source)."""
+    """The docstring under each field of dataclass ``cls`` and its dataclass bases (read from their source)."""
     import ast
     import inspect
     import textwrap
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body
+    out = {}
+    for base in reversed(cls.__mro__):
+        if not dataclasses.is_dataclass(base):
+            continue
+        body = ast.parse(textwrap.dedent(inspect.getsource(base))).body[0].body
+        out.update(_own_field_docs(body))
+    return out
+
+
+def _own_field_docs(body) -> dict[str, str]:
+    import ast
     out = {}
     for node, nxt in zip(body, body[1:]):
         if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(nxt, ast.Expr)
@@ -205,7 +215,16 @@ def describe(recipe: Recipe) -> list[tuple[str, object, str, str]]:
         if not dataclasses.is_dataclass(obj):
             rows.append((sec.name, obj, "", field_docs(Recipe).get(sec.name, "")))
             continue
-        docs, ranges = field_docs(type(obj)), getattr(obj, "RANGES", {})
-        for f in dataclasses.fields(obj):
-            rows.append((f"{sec.name}.{f.name}", getattr(obj, f.name), ranges.get(f.name, ""), docs.get(f.name, "")))
+        rows += _describe_section(sec.name, obj)
+    return rows
+
+
+def _describe_section(prefix: str, obj) -> list[tuple[str, object, str, str]]:
+    docs, ranges, rows = field_docs(type(obj)), getattr(obj, "RANGES", {}), []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):  # a section inside a section (pretrain.model)
+            rows += _describe_section(f"{prefix}.{f.name}", value)
+        else:
+            rows.append((f"{prefix}.{f.name}", value, ranges.get(f.name, ""), docs.get(f.name, "")))
     return rows

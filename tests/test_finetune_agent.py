@@ -138,13 +138,13 @@ def test_state_dict_round_trip_acts_the_same():
 
 
 @pytest.mark.parametrize("tool", list(TOOLS))
-def test_torch_pose_map_matches_the_simulator_tools(tool):
-    from softgpt_cli.finetune.poses import PoseFn
-    from softgpt_cli.sim.tools import ToolModel
+def test_thinking_pose_map_is_the_simulators(tool):
+    """The float32 batch map thinking differentiates through equals the env's float64 one."""
+    from softgpt_cli.world import make_tool
 
-    tm = ToolModel(tool, 0.03)
+    tm = make_tool(tool, 0.03)
     scale = tm.action_scale(0.02, 0.1, 0.02)
-    fn = PoseFn(tm, scale)
+    fn = tm.pose_fn(scale)
     rng = np.random.default_rng(0)
     spec = TOOLS[tool]
     q = rng.normal(size=(40, 4))
@@ -206,3 +206,30 @@ def test_imagined_rollouts_continue_the_real_history_window():
         fresh, _, _ = agent.think(o_t, torch.as_tensor(link[t])[None].long(), as_t(acts[t])[None])
     torch.testing.assert_close(agent.split(states)[0][0, 0], teacher, atol=1e-5, rtol=1e-5)
     assert not torch.allclose(agent.split(fresh)[0][0, 0], teacher, atol=1e-3)  # position 0 is not the same
+
+
+def test_finetune_world_model_step_is_pretrains_and_honours_node_weight():
+    """finetune trains SoftGPT with pretrain's own step: pretrain.node_weight changes the update."""
+    import dataclasses
+
+    from softgpt_cli.finetune.latent import train_world_model
+    from softgpt_cli.worldmodel.config import PretrainConfig
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
+    from softgpt_cli.worldmodel.train import make_optimizer
+
+    rng = np.random.default_rng(0)
+    T, K = 5, 6
+    ep = {"skeleton": rng.random((T + 1, K, 3), dtype=np.float32),
+          "radius": rng.random((T + 1, K), dtype=np.float32) * 0.05,
+          "link": rng.integers(0, K, (T + 1, K)), "pose": rng.random((T + 1, 8), dtype=np.float32),
+          "contact": np.ones(T, bool), "tool": np.int64(0)}
+    after = []
+    for node_weight in (0.0, 1.0):
+        torch.manual_seed(0)
+        model = SoftGPT(SoftGPTConfig(hidden=16, layers=1, heads=2, window=3, n_object_nodes=K))
+        cfg = dataclasses.replace(PretrainConfig(), node_weight=node_weight)
+        logs = train_world_model(model, make_optimizer(model, 1e-2, 0.0), [ep], 2, 4,
+                                 np.random.default_rng(1), cfg)
+        assert set(logs) >= {"world_model/latent", "world_model/total"}
+        after.append(torch.cat([p.detach().flatten() for p in model.parameters()]))
+    assert not torch.allclose(after[0], after[1])

@@ -12,9 +12,15 @@ from softgpt_cli.config import Recipe, describe, in_range, load_recipe
 RECIPES = sorted((Path(__file__).parent.parent / "recipes").glob("*.toml"))
 
 
-def _sections():
-    r = Recipe()
-    return [(f.name, getattr(r, f.name)) for f in dataclasses.fields(r) if dataclasses.is_dataclass(getattr(r, f.name))]
+def _sections(obj=None, prefix=""):
+    """Every section and section inside a section (pretrain.model) of the default recipe."""
+    obj = Recipe() if obj is None else obj
+    out = []
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out += [(prefix + f.name, value), *_sections(value, prefix + f.name + ".")]
+    return out
 
 
 def _numeric(typ) -> bool:
@@ -54,7 +60,7 @@ def test_interval_edges():
     ("sim.horizon=0", "'sim.horizon' is 0, outside its valid range [1, 100000]"),
     ("sim.surface_points=0", "'sim.surface_points' is 0, outside its valid range [32, 65536]"),
     ("sim.dt=-1e-4", "'sim.dt' is -0.0001, outside its valid range [0, 0.01]"),
-    ("pretrain.dropout=1", "'pretrain.dropout' is 1.0"),
+    ("pretrain.model.dropout=1", "'pretrain.model.dropout' is 1.0"),
     ("run.seeds=0,-1", "'run.seeds' is -1"),
 ])
 def test_out_of_range_is_one_line_exit_2_before_anything_is_written(tmp_path, setting, shown):

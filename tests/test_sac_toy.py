@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from softgpt_cli.explore.sac import SAC
+from softgpt_cli.rl.sac import SAC
 from softgpt_cli.finetune.config import FinetuneConfig
 
 T, A = 8, 3

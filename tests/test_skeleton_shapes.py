@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from softgpt_cli.skeleton.config import SkeletonConfig
-from softgpt_cli.skeleton.shapes import capsule_cloud, sphere_cloud, two_balls_cloud
+from softgpt_cli.skeleton.synthetic import capsule_cloud, sphere_cloud, two_balls_cloud
 from softgpt_cli.skeleton.train import fit
 
 P = 256
@@ -88,7 +88,7 @@ def test_spheres_stay_thin_on_flattened_dough():
     thickness; the axis samples and the thickness term keep them near it (limited by P's spacing)."""
     import dataclasses
 
-    from softgpt_cli.skeleton.shapes import box_cloud
+    from softgpt_cli.skeleton.synthetic import box_cloud
     h = 0.025
     clouds = np.stack([box_cloud(P, (0.5, h, 0.5), (0.15, h, 0.15), np.random.default_rng(i)) for i in range(3)])
     cfg = dataclasses.replace(FIT, epochs=2)

@@ -79,9 +79,9 @@ def merge(inputs: list[str | Path], output: str | Path, recipe_json: str | None 
         for p in inputs:
             with Dataset(p) as ds:
                 for ref in ds.episodes():
-                    i = counters.get((ref.a, ref.b), 0)
-                    counters[(ref.a, ref.b)] = i + 1
-                    dst = out.require_group(f"{ref.a}/{ref.b}")
+                    i = counters.get((ref.tool, ref.shape), 0)
+                    counters[(ref.tool, ref.shape)] = i + 1
+                    dst = out.require_group(f"{ref.tool}/{ref.shape}")
                     ds.f.copy(ds.f[ref.key], dst, episode_name(i))
                     dst[episode_name(i)].attrs["source"] = f"{p}:{ref.key}"
         out.attrs["split_seed"] = int(first["seed"])

@@ -8,6 +8,7 @@ assembled under a temporary name and ``os.replace``-d over ``OUT.h5``, so
 """
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -17,40 +18,17 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from softgpt_cli.checkpoint import atomic_write, replacing
 from softgpt_cli.dataformat.reader import Dataset, EpisodeRef
 from softgpt_cli.dataformat.schema import COMPRESSION, PER_FRAME_CHUNK, SCHEMA, _check_episode, episode_name, provenance
 from softgpt_cli.errors import UserError
 
 
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
+@contextlib.contextmanager
 def _atomic_h5(path: Path):
-    """Context manager: an h5py file written at ``path.tmp`` and replaced into place on success."""
-
-    class _Ctx:
-        def __enter__(self):
-            self.tmp = path.with_name(path.name + ".tmp")
-            self.f = h5py.File(self.tmp, "w")
-            return self.f
-
-        def __exit__(self, et, ev, tb):
-            self.f.close()
-            if et is not None:
-                self.tmp.unlink(missing_ok=True)
-                return False
-            with open(self.tmp, "rb") as fh:
-                os.fsync(fh.fileno())
-            os.replace(self.tmp, path)
-            _fsync_dir(path.parent)
-            return False
-
-    return _Ctx()
+    """Context manager: an h5py file written beside ``path`` and replaced into place on success."""
+    with replacing(path) as tmp, h5py.File(tmp, "w") as f:
+        yield f
 
 
 def _write_episode_group(g: h5py.Group, kind: str, data: dict, attrs: dict) -> None:
@@ -130,9 +108,8 @@ class DatasetWriter:
         if self._manifest.exists():
             return
         self.parts.mkdir(parents=True, exist_ok=True)
-        tmp = self._manifest.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"kind": self.kind, "settings": self._settings, "recipe": self.recipe_json}))
-        os.replace(tmp, self._manifest)
+        atomic_write(self._manifest, json.dumps({"kind": self.kind, "settings": self._settings,
+                                                  "recipe": self.recipe_json}))
 
     def _mismatch(self, kind, settings: dict, recipe_json: str | None) -> str:
         if kind != self.kind:

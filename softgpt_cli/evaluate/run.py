@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.common import Console, warn, watch_steps
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
@@ -83,9 +84,7 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
     ``goals``: the goal bank (default: the one the policy was trained with, else the task's
     file in datasets/targets); its sim settings must be the policy's (or the recipe's).
     """
-    from softgpt_cli.finetune import envio
-    from softgpt_cli.sim.engine import init_taichi
-    from softgpt_cli.sim.render import render_sequence
+    from softgpt_cli.finetune import inputs
 
     get_task(task)
     n = episodes or recipe.evaluate.episodes
@@ -93,8 +92,8 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
     policies: dict[str, Callable[[object], Actor]] = {}
     parents, meta, sim_cfg = [], {}, recipe.sim
     if policy_path is not None:
-        from softgpt_cli.finetune.agent import load_policy
-        policy = load_policy(policy_path, device)
+        from softgpt_cli.finetune.policy import load_policy
+        policy = load_policy(policy_path, device)  # before Taichi starts: a wrong file is refused at once
         if policy.task != task:
             raise UserError(f"{str(policy_path)!r} is a policy for {policy.task!r}, not {task!r}")
         sim_cfg = policy.sim
@@ -102,13 +101,15 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
             goals = Path(policy.goals_path)
 
         def conditioned(goal) -> Actor:
-            policy.set_goal(envio.goal_points(goal, sim_cfg))
+            policy.set_goal(inputs.goal_points(goal, sim_cfg))
             return policy.act
         policies["policy"] = conditioned
         parents = [policy_path]
         meta = {"variant": policy.variant}
+    from softgpt_cli.sim.engine import init_taichi
+    from softgpt_cli.sim.render import render_sequence
     init_taichi(device, sim_cfg.deterministic, sim_cfg.threads)
-    env = envio.make_env(task, sim_cfg, device, goals, split="test")  # refuses a bank of other sim settings
+    env = inputs.make_env(task, sim_cfg, device, goals, split="test")  # refuses a bank of other sim settings
     parents.append(env.bank.path)
     test_goals = [env.goals[i % len(env.goals)] for i in range(n)]
     if references or not policies:
@@ -153,9 +154,7 @@ def _write_results(out_dir, task, summary, all_eps, recipe, seed, parents) -> No
             w.write_episode(task, name, {k: e[k] for k in (*METRICS, "reward")}, {"seed": s})
     w.finalize()
     js = out_dir / f"{task}.json"
-    tmp = js.with_suffix(".tmp")
-    tmp.write_text(json.dumps(summary, indent=1))
-    os.replace(tmp, js)
+    atomic_write(js, json.dumps(summary, indent=1))
 
 
 def _snapshots(render_sequence, frames_by_policy: dict, tool: str, path: Path, task: str) -> None:

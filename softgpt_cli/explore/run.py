@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
-from softgpt_cli.checkpoint import save_checkpoint
+from softgpt_cli.checkpoint import as_numpy, load_checkpoint, save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
@@ -77,7 +77,7 @@ class CellExplorer:
 
     def __init__(self, job: Job, recipe: Recipe, seed: int, shard: tuple[int, int], device: str,
                  ckpt_path: Path):
-        from softgpt_cli.explore.sac import SAC
+        from softgpt_cli.rl.sac import SAC
         from softgpt_cli.sim.env import DoughEnv
 
         self.job, self.recipe, self.seed, self.shard = job, recipe, seed, shard
@@ -92,10 +92,9 @@ class CellExplorer:
         self.pending = None
         self.on_step = None  # called as on_step(steps, contact steps) after each step: the progress bar
         if ckpt_path.exists():
-            import torch
-            ck = torch.load(ckpt_path, weights_only=False)
+            ck = load_checkpoint(ckpt_path, "explore agent checkpoint", keys=("agent", "pending"))
             self.agent.load_state_dict(ck["agent"])
-            self.episodes_done, self.pending = ck["episodes_done"], ck["pending"]
+            self.episodes_done, self.pending = ck["episodes_done"], as_numpy(ck["pending"])
             self.next_index = ck["next_index"]
 
     def save(self, pending) -> None:

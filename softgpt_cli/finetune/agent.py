@@ -3,7 +3,7 @@
 An observation is one flat vector ``[eps (F), E(g) (F), pose (D), t/T (1)]``: the
 frozen encoder's embedding of the dough, the embedding of the episode's goal, the
 current tool pose (the action is an increment, so the next pose is relative to
-it) and the normalised time step (the episode has a fixed length T). On top of explore's :class:`~softgpt_cli.explore.sac.SAC` this agent adds
+it) and the normalised time step (the episode has a fixed length T). On top of the shared :class:`~softgpt_cli.rl.sac.SAC` this agent adds
 
 * a latent goal-oriented reward model eta(eps | E(g)), regressed on the real
   rewards and added to the Q target and to the policy objective (eq. 1);
@@ -27,7 +27,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from softgpt_cli.explore.sac import SAC, ReplayBuffer, mlp
+from softgpt_cli.rl.sac import SAC, ReplayBuffer, mlp
 from softgpt_cli.finetune.variants import VARIANTS
 
 
@@ -51,6 +51,11 @@ class LatentDynamics(Protocol):
 def obs_dim_of(latent_dim: int, pose_dim: int) -> int:
     """Size of the policy's observation [eps, E(g), pose, t/T]."""
     return 2 * latent_dim + pose_dim + 1
+
+
+def policy_obs(eps, goal, pose, t: int, horizon: int) -> np.ndarray:
+    """The policy's observation [eps, E(g), pose, t/T] (obs_dim_of numbers)."""
+    return np.concatenate([eps, goal, np.asarray(pose, np.float32), [t / horizon]]).astype(np.float32)
 
 
 class RewardModel(nn.Module):
@@ -304,8 +309,3 @@ class ThinkingSAC(SAC):
             self.reward_model.load_state_dict(d["reward_model"])
             self.r_optimizer.load_state_dict(d["r_optimizer"])
 
-
-def load_policy(path, device: str = "cpu"):
-    """The evaluator's entry point (lives in :mod:`softgpt_cli.finetune.policy`)."""
-    from softgpt_cli.finetune.policy import load_policy as _load
-    return _load(path, device)

@@ -1,4 +1,4 @@
-"""Goal-oriented SAC with thinking (paper section II-B).
+"""Goal-oriented SAC with thinking (paper section II-B); the SAC fields are ``rl.config.SACConfig``'s.
 
 Defaults are sized for a 2-core CPU, where an episode is only ``sim.horizon`` = 8
 agent steps; ``recipes/paper.toml`` restores the paper's 250 / 500-step schedule.
@@ -7,35 +7,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from softgpt_cli.rl.config import SACConfig
+
 
 @dataclass(frozen=True)
-class FinetuneConfig:
-    RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
-        "episodes": "[1, inf)", "hidden": "[1, 65536]", "lr": "(0, 1]", "gamma": "[0, 1]", "tau": "(0, 1]",
-        "batch_size": "[1, inf)", "buffer_size": "[1, inf)", "learning_starts": "[0, inf)",
-        "update_every": "[1, inf)", "updates_per_interval": "[1, inf)", "softgpt_every": "[1, inf)",
-        "softgpt_updates": "[0, inf)", "think_horizon": "[1, 1000]", "lam": "[0, 1]", "softgpt_lr": "(0, 1]",
-        "softgpt_batch_size": "[1, inf)", "torch_threads": "[0, 1024]",
-        "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]",
-    }
+class FinetuneConfig(SACConfig):
+    RANGES = {**SACConfig.RANGES,  # valid values, checked when a recipe is loaded (not a field)
+              "episodes": "[1, inf)", "update_every": "[1, inf)", "updates_per_interval": "[1, inf)",
+              "softgpt_every": "[1, inf)", "softgpt_updates": "[0, inf)", "think_horizon": "[1, 1000]",
+              "lam": "[0, 1]", "softgpt_lr": "(0, 1]", "softgpt_batch_size": "[1, inf)", "torch_threads": "[0, 1024]",
+              "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]"}
     episodes: int = 10
     """Real training episodes."""
     variant: str = "full"
     """full | sac | s | sr (the paper's learning-efficiency figure)."""
-    hidden: int = 256
-    """Hidden width of actor, critics and reward model."""
-    lr: float = 3e-4
-    """Adam learning rate."""
-    gamma: float = 0.9
-    """Discount."""
-    tau: float = 0.005
-    """Target network Polyak factor."""
-    batch_size: int = 64
-    """Minibatch."""
-    buffer_size: int = 100000
-    """Replay capacity."""
-    learning_starts: int = 16
-    """Random actions before the first update."""
     update_every: int = 8
     """Actor, critic and reward model update interval, in env steps (paper: 250)."""
     updates_per_interval: int = 8

@@ -11,7 +11,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from softgpt_cli.checkpoint import load_checkpoint
 from softgpt_cli.errors import UserError
+
+CHECKPOINT_KIND = "softgpt-finetune-policy"
+"""The "kind" entry of a finetune checkpoint (policy.pt)."""
+CHECKPOINT_VERSION = 2
+"""2: the observation carries t/T and the goal is per episode (goal banks)."""
 
 
 class Policy:
@@ -19,9 +25,9 @@ class Policy:
 
     def __init__(self, ck: dict, device: str = "cpu"):
         from softgpt_cli.config import recipe_from_dict
-        from softgpt_cli.explore.sac import Actor
+        from softgpt_cli.rl.sac import Actor
         from softgpt_cli.finetune.agent import obs_dim_of
-        from softgpt_cli.finetune.envio import skeleton_from_record
+        from softgpt_cli.finetune.inputs import skeleton_from_record
         from softgpt_cli.finetune.latent import Perception
         from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
         from softgpt_cli.world import TOOLS, get_task
@@ -43,13 +49,13 @@ class Policy:
         self.goal = None
 
     def set_goal(self, points: np.ndarray) -> None:
-        """Condition on a goal: its surface cloud (P, 3) (``envio.goal_points``), encoded to E(g)."""
+        """Condition on a goal: its surface cloud (P, 3) (``inputs.goal_points``), encoded to E(g)."""
         self.goal = self.perceive(points)["eps"]
 
     @torch.no_grad()
     def act(self, obs: dict, t: int) -> np.ndarray:
         """obs {"points" (P, 3), "pose" (D,)} at step t -> action in [-1, 1]^A (the tanh of the mean)."""
-        from softgpt_cli.finetune.run import policy_obs
+        from softgpt_cli.finetune.agent import policy_obs
         if self.goal is None:
             raise RuntimeError("set_goal(points) before act(): the policy is goal-conditioned")
         eps = self.perceive(obs["points"])["eps"]
@@ -58,9 +64,17 @@ class Policy:
         return mean[0].cpu().numpy()
 
 
+def read_checkpoint(path: Path) -> dict:
+    """A finetune checkpoint dict, or a UserError saying what the file is not."""
+    ck = load_checkpoint(path, "finetune checkpoint (policy.pt from softgpt finetune)", kind=CHECKPOINT_KIND)
+    if ck.get("format_version") != CHECKPOINT_VERSION:
+        raise UserError(f"{str(path)!r} is a finetune checkpoint of version {ck.get('format_version')}, "
+                        f"this softgpt reads version {CHECKPOINT_VERSION}; finetune it again with --overwrite")
+    return ck
+
+
 def load_policy(path, device: str = "cpu") -> Policy:
     """Rebuild a finetuned policy from its checkpoint (softgpt finetune's output)."""
-    from softgpt_cli.finetune.run import read_checkpoint
     path = Path(path)
     if not path.is_file():
         raise UserError(f"policy file {str(path)!r} does not exist")

@@ -24,27 +24,21 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
-from softgpt_cli.checkpoint import save_checkpoint
+from softgpt_cli.checkpoint import as_numpy, atomic_write, save_checkpoint
 from softgpt_cli.common import Console, log, warn, watch_steps
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
+from softgpt_cli.finetune.agent import policy_obs  # noqa: F401 (also imported from here)
+from softgpt_cli.finetune.policy import CHECKPOINT_KIND, CHECKPOINT_VERSION, read_checkpoint
 from softgpt_cli.finetune.variants import get_variant
 from softgpt_cli.world import TOOLS, get_task
 
-CHECKPOINT_KIND = "softgpt-finetune-policy"
-CHECKPOINT_VERSION = 2
-"""2: the observation carries t/T and the goal is per episode (goal banks)."""
 METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 
 
 def episode_seed(seed: int, episode: int) -> int:
     """Training seeds: disjoint from evaluate's (1e6 + ...) for episode < 1e5 and seed < 90."""
     return 10**7 + seed * 10**5 + episode
-
-
-def policy_obs(eps, goal, pose, t: int, horizon: int) -> np.ndarray:
-    """The policy's observation [eps, E(g), pose, t/T] (agent.obs_dim_of)."""
-    return np.concatenate([eps, goal, np.asarray(pose, np.float32), [t / horizon]]).astype(np.float32)
 
 
 def log_path_for(output: Path) -> Path:
@@ -99,9 +93,7 @@ def _append_row(path: Path, row: dict) -> None:
 
 
 def _write_rows(path: Path, rows: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    os.replace(tmp, path)
+    atomic_write(path, "".join(json.dumps(r) + "\n" for r in rows))
 
 
 class Models:
@@ -125,19 +117,19 @@ class Finetuner:
         import torch
         from softgpt_cli.finetune.agent import ThinkingSAC
         from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics, world_model_for
-        from softgpt_cli.finetune import envio
+        from softgpt_cli.finetune import inputs
 
         self.task, self.variant, self.recipe, self.seed = task, get_variant(variant), recipe, seed
         self.device = device
         self.tool = get_task(task).tool
         encoder = models.encoder
-        skeleton_model, self.skeleton_record = envio.load_skeleton(models.skeleton_path, device)
+        skeleton_model, self.skeleton_record = inputs.load_skeleton(models.skeleton_path, device)
         self.paths = {"model": str(models.model_path), "skeleton": str(models.skeleton_path),
                       "goals": str(models.goals_path)}
         self.hashes = models.hashes
         self.encoder_record = {k: models.ckpt[k] for k in ("model_config", "model")}
         self.perceive = Perception(skeleton_model, encoder, device)
-        self.env = envio.make_env(task, recipe.sim, device, models.goals_path, "train")
+        self.env = inputs.make_env(task, recipe.sim, device, models.goals_path, "train")
         self.goal, self._goal_eps = None, {}  # E(g) of the episode's goal; encoded once per goal
         ft, spec = recipe.finetune, TOOLS[self.tool]
         self.world_model = self.wm_optimizer = dynamics = None
@@ -145,7 +137,7 @@ class Finetuner:
             self.world_model = world_model_for(self.variant, encoder, seed)
             params = [p for p in self.world_model.parameters() if p.requires_grad]
             self.wm_optimizer = torch.optim.Adam(params, lr=ft.softgpt_lr)
-            dynamics = SoftGPTDynamics(self.world_model, self.tool, envio.pose_fn(self.env))
+            dynamics = SoftGPTDynamics(self.world_model, self.tool, inputs.pose_fn(self.env))
         self.agent = ThinkingSAC(self.perceive.latent_dim, spec.pose_dim, spec.action_dim, self.perceive.n_nodes,
                                  variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
                                  ft.lam, dynamics, seed=seed, device=device, horizon=recipe.sim.horizon,
@@ -165,10 +157,10 @@ class Finetuner:
         return policy_obs(frame["eps"], self.goal, pose, t, self.recipe.sim.horizon)
 
     def goal_embedding(self, goal) -> np.ndarray:
-        from softgpt_cli.finetune import envio
+        from softgpt_cli.finetune import inputs
         key = (goal.split, goal.index)
         if key not in self._goal_eps:
-            self._goal_eps[key] = self.perceive(envio.goal_points(goal, self.recipe.sim))["eps"]
+            self._goal_eps[key] = self.perceive(inputs.goal_points(goal, self.recipe.sim))["eps"]
         return self._goal_eps[key]
 
     def run_episode(self, index: int) -> dict:
@@ -201,7 +193,7 @@ class Finetuner:
             if self.world_model is not None and step % ft.softgpt_every == 0 and self.graph_episodes:
                 stats |= train_world_model(self.world_model, self.wm_optimizer, self.graph_episodes,
                                            ft.softgpt_updates, ft.softgpt_batch_size, self.wm_rng,
-                                           self.recipe.pretrain.aux_weight, self.recipe.pretrain.grad_clip)
+                                           self.recipe.pretrain)
             if terminated or truncated:
                 break
         if self.world_model is not None and contacts:
@@ -236,22 +228,7 @@ class Finetuner:
             self.world_model.load_state_dict(wm["model"])
             self.wm_optimizer.load_state_dict(wm["optimizer"])
             self.wm_rng.bit_generator.state = wm["rng"]
-            self.graph_episodes = list(wm["episodes"])
-
-
-def read_checkpoint(path: Path) -> dict:
-    """A finetune checkpoint dict, or a UserError saying what the file is not."""
-    import torch
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise UserError(f"{str(path)!r} is not a readable finetune checkpoint ({e})") from None
-    if not isinstance(ck, dict) or ck.get("kind") != CHECKPOINT_KIND:
-        raise UserError(f"{str(path)!r} is not a finetune checkpoint (policy.pt from softgpt finetune)")
-    if ck.get("format_version") != CHECKPOINT_VERSION:
-        raise UserError(f"{str(path)!r} is a finetune checkpoint of version {ck.get('format_version')}, "
-                        f"this softgpt reads version {CHECKPOINT_VERSION}; finetune it again with --overwrite")
-    return ck
+            self.graph_episodes = as_numpy(list(wm["episodes"]))
 
 
 def finetune(task: str, variant: str | None, model_path, skeleton_path, output, recipe: Recipe, seed: int = 0,
@@ -269,11 +246,10 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
     if n_episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {n_episodes}")
     import torch
-    from softgpt_cli.finetune import envio
+    from softgpt_cli.finetune import inputs
     from softgpt_cli.sim.goals import read_bank
-    goals = envio.goals_path(task, goals)
+    goals = inputs.goals_path(task, goals)
     read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before anything loads
-    envio.init(device, recipe.sim)
     threads = torch.get_num_threads()
     if recipe.finetune.torch_threads > 0:
         torch.set_num_threads(recipe.finetune.torch_threads)
@@ -285,7 +261,9 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
 
 
 def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite, goals):
+    from softgpt_cli.finetune import inputs
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device, goals)
+    inputs.init(device, recipe.sim)  # after the model files: a wrong file is refused before Taichi starts
     settings = settings_of(task, variant, recipe, seed, models.hashes)
     log_file = log_path_for(output)
     ck = None

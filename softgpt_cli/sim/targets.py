@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ import numpy as np
 from softgpt_cli import world
 from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import SimConfig
+from softgpt_cli.sim.target_files import load_target, target_path, targets_dir  # noqa: F401 (their home)
 
 PROGRAM_VERSION = 2
 """Bump when a program changes, so old goal files are known to be stale (2: programs with parameters)."""
@@ -72,9 +72,7 @@ def draw_params(task: str, rng: np.random.Generator) -> dict[str, float]:
 
 
 def _scales(tool: str, cfg: SimConfig) -> np.ndarray:
-    from softgpt_cli.sim.tools import ToolModel
-
-    return ToolModel(tool, floor_y=0.0).action_scale(cfg.move_scale, cfg.rotate_scale, cfg.gap_scale)
+    return world.get_tool(tool).action_scale(cfg.move_scale, cfg.rotate_scale, cfg.gap_scale)
 
 
 def scripted_actions(task: str, sim_cfg: SimConfig, params: dict | None = None) -> list[np.ndarray]:
@@ -115,16 +113,3 @@ def scripted_policy(task: str, sim_cfg: SimConfig, params: dict | None = None) -
     return ScriptedPolicy(task, sim_cfg, params)
 
 
-def targets_dir() -> Path:
-    env = os.environ.get("SOFTGPT_TARGETS")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "datasets" / "targets"
-
-
-def target_path(task: str, directory: Path | None = None) -> Path:
-    return (directory or targets_dir()) / f"{world.get_task(task).name}.h5"
-
-
-def load_target(task: str, path: Path | None = None):
-    """The first training goal's :class:`~softgpt_cli.sim.metrics.Target` of the task's goal bank."""
-    from softgpt_cli.sim.goals import read_bank
-    return read_bank(path or target_path(task), task).split("train")[0].target

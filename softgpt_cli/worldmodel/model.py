@@ -15,16 +15,18 @@ its output and each node's scene embedding into that node's change.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from softgpt_cli.worldmodel.graph import (MAX_TOOL_NODES, POSE_DIM, TOOL_FEATURES, manipulator_nodes,
-                                          propagation)
-from softgpt_cli.world import TOOLS
+from softgpt_cli.worldmodel.config import SoftGPTConfig  # noqa: F401 (the model's config, imported from here too)
+from softgpt_cli.worldmodel.graph import manipulator_nodes, propagation
+
+CHECKPOINT_KIND = "softgpt-world-model"
+"""The "kind" entry of a SoftGPT checkpoint (pretrain's output)."""
 
 
 # ---------------------------------------------------------------- graph layers
@@ -119,32 +121,7 @@ class Block(nn.Module):
 
 
 # ---------------------------------------------------------------- config
-@dataclass
-class SoftGPTConfig:
-    hidden: int = 32
-    """Hidden size of both graph layers, the latent state and the transformer (paper: 32)."""
-    layers: int = 12
-    """Transformer blocks (paper: 12)."""
-    heads: int = 4
-    """Attention heads (paper: 4)."""
-    window: int = 16
-    """Longest sequence of graphs the transformer sees (learned positions)."""
-    n_object_nodes: int = 30
-    """K: skeletal nodes per object subgraph (paper: 30)."""
-    object_features: int = 4
-    """Per object node: position (3) and radius (1)."""
-    tool_features: int = TOOL_FEATURES
-    """Per manipulator node: position, quaternion, gap, plate side, one-hot tool type."""
-    tool_nodes: int = MAX_TOOL_NODES
-    """Manipulator node slots (dual flats: two plates)."""
-    pose_dim: int = POSE_DIM
-    """Dmax of the poses the verbs take (zero-padded)."""
-    n_tools: int = len(TOOLS)
-    """Tool types in the one-hot encoding (world.TOOL_INDEX order)."""
-    decoder_hidden: int = 32
-    """Hidden width of the anti-collapse skeleton decoder (one small MLP shared by the nodes)."""
-    dropout: float = 0.0
-    """Dropout in the GPT-2 blocks (attention weights, both residual branches) while training."""
+# SoftGPTConfig lives in worldmodel/config.py (torch-free: recipes hold it as pretrain.model).
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Tensor:
@@ -257,8 +234,8 @@ class SoftGPT(nn.Module):
         if pose.shape[-1] < self.config.pose_dim:
             pose = F.pad(pose, (0, self.config.pose_dim - pose.shape[-1]))
         tool_id = torch.as_tensor(tool_id, device=obj_emb.device).expand(lead)
-        tool, tmask = manipulator_nodes(pose.reshape(-1, pose.shape[-1]), tool_id.reshape(-1),
-                                        self.pos_mean, self.pos_std)  # (N, M, Ft), (N, M)
+        tool, tmask = manipulator_nodes(pose.reshape(-1, pose.shape[-1]), tool_id.reshape(-1), self.pos_mean,
+                                        self.pos_std, self.config.n_tools, self.config.tool_nodes)  # (N, M, Ft), (N, M)
         obj, tool = self.scene_gcn(obj_emb.reshape(-1, K, H), P, tool, tmask)  # (N, K, H), (N, M, H)
         tool_mean = (tool * tmask.unsqueeze(-1)).sum(1) / tmask.sum(1, keepdim=True)  # (N, H)
         g = self.scene_readout(torch.cat([obj.mean(1), tool_mean], -1))  # (N, H)
@@ -348,16 +325,11 @@ class SoftGPT(nn.Module):
 # ---------------------------------------------------------------- checkpoint
 def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
     """Rebuild the model from a checkpoint's config and weights -> (model in eval mode, ckpt dict)."""
+    from softgpt_cli.checkpoint import load_checkpoint
     from softgpt_cli.errors import UserError
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"SoftGPT checkpoint {str(path)!r} does not exist; run softgpt pretrain first")
-    try:
-        ckpt = torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise UserError(f"{str(path)!r} is not a readable SoftGPT checkpoint ({e})") from None
-    if not isinstance(ckpt, dict) or "model_config" not in ckpt:
-        raise UserError(f"{str(path)!r} is not a SoftGPT checkpoint")
+    # None: files from before the kind was recorded (a skeleton model or a policy has its own kind)
+    ckpt = load_checkpoint(path, "SoftGPT checkpoint", kind=(CHECKPOINT_KIND, None),
+                           keys=("model_config", "model"), hint="run softgpt pretrain first", device=device)
     if "pool_proj.weight" in ckpt["model"]:
         raise UserError(f"{str(path)!r} is a SoftGPT with the old pooled 32-number latent; this version's "
                         f"latent is per node (worldmodel/README.md): run softgpt pretrain again")
@@ -369,4 +341,4 @@ def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
 
 def model_record(model: SoftGPT) -> dict:
     """The model part of a checkpoint dict."""
-    return {"model_config": asdict(model.config), "model": model.state_dict()}
+    return {"kind": CHECKPOINT_KIND, "model_config": asdict(model.config), "model": model.state_dict()}

@@ -12,11 +12,9 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from softgpt_cli import __version__
@@ -25,8 +23,8 @@ from softgpt_cli.common import Console, log, warn
 from softgpt_cli.errors import UserError
 from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features
 from softgpt_cli.worldmodel.metrics import format_metrics, rollout_metrics, validation_loss
-from softgpt_cli.checkpoint import save_checkpoint
-from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record
+from softgpt_cli.checkpoint import atomic_write, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from softgpt_cli.worldmodel.model import CHECKPOINT_KIND, SoftGPT, SoftGPTConfig, model_record
 
 
 # ---------------------------------------------------------------- the pieces finetune reuses
@@ -94,7 +92,7 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
             rest = [r.key for r in refs if r.key not in test]
             valid = set(fmt.split_episodes(rest, valid_fraction / max(1e-9, 1 - test_fraction), seed + 1))
             for ref in refs:
-                ep = graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose", "contact")), ref.a)
+                ep = graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose", "contact")), ref.tool)
                 name = "test" if ref.key in test else "valid" if ref.key in valid else "train"
                 splits[name].append(ep)
                 if name != "train":
@@ -129,7 +127,7 @@ def _selection_score(model, valid) -> float:
 
 
 # ---------------------------------------------------------------- distributed
-def _dist_setup(device: str):
+def dist_setup(device: str):
     """(rank, world, device) under torchrun (WORLD_SIZE > 1), else (0, 1, device)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if device == "cuda" and not torch.cuda.is_available():
@@ -149,18 +147,6 @@ def _dist_setup(device: str):
     return dist.get_rank(), world, dev
 
 
-def _rng_state(gen: torch.Generator) -> dict:
-    return {"sampler": gen.get_state(), "torch": torch.get_rng_state(), "numpy": np.random.get_state(),
-            "python": random.getstate()}
-
-
-def _set_rng_state(gen: torch.Generator, st: dict) -> None:
-    gen.set_state(st["sampler"])
-    torch.set_rng_state(st["torch"])
-    np.random.set_state(st["numpy"])
-    random.setstate(st["python"])
-
-
 def metrics_path(output: Path) -> Path:
     """softgpt.pt -> softgpt.metrics.json, beside the checkpoint."""
     return output.with_name(output.stem + ".metrics.json")
@@ -169,22 +155,16 @@ def metrics_path(output: Path) -> Path:
 def write_metrics(output: Path, step: int, metrics: dict) -> Path:
     """The metrics file beside the checkpoint, written atomically."""
     path = metrics_path(output)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps({"checkpoint": str(output), "step": step, **metrics}, indent=1))
-    os.replace(tmp, path)
-    return path
+    return atomic_write(path, json.dumps({"checkpoint": str(output), "step": step, **metrics}, indent=1))
 
 
 def _load_resumable(output: Path) -> dict:
-    try:  # on the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest
-        ckpt = torch.load(output, map_location="cpu", weights_only=False)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise UserError(f"{str(output)!r} exists but is not a readable checkpoint ({e}); "
-                        f"pass --overwrite to replace it") from None
-    if not isinstance(ckpt, dict) or "run_config" not in ckpt:
-        raise UserError(f"{str(output)!r} exists and is not a SoftGPT pretrain checkpoint; "
-                        f"choose another -o or pass --overwrite")
-    return ckpt
+    # on the CPU: RNG states must stay CPU tensors; load_state_dict moves the rest
+    try:
+        return load_checkpoint(output, "SoftGPT pretrain checkpoint", kind=(CHECKPOINT_KIND, None),
+                               keys=("run_config",))
+    except UserError as e:
+        raise UserError(f"{e}; choose another -o or pass --overwrite to replace it") from None
 
 
 # ---------------------------------------------------------------- the loop
@@ -196,7 +176,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     kill would (tests use it). Returns the final metrics (empty when stopped).
     """
     cfg = recipe.pretrain
-    rank, world, dev = _dist_setup(device)
+    rank, world, dev = dist_setup(device)
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     if cfg.batch_size % world:
@@ -207,16 +187,16 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     # checkpoint spacing are how the run executes, not what it computes)
     settings = {k: v for k, v in asdict(cfg).items() if k not in ("threads", "checkpoint_every")}
     run_config = {"pretrain": settings, "seed": seed, "dataset_hashes": [h["sha256"] for h in info["dataset_hashes"]]}
-    train = ShiftedDataset(train_eps, cfg.window, dev)
-    valid = ShiftedDataset(valid_eps, cfg.window, dev) if valid_eps else None
+    window = cfg.model.window
+    train = ShiftedDataset(train_eps, window, dev)
+    valid = ShiftedDataset(valid_eps, window, dev) if valid_eps else None
     if valid is None and rank == 0:
         warn(f"no validation episodes ({len(train_eps) + len(test_eps)} episodes in all): no early stopping, "
              f"the last step's weights are kept; record more episodes")
-    test = ShiftedDataset(test_eps, cfg.window, dev)
+    test = ShiftedDataset(test_eps, window, dev)
 
     torch.manual_seed(seed)
-    model = SoftGPT(SoftGPTConfig(hidden=cfg.hidden, layers=cfg.layers, heads=cfg.heads, window=cfg.window,
-                                  n_object_nodes=info["n_object_nodes"], dropout=cfg.dropout))
+    model = SoftGPT(replace(cfg.model, n_object_nodes=info["n_object_nodes"]))
     model.set_feature_stats(feature_stats(train_eps))
     model.to(dev)
     optimizer = make_optimizer(model, cfg.lr, cfg.weight_decay)
@@ -233,7 +213,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
-        _set_rng_state(gen, ckpt["rng"])
+        set_rng_state(ckpt["rng"], gen)
         step, history = ckpt["step"], ckpt["history"]
         best = {"state": ckpt.get("best_state"), "step": ckpt.get("best_step"),
                 "score": ckpt.get("best_score", math.inf)}
@@ -259,7 +239,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     def checkpoint(complete=False, metrics=None):
         save_checkpoint(output, {
             **model_record(model), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-            "step": step, "rng": _rng_state(gen), "run_config": run_config, "recipe": recipe.to_json(),
+            "step": step, "rng": rng_state(gen), "run_config": run_config, "recipe": recipe.to_json(),
             "dataset_hashes": info["dataset_hashes"], "valid_episodes": info["valid_episodes"],
             "test_episodes": info["test_episodes"], "history": history, "metrics": metrics or {}, "complete": complete, "world_size": world,
             "best_state": best["state"], "best_step": best["step"], "best_score": best["score"],

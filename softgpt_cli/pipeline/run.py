@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 from typing import Callable
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.common import Console, log
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
@@ -47,9 +47,7 @@ class Pipeline:
         self.manifest = json.loads(self.manifest_path.read_text()) if self.manifest_path.exists() else {"stages": {}}
 
     def _save(self) -> None:
-        tmp = self.manifest_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.manifest, indent=1))
-        os.replace(tmp, self.manifest_path)
+        atomic_write(self.manifest_path, json.dumps(self.manifest, indent=1))
 
     def stage(self, name: str, settings: dict, inputs: list[Path], outputs: list[Path],
               fn: Callable[[], None]) -> bool:
@@ -129,7 +127,7 @@ class Pipeline:
                                                                       references=f, goals=banks[t]))
             results[(task, variant, s)] = json.loads((out / f"{task}.json").read_text())
 
-        from softgpt_cli.evaluate.report import write_report
+        from softgpt_cli.pipeline.report import write_report
         report = d / "report.md"
         t0 = time.perf_counter()
         write_report(report, self, data, graphs, model, results)
