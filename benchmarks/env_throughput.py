@@ -43,7 +43,7 @@ if new:
     reset = lambda s: env.reset(seed=[s * B + i for i in range(B)])
     adim = env.single_action_space.shape[0]
 else:
-    from softgpt_cli.sim.env import make_task_env
+    from softgpt_cli.sim.goals import make_task_env
     env = make_task_env("rolling", sim)
     step = lambda a: env.step(a[0])
     reset = lambda s: env.reset(seed=s)

@@ -61,59 +61,7 @@ def stage_options(default_output: str | None = None, output_help: str = "Output 
     return deco
 
 
-class Console:
-    """rich output on stderr; log lines go through it so they don't break progress bars."""
-    quiet = False
-    _console = None
-    note: tuple[int, int, str] | None = None
-    """(done, total, unit) of the running stage, for the message after Ctrl-C."""
-
-    @classmethod
-    def get(cls):
-        if cls._console is None:
-            from rich.console import Console as RichConsole
-            cls._console = RichConsole(stderr=True)
-        return cls._console
-
-    @classmethod
-    def log(cls, msg: str) -> None:
-        if not cls.quiet:
-            cls.get().print(msg)
-
-    @classmethod
-    def warn(cls, msg: str) -> None:
-        cls.get().print(f"[yellow]warning:[/yellow] {msg}")
-
-    @classmethod
-    def progress_note(cls, done: int, total: int, unit: str) -> None:
-        """Record how far the stage is (shown if the user interrupts it)."""
-        cls.note = (int(done), int(total), unit)
-
-    @classmethod
-    def progress(cls):
-        """A rich Progress with elapsed time and ETA, as a context manager (disabled under --quiet)."""
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                                   TimeRemainingColumn)
-        return Progress(TextColumn("{task.description}"), BarColumn(bar_width=24), MofNCompleteColumn(),
-                        TimeElapsedColumn(), TextColumn("eta"), TimeRemainingColumn(),
-                        console=cls.get(), disable=cls.quiet, transient=False)
-
-
-log = Console.log
-warn = Console.warn
-
-
-def watch_steps(env, on_step) -> None:
-    """Call ``on_step(info)`` after every ``env.step`` (step-level progress bars), leaving the
-    stage's own episode loop as it is."""
-    step = env.step
-
-    def stepped(action):
-        out = step(action)
-        on_step(out[-1])
-        return out
-
-    env.step = stepped
+from softgpt_cli.console import Console, log, warn, watch_steps  # noqa: E402,F401 (their home; re-exported)
 
 
 def require_file(path) -> Path:

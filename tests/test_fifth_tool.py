@@ -23,7 +23,7 @@ class PressPlate(Tool):
     shapes = ("ball",)
 
 
-TINY = SimConfig(n_particles=300, grid=32, dt=2e-4, substeps=8, lqt_points=3, horizon=4, surface_points=64,
+TINY = SimConfig(n_particles=300, grid=32, lqt_points=3, horizon=4, surface_points=64,
                  randomize=False, yield_stress=20.0)
 
 
@@ -67,7 +67,7 @@ def test_the_world_model_builds_its_graph_and_imagines_with_it(plate):
     torch.manual_seed(0)
     model = SoftGPT(SoftGPTConfig(hidden=16, layers=1, heads=2, window=4, n_object_nodes=6))
     assert model.config.n_tools == 5
-    for p in (*model.scene_readout.parameters(), *model.head.parameters()):  # not persistence: see the tool
+    for p in (*model.scene_readout.parameters(), *model.head_out.parameters()):  # not persistence: see the tool
         torch.nn.init.normal_(p, std=0.3)
     tid = world.TOOL_INDEX["press-plate"]
     pose = torch.tensor([[0.5, 0.3, 0.45, 1.0, 0.0, 0.0, 0.0, 0.0]])
@@ -92,5 +92,5 @@ def test_the_world_model_builds_its_graph_and_imagines_with_it(plate):
     low = batch["next_pose"][:, 0].clone()
     low[:, 1] -= 0.2
     other, _ = model.imagine(eps, link[:, 0], low, tid)
-    assert nxt.shape == (B, 16) and hist.shape == (B, 1, 16) and torch.isfinite(nxt).all()
+    assert nxt.shape == (B, model.latent_dim) and hist.shape == (B, 1, 16) and torch.isfinite(nxt).all()
     assert not torch.allclose(nxt, other)  # where the plate is changes the imagined state

@@ -71,7 +71,8 @@ def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models,
     from softgpt_cli.config import load_recipe
     from softgpt_cli.finetune.policy import load_policy
     from softgpt_cli.finetune.run import finetune
-    from softgpt_cli.sim.env import DoughEnv, make_task_env
+    from softgpt_cli.sim.env import DoughEnv
+    from softgpt_cli.sim.goals import make_task_env
 
     model, skel, targets = models
     monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))

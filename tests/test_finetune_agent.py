@@ -178,34 +178,37 @@ def test_imagined_rollouts_continue_the_real_history_window():
     from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
 
     torch.manual_seed(0)
-    model = SoftGPT(SoftGPTConfig(hidden=F, layers=1, heads=2, window=8, n_object_nodes=K)).eval()
-    for p in (model.head.weight, model.scene_readout.weight):  # not persistence: positions matter
+    Kn, Hh = 4, 4
+    model = SoftGPT(SoftGPTConfig(hidden=Hh, layers=1, heads=2, window=8, n_object_nodes=Kn)).eval()
+    L = model.latent_dim  # the per-node latent, flat
+    for p in (model.head_out.weight, model.scene_readout.weight):  # not persistence: positions matter
         torch.nn.init.normal_(p, 0.0, 0.5)
     dyn = SoftGPTDynamics(model, "knife", lambda pose, a: pose + 0.1 * torch.nn.functional.pad(a, (0, D - A)))
-    agent = ThinkingSAC(F, D, A, K, "full", hidden=16, think_horizon=2, dynamics=dyn, buffer_size=100)
+    agent = ThinkingSAC(L, D, A, Kn, "full", hidden=16, think_horizon=2, dynamics=dyn, buffer_size=100)
     rng = np.random.default_rng(0)
-    obs = np.concatenate([rng.normal(size=F), rng.normal(size=F), rng.uniform(0.3, 0.7, D), [0.0]])
+    obs = np.concatenate([rng.normal(size=L), rng.normal(size=L), rng.uniform(0.3, 0.7, D), [0.0]])
     eps, link, pose, acts = [], [], [], []
     for t in range(4):  # one real episode, poses moved by the same map as thinking's
         a = rng.uniform(-1, 1, A)
         nxt = obs.copy()
-        nxt[:F], nxt[2 * F:2 * F + 3], nxt[-1] = rng.normal(size=F), obs[2 * F:2 * F + 3] + 0.1 * a, (t + 1) / 8
-        lk = rng.integers(0, K, K)
+        nxt[:L], nxt[2 * L:2 * L + 3], nxt[-1] = rng.normal(size=L), obs[2 * L:2 * L + 3] + 0.1 * a, (t + 1) / 8
+        lk = rng.integers(0, Kn, Kn)
         agent.buffer.add(obs, a, 0.0, nxt, 0.0, lk, lk, step=t)
-        eps.append(obs[:F]), link.append(lk), pose.append(nxt[2 * F:-1]), acts.append(a)
+        eps.append(obs[:L]), link.append(lk), pose.append(nxt[2 * L:-1]), acts.append(a)
         obs = nxt
     t = 3
     as_t = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32)  # noqa: E731
     history = agent.real_history(np.array([t]), t, include_self=False)
-    assert history.shape == (1, t, F)
+    assert history.shape[:2] == (1, t)
     o_t = as_t(agent.buffer.obs[t])[None]
     with torch.no_grad():
         states, _, _ = agent.think(o_t, torch.as_tensor(link[t])[None].long(), as_t(acts[t])[None], history=history)
-        g = model.encode_scene(model.lift(as_t(eps)), torch.as_tensor(np.stack(link)).long(), as_t(pose), 1)
-        teacher = model.next(g[None])[0, t]  # the prediction pretraining makes at position t of this window
+        z = model.nodes(as_t(eps))  # (T, Kn, Hh)
+        g, obj = model.encode_scene(z, torch.as_tensor(np.stack(link)).long(), as_t(pose), 1)
+        teacher = model.next(z[None], g[None], obj[None])[0, t]  # pretraining's prediction at position t
         fresh, _, _ = agent.think(o_t, torch.as_tensor(link[t])[None].long(), as_t(acts[t])[None])
-    torch.testing.assert_close(agent.split(states)[0][0, 0], teacher, atol=1e-5, rtol=1e-5)
-    assert not torch.allclose(agent.split(fresh)[0][0, 0], teacher, atol=1e-3)  # position 0 is not the same
+    torch.testing.assert_close(agent.split(states)[0][0, 0], teacher.flatten(), atol=1e-5, rtol=1e-5)
+    assert not torch.allclose(agent.split(fresh)[0][0, 0], teacher.flatten(), atol=1e-3)  # position 0 differs
 
 
 def test_finetune_world_model_step_is_pretrains_and_honours_node_weight():

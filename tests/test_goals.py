@@ -47,7 +47,7 @@ def test_bank_keeps_starts_parameters_and_settings(bank_dir):
 
 
 def test_oracle_reaches_its_goal_and_the_env_samples_pairs(bank_dir):
-    from softgpt_cli.sim.env import make_task_env
+    from softgpt_cli.sim.goals import make_task_env
     from softgpt_cli.sim.targets import scripted_policy
     env = make_task_env("shaping", SIM, goals=bank_dir / "shaping.h5", split="test")
     for goal in env.goals:
@@ -73,7 +73,7 @@ def test_gymnasium_id_runs_a_goal_bank(bank_dir):
 
 
 def test_other_sim_settings_and_old_files_are_refused(bank_dir, tmp_path):
-    from softgpt_cli.sim.env import make_task_env
+    from softgpt_cli.sim.goals import make_task_env
     with pytest.raises(UserError, match=r"other sim settings .*n_particles 300 vs 400.*make-targets"):
         make_task_env("shaping", dataclasses.replace(SIM, n_particles=400), goals=bank_dir / "shaping.h5")
     with pytest.raises(UserError, match="holds goals of 'shaping', not 'rolling'"):

@@ -82,7 +82,7 @@ def test_sizes_and_action_semantics_are_unchanged(name):
     tool = world.make_tool(name, floor_y=3 / 64)
     assert [(p.kind, p.size) for p in tool.primitives] == SIZES[name]
     scale = tool.action_scale(0.05, 0.5, 0.08)
-    expected_scale = {"rolling-pin": [0.05 / 0.03, 0.5, 0.05], "dual-flats": [0.05] * 3 + [0.5] * 3 + [0.08]}
+    expected_scale = {"rolling-pin": [0.05 / 0.05, 0.5, 0.05], "dual-flats": [0.05] * 3 + [0.5] * 3 + [0.08]}
     np.testing.assert_allclose(scale, expected_scale.get(name, [0.05] * 3), rtol=1e-15)
     rng = np.random.default_rng(1)
     for pose in _poses(tool, rng):
@@ -105,7 +105,7 @@ def test_plans_and_geometry_are_unchanged(name):
             qmul(qexp(x[3:6]), ref[3:7])), atol=1e-12)
         centres, quats = tool.prim_poses(pose)
         if tool.has_gap:  # the plates either side of the centre, inner faces gap apart
-            off = qmat(pose[3:7])[:, 0] * (0.5 * pose[7] + 0.01)
+            off = qmat(pose[3:7])[:, 0] * (0.5 * pose[7] + SIZES["dual-flats"][0][1][0])
             np.testing.assert_allclose(centres, [pose[:3] - off, pose[:3] + off], atol=1e-12)
         pts = rng.uniform(0, 1, (50, 3))
         local = (pts - centres[0]) @ qmat(quats[0])

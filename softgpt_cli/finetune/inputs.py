@@ -26,7 +26,7 @@ def goals_path(task: str, goals: Path | None) -> Path:
 
 def make_env(task: str, sim_cfg, device: str, goals: Path | None = None, split: str = "train"):
     """The task's goal-conditioned env on ``split``'s goals of the bank (sim settings checked)."""
-    from softgpt_cli.sim.env import make_task_env
+    from softgpt_cli.sim.goals import make_task_env
     return make_task_env(task, sim_cfg, device, goals=goals_path(task, goals), split=split)
 
 

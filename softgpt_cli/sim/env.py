@@ -69,10 +69,8 @@ class DoughEnv(gymnasium.Env):
             return target.rescaled(self.cfg.n_particles * particle_mass(self.cfg.grid))
         if target == "initial":
             return "initial"
-        from softgpt_cli.sim.target_files import load_target
-
-        return load_target(world.get_task(target).name).rescaled(
-            self.cfg.n_particles * particle_mass(self.cfg.grid))
+        raise ValueError(f"target must be 'initial' or a Target, not {target!r}; a task's goals: "
+                         f"sim.goals.make_task_env")
 
     # ---------------------------------------------------------------- gymnasium API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -230,14 +228,6 @@ def settled(sim, particles: np.ndarray) -> dict | None:
     return _SETTLED[key]
 
 
-def make_task_env(task: str, sim: SimConfig = SimConfig(), device: str = "cpu", goals=None, split: str = "train",
-                  **kw):
-    """The environment of one of the paper's tasks: its yield stress, episodes drawn from a goal bank
-    (``goals``: a GoalBank or its file, default datasets/targets/TASK.h5; see sim/goals.py)."""
-    from softgpt_cli.sim.goals import GoalEnv
-    return GoalEnv(task, sim, goals, device, split, **kw)
-
-
 def env_id(task: str) -> str:
     """Registered gymnasium id of a task, e.g. softgpt/Rolling-v0."""
     return f"softgpt/{task.capitalize()}-v0"
@@ -247,7 +237,7 @@ def register_envs() -> None:
     """Register one gymnasium id per task (idempotent)."""
     for task in world.TASKS:
         if env_id(task) not in gymnasium.registry:
-            gymnasium.register(env_id(task), entry_point="softgpt_cli.sim.env:make_task_env",
+            gymnasium.register(env_id(task), entry_point="softgpt_cli.sim.goals:make_task_env",
                                kwargs={"task": task}, disable_env_checker=False)
 
 

@@ -132,7 +132,7 @@ def run_goal(env, task: str, sim_cfg, split: str, seed: int, index: int, attempt
 def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu", picture: bool = True) -> Path:
     """Make (or continue) the task's goal bank at ``recipe.sim`` and write it to ``path``."""
     from softgpt_cli import dataformat as fmt
-    from softgpt_cli.common import Console
+    from softgpt_cli.console import Console
     from softgpt_cli.sim.env import DoughEnv
 
     t = world.get_task(task)
@@ -206,7 +206,7 @@ class GoalEnv(gymnasium.Wrapper):
     def __init__(self, task: str, sim_cfg, bank: GoalBank | Path | str | None = None, device: str = "cpu",
                  split: str = "train", **kw):
         from softgpt_cli.sim.env import DoughEnv
-        from softgpt_cli.sim.targets import target_path
+        from softgpt_cli.sim.target_files import target_path
 
         t = world.get_task(task)
         cfg = task_sim(task, sim_cfg)
@@ -240,3 +240,17 @@ class GoalEnv(gymnasium.Wrapper):
 
     def close(self):
         self.env.close()
+
+
+def make_task_env(task: str, sim=None, device: str = "cpu", goals=None, split: str = "train", **kw) -> GoalEnv:
+    """The environment of one of the paper's tasks: its yield stress, episodes drawn from a goal bank
+    (``goals``: a GoalBank or its file, default datasets/targets/TASK.h5). The gymnasium ids
+    ``softgpt/{Rolling,Cutting,Gathering,Shaping}-v0`` (sim.env) make this."""
+    from softgpt_cli.sim.config import SimConfig
+    return GoalEnv(task, SimConfig() if sim is None else sim, goals, device, split, **kw)
+
+
+def load_target(task: str, path: Path | None = None):
+    """The first training goal's :class:`~softgpt_cli.sim.metrics.Target` of the task's goal bank."""
+    from softgpt_cli.sim.target_files import target_path
+    return read_bank(path or target_path(task), task).split("train")[0].target

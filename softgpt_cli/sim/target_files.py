@@ -1,6 +1,6 @@
-"""Where target files live and how one is read into a Target (below the env, which reads them).
+"""Where goal banks live (below everything that reads or writes them).
 
-Making them (running the scripted programs in the env) is ``sim.targets``'.
+Making them is ``sim.goals``' (with the task programs of ``sim.targets``); reading one too.
 """
 from __future__ import annotations
 
@@ -17,9 +17,3 @@ def targets_dir() -> Path:
 
 def target_path(task: str, directory: Path | None = None) -> Path:
     return (directory or targets_dir()) / f"{world.get_task(task).name}.h5"
-
-
-def load_target(task: str, path: Path | None = None):
-    """The first training goal's :class:`~softgpt_cli.sim.metrics.Target` of the task's goal bank."""
-    from softgpt_cli.sim.goals import read_bank
-    return read_bank(path or target_path(task), task).split("train")[0].target

@@ -20,7 +20,7 @@ import numpy as np
 from softgpt_cli import world
 from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import SimConfig
-from softgpt_cli.sim.target_files import load_target, target_path, targets_dir  # noqa: F401 (their home)
+from softgpt_cli.sim.target_files import target_path, targets_dir  # noqa: F401 (their home)
 
 PROGRAM_VERSION = 2
 """Bump when a program changes, so old goal files are known to be stale (2: programs with parameters)."""

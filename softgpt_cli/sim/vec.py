@@ -18,7 +18,8 @@ from softgpt_cli.sim.config import SimConfig
 
 
 def _make_scene(task_or_cell, sim: SimConfig, device: str, threads: int):
-    from softgpt_cli.sim.env import DoughEnv, make_task_env
+    from softgpt_cli.sim.env import DoughEnv
+    from softgpt_cli.sim.goals import make_task_env
 
     sim = dataclasses.replace(sim, threads=threads)
     if isinstance(task_or_cell, str):
