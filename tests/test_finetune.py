@@ -97,7 +97,7 @@ def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models,
     obs, _ = env.reset(seed=123)
     with pytest.raises(RuntimeError, match="set_goal"):
         policy.act(obs, 0)
-    from softgpt_cli.finetune.envio import goal_points
+    from softgpt_cli.finetune.inputs import goal_points
     policy.set_goal(goal_points(env.goal, policy.sim))
     a = policy.act(obs, 0)
     assert a.shape == (3,) and np.all(np.abs(a) <= 1)

@@ -106,7 +106,7 @@ class Models:
         self.skeleton_path = resolve_skeleton(model_path, self.ckpt, skeleton_path)
         self.hashes = {"model_sha256": fmt.file_sha256(model_path),
                        "skeleton_sha256": fmt.file_sha256(self.skeleton_path)}
-        if goals_path is not None:
+        if goals_path is not None and Path(goals_path).is_file():  # a missing bank: refused just after
             self.hashes["goals_sha256"] = fmt.file_sha256(goals_path)
 
 
@@ -247,9 +247,7 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
         raise UserError(f"--episodes must be at least 1, got {n_episodes}")
     import torch
     from softgpt_cli.finetune import inputs
-    from softgpt_cli.sim.goals import read_bank
     goals = inputs.goals_path(task, goals)
-    read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before anything loads
     threads = torch.get_num_threads()
     if recipe.finetune.torch_threads > 0:
         torch.set_num_threads(recipe.finetune.torch_threads)
@@ -262,7 +260,9 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
 
 def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite, goals):
     from softgpt_cli.finetune import inputs
+    from softgpt_cli.sim.goals import read_bank
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device, goals)
+    read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before Taichi starts
     inputs.init(device, recipe.sim)  # after the model files: a wrong file is refused before Taichi starts
     settings = settings_of(task, variant, recipe, seed, models.hashes)
     log_file = log_path_for(output)
