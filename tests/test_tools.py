@@ -1,7 +1,7 @@
 """The tool classes keep the four tools' geometry and action semantics exactly.
 
 The oracle below is the plain-numpy, one-pose implementation the tools had before
-they became classes (sim/tools.py); the classes' one torch implementation must
+they became classes (the former sim/tools.py); the classes' one torch implementation must
 reproduce it to float64 round-off, in every tool, for poses, plans and geometry.
 """
 from __future__ import annotations

@@ -32,7 +32,9 @@ import taichi as ti  # noqa: E402
 from softgpt_cli.errors import UserError  # noqa: E402
 from softgpt_cli.sim import kernels as K  # noqa: E402
 from softgpt_cli.sim.config import SimConfig, lame  # noqa: E402
-from softgpt_cli.sim.tools import FLOOR_BOUND, ToolModel, qconj, qexp, qlog, qmul  # noqa: E402
+from softgpt_cli.quat import qconj, qexp, qlog, qmul  # noqa: E402
+from softgpt_cli.tools.base import FLOOR_BOUND  # noqa: E402
+from softgpt_cli.world import make_tool  # noqa: E402
 
 SETTLED_SPEED = 2e-3
 """RMS particle speed (unit cube per second) under which the dough counts as settled:
@@ -94,7 +96,7 @@ class MPMSimulator:
         self.cfg, self.n, ng = cfg, cfg.n_particles, cfg.grid
         self.dx, self.dt = 1.0 / ng, cfg.substep
         self.bound = K.BOUND
-        self.tool = ToolModel(tool, floor_y=self.bound * self.dx)
+        self.tool = make_tool(tool, floor_y=self.bound * self.dx)
         # Compile-time description of the tool: primitive kinds (ints: ti.static takes no str), sizes.
         self.kinds = tuple(K.KINDS[p.kind] for p in self.tool.prims)
         self.sizes = tuple(tuple(float(s) for s in p.size) for p in self.tool.prims)
