@@ -42,7 +42,7 @@ def test_every_option_help_shows_its_default(path, cmd):
 def test_evaluate_output_is_a_folder_and_results_are_ignored():
     out = " ".join(CliRunner().invoke(cli, ["evaluate", "--help"]).output.split())
     assert "Output folder" in out and "[default: results]" in out
-    assert "results/" in (ROOT / ".gitignore").read_text().split()
+    assert "/results/" in (ROOT / ".gitignore").read_text().split()  # evaluate's default folder, not docs/results
 
 
 @pytest.mark.parametrize("task", ["rolling", "cutting"])
