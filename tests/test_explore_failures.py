@@ -75,20 +75,21 @@ def test_a_run_that_writes_nothing_leaves_nothing_that_blocks_the_next(tmp_path)
 
 def test_ctrl_c_then_info_then_resume_then_already_complete(tmp_path):
     out = tmp_path / "d.h5"
-    args = ["explore", "--tool", "knife", "--shape", "ball", "--episodes", "3", "-o", str(out), *TINY]
+    N = 12  # enough tiny episodes that the run is still going when the signal lands
+    args = ["explore", "--tool", "knife", "--shape", "ball", "--episodes", str(N), "-o", str(out), *TINY]
     proc = subprocess.Popen([sys.executable, "-m", "softgpt_cli", *args, "--quiet"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     parts = tmp_path / "d.h5.parts"
     deadline = time.time() + 240
     while time.time() < deadline and not list(parts.glob("*.h5")):
-        time.sleep(0.2)
+        time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     err = proc.communicate()[1]
     assert proc.returncode == 130, err
-    m = re.search(r"interrupted: rerun the same command to resume \((\d) of 3 episodes done\)", err.splitlines()[-1])
+    m = re.search(rf"interrupted: rerun the same command to resume \((\d+) of {N} episodes done\)", err.splitlines()[-1])
     assert m, err
     n = int(m.group(1))
-    assert 1 <= n == len(list(parts.glob("*.h5"))) and not out.exists()
+    assert 1 <= n < N and n == len(list(parts.glob("*.h5"))) and not out.exists()
 
     info = CliRunner().invoke(cli, ["dataset", "info", str(out), "--json"])
     assert info.exit_code == 0 and json.loads(info.output)["unfinished"] is True
@@ -100,10 +101,10 @@ def test_ctrl_c_then_info_then_resume_then_already_complete(tmp_path):
     res = subprocess.run([sys.executable, "-m", "softgpt_cli", *args, "--keep-agents"], capture_output=True,
                          text=True)
     assert res.returncode == 0, res.stderr
-    assert f"at {n} of 3 episodes" in " ".join(res.stderr.split()) and "resuming" in res.stderr
+    assert f"at {n} of {N} episodes" in " ".join(res.stderr.split()) and "resuming" in res.stderr
     assert (tmp_path / "d.h5.agents").is_dir() and not parts.exists()
     res = subprocess.run([sys.executable, "-m", "softgpt_cli", *args], capture_output=True, text=True)
-    assert res.returncode == 0 and "already complete (3 of 3 episodes)" in " ".join(res.stderr.split())
+    assert res.returncode == 0 and f"already complete ({N} of {N} episodes)" in " ".join(res.stderr.split())
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.h5"]  # helper folders removed after success
 
 
