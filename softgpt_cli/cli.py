@@ -38,6 +38,14 @@ class _Group(click.Group):
         return sorted(self.commands, key=lambda n: (order.get(n, len(order)), n))
 
 
+def _table_console():
+    """A rich console on stdout for tables, at most 100 columns wide."""
+    from rich.console import Console
+    con = Console()
+    con.width = min(con.width, 100)
+    return con
+
+
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="softgpt")
 def cli():
@@ -123,9 +131,7 @@ def dataset_info(file, as_json):
     if as_json:
         click.echo(json.dumps(info))
         return
-    from rich.console import Console
-    con = Console()
-    con.width = min(con.width, 100)
+    con = _table_console()
     con.print(f"[bold]{file}[/bold]: {info['kind']} file, format {info['format_version']}, "
               f"softgpt {info['softgpt_version']} ({info['git_commit'][:10] or 'no git'}), "
               f"made {info['created_utc']}, recipe {info['recipe_name']!r}, seed {info['seed']}")
@@ -161,9 +167,7 @@ def _unfinished_info(file: Path, left: dict, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(info))
         return
-    from rich.console import Console
-    con = Console()
-    con.width = min(con.width, 100)
+    con = _table_console()
     con.print(f"[bold]{file}[/bold] is unfinished ({left['kind']}): {left['parts']} episode(s) finished so far, "
               f"in {left['folder']}/; rerun the command that makes it to resume and finish it")
     if left["kind"] in ("interaction", "graph") and comp:

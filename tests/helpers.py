@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.world import TOOLS
@@ -37,3 +38,13 @@ def write_interaction(path, cells=(("knife", "ball"),), episodes: int = 2, T: in
             written[(tool, shape, ref.name)] = data
     w.finalize()
     return written
+
+
+@pytest.fixture
+def one_torch_thread():
+    """As finetune runs (finetune.torch_threads): small networks, and no oversubscribed cores."""
+    import torch
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

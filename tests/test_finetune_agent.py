@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from tests.helpers import one_torch_thread  # noqa: F401 (a fixture)
 
 from softgpt_cli.finetune.agent import ThinkingSAC
 from softgpt_cli.finetune.variants import VARIANTS
@@ -17,13 +18,7 @@ F, D, A, K = 8, 7, 3, 30
 O = 2 * F + D + 1  # [eps, E(g), pose, t/T]
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """As finetune runs (finetune.torch_threads): small networks, and no oversubscribed cores."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class FakeDynamics(torch.nn.Module):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from tests.helpers import one_torch_thread  # noqa: F401 (a fixture)
 
 from softgpt_cli.rl.sac import SAC
 from softgpt_cli.finetune.config import FinetuneConfig
@@ -50,12 +51,7 @@ def train(episodes: int, cfg: FinetuneConfig, seed: int = 0) -> SAC:
     return agent
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_sac_beats_random_on_a_toy_task_within_a_quick_budget():
