@@ -78,3 +78,21 @@ def test_no_blow_up_in_random_full_speed_steps():
     for task in world.TASKS.values():
         r = full_speed_run(task.tool, task.shape, cfg, steps)
         assert r["steps"] == steps and r["blowups"] == 0, (task.tool, r)
+
+
+def test_scattered_pieces_settle_without_crushed_particles():
+    """Pieces a few cells across used to collapse while settling (J ~ 1e-5 at 32^3) and then blow
+    up under the gathering program; the compression limit keeps every particle's J >= SIG_MIN^3,
+    and the program that blew up (test goal 1 of bank seed 0) runs through."""
+    from softgpt_cli.sim.goals import goal_seed, run_goal, task_sim
+    from softgpt_cli.sim.kernels import SIG_MIN
+
+    cfg = task_sim("gathering", dataclasses.replace(SimConfig(), threads=1))
+    env = DoughEnv("dual-flats", "random", cfg, target="initial")
+    for seed in range(40000000, 40000004):
+        env.reset(seed=seed)
+        J = np.linalg.det(env.sim.state()["F"].astype(np.float64))
+        assert J.min() >= SIG_MIN ** 3 * 0.999, (seed, J.min())
+    goal, frames = run_goal(env, "gathering", cfg, "test", 0, 1, attempts=1)
+    assert len(frames) == cfg.horizon + 1
+    env.close()

@@ -22,6 +22,11 @@ BOUND = 3
 """Wall thickness in cells: nodes closer to a face than this have no outward velocity."""
 SOFTNESS = 666.0
 """PlasticineLab's tool softness: a node feels a tool with weight exp(-softness * sdf)."""
+SIG_MIN = 0.75
+"""Smallest singular value of F (volumetric compression limit, J >= 0.42). Fixed-corotated
+elasticity resists compression less and less below J = 0.5 (its pressure lam J (J - 1) goes
+back to 0), so pieces only a few cells across could collapse to J ~ 1e-5 while settling and
+then blow up; beyond this limit compression is plastic."""
 SEPARATION_TIME = 2e-3
 """Seconds in which a node inside a tool is moved out (not in PlasticineLab: without it
 dough slides through a thin blade, tangentially to its faces, instead of being cut)."""
@@ -71,7 +76,8 @@ def clear_grid(grid_v: ti.template(), grid_m: ti.template(), box: ti.template())
 
 @ti.func
 def stress(n, C: ti.template(), F: ti.template(), Vr: ti.template(), affine: ti.template(), prm):
-    """F <- (I + dt C) F; von Mises return mapping on log singular values; fixed-corotated stress."""
+    """F <- (I + dt C) F; von Mises return mapping on log singular values, a compression limit
+    (SIG_MIN); fixed-corotated stress."""
     inv_dx = 1.0 / prm.dx
     for p in range(n):
         Fp = (ti.Matrix.identity(float, 3) + prm.dt * C[p]) @ F[p]
@@ -79,9 +85,12 @@ def stress(n, C: ti.template(), F: ti.template(), Vr: ti.template(), affine: ti.
         eps = ti.log(ti.max(sig, 0.05))
         dev = eps - eps.sum() / 3.0
         dgamma = dev.norm() - prm.yield_stress / (2.0 * prm.mu)
+        crushed = sig.min() < SIG_MIN
         if dgamma > 0:  # project the deviatoric strain back onto the yield surface
             eps -= dgamma / (dev.norm() + 1e-10) * dev
             sig = ti.exp(eps)
+        if dgamma > 0 or crushed:
+            sig = ti.max(sig, SIG_MIN)
             Fp = U @ ti.Matrix([[sig[0], 0, 0], [0, sig[1], 0], [0, 0, sig[2]]]) @ V.transpose()
         J = sig[0] * sig[1] * sig[2]
         # Kirchhoff stress of fixed-corotated elasticity: 2 mu (F - R) F^T + lam J (J - 1) I
