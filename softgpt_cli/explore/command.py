@@ -26,11 +26,15 @@ def _shard(value: str) -> tuple[int, int]:
 @click.option("--episodes", type=int, help="Episodes per cell when no --samples [default: recipe explore.episodes].")
 @click.option("--scale", type=float, help="With --all: multiply the paper's counts by this, e.g. 0.01 [default: recipe explore.scale].")
 @click.option("--shard", default="0/1", show_default=True, help="I/N: this process's share, with disjoint seeds.")
+@click.option("--ray", "ray_address", metavar="ADDRESS",
+              help="Run --shards tasks on a Ray cluster (ADDRESS: local, auto or ray://host:port; needs "
+                   "pip install 'softgpt[ray]'), task I being --shard I/N, then merge them into -o.")
+@click.option("--shards", type=int, help="With --ray: how many shards [default: the number of cores].")
 @click.option("--keep-agents", is_flag=True,
               help="Keep the agents' checkpoints (e.g. data.h5.agents/) after success, to grow the file later with the "
                    "same agents [default: removed].")
 @stage_options(default_output="data.h5")
-def explore(tool, shape, all_cells, samples, episodes, scale, shard, keep_agents, args):
+def explore(tool, shape, all_cells, samples, episodes, scale, shard, ray_address, shards, keep_agents, args):
     """Run the maximum-exploration SAC agent and record point clouds and tool poses."""
     if not all_cells and not (tool and shape):
         raise UserError("give --tool and --shape, or --all")
@@ -39,6 +43,10 @@ def explore(tool, shape, all_cells, samples, episodes, scale, shard, keep_agents
             raise UserError(f"{name} must be at least 1, got {v}")
     if scale is not None and scale <= 0:
         raise UserError(f"--scale must be positive, got {scale}")
+    if ray_address is None and shards is not None:
+        raise UserError("--shards goes with --ray (for plain processes use --shard I/N)")
+    if ray_address is not None and shard != "0/1":
+        raise UserError("--ray runs every shard itself: give --shards N, not --shard")
     from softgpt_cli.world import check_pair
     if not all_cells:
         check_pair(tool, shape)
@@ -48,6 +56,13 @@ def explore(tool, shape, all_cells, samples, episodes, scale, shard, keep_agents
     ex = recipe.explore
     jobs = jobs_for(tool, shape, all_cells, samples if samples is not None else ex.samples,
                     episodes if episodes is not None else ex.episodes, scale if scale is not None else ex.scale)
-    out = run_explore(args.output, jobs, recipe, args.seed, args.device, _shard(shard), args.overwrite,
-                      keep_agents=keep_agents)
+    if ray_address is not None:
+        import os
+
+        from softgpt_cli.explore.cluster import explore_on_ray
+        n = shards if shards is not None else os.cpu_count() or 1
+        out = explore_on_ray(ray_address, n, args.output, jobs, recipe, args.seed, args.device, args.overwrite)
+    else:
+        out = run_explore(args.output, jobs, recipe, args.seed, args.device, _shard(shard), args.overwrite,
+                          keep_agents=keep_agents)
     click.echo(f"wrote {out}")
