@@ -58,15 +58,45 @@ def policy_obs(eps, goal, pose, t: int, horizon: int) -> np.ndarray:
     return np.concatenate([eps, goal, np.asarray(pose, np.float32), [t / horizon]]).astype(np.float32)
 
 
-class RewardModel(nn.Module):
-    """eta(eps | E(g)): the latent goal-oriented reward, an MLP on [eps, E(g)]."""
+class NodePool(nn.Module):
+    """(..., K x h) per-node latent -> (..., 2h): mean and max over the K object nodes.
 
-    def __init__(self, latent_dim: int, hidden: int):
+    The paper's policy sees a 32-number latent; the per-node latent (K x 32, for the world
+    model to resolve one step) would give the networks ~2,000 inputs for a few hundred real
+    transitions. Pooling keeps the policy's input small and the order of the nodes irrelevant."""
+
+    def __init__(self, latent_dim: int, n_nodes: int):
         super().__init__()
-        self.net = mlp(2 * latent_dim, 1, hidden)
+        self.n_nodes, self.out_dim = n_nodes, 2 * (latent_dim // n_nodes)
+
+    def forward(self, eps: torch.Tensor) -> torch.Tensor:
+        x = eps.unflatten(-1, (self.n_nodes, -1))
+        return torch.cat([x.mean(-2), x.amax(-2)], -1)
+
+
+class PooledObs(nn.Module):
+    """The policy and critics' view of [eps, E(g), pose, t/T]: both latents node-pooled."""
+
+    def __init__(self, latent_dim: int, n_nodes: int, pose_dim: int):
+        super().__init__()
+        self.pool, self.latent_dim = NodePool(latent_dim, n_nodes), latent_dim
+        self.out_dim = 2 * self.pool.out_dim + pose_dim + 1
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        F_ = self.latent_dim
+        return torch.cat([self.pool(obs[..., :F_]), self.pool(obs[..., F_:2 * F_]), obs[..., 2 * F_:]], -1)
+
+
+class RewardModel(nn.Module):
+    """eta(eps | E(g)): the latent goal-oriented reward, an MLP on [eps, E(g)] (node-pooled with ``pool``)."""
+
+    def __init__(self, latent_dim: int, hidden: int, pool: NodePool | None = None):
+        super().__init__()
+        self.pool = pool or nn.Identity()
+        self.net = mlp(2 * (pool.out_dim if pool is not None else latent_dim), 1, hidden)
 
     def forward(self, eps: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([eps, goal], -1)).squeeze(-1)  # (...,)
+        return self.net(torch.cat([self.pool(eps), self.pool(goal)], -1)).squeeze(-1)  # (...,)
 
 
 class LatentReplayBuffer(ReplayBuffer):
@@ -139,13 +169,15 @@ class ThinkingSAC(SAC):
                  hidden: int = 256, lr: float = 3e-4, gamma: float = 0.9, tau: float = 0.005,
                  buffer_size: int = 100_000, think_horizon: int = 3, lam: float = 0.5,
                  dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu",
-                 horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None):
+                 horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None,
+                 pooled: bool = False):
         self.variant = VARIANTS[variant]
         if self.variant.thinking and dynamics is None:
             raise ValueError(f"variant {variant!r} thinks and needs a world model")
         obs_dim = obs_dim_of(latent_dim, pose_dim)
+        view = PooledObs(latent_dim, n_nodes, pose_dim) if pooled else None
         super().__init__(obs_dim, act_dim, hidden, lr, gamma, tau, buffer_size=1, seed=seed, device=device,
-                         alpha0=alpha0, target_entropy=target_entropy)
+                         alpha0=alpha0, target_entropy=target_entropy, view=view)
         self.horizon = horizon  # T: an imagined step advances t/T by 1/T
         self.buffer = LatentReplayBuffer(obs_dim, act_dim, n_nodes, buffer_size)
         self.latent_dim, self.pose_dim = latent_dim, pose_dim
@@ -153,7 +185,7 @@ class ThinkingSAC(SAC):
         self.dynamics = dynamics if self.variant.thinking else None
         self.reward_model = self.r_optimizer = None
         if self.variant.reward_model:
-            self.reward_model = RewardModel(latent_dim, hidden).to(self.device)
+            self.reward_model = RewardModel(latent_dim, hidden, view.pool if pooled else None).to(self.device)
             self.r_optimizer = torch.optim.Adam(self.reward_model.parameters(), lr=lr)
         self.imagined_steps = 0
 

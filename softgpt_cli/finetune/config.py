@@ -47,6 +47,14 @@ class FinetuneConfig(SACConfig):
     """Adam learning rate of the world model while finetuning (sr from scratch, full fine-tuned)."""
     softgpt_batch_size: int = 16
     """Windows of real episodes per SoftGPT gradient step."""
+    policy_input: str = "nodes"
+    """What the actor, critics and reward model see of eps and E(g): "nodes" (every object
+    node's embedding, K x hidden numbers each) or "pooled" (mean and max over the nodes)."""
     torch_threads: int = 1
     """CPU threads for torch while finetuning (0: torch's default); its networks are small,
     and more threads than free cores slow every update many times over."""
+
+    def __post_init__(self):
+        if self.policy_input not in ("nodes", "pooled"):
+            from softgpt_cli.errors import UserError
+            raise UserError(f"finetune.policy_input must be 'nodes' or 'pooled', got {self.policy_input!r}")

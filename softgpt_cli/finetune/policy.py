@@ -26,7 +26,7 @@ class Policy:
     def __init__(self, ck: dict, device: str = "cpu"):
         from softgpt_cli.config import recipe_from_dict
         from softgpt_cli.rl.sac import Actor
-        from softgpt_cli.finetune.agent import obs_dim_of
+        from softgpt_cli.finetune.agent import PooledObs, obs_dim_of
         from softgpt_cli.finetune.inputs import skeleton_from_record
         from softgpt_cli.finetune.latent import Perception
         from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
@@ -41,8 +41,11 @@ class Policy:
         encoder.load_state_dict(ck["encoder"]["model"])
         self.perceive = Perception(skeleton_from_record(ck["skeleton"], device), encoder, device)
         tool = TOOLS[get_task(self.task).tool]
-        self.actor = Actor(obs_dim_of(self.perceive.latent_dim, tool.pose_dim), tool.action_dim,
-                           self.recipe.finetune.hidden).to(device)
+        latent = self.perceive.latent_dim
+        view = PooledObs(latent, self.perceive.n_nodes, tool.pose_dim) \
+            if self.recipe.finetune.policy_input == "pooled" else None
+        self.actor = Actor(obs_dim_of(latent, tool.pose_dim), tool.action_dim, self.recipe.finetune.hidden,
+                           view).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
         self.actor.eval()
         self.goals_path = ck["paths"].get("goals")

@@ -141,7 +141,8 @@ class Finetuner:
         self.agent = ThinkingSAC(self.perceive.latent_dim, spec.pose_dim, spec.action_dim, self.perceive.n_nodes,
                                  variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
                                  ft.lam, dynamics, seed=seed, device=device, horizon=recipe.sim.horizon,
-                                 alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim)
+                                 alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim,
+                                 pooled=ft.policy_input == "pooled")
         # the variants that do not think are ~10x cheaper per update: give them more of them
         self.updates_per_interval = ft.updates_per_interval if self.variant.thinking \
             else ft.plain_updates_per_step * ft.update_every

@@ -22,21 +22,23 @@ def mlp(inp: int, out: int, hidden: int) -> nn.Sequential:
 
 
 class SoftQNetwork(nn.Module):
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, view: nn.Module | None = None):
         super().__init__()
-        self.net = mlp(obs_dim + act_dim, 1, hidden)
+        self.view = view or nn.Identity()  # what of the observation the network sees (no weights)
+        self.net = mlp(getattr(view, "out_dim", obs_dim) + act_dim, 1, hidden)
 
     def forward(self, obs, act):
-        return self.net(torch.cat([obs, act], -1)).squeeze(-1)  # (B,)
+        return self.net(torch.cat([self.view(obs), act], -1)).squeeze(-1)  # (B,)
 
 
 class Actor(nn.Module):
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, view: nn.Module | None = None):
         super().__init__()
-        self.trunk = mlp(obs_dim, 2 * act_dim, hidden)
+        self.view = view or nn.Identity()
+        self.trunk = mlp(getattr(view, "out_dim", obs_dim), 2 * act_dim, hidden)
 
     def forward(self, obs):
-        mean, log_std = self.trunk(obs).chunk(2, -1)
+        mean, log_std = self.trunk(self.view(obs)).chunk(2, -1)
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
         return mean, log_std
 
@@ -89,13 +91,16 @@ class SAC:
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, lr: float = 3e-4,
                  gamma: float = 0.99, tau: float = 0.005, buffer_size: int = 100_000, seed: int = 0,
-                 device: str = "cpu", alpha0: float = 1.0, target_entropy: float | None = None):
+                 device: str = "cpu", alpha0: float = 1.0, target_entropy: float | None = None,
+                 view: nn.Module | None = None):
+        """``view``: a weightless module mapping observations to what the networks see (with an
+        ``out_dim``), e.g. pooled latents; the buffer keeps whole observations."""
         torch.manual_seed(seed)
         self.device = torch.device(device)
         self.gamma, self.tau = gamma, tau
-        self.actor = Actor(obs_dim, act_dim, hidden).to(self.device)
-        self.qf1, self.qf2 = SoftQNetwork(obs_dim, act_dim, hidden), SoftQNetwork(obs_dim, act_dim, hidden)
-        self.qf1_target, self.qf2_target = SoftQNetwork(obs_dim, act_dim, hidden), SoftQNetwork(obs_dim, act_dim, hidden)
+        self.actor = Actor(obs_dim, act_dim, hidden, view).to(self.device)
+        self.qf1, self.qf2 = (SoftQNetwork(obs_dim, act_dim, hidden, view) for _ in range(2))
+        self.qf1_target, self.qf2_target = (SoftQNetwork(obs_dim, act_dim, hidden, view) for _ in range(2))
         self.qf1_target.load_state_dict(self.qf1.state_dict())
         self.qf2_target.load_state_dict(self.qf2.state_dict())
         for m in (self.qf1, self.qf2, self.qf1_target, self.qf2_target):
