@@ -122,7 +122,7 @@ def dataset_info(file, as_json):
         "contact_samples": sum(c["contact"] for c in comp.values()),
         "steps": sum(c["steps"] for c in comp.values()),
         "split": {"train": len(train), "valid": len(valid)},
-        "cells": [{"a": a, "b": b, **c, "paper": TABLE1.get((a, b))} for (a, b), c in sorted(comp.items())],
+        "cells": [{"tool": a, "shape": b, **c, "paper": TABLE1.get((a, b))} for (a, b), c in sorted(comp.items())],
     }
     for k in ("skeleton_quality", "metrics"):
         if k in attrs:
@@ -163,7 +163,7 @@ def _unfinished_info(file: Path, left: dict, as_json: bool) -> None:
             "parts_folder": left["folder"], "episodes": left["parts"],
             "contact_samples": sum(c["contact"] for c in comp.values()),
             "steps": sum(c["steps"] for c in comp.values()),
-            "cells": [{"a": a, "b": b, **c, "paper": TABLE1.get((a, b))} for (a, b), c in sorted(comp.items())]}
+            "cells": [{"tool": a, "shape": b, **c, "paper": TABLE1.get((a, b))} for (a, b), c in sorted(comp.items())]}
     if as_json:
         click.echo(json.dumps(info))
         return

@@ -69,7 +69,7 @@ def test_dataset_info_json_and_table(tmp_path):
     info = json.loads(res.output)
     assert info["kind"] == "interaction" and info["episodes"] == 4 and info["steps"] == 12
     assert info["contact_samples"] == sum(int(d["contact"].sum()) for d in written.values())
-    cell = {(c["a"], c["b"]): c for c in info["cells"]}[("knife", "ball")]
+    cell = {(c["tool"], c["shape"]): c for c in info["cells"]}[("knife", "ball")]
     assert cell["paper"] == 8973 and cell["episodes"] == 2
     res = run("dataset", "info", str(path))
     assert res.exit_code == 0 and "8973" in res.output

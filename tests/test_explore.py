@@ -27,7 +27,7 @@ def test_every_table1_cell_records_a_valid_file(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert softgpt("dataset", "validate", str(out)).returncode == 0
     info = json.loads(softgpt("dataset", "info", str(out), "--json").stdout)
-    got = {(c["a"], c["b"]) for c in info["cells"]}
+    got = {(c["tool"], c["shape"]) for c in info["cells"]}
     assert got == set(cells())
     for c in info["cells"]:  # --all at a tiny scale asks for one contact sample per cell
         assert c["contact"] >= 1 and c["paper"] is not None
