@@ -5,6 +5,10 @@ simulator's goal banks included, so no stage module has to import the CLI frame 
 """
 from __future__ import annotations
 
+import contextlib
+import signal
+import threading
+
 
 class Console:
     """rich output on stderr; log lines go through it so they don't break progress bars."""
@@ -33,6 +37,23 @@ class Console:
     def progress_note(cls, done: int, total: int, unit: str) -> None:
         """Record how far the stage is (shown if the user interrupts it)."""
         cls.note = (int(done), int(total), unit)
+
+    @classmethod
+    @contextlib.contextmanager
+    def keep_together(cls):
+        """Hold Ctrl-C back until the block ends: a unit of work written to disk and the count
+        shown after an interrupt change together (else the message could miss the last one)."""
+        if threading.current_thread() is not threading.main_thread():
+            yield
+            return
+        caught = []
+        previous = signal.signal(signal.SIGINT, lambda *a: caught.append(a))
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+        if caught:
+            raise KeyboardInterrupt
 
     @classmethod
     def progress(cls):

@@ -109,9 +109,20 @@ def write_report(path: Path, pipe, data: Path, graphs: Path, model: Path, result
     figs.mkdir(exist_ok=True)
     r = pipe.recipe
     thr = r.evaluate.threshold
-    curves = cv.collect([d / "finetune"])
-    cv.plot(curves, figs / "learning_curves.png", thr)
-    table = cv.episodes_to_threshold(curves, thr)
+    table = {}
+    if r.run.tasks:
+        curves = cv.collect([d / "finetune"])
+        cv.plot(curves, figs / "learning_curves.png", thr)
+        table = cv.episodes_to_threshold(curves, thr)
+        learning = f"""![learning curves](figures/learning_curves.png)
+
+{cv.table_markdown(table, thr)}
+
+Did SoftGPT-full need fewer real episodes than SAC?
+
+{_verdict(table)}"""
+    else:
+        learning = "(none: this recipe's run.tasks is empty, so nothing was finetuned)"
     snaps = []
     for (task, variant, seed), summ in results.items():
         if summ.get("snapshots") and Path(summ["snapshots"]).exists():
@@ -141,13 +152,7 @@ softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platfor
 
 ## 4. Learning curves
 
-![learning curves](figures/learning_curves.png)
-
-{cv.table_markdown(table, thr)}
-
-Did SoftGPT-full need fewer real episodes than SAC?
-
-{_verdict(table)}
+{learning}
 
 ## 5. Final metrics (test seeds disjoint from training; mean over test episodes and seeds)
 
