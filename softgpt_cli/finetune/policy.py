@@ -42,8 +42,9 @@ class Policy:
         self.perceive = Perception(skeleton_from_record(ck["skeleton"], device), encoder, device)
         tool = TOOLS[get_task(self.task).tool]
         latent = self.perceive.latent_dim
-        view = PooledObs(latent, self.perceive.n_nodes, tool.pose_dim) \
-            if self.recipe.finetune.policy_input == "pooled" else None
+        # a checkpoint from before finetune.policy_input saw every node
+        pooled = ck["recipe"].get("finetune", {}).get("policy_input", "nodes") == "pooled"
+        view = PooledObs(latent, self.perceive.n_nodes, tool.pose_dim) if pooled else None
         self.actor = Actor(obs_dim_of(latent, tool.pose_dim), tool.action_dim, self.recipe.finetune.hidden,
                            view).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
