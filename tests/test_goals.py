@@ -53,11 +53,13 @@ def test_oracle_reaches_its_goal_and_the_env_samples_pairs(bank_dir):
     for goal in env.goals:
         obs, info = env.reset(seed=5, options={"goal": goal})
         assert info["goal"] == f"test/{goal.index}" and info["norm_inc_iou"] == 0.0
-        np.testing.assert_array_equal(env.particles(), goal.initial_particles)  # the goal's own start
+        np.testing.assert_array_equal(env.particles(), goal.initial_particles)  # the goal's own start,
+        assert np.abs(env.sim.state()["F"] - np.eye(3)).max() > 1e-4  # settled: its deformation too
         oracle = scripted_policy("shaping", env.cfg, goal.params)
         for t in range(env.max_steps):
             obs, r, _, truncated, info = env.step(oracle.act(obs, t))
         assert truncated and info["norm_inc_iou"] >= 0.9
+        np.testing.assert_array_equal(env.particles(), goal.particles)  # so the program replays the goal
     starts = {env.reset(seed=s)[1]["goal"] for s in range(12)}
     assert starts == {"test/0", "test/1"}  # reset(seed) draws a goal of the split from the seed
     env.close()

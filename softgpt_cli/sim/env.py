@@ -25,6 +25,7 @@ from collections import OrderedDict
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import seeding
 
 from softgpt_cli import world
 from softgpt_cli.sim import lqt
@@ -79,7 +80,9 @@ class DoughEnv(gymnasium.Env):
         The shape settles under gravity first (``sim.settle_time``; settled shapes are cached
         per start shape and settings), so a zero action does not change it.
         options: {"particles": (n,3)} and/or {"pose": (D,)} start from a given state (as given: unsettled);
-        {"target": Target} sets the target from this episode on (goal banks: sim/goals.py).
+        {"start_seed": s} starts from the settled shape that ``reset(seed=s)`` starts from (a goal's
+        start, deformation included); {"target": Target} sets the target from this episode on
+        (goal banks: sim/goals.py).
         """
         super().reset(seed=seed)
         options = options or {}
@@ -87,7 +90,9 @@ class DoughEnv(gymnasium.Env):
             self._target = self._resolve_target(options["target"])
         particles = options.get("particles")
         if particles is None:
-            particles = make_shape(self.shape, self.cfg.n_particles, self.np_random, self.cfg.randomize,
+            start = options.get("start_seed")
+            rng = self.np_random if start is None else seeding.np_random(int(start))[0]
+            particles = make_shape(self.shape, self.cfg.n_particles, rng, self.cfg.randomize,
                                    floor_y=self.tool.floor_y)
             particles = np.asarray(particles, np.float32)
             rest = settled(self.sim, particles)

@@ -22,6 +22,7 @@ import gymnasium
 import numpy as np
 
 from softgpt_cli import world
+from softgpt_cli.console import warn
 from softgpt_cli.errors import UserError
 
 SPLITS = ("train", "test")
@@ -219,6 +220,7 @@ class GoalEnv(gymnasium.Wrapper):
             raise UserError(f"{str(bank.path)!r} holds no {split} goals")
         super().__init__(DoughEnv(t.tool, t.shape, cfg, target="initial", device=device, **kw))
         self.goal: Goal | None = None
+        self._warned = False
 
     def __getattr__(self, name):
         if name.startswith("_") or name == "env":
@@ -231,8 +233,18 @@ class GoalEnv(gymnasium.Wrapper):
         if goal is None:
             goal = self.goals[int(np.random.default_rng(seed).integers(len(self.goals)))]
         self.goal = goal
-        options.update(particles=goal.initial_particles, pose=goal.initial_pose, target=goal.target)
-        obs, info = self.env.reset(seed=seed, options=options)
+        # The goal's own start: its seed's settled shape, deformation gradient included, so that
+        # the goal's program reproduces the goal (the stored positions alone would start at F = I:
+        # an unsettled dough that sags, and scattered pieces that relax differently).
+        obs, info = self.env.reset(seed=seed, options={**options, "start_seed": goal.seed,
+                                                       "pose": goal.initial_pose, "target": goal.target})
+        if np.abs(self.env.particles() - goal.initial_particles).max() > 1e-5:  # other engine or code version
+            if not self._warned:
+                warn(f"the goals of {str(self.bank.path)!r} do not start where their seeds start here; "
+                     f"episodes start from the stored positions (unsettled)")
+                self._warned = True
+            obs, info = self.env.reset(seed=seed, options={**options, "particles": goal.initial_particles,
+                                                           "pose": goal.initial_pose, "target": goal.target})
         return obs, info | {"goal": f"{goal.split}/{goal.index}"}
 
     def step(self, action):
