@@ -231,3 +231,32 @@ def test_finetune_world_model_step_is_pretrains_and_honours_node_weight():
         assert set(logs) >= {"world_model/latent", "world_model/total"}
         after.append(torch.cat([p.detach().flatten() for p in model.parameters()]))
     assert not torch.allclose(after[0], after[1])
+
+
+def test_pooled_input_sees_every_node_alike_and_trains():
+    """finetune.policy_input = pooled: the actor, critics and reward model see mean and max over
+    the object nodes (4h + D + 1 numbers), so reordering the nodes changes nothing, while the
+    whole observation (for thinking) stays in the buffer."""
+    h, Kn = 4, 6
+    L = Kn * h
+    agent = ThinkingSAC(L, D, A, Kn, "s", hidden=32, seed=0, buffer_size=100, pooled=True)
+    assert agent.actor.trunk[0].in_features == 4 * h + D + 1
+    assert agent.reward_model.net[0].in_features == 4 * h
+    rng = np.random.default_rng(0)
+    obs = torch.as_tensor(rng.random((5, 2 * L + D + 1)), dtype=torch.float32)
+    perm = torch.as_tensor(rng.permutation(Kn))
+    shuffled = obs.clone()
+    for part in (0, 1):  # eps and E(g): the same node order change
+        block = obs[:, part * L:(part + 1) * L].unflatten(-1, (Kn, h))
+        shuffled[:, part * L:(part + 1) * L] = block[:, perm].flatten(-2)
+    act = torch.zeros(5, A)
+    torch.testing.assert_close(agent.actor(obs), agent.actor(shuffled))
+    torch.testing.assert_close(agent.qf1(obs, act), agent.qf1(shuffled, act))
+    obs[:, 0] += 1.0  # one node's feature moves: the pooled view sees it
+    assert not torch.allclose(agent.actor(obs)[0], agent.actor(shuffled)[0])
+    for i in range(40):
+        o = rng.random(2 * L + D + 1).astype(np.float32)
+        agent.buffer.add(o, rng.uniform(-1, 1, A), rng.random(), o, 0.0, rng.integers(0, Kn, Kn),
+                         rng.integers(0, Kn, Kn), step=i % 8)
+    assert agent.buffer.obs.shape[1] == 2 * L + D + 1
+    assert np.isfinite(list(agent.update(8).values())).all()
