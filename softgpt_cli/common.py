@@ -61,6 +61,30 @@ def stage_options(default_output: str | None = None, output_help: str = "Output 
     return deco
 
 
+def default_envs() -> int:
+    """Scenes in parallel when none are asked for: one per core."""
+    import os
+    return os.cpu_count() or 1
+
+
+def check_envs(B: int) -> int:
+    """``B`` if it is a valid number of scenes in parallel, else a UserError."""
+    if B < 1:
+        raise UserError(f"--envs must be at least 1, got {B}")
+    return B
+
+
+def envs_option(fn):
+    """``--envs B``: scenes in parallel (sim/vec.py); the command receives ``envs`` (checked, an int)."""
+    @click.option("--envs", type=int, default=None,
+                  help="Scenes simulated in parallel, one worker process each; the data does not depend on it "
+                       "[default: the number of cores].")
+    @functools.wraps(fn)
+    def wrapper(*a, envs, **kw):
+        return fn(*a, envs=check_envs(default_envs() if envs is None else envs), **kw)
+    return wrapper
+
+
 from softgpt_cli.console import Console, log, warn, watch_steps  # noqa: E402,F401 (their home; re-exported)
 
 

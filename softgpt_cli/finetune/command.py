@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from softgpt_cli.common import stage_options
+from softgpt_cli.common import envs_option, stage_options
 from softgpt_cli.errors import UserError
 
 
@@ -19,8 +19,9 @@ from softgpt_cli.errors import UserError
 @click.option("--episodes", type=int, help="Real training episodes [default: recipe finetune.episodes].")
 @click.option("--goals", "goals", type=click.Path(path_type=Path),
               help="Goal bank (softgpt make-targets) [default: datasets/targets/TASK.h5].")
+@envs_option
 @stage_options(default_output="policy.pt")
-def finetune(task, model_path, skeleton_path, variant, episodes, goals, args):
+def finetune(task, model_path, skeleton_path, variant, episodes, goals, envs, args):
     """Learn a goal-oriented policy for TASK on the SoftGPT latent state (paper II-B).
 
     Writes the checkpoint (-o, also the evaluator's policy) and a learning log
@@ -41,5 +42,5 @@ def finetune(task, model_path, skeleton_path, variant, episodes, goals, args):
     from softgpt_cli.finetune.run import finetune as run_finetune
 
     out = run_finetune(task, variant, model_path, skeleton_path, args.output, recipe, args.seed, args.device,
-                       episodes, args.overwrite, goals)
+                       episodes, args.overwrite, goals, envs)
     click.echo(f"wrote {out}")

@@ -30,6 +30,12 @@ def make_env(task: str, sim_cfg, device: str, goals: Path | None = None, split: 
     return make_task_env(task, sim_cfg, device, goals=goals_path(task, goals), split=split)
 
 
+def make_scenes(task: str, sim_cfg, device: str, goals: Path | None, split: str, B: int):
+    """``B`` of the task's goal-conditioned envs in lockstep (sim.vec.Scenes) on ``split``'s goals."""
+    from softgpt_cli.sim.vec import Scenes
+    return Scenes(task, B, sim_cfg, device, goals=goals_path(task, goals), split=split)
+
+
 def goal_points(goal, sim_cfg) -> np.ndarray:
     """Surface cloud (P, 3) of a goal's state, resampled like an observation."""
     from softgpt_cli.sim.surface import surface_points
@@ -37,9 +43,10 @@ def goal_points(goal, sim_cfg) -> np.ndarray:
                           np.random.default_rng(GOAL_SURFACE_SEED))
 
 
-def pose_fn(env):
-    """The env's action -> next-pose mapping as a batched torch function."""
-    return env.tool.pose_fn(env.scale)
+def pose_fn(scenes):
+    """The scenes' action -> next-pose mapping as a batched torch function (every scene's is the same)."""
+    tool, scale = scenes.call("tool")[0], scenes.call("scale")[0]
+    return tool.pose_fn(scale)
 
 
 # ---------------------------------------------------------------- skeleton model files

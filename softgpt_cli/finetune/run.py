@@ -7,11 +7,16 @@ real steps the actor, critics and reward model take ``updates_per_interval``
 gradient steps; every ``softgpt_every`` the variant's world model (sr, full)
 takes ``softgpt_updates`` steps of its own loss on the run's real episodes.
 
-Resumable: after each episode its log row is appended, then one checkpoint dict
-(agent with buffer and RNG, world model, the log rows, counters, settings, model
-hashes) is written over the output atomically. A rerun with the same settings
-restores it and rewrites the log from the checkpoint's rows, so the log, the
-buffer and the schedule continue without gaps or repeats.
+Episodes run in rounds of ``round_episodes`` (rl/rounds.py): a round's episodes act with
+the policy as at its start and run on ``envs`` scenes at once; then their steps are replayed
+in episode order, each real step followed by the updates above, so the log does not depend
+on ``envs``.
+
+Resumable: after each round its log rows are appended, then one checkpoint dict
+(agent with buffer and RNG, the round's acting policy, world model, the log rows, counters,
+settings, model hashes) is written over the output atomically. A rerun with the same settings
+restores it and rewrites the log from the checkpoint's rows, so the log, the buffer and the
+schedule continue without gaps or repeats (a kill mid-round redoes that round).
 """
 from __future__ import annotations
 
@@ -25,12 +30,13 @@ import numpy as np
 
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.checkpoint import as_numpy, atomic_write, save_checkpoint
-from softgpt_cli.common import Console, log, warn, watch_steps
+from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
 from softgpt_cli.finetune.agent import policy_obs  # noqa: F401 (also imported from here)
 from softgpt_cli.finetune.policy import CHECKPOINT_KIND, CHECKPOINT_VERSION, read_checkpoint
 from softgpt_cli.finetune.variants import get_variant
+from softgpt_cli.sim.vec import Episode
 from softgpt_cli.world import TOOLS, get_task
 
 METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
@@ -110,14 +116,53 @@ class Models:
             self.hashes["goals_sha256"] = fmt.file_sha256(goals_path)
 
 
-class Finetuner:
-    """One run: env, frozen perception, the agent, the world model and the counters."""
+class RealEpisode(Episode):
+    """One real episode as its scene runs it: the policy's observations, actions and rewards, and the
+    perception of each frame, kept for the replay after the round (``Finetuner.replay``)."""
 
-    def __init__(self, task: str, variant: str, models: Models, recipe: Recipe, seed: int, device: str):
+    def __init__(self, tuner: "Finetuner", index: int, act):
+        super().__init__(episode_seed(tuner.seed, index))  # the seed draws a (start, goal) pair of the bank
+        self.tuner, self.index, self.policy = tuner, index, act
+        self.steps: list[tuple] = []  # (o, a, r, o2, done, link, link2, t): the replay buffer's rows
+
+    def start(self, obs, info, extra) -> None:
+        self.goal = self.tuner.goals[info["goal"]]
+        self.goal_eps = self.tuner.goal_embedding(self.goal)
+        self.frame = self.tuner.perceive(obs["points"])
+        self.frames, self.poses, self.contacts, self.ret, self.info = [self.frame], [obs["pose"]], [], 0.0, info
+
+    def obs_vector(self, frame: dict, pose, t: int) -> np.ndarray:
+        return policy_obs(frame["eps"], self.goal_eps, pose, t, self.tuner.recipe.sim.horizon)
+
+    def act(self, obs, t: int) -> np.ndarray:
+        self.o = self.obs_vector(self.frame, obs["pose"], t)
+        self.a = self.policy(self.o, t)
+        return self.a
+
+    def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
+        t = len(self.steps)
+        if info.get("blowup", False):
+            warn(f"episode {self.index}: the simulator blew up at step {t}; the episode ends there")
+            return True
+        frame2 = self.tuner.perceive(obs["points"])
+        self.steps.append((self.o, self.a, reward, self.obs_vector(frame2, obs["pose"], t + 1), float(terminated),
+                           self.frame["link"], frame2["link"], t))
+        self.ret += reward
+        self.frames.append(frame2), self.poses.append(obs["pose"]), self.contacts.append(bool(info.get("contact", False)))
+        self.frame, self.info = frame2, info
+        return False
+
+
+class Finetuner:
+    """One run: scenes, frozen perception, the agent, the world model and the counters."""
+
+    def __init__(self, task: str, variant: str, models: Models, recipe: Recipe, seed: int, device: str,
+                 bank, envs: int = 1):
         import torch
         from softgpt_cli.finetune.agent import ThinkingSAC
         from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics, world_model_for
         from softgpt_cli.finetune import inputs
+        from softgpt_cli.rl.rounds import Acting
 
         self.task, self.variant, self.recipe, self.seed = task, get_variant(variant), recipe, seed
         self.device = device
@@ -129,19 +174,23 @@ class Finetuner:
         self.hashes = models.hashes
         self.encoder_record = {k: models.ckpt[k] for k in ("model_config", "model")}
         self.perceive = Perception(skeleton_model, encoder, device)
-        self.env = inputs.make_env(task, recipe.sim, device, models.goals_path, "train")
-        self.goal, self._goal_eps = None, {}  # E(g) of the episode's goal; encoded once per goal
         ft, spec = recipe.finetune, TOOLS[self.tool]
+        # no more scenes than a round has episodes: the others would idle
+        self.scenes = inputs.make_scenes(task, recipe.sim, device, models.goals_path, "train",
+                                         min(envs, ft.round_episodes))
+        self.goals = {f"{g.split}/{g.index}": g for g in bank.split("train")}
+        self._goal_eps = {}  # E(g) per goal, encoded once
         self.world_model = self.wm_optimizer = dynamics = None
         if self.variant.thinking:
             self.world_model = world_model_for(self.variant, encoder, seed)
             params = [p for p in self.world_model.parameters() if p.requires_grad]
             self.wm_optimizer = torch.optim.Adam(params, lr=ft.softgpt_lr)
-            dynamics = SoftGPTDynamics(self.world_model, self.tool, inputs.pose_fn(self.env))
+            dynamics = SoftGPTDynamics(self.world_model, self.tool, inputs.pose_fn(self.scenes))
         self.agent = ThinkingSAC(self.perceive.latent_dim, spec.pose_dim, spec.action_dim, self.perceive.n_nodes,
                                  variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
                                  ft.lam, dynamics, seed=seed, device=device, horizon=recipe.sim.horizon,
                                  alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim)
+        self.acting = Acting(ft.round_episodes)
         # the variants that do not think are ~10x cheaper per update: give them more of them
         self.updates_per_interval = ft.updates_per_interval if self.variant.thinking \
             else ft.plain_updates_per_step * ft.update_every
@@ -151,11 +200,6 @@ class Finetuner:
         self.wall = 0.0
         self.settings = settings_of(task, variant, recipe, seed, self.hashes)
 
-
-    # ------------------------------------------------------------ one episode
-    def obs_vector(self, frame: dict, pose, t: int) -> np.ndarray:
-        return policy_obs(frame["eps"], self.goal, pose, t, self.recipe.sim.horizon)
-
     def goal_embedding(self, goal) -> np.ndarray:
         from softgpt_cli.finetune import inputs
         key = (goal.split, goal.index)
@@ -163,29 +207,28 @@ class Finetuner:
             self._goal_eps[key] = self.perceive(inputs.goal_points(goal, self.recipe.sim))["eps"]
         return self._goal_eps[key]
 
-    def run_episode(self, index: int) -> dict:
-        """One real episode with the schedule's updates; returns its log row."""
+    # ------------------------------------------------------------ one round (rl/rounds.py)
+    def run_round(self, start: int, stop: int, on_step=None) -> list[dict]:
+        """Episodes start..stop-1 of one round: collected with the round's policy, then replayed
+        in order with the schedule's updates; returns their log rows."""
+        t0 = time.perf_counter()
+        self.acting.begin(start, self.agent)
+        ft, act_dim = self.recipe.finetune, TOOLS[self.tool].action_dim
+        episodes = [RealEpisode(self, i, self.acting.actor_for(episode_seed(self.seed, i), ft.learning_starts, act_dim))
+                    for i in range(start, stop)]
+        self.scenes.run(episodes, on_step)
+        share = (time.perf_counter() - t0) / len(episodes)  # the scenes ran together: an equal share each
+        return [self.replay(ep, share) for ep in episodes]
+
+    def replay(self, ep: RealEpisode, collect_time: float) -> dict:
+        """Episode ``ep``'s steps into the buffer, each followed by the updates the schedule gives
+        that real step; returns its log row."""
         from softgpt_cli.finetune.latent import graph_episode, train_world_model
         ft, agent = self.recipe.finetune, self.agent
-        t0 = time.perf_counter()
-        obs, info = self.env.reset(seed=episode_seed(self.seed, index))  # a (start, goal) pair of the bank
-        self.goal = self.goal_embedding(self.env.goal)
-        frame = self.perceive(obs["points"])
-        frames, poses, contacts, ret, stats = [frame], [obs["pose"]], [], 0.0, {}
-        for t in range(self.recipe.sim.horizon):
-            o = self.obs_vector(frame, obs["pose"], t)
-            a = agent.act(o) if agent.global_step >= ft.learning_starts else agent.random_action()
-            obs2, r, terminated, truncated, info2 = self.env.step(a)
-            if info2.get("blowup", False):
-                warn(f"episode {index}: the simulator blew up at step {t}; the episode ends there")
-                break
-            frame2 = self.perceive(obs2["points"])
-            agent.buffer.add(o, a, r, self.obs_vector(frame2, obs2["pose"], t + 1), float(terminated),
-                             frame["link"], frame2["link"], step=t)
+        t0, stats = time.perf_counter(), {}
+        for o, a, r, o2, done, link, link2, t in ep.steps:
+            agent.buffer.add(o, a, r, o2, done, link, link2, step=t)
             agent.global_step += 1
-            ret += float(r)
-            frames.append(frame2), poses.append(obs2["pose"]), contacts.append(bool(info2.get("contact", False)))
-            obs, info, frame = obs2, info2, frame2
             step = agent.global_step
             if step >= ft.learning_starts and step % ft.update_every == 0:
                 for _ in range(self.updates_per_interval):
@@ -194,14 +237,13 @@ class Finetuner:
                 stats |= train_world_model(self.world_model, self.wm_optimizer, self.graph_episodes,
                                            ft.softgpt_updates, ft.softgpt_batch_size, self.wm_rng,
                                            self.recipe.pretrain)
-            if terminated or truncated:
-                break
-        if self.world_model is not None and contacts:
-            self.graph_episodes.append(graph_episode(frames, poses, contacts, self.tool))
-        self.wall += time.perf_counter() - t0
-        row = {"episode": index, "task": self.task, "variant": self.variant.name, "seed": self.seed,
-               "goal": f"{self.env.goal.split}/{self.env.goal.index}", "return": ret, **{m: float(info.get(m, float("nan"))) for m in METRICS},
-               "steps": len(contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
+        if self.world_model is not None and ep.contacts:
+            self.graph_episodes.append(graph_episode(ep.frames, ep.poses, ep.contacts, self.tool))
+        self.wall += collect_time + time.perf_counter() - t0
+        row = {"episode": ep.index, "task": self.task, "variant": self.variant.name, "seed": self.seed,
+               "goal": f"{ep.goal.split}/{ep.goal.index}", "return": ep.ret,
+               **{m: float(ep.info.get(m, float("nan"))) for m in METRICS},
+               "steps": len(ep.contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
                "updates": agent.n_updates, "wall_time": round(self.wall, 3)}
         return row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
 
@@ -218,10 +260,12 @@ class Finetuner:
                 "episodes_done": len(self.rows), "log_rows": list(self.rows), "log_len": len(self.rows),
                 "wall_time": self.wall, "paths": self.paths, "hashes": self.hashes,
                 "skeleton": self.skeleton_record, "encoder": self.encoder_record,
-                "agent": self.agent.state_dict(), "world_model": wm, "torch_version": torch.__version__}
+                "agent": self.agent.state_dict(), "acting": self.acting.state_dict(), "world_model": wm,
+                "torch_version": torch.__version__}
 
     def restore(self, ck: dict) -> None:
         self.agent.load_state_dict(ck["agent"])
+        self.acting.load_state_dict(ck.get("acting"), self.agent)
         self.rows, self.wall = list(ck["log_rows"]), ck["wall_time"]
         if self.world_model is not None:
             wm = ck["world_model"]
@@ -232,15 +276,19 @@ class Finetuner:
 
 
 def finetune(task: str, variant: str | None, model_path, skeleton_path, output, recipe: Recipe, seed: int = 0,
-             device: str = "cpu", episodes: int | None = None, overwrite: bool = False, goals=None) -> Path:
+             device: str = "cpu", episodes: int | None = None, overwrite: bool = False, goals=None,
+             envs: int = 1) -> Path:
     """Train (or continue) the goal-oriented policy of ``variant`` on ``task``; returns ``output``.
 
     Episodes are (start, goal) pairs of the training goals of ``goals`` (a goal bank file;
-    default: the task's file in datasets/targets), which must match ``recipe.sim``.
+    default: the task's file in datasets/targets), which must match ``recipe.sim``. ``envs``
+    scenes run each round's episodes in parallel; the result does not depend on it.
     """
+    from softgpt_cli.common import check_envs
     get_task(task)
     variant = variant or recipe.finetune.variant
     get_variant(variant)
+    check_envs(envs)
     output, model_path = Path(output), Path(model_path)
     n_episodes = recipe.finetune.episodes if episodes is None else episodes
     if n_episodes < 1:
@@ -253,16 +301,18 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
         torch.set_num_threads(recipe.finetune.torch_threads)
     try:
         return _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes,
-                         overwrite, goals)
+                         overwrite, goals, envs)
     finally:
         torch.set_num_threads(threads)
 
 
-def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite, goals):
+def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite, goals,
+              envs):
     from softgpt_cli.finetune import inputs
+    from softgpt_cli.rl.rounds import round_end
     from softgpt_cli.sim.goals import read_bank
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device, goals)
-    read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before Taichi starts
+    bank = read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before Taichi starts
     inputs.init(device, recipe.sim)  # after the model files: a wrong file is refused before Taichi starts
     settings = settings_of(task, variant, recipe, seed, models.hashes)
     log_file = log_path_for(output)
@@ -278,23 +328,30 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
             log(f"{output} is already complete ({ck['episodes_done']} of {n_episodes} episodes)")
             return output
     output.parent.mkdir(parents=True, exist_ok=True)
-    tuner = Finetuner(task, variant, models, recipe, seed, device)
-    if ck is not None:
-        tuner.restore(ck)
-        log(f"resuming {output} after {len(tuner.rows)} episodes")
-    _write_rows(log_file, tuner.rows)  # truncate to the checkpoint's rows (or start empty)
-    with Console.progress() as progress:
-        bar = progress.add_task(f"finetune {task}/{variant}", total=n_episodes, completed=len(tuner.rows))
-        # step-level progress: a fraction of an episode per real step
-        watch_steps(tuner.env, lambda info: progress.advance(bar, 1 / recipe.sim.horizon))
-        for index in range(len(tuner.rows), n_episodes):
-            Console.progress_note(index, n_episodes, "episodes")
-            row = tuner.run_episode(index)
-            _append_row(log_file, row)
-            tuner.rows.append(row)
-            save_checkpoint(output, tuner.checkpoint())
-            progress.update(bar, completed=index + 1,
-                            description=f"finetune {task}/{variant} IoU {row['iou']:.3f} return {row['return']:.3f}")
+    tuner = Finetuner(task, variant, models, recipe, seed, device, bank, envs)
+    try:
+        if ck is not None:
+            tuner.restore(ck)
+            log(f"resuming {output} after {len(tuner.rows)} episodes")
+        _write_rows(log_file, tuner.rows)  # truncate to the checkpoint's rows (or start empty)
+        with Console.progress() as progress:
+            bar = progress.add_task(f"finetune {task}/{variant}", total=n_episodes, completed=len(tuner.rows))
+            index = len(tuner.rows)
+            while index < n_episodes:  # one round at a time; rows and checkpoint at its end only
+                Console.progress_note(index, n_episodes, "episodes")
+                stop = min(round_end(index, recipe.finetune.round_episodes), n_episodes)
+                # step-level progress: a fraction of an episode per real step of any scene
+                rows = tuner.run_round(index, stop, lambda ep: progress.advance(bar, 1 / recipe.sim.horizon))
+                for row in rows:
+                    _append_row(log_file, row)
+                    tuner.rows.append(row)
+                save_checkpoint(output, tuner.checkpoint())
+                index = stop
+                row = rows[-1]
+                progress.update(bar, completed=index, description=f"finetune {task}/{variant} IoU {row['iou']:.3f} "
+                                                                  f"return {row['return']:.3f}")
+    finally:
+        tuner.scenes.close()
     last = tuner.rows[-1]
     log(f"{task}/{variant}: {len(tuner.rows)} episodes, {last['env_steps']} real steps, "
         f"{last['imagined_steps']} imagined, final IoU {last['iou']:.3f} ({tuner.wall:.1f} s)")

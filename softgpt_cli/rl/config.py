@@ -8,7 +8,7 @@ from dataclasses import dataclass
 class SACConfig:
     RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
         "hidden": "[1, 65536]", "lr": "(0, 1]", "gamma": "[0, 1]", "tau": "(0, 1]", "batch_size": "[1, inf)",
-        "buffer_size": "[1, inf)", "learning_starts": "[0, inf)",
+        "buffer_size": "[1, inf)", "learning_starts": "[0, inf)", "round_episodes": "[1, 100000]",
     }
     hidden: int = 256
     """Hidden width of actor and critics (and of finetune's reward model)."""
@@ -24,3 +24,8 @@ class SACConfig:
     """Replay buffer capacity (transitions)."""
     learning_starts: int = 16
     """Random actions before the first update."""
+    round_episodes: int = 2
+    """R: episodes collected per round, all acting with the policy as at the round's start, the
+    round's updates run after it in episode order (rl/rounds.py). The data then does not depend on
+    how many scenes run in parallel (--envs); R = 1 is the freshest policy, R >= --envs keeps every
+    scene busy."""

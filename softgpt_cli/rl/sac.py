@@ -40,6 +40,17 @@ class Actor(nn.Module):
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
         return mean, log_std
 
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False, generator: torch.Generator | None = None) -> np.ndarray:
+        """One action in [-1, 1] for one observation: tanh of a Gaussian draw (noise from ``generator``,
+        a CPU generator, when given: an episode's own stream) or of the mean."""
+        o = torch.as_tensor(obs, dtype=torch.float32, device=next(self.parameters()).device)[None]
+        mean, log_std = self(o)
+        if deterministic:
+            return torch.tanh(mean)[0].cpu().numpy()
+        noise = torch.randn(mean.shape, generator=generator).to(mean.device)
+        return torch.tanh(mean + log_std.exp() * noise)[0].cpu().numpy()
+
     def sample(self, obs):
         """Reparameterised action in [-1, 1], its log-probability, and the mean action."""
         mean, log_std = self(obs)
@@ -117,14 +128,12 @@ class SAC:
     def alpha(self) -> float:
         return float(self.log_alpha.detach().exp())
 
-    @torch.no_grad()
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)[None]
-        a, _, mean = self.actor.sample(o)
-        return (mean if deterministic else a)[0].cpu().numpy()
+    def act(self, obs: np.ndarray, deterministic: bool = False, generator: torch.Generator | None = None) -> np.ndarray:
+        return self.actor.act(obs, deterministic, generator)
 
-    def random_action(self) -> np.ndarray:
-        return self.rng.uniform(-1, 1, self.act_dim).astype(np.float32)
+    def random_action(self, rng: np.random.Generator | None = None) -> np.ndarray:
+        """Uniform in [-1, 1]^A, from ``rng`` (an episode's own) or the agent's."""
+        return (self.rng if rng is None else rng).uniform(-1, 1, self.act_dim).astype(np.float32)
 
     # ------------------------------------------------------------ losses
     def q_target(self, batch) -> torch.Tensor:

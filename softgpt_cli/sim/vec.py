@@ -1,47 +1,199 @@
-"""B scenes stepping together: ``make_vec_env(task_or_cell, B, sim)``, a gymnasium VectorEnv.
+"""B scenes stepping together: ``make_vec_env`` (a gymnasium VectorEnv) and lockstep episodes over it.
 
 B > 1 runs a pool of one-thread worker processes (gymnasium's AsyncVectorEnv, started with
 "spawn": a forked Taichi runtime is not safe), one scene each; B = 1 runs the scene in this
-process on all cores. Why processes and not a batched engine with a scene axis: README.md.
+process on all cores (SyncVectorEnv: no worker, no copy through pipes). Why processes and not
+a batched engine with a scene axis: README.md.
 
 Seeding is per scene, as for one environment: ``reset(seed=[s_0, ..., s_{B-1}])`` starts
 scene i exactly as ``DoughEnv.reset(seed=s_i)`` would. On the CPU the engine's results do not
 depend on the thread count, so the same seeds give the same data whatever B (tested).
+
+The stages do not drive the vector env by hand: :class:`Scenes` runs a list of
+:class:`Episode` objects B at a time in lockstep. Each episode brings its scene's seed and
+reset options (a goal, a start state), picks its actions and records what it sees; scenes
+finish at different times (a blow-up or a stage's own stop ends one early) and wait, unstepped,
+for the others. Autoreset is disabled: a new episode starts only when the runner resets it.
 """
 from __future__ import annotations
 
 import dataclasses
 import functools
 
+import gymnasium
+import numpy as np
+
 from softgpt_cli import world
+from softgpt_cli.common import check_envs
 from softgpt_cli.sim.config import SimConfig
 
 
-def _make_scene(task_or_cell, sim: SimConfig, device: str, threads: int):
+def _make_scene(task_or_cell, sim: SimConfig, device: str, threads: int, wrap=None, env_kw=None):
     from softgpt_cli.sim.env import DoughEnv
     from softgpt_cli.sim.goals import make_task_env
 
     sim = dataclasses.replace(sim, threads=threads)
     if isinstance(task_or_cell, str):
-        return make_task_env(task_or_cell, sim, device)
-    tool, shape = task_or_cell
-    return DoughEnv(tool, shape, sim, target="initial", device=device)
+        env = make_task_env(task_or_cell, sim, device, **(env_kw or {}))
+    else:
+        tool, shape = task_or_cell
+        env = DoughEnv(tool, shape, sim, target="initial", device=device)
+    return Scene(env if wrap is None else wrap(env))
 
 
-def make_vec_env(task_or_cell, B: int, sim: SimConfig = SimConfig(), device: str = "cpu"):
-    """``B`` scenes of a task (its target) or of a (tool, shape) cell (target "initial")."""
-    import gymnasium
+def make_vec_env(task_or_cell, B: int, sim: SimConfig | None = None, device: str = "cpu", wrap=None, **env_kw):
+    """``B`` scenes of a task (its goal-conditioned env; ``env_kw``: make_task_env's goals, split)
+    or of a (tool, shape) cell (target "initial"). ``wrap``: a picklable env -> env applied to each
+    scene (a stage's own start rule). Autoreset is disabled."""
+    from gymnasium.vector import AutoresetMode
 
+    sim = sim or SimConfig()
     if isinstance(task_or_cell, str):
         world.get_task(task_or_cell)
     else:
         world.check_pair(*task_or_cell)
-    if B < 1:
-        from softgpt_cli.errors import UserError
-
-        raise UserError(f"--envs must be >= 1, got {B}")
+    check_envs(B)
+    mode = AutoresetMode.DISABLED
     if B == 1:
-        return gymnasium.vector.SyncVectorEnv([functools.partial(_make_scene, task_or_cell, sim, device,
-                                                                 sim.threads)])
-    fns = [functools.partial(_make_scene, task_or_cell, sim, device, 1) for _ in range(B)]
-    return gymnasium.vector.AsyncVectorEnv(fns, context="spawn", daemon=True)
+        fn = functools.partial(_make_scene, task_or_cell, sim, device, sim.threads, wrap, env_kw)
+        return gymnasium.vector.SyncVectorEnv([fn], autoreset_mode=mode)
+    fns = [functools.partial(_make_scene, task_or_cell, sim, device, 1, wrap, env_kw) for _ in range(B)]
+    return gymnasium.vector.AsyncVectorEnv(fns, context="spawn", daemon=True, autoreset_mode=mode)
+
+
+class Scene(gymnasium.Wrapper):
+    """One scene of a lockstep batch: its own reset options and an idle flag, both set with ``set_attr``.
+
+    A vector reset gives every scene the same options and a vector step steps every scene; a
+    lockstep batch needs each scene's own options (its goal) and lets a finished scene wait
+    without stepping (a blown-up DoughEnv refuses to step again)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.next_options = None  # merged into the next reset's options, then cleared
+        self.idle = False
+        self._obs = _blank(env.observation_space)
+
+    def reset(self, *, seed=None, options=None):
+        options = {**(options or {}), **(self.next_options or {})} or None
+        self.next_options = None
+        self._obs, info = self.env.reset(seed=seed, options=options)
+        return self._obs, info
+
+    def step(self, action):
+        if self.idle:
+            return self._obs, 0.0, False, False, {}
+        out = self.env.step(action)
+        self._obs = out[0]
+        return out
+
+
+def _blank(space):
+    """Zeros shaped like an observation of ``space`` (what an idle scene that never ran shows)."""
+    if hasattr(space, "spaces") and isinstance(space.spaces, dict):
+        return {k: _blank(s) for k, s in space.spaces.items()}
+    return np.zeros(space.shape, space.dtype)
+
+
+class Episode:
+    """One episode of a lockstep batch; a stage subclasses it.
+
+    ``seed`` and ``options`` start its scene (``reset(seed=..., options=...)``); ``reads`` names
+    scene methods (``particles``, ``pose``) whose values ``start`` and ``record`` get in ``extra``.
+    The episode is over when the env ends it (terminated: a blow-up or a goal; truncated: the
+    horizon) or when ``record`` returns True.
+    """
+
+    reads: tuple[str, ...] = ()
+
+    def __init__(self, seed: int | None, options: dict | None = None):
+        self.seed, self.options = seed, options
+
+    def start(self, obs: dict, info: dict, extra: dict) -> None:
+        """The scene's first observation."""
+
+    def act(self, obs: dict, t: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def record(self, obs: dict, reward: float, terminated: bool, truncated: bool, info: dict,
+               extra: dict) -> bool:
+        """One step's outcome; True ends the episode here."""
+        return False
+
+
+class Scenes:
+    """B scenes running :class:`Episode` lists in lockstep (see the module docstring)."""
+
+    def __init__(self, task_or_cell, B: int, sim: SimConfig | None = None, device: str = "cpu", wrap=None,
+                 **env_kw):
+        self.vec = make_vec_env(task_or_cell, B, sim, device, wrap=wrap, **env_kw)
+        self.B = B
+        self._idle = [False] * B
+
+    def run(self, episodes: list[Episode], on_step=None) -> None:
+        """Run ``episodes`` B at a time, in order; ``on_step(episode)`` after each of an episode's steps."""
+        for k in range(0, len(episodes), self.B):
+            self._batch(episodes[k:k + self.B], on_step)
+
+    def _batch(self, batch: list[Episode], on_step) -> None:
+        n, B = len(batch), self.B
+        live = np.arange(B) < n
+        pad = [None] * (B - n)
+        self.vec.set_attr("next_options", [ep.options for ep in batch] + pad)
+        obs, infos = self.vec.reset(seed=[ep.seed for ep in batch] + pad,
+                                    options={"reset_mask": live.copy()} if n < B else None)
+        self._set_idle(~live)
+        extra = self._read(batch)
+        for i, ep in enumerate(batch):
+            ep.start(_row(obs, i), _info(infos, i), extra[i])
+        t = 0
+        while live.any():
+            actions = np.zeros((B, *self.vec.single_action_space.shape), np.float32)
+            for i in np.flatnonzero(live):
+                actions[i] = batch[i].act(_row(obs, i), t)
+            obs, rewards, terminated, truncated, infos = self.vec.step(actions)
+            extra = self._read(batch)
+            for i in np.flatnonzero(live):
+                stop = batch[i].record(_row(obs, i), float(rewards[i]), bool(terminated[i]), bool(truncated[i]),
+                                       _info(infos, i), extra[i])
+                if stop or terminated[i] or truncated[i]:
+                    live[i] = False
+                if on_step is not None:
+                    on_step(batch[i])
+            if live.any():
+                self._set_idle(~live)
+            t += 1
+
+    def _set_idle(self, idle) -> None:
+        idle = [bool(x) for x in idle]
+        if idle != self._idle:  # one round trip to the workers, only when a scene starts or stops waiting
+            self.vec.set_attr("idle", idle)
+            self._idle = idle
+
+    def _read(self, batch: list[Episode]) -> list[dict]:
+        names = sorted({r for ep in batch for r in ep.reads})
+        values = {name: self.vec.call(name) for name in names}
+        return [{name: np.array(values[name][i]) for name in ep.reads} for i, ep in enumerate(batch)]
+
+    def call(self, name: str, *args) -> tuple:
+        """``name(*args)`` on every scene (e.g. an attribute such as the tool)."""
+        return self.vec.call(name, *args)
+
+    def close(self) -> None:
+        self.vec.close()
+
+
+def _row(obs, i: int):
+    """Scene i's observation out of the batched one."""
+    return {k: _row(v, i) for k, v in obs.items()} if isinstance(obs, dict) else obs[i]
+
+
+def _info(infos: dict, i: int) -> dict:
+    """Scene i's info dict out of the vector env's batched one (keys it had, plain Python scalars)."""
+    out = {}
+    for k, v in infos.items():
+        if k.startswith("_") or not infos.get("_" + k, np.ones(i + 1, bool))[i]:
+            continue
+        x = _info(v, i) if isinstance(v, dict) else v[i]
+        out[k] = x.item() if isinstance(x, np.generic) else x
+    return out
