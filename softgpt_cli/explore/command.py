@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from softgpt_cli.common import stage_options
+from softgpt_cli.common import envs_option, stage_options
 from softgpt_cli.errors import UserError
 
 
@@ -29,8 +29,9 @@ def _shard(value: str) -> tuple[int, int]:
 @click.option("--keep-agents", is_flag=True,
               help="Keep the agents' checkpoints (e.g. data.h5.agents/) after success, to grow the file later with the "
                    "same agents [default: removed].")
+@envs_option
 @stage_options(default_output="data.h5")
-def explore(tool, shape, all_cells, samples, episodes, scale, shard, keep_agents, args):
+def explore(tool, shape, all_cells, samples, episodes, scale, shard, keep_agents, envs, args):
     """Run the maximum-exploration SAC agent and record point clouds and tool poses."""
     if not all_cells and not (tool and shape):
         raise UserError("give --tool and --shape, or --all")
@@ -49,5 +50,5 @@ def explore(tool, shape, all_cells, samples, episodes, scale, shard, keep_agents
     jobs = jobs_for(tool, shape, all_cells, samples if samples is not None else ex.samples,
                     episodes if episodes is not None else ex.episodes, scale if scale is not None else ex.scale)
     out = run_explore(args.output, jobs, recipe, args.seed, args.device, _shard(shard), args.overwrite,
-                      keep_agents=keep_agents)
+                      keep_agents=keep_agents, envs=envs)
     click.echo(f"wrote {out}")

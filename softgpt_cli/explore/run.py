@@ -6,10 +6,21 @@ environment (``DoughEnv(target="initial")``) rewards the growth of the shape los
 the explorer adds a pull to the dough of the same size as the shape reward
 (``contact_shaping``) and starts the tool touching the dough (``start_clearance``).
 
-Resumable: after each episode the agent's checkpoint (with the finished
-episode inside it) is saved atomically, then the episode is written. A kill at
-any point loses at most the episode in progress; on resume, a checkpointed
-episode the file lacks is written first, so nothing is lost or duplicated.
+Schedule (rl/rounds.py), so that the file does not depend on ``--envs``: a cell's
+episodes (attempts, blown-up ones included) run in rounds of ``explore.round_episodes``
+consecutive numbers. Every episode of a round acts with the policy as at the round's
+start, with its own noise generator seeded from its episode seed, and takes random
+actions at step t while (the agent's steps before the round) + t < ``learning_starts``.
+The round's episodes run on B scenes at once (ceil(R / B) lockstep batches); then, in
+episode order, each step goes into the replay buffer followed by ``updates_per_step``
+updates once the agent has ``learning_starts`` steps (as many updates as one update per
+step always gave). The contact budget (``--samples``) and the blow-up count are applied
+in that order too, so a round may record fewer episodes than it ran.
+
+Resumable: at the end of each round the agent's checkpoint (with the round's recorded
+episodes inside it) is saved atomically, then the episodes are written. A kill at any
+point loses at most the round in progress (rerun, it gives the same episodes); on resume,
+checkpointed episodes the file lacks are written first, so nothing is lost or duplicated.
 """
 from __future__ import annotations
 
@@ -26,7 +37,9 @@ from softgpt_cli.checkpoint import as_numpy, load_checkpoint, save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
+from softgpt_cli.sim.vec import Episode
 from softgpt_cli.world import TABLE1, TOOLS, cells, check_pair
+
 
 def features(obs: dict, t: int, horizon: int) -> np.ndarray:
     """What the explorer sees: tool pose, dough centroid/spread/extent, a coarse occupancy, time."""
@@ -72,94 +85,139 @@ def settings_of(recipe: Recipe, seed: int, shard: tuple[int, int]) -> dict:
             "recipe": Recipe(sim=recipe.sim, explore=ex).section_hash("sim", "explore")}
 
 
-class CellExplorer:
-    """Runs one Table 1 cell: env + agent + the episode loop."""
+class ExploreEpisode(Episode):
+    """One explorer episode as its scene runs it: the frames to record and the transitions to replay."""
 
-    def __init__(self, job: Job, recipe: Recipe, seed: int, shard: tuple[int, int], device: str,
-                 ckpt_path: Path):
-        from softgpt_cli.rl.sac import SAC
-        from softgpt_cli.sim.env import DoughEnv
+    def __init__(self, cell: "CellExplorer", index: int, act, contact_left: int | None):
+        ex = cell.recipe.explore
+        # the tool starts at the explorer's own clearance from the (settled) dough
+        super().__init__(episode_seed(cell.seed, cell.shard[0], cell.cell_index, index),
+                         {"clearance": ex.start_clearance})
+        self.cell, self.index, self.policy, self.contact_left = cell, index, act, contact_left
+        self.reads = ("particles", "shape_params") if ex.record_particles else ("shape_params",)
+        self.steps: list[tuple] = []  # (features, action, reward, next features, done): the replay's rows
+        self.infos: list[dict] = []  # each step's info (metrics, contact)
 
-        self.job, self.recipe, self.seed, self.shard = job, recipe, seed, shard
-        self.cell_index = cells().index((job.tool, job.shape))
-        self.env = DoughEnv(job.tool, job.shape, recipe.sim, target="initial", device=device)
-        ex = recipe.explore
-        self.agent = SAC(feature_dim(job.tool), TOOLS[job.tool].action_dim, ex.hidden, ex.lr, ex.gamma,
-                         ex.tau, ex.buffer_size, seed=episode_seed(seed, shard[0], self.cell_index, 999_999))
-        self.ckpt_path = ckpt_path
-        self.episodes_done = 0
-        self.next_index = 0
-        self.pending = None
-        self.on_step = None  # called as on_step(steps, contact steps) after each step: the progress bar
-        if ckpt_path.exists():
-            ck = load_checkpoint(ckpt_path, "explore agent checkpoint", keys=("agent", "pending"))
-            self.agent.load_state_dict(ck["agent"])
-            self.episodes_done, self.pending = ck["episodes_done"], as_numpy(ck["pending"])
-            self.next_index = ck["next_index"]
+    def start(self, obs, info, extra) -> None:
+        self.frames = {"points": [obs["points"]], "tool_pose": [obs["pose"]], "action": [], "reward": [], "contact": []}
+        self.particles = [extra["particles"]] if "particles" in extra else None
+        self.shape_params = extra["shape_params"]
+        self.feat, self.prev, self.n_contact = features(obs, 0, self.cell.recipe.sim.horizon), info, 0
 
-    def save(self, pending) -> None:
-        save_checkpoint(self.ckpt_path, {"agent": self.agent.state_dict(), "episodes_done": self.episodes_done,
-                                         "next_index": self.next_index, "pending": pending})
+    def act(self, obs, t: int) -> np.ndarray:
+        self.a = self.policy(self.feat, t)
+        return self.a
 
-    def run_episode(self, index: int, contact_left: int | None):
-        """One episode; returns (data, attrs) or None when the simulator blew up at once."""
-        ex, horizon = self.recipe.explore, self.recipe.sim.horizon
-        ep_seed = episode_seed(self.seed, self.shard[0], self.cell_index, index)
-        obs, info = self.env.reset(seed=ep_seed)
-        p = self.env.particles()  # the same dough, the tool at the explorer's own clearance
-        obs, info = self.env.reset(options={"particles": p, "pose": self.env.tool.initial_pose(p, ex.start_clearance)})
-        frames = {"points": [obs["points"]], "tool_pose": [obs["pose"]], "action": [], "reward": [], "contact": []}
-        particles = [self.env.particles()] if ex.record_particles else None
-        feat = features(obs, 0, horizon)
-        prev = info
-        n_contact = 0
-        for t in range(horizon):
-            learning = self.agent.global_step >= ex.learning_starts
-            a = self.agent.act(feat) if learning else self.agent.random_action()
-            obs, r, terminated, truncated, info = self.env.step(a)
-            if info.get("blowup", False):
-                warn(f"{self.job.tool}/{self.job.shape} episode {index}: simulator blew up at step {t}; "
-                     f"episode ended, the bad frame is not recorded")
-                break
-            r += contact_shaping(prev, info, ex.contact_weight, ex.contact_bonus)
-            next_feat = features(obs, t + 1, horizon)
-            self.agent.buffer.add(feat, a, r, next_feat, float(terminated))
-            self.agent.global_step += 1
-            if learning:
-                for _ in range(ex.updates_per_step):
-                    self.agent.update(ex.batch_size)
-            frames["points"].append(obs["points"])
-            frames["tool_pose"].append(obs["pose"])
-            frames["action"].append(a)
-            frames["reward"].append(r)
-            frames["contact"].append(bool(info["contact"]))
-            if particles is not None:
-                particles.append(self.env.particles())
-            n_contact += bool(info["contact"])
-            feat, prev = next_feat, info
-            if self.on_step is not None:
-                self.on_step(t + 1, n_contact)
-            if terminated or truncated or (contact_left is not None and n_contact >= contact_left):
-                break
-        if not frames["action"]:
+    def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
+        ex, t, job = self.cell.recipe.explore, len(self.steps), self.cell.job
+        if info.get("blowup", False):
+            warn(f"{job.tool}/{job.shape} episode {self.index}: simulator blew up at step {t}; "
+                 f"episode ended, the bad frame is not recorded")
+            return True
+        reward += contact_shaping(self.prev, info, ex.contact_weight, ex.contact_bonus)
+        next_feat = features(obs, t + 1, self.cell.recipe.sim.horizon)
+        self.steps.append((self.feat, self.a, reward, next_feat, float(terminated)))
+        self.infos.append(info)
+        for k, v in (("points", obs["points"]), ("tool_pose", obs["pose"]), ("action", self.a), ("reward", reward),
+                     ("contact", bool(info["contact"]))):
+            self.frames[k].append(v)
+        if self.particles is not None:
+            self.particles.append(extra["particles"])
+        self.n_contact += bool(info["contact"])
+        self.feat, self.prev = next_feat, info
+        return self.contact_left is not None and self.n_contact >= self.contact_left
+
+    def result(self, steps: int):
+        """(data, attrs) of the episode's first ``steps`` steps, or None when it has none."""
+        if steps == 0:
             return None
-        data = {k: np.asarray(v) for k, v in frames.items()}
+        data = {k: np.asarray(v[:steps + 1] if k in ("points", "tool_pose") else v[:steps])
+                for k, v in self.frames.items()}
         data["action"] = data["action"].astype(np.float32)
-        if particles is not None:
-            data["particles"] = np.asarray(particles, np.float32)
-        attrs = {"seed": ep_seed, "final_loss": float(prev["loss"]),
-                 "final_density_loss": float(prev["density_loss"]), "final_sdf_loss": float(prev["sdf_loss"]),
-                 "shape_params": json.dumps(getattr(self.env, "shape_params", {}), default=float)}
+        if self.particles is not None:
+            data["particles"] = np.asarray(self.particles[:steps + 1], np.float32)
+        last = self.infos[steps - 1]  # the metrics of the last kept step
+        attrs = {"seed": self.seed, "final_loss": float(last["loss"]),
+                 "final_density_loss": float(last["density_loss"]), "final_sdf_loss": float(last["sdf_loss"]),
+                 "shape_params": json.dumps(self.shape_params, default=float)}
         return data, attrs
 
 
+class CellExplorer:
+    """Runs one Table 1 cell: scenes + agent + rounds of episodes (rl/rounds.py)."""
+
+    def __init__(self, job: Job, recipe: Recipe, seed: int, shard: tuple[int, int], device: str,
+                 ckpt_path: Path, envs: int = 1):
+        from softgpt_cli.rl.rounds import Acting
+        from softgpt_cli.rl.sac import SAC
+        from softgpt_cli.sim.vec import Scenes
+
+        self.job, self.recipe, self.seed, self.shard = job, recipe, seed, shard
+        self.cell_index = cells().index((job.tool, job.shape))
+        ex = recipe.explore
+        self.scenes = Scenes((job.tool, job.shape), min(envs, ex.round_episodes), recipe.sim, device)
+        self.agent = SAC(feature_dim(job.tool), TOOLS[job.tool].action_dim, ex.hidden, ex.lr, ex.gamma,
+                         ex.tau, ex.buffer_size, seed=episode_seed(seed, shard[0], self.cell_index, 999_999))
+        self.acting = Acting(ex.round_episodes)
+        self.ckpt_path = ckpt_path
+        self.episodes_done = 0
+        self.next_index = 0
+        self.pending: list = []  # the last round's recorded episodes, saved before they are written
+        if ckpt_path.exists():
+            ck = load_checkpoint(ckpt_path, "explore agent checkpoint", keys=("agent", "pending"))
+            self.agent.load_state_dict(ck["agent"])
+            self.acting.load_state_dict(ck.get("acting"), self.agent)
+            self.episodes_done, self.pending = ck["episodes_done"], as_numpy(list(ck["pending"] or []))
+            self.next_index = ck["next_index"]
+
+    def save(self, pending: list) -> None:
+        save_checkpoint(self.ckpt_path, {"agent": self.agent.state_dict(), "acting": self.acting.state_dict(),
+                                         "episodes_done": self.episodes_done, "next_index": self.next_index,
+                                         "pending": pending})
+
+    def collect(self, start: int, stop: int, contact_left: int | None, on_step=None) -> list[ExploreEpisode]:
+        """Episodes start..stop-1 of one round, acting with the round's policy (B scenes at a time)."""
+        ex = self.recipe.explore
+        self.acting.begin(start, self.agent)
+        episodes = [ExploreEpisode(self, i, self.acting.actor_for(
+            episode_seed(self.seed, self.shard[0], self.cell_index, i), ex.learning_starts,
+            TOOLS[self.job.tool].action_dim), contact_left) for i in range(start, stop)]
+        self.scenes.run(episodes, on_step)
+        return episodes
+
+    def replay(self, ep: ExploreEpisode, contact_left: int | None):
+        """Episode ``ep``'s steps (up to the contact budget left now) into the buffer, each followed by
+        ``updates_per_step`` updates once learning; returns its (data, attrs) or None (no step)."""
+        ex, agent = self.recipe.explore, self.agent
+        steps = len(ep.steps)
+        if contact_left is not None:  # an earlier episode of the round may have used the budget up
+            contact = np.cumsum(ep.frames["contact"][:steps])
+            steps = min(steps, int(np.searchsorted(contact, contact_left)) + 1)
+        for feat, a, r, next_feat, done in ep.steps[:steps]:
+            learning = agent.global_step >= ex.learning_starts
+            agent.buffer.add(feat, a, r, next_feat, done)
+            agent.global_step += 1
+            if learning:
+                for _ in range(ex.updates_per_step):
+                    agent.update(ex.batch_size)
+        return ep.result(steps)
+
+    def close(self) -> None:
+        self.scenes.close()
+
+
 def explore(output: Path, jobs: list[Job], recipe: Recipe, seed: int, device: str,
-            shard: tuple[int, int] = (0, 1), overwrite: bool = False, keep_agents: bool = False) -> Path:
+            shard: tuple[int, int] = (0, 1), overwrite: bool = False, keep_agents: bool = False,
+            envs: int = 1) -> Path:
     """Fill each job's cell of ``output`` (resuming) and finalise the file.
 
+    ``envs`` scenes run each round's episodes in parallel; the file does not depend on it.
     The agents' checkpoints (``OUT.h5.agents/``) are removed after success unless ``keep_agents``
     (keep them to grow the file later with the same learning agents)."""
+    from softgpt_cli.common import check_envs
     from softgpt_cli.sim.engine import init_taichi
+
+    check_envs(envs)
 
     for j in jobs:
         check_pair(j.tool, j.shape)
@@ -184,7 +242,7 @@ def explore(output: Path, jobs: list[Job], recipe: Recipe, seed: int, device: st
             for i, job in enumerate(jobs):
                 before = sum(done[:i])
                 _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress,
-                              lambda n, b=before: Console.progress_note(b + n, total, unit))
+                              lambda n, b=before: Console.progress_note(b + n, total, unit), envs)
         writer.finalize()
     finally:
         writer.close()
@@ -204,44 +262,78 @@ def _done(c: dict, job: Job) -> bool:
     return c["contact"] >= job.samples if job.samples else c["episodes"] >= job.episodes
 
 
-def _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress, note=lambda n: None) -> None:
+def _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress, note=lambda n: None,
+                  envs: int = 1) -> None:
     c = writer.count(job.tool, job.shape)
     goal = job.samples or job.episodes
     bar = progress.add_task(f"explore {job.tool}/{job.shape} ({'contact samples' if job.samples else 'episodes'})",
                             total=goal, completed=_progress(c, job))
     if _done(c, job):
         return
-    cell = CellExplorer(job, recipe, seed, shard, device, agents_dir / f"{job.tool}__{job.shape}.pt")
-    if cell.pending is not None and c["episodes"] < cell.episodes_done:
-        writer.write_episode(job.tool, job.shape, *cell.pending)  # checkpointed but not yet written
+    cell = CellExplorer(job, recipe, seed, shard, device, agents_dir / f"{job.tool}__{job.shape}.pt", envs)
+    try:
+        missing = cell.episodes_done - c["episodes"]
+        for result in cell.pending[len(cell.pending) - missing:] if missing > 0 else []:
+            writer.write_episode(job.tool, job.shape, *result)  # checkpointed but not yet written
         c = writer.count(job.tool, job.shape)
-    horizon = recipe.sim.horizon
-    # step-level progress: a fraction of an episode per step, or the contact samples so far
-    cell.on_step = lambda t, n: progress.update(bar, completed=min(goal, (
-        c["contact"] + n if job.samples else c["episodes"] + t / horizon)))
+        _explore_rounds(cell, writer, c, progress, bar, note)
+    finally:
+        cell.close()
+
+
+def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
+    """Rounds of the cell's episodes until it has what it needs; each round's episodes are
+    recorded (checkpoint, then the files) in episode order when the round ends."""
+    from softgpt_cli.rl.rounds import round_end
+
+    job, recipe, horizon = cell.job, cell.recipe, cell.recipe.sim.horizon
+    goal = job.samples or job.episodes
     t0 = time.perf_counter()
     index = max(c["episodes"], cell.next_index)  # attempts, blown-up ones included
     blowups = 0
     while not _done(c, job):
         left = job.samples - c["contact"] if job.samples else None
-        result = cell.run_episode(index, left)
-        index += 1
-        if result is None:
-            blowups += 1
-            if blowups >= MAX_BLOWUPS:
-                raise UserError(_blowup_message(job, recipe, blowups))
-            continue
-        blowups = 0
-        if not recipe.explore.keep_noncontact:
-            result = (_only_contact(result[0]), result[1])
-            if result[0] is None:
+        stop = round_end(index, recipe.explore.round_episodes)
+        if not job.samples:  # no more episodes than the cell still needs (blow-ups take another round)
+            stop = min(stop, index + job.episodes - c["episodes"])
+        steps, contact = [0], [0]  # step-level progress: a fraction of an episode per step, or contact samples
+
+        def on_step(ep):
+            steps[0] += 1
+            contact[0] += bool(ep.frames["contact"][-1]) if ep.frames["contact"] else 0
+            progress.update(bar, completed=min(goal, c["contact"] + contact[0] if job.samples
+                                               else c["episodes"] + steps[0] / horizon))
+        episodes = cell.collect(index, stop, left, on_step)
+        have, recorded, failed = dict(c), [], None
+        for ep in episodes:  # in episode order, as one scene would have run them
+            index = ep.index + 1
+            result = cell.replay(ep, job.samples - have["contact"] if job.samples else None)
+            if result is None:
+                blowups += 1
+                if blowups >= MAX_BLOWUPS:
+                    failed = _blowup_message(job, recipe, blowups)
+                    break
                 continue
-        cell.episodes_done, cell.next_index = c["episodes"] + 1, index
-        cell.save(pending=result)
-        writer.write_episode(job.tool, job.shape, *result)
-        c = writer.count(job.tool, job.shape)
-        progress.update(bar, completed=_progress(c, job))
-        note(_progress(c, job))
+            blowups = 0
+            if not recipe.explore.keep_noncontact:
+                result = (_only_contact(result[0]), result[1])
+                if result[0] is None:
+                    continue
+            recorded.append(result)
+            have["episodes"] += 1
+            have["contact"] += int(np.sum(result[0]["contact"]))
+            if _done(have, job):
+                break
+        if recorded:
+            cell.episodes_done, cell.next_index = have["episodes"], index
+            cell.save(pending=recorded)
+            for result in recorded:
+                writer.write_episode(job.tool, job.shape, *result)
+                c = writer.count(job.tool, job.shape)
+                progress.update(bar, completed=_progress(c, job))
+                note(_progress(c, job))
+        if failed:
+            raise UserError(failed)
     log(f"{job.tool}/{job.shape}: {c['episodes']} episodes, {c['contact']} contact samples "
         f"({time.perf_counter() - t0:.1f} s)")
 

@@ -79,7 +79,8 @@ class DoughEnv(gymnasium.Env):
         The shape settles under gravity first (``sim.settle_time``; settled shapes are cached
         per start shape and settings), so a zero action does not change it.
         options: {"particles": (n,3)} and/or {"pose": (D,)} start from a given state (as given: unsettled);
-        {"target": Target} sets the target from this episode on (goal banks: sim/goals.py).
+        {"target": Target} sets the target from this episode on (goal banks: sim/goals.py);
+        {"clearance": c} starts the tool c above (or around) the dough instead of the tool's default gap.
         """
         super().reset(seed=seed)
         options = options or {}
@@ -101,7 +102,8 @@ class DoughEnv(gymnasium.Env):
         else:
             particles = rest["x"]
             self.sim.reset(particles, rest["F"], rest["Vr"])
-        pose = self.tool.initial_pose(particles) if pose is None else np.asarray(pose, float)
+        gap = {} if options.get("clearance") is None else {"clearance": float(options["clearance"])}
+        pose = self.tool.initial_pose(particles, **gap) if pose is None else np.asarray(pose, float)
         self.sim.set_tool_pose(pose)
         self._priority = self.np_random.random(len(particles))  # tracked surface: ranks for the episode
         self.t, self._blown = 0, False

@@ -28,7 +28,7 @@ from softgpt_cli.common import check_envs
 from softgpt_cli.sim.config import SimConfig
 
 
-def _make_scene(task_or_cell, sim: SimConfig, device: str, threads: int, wrap=None, env_kw=None):
+def _make_scene(task_or_cell, sim: SimConfig, device: str, threads: int, env_kw=None):
     from softgpt_cli.sim.env import DoughEnv
     from softgpt_cli.sim.goals import make_task_env
 
@@ -38,13 +38,12 @@ def _make_scene(task_or_cell, sim: SimConfig, device: str, threads: int, wrap=No
     else:
         tool, shape = task_or_cell
         env = DoughEnv(tool, shape, sim, target="initial", device=device)
-    return Scene(env if wrap is None else wrap(env))
+    return Scene(env)
 
 
-def make_vec_env(task_or_cell, B: int, sim: SimConfig | None = None, device: str = "cpu", wrap=None, **env_kw):
+def make_vec_env(task_or_cell, B: int, sim: SimConfig | None = None, device: str = "cpu", **env_kw):
     """``B`` scenes of a task (its goal-conditioned env; ``env_kw``: make_task_env's goals, split)
-    or of a (tool, shape) cell (target "initial"). ``wrap``: a picklable env -> env applied to each
-    scene (a stage's own start rule). Autoreset is disabled."""
+    or of a (tool, shape) cell (target "initial"). Autoreset is disabled."""
     from gymnasium.vector import AutoresetMode
 
     sim = sim or SimConfig()
@@ -55,9 +54,9 @@ def make_vec_env(task_or_cell, B: int, sim: SimConfig | None = None, device: str
     check_envs(B)
     mode = AutoresetMode.DISABLED
     if B == 1:
-        fn = functools.partial(_make_scene, task_or_cell, sim, device, sim.threads, wrap, env_kw)
+        fn = functools.partial(_make_scene, task_or_cell, sim, device, sim.threads, env_kw)
         return gymnasium.vector.SyncVectorEnv([fn], autoreset_mode=mode)
-    fns = [functools.partial(_make_scene, task_or_cell, sim, device, 1, wrap, env_kw) for _ in range(B)]
+    fns = [functools.partial(_make_scene, task_or_cell, sim, device, 1, env_kw) for _ in range(B)]
     return gymnasium.vector.AsyncVectorEnv(fns, context="spawn", daemon=True, autoreset_mode=mode)
 
 
@@ -124,9 +123,8 @@ class Episode:
 class Scenes:
     """B scenes running :class:`Episode` lists in lockstep (see the module docstring)."""
 
-    def __init__(self, task_or_cell, B: int, sim: SimConfig | None = None, device: str = "cpu", wrap=None,
-                 **env_kw):
-        self.vec = make_vec_env(task_or_cell, B, sim, device, wrap=wrap, **env_kw)
+    def __init__(self, task_or_cell, B: int, sim: SimConfig | None = None, device: str = "cpu", **env_kw):
+        self.vec = make_vec_env(task_or_cell, B, sim, device, **env_kw)
         self.B = B
         self._idle = [False] * B
 
@@ -173,7 +171,8 @@ class Scenes:
     def _read(self, batch: list[Episode]) -> list[dict]:
         names = sorted({r for ep in batch for r in ep.reads})
         values = {name: self.vec.call(name) for name in names}
-        return [{name: np.array(values[name][i]) for name in ep.reads} for i, ep in enumerate(batch)]
+        copy = lambda v: v.copy() if isinstance(v, np.ndarray) else v  # noqa: E731 (in-process scenes return their own arrays)
+        return [{name: copy(values[name][i]) for name in ep.reads} for i, ep in enumerate(batch)]
 
     def call(self, name: str, *args) -> tuple:
         """``name(*args)`` on every scene (e.g. an attribute such as the tool)."""
