@@ -82,7 +82,7 @@ def main() -> None:
     if recipe.finetune.torch_threads > 0:
         torch.set_num_threads(recipe.finetune.torch_threads)
     with tempfile.TemporaryDirectory() as tmp:
-        from softgpt_cli.sim.goals import make_bank
+        from softgpt_cli.sim.banks import make_bank
         os.environ["SOFTGPT_TARGETS"] = tmp  # a small goal bank at these settings, for this run only
         make_bank(Path(tmp) / "rolling.h5", "rolling", replace(recipe, goals=GoalConfig(2, 1)), picture=False)
         model, skel = make_models(Path(tmp), recipe)

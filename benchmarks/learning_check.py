@@ -37,7 +37,7 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
                work: Path) -> dict:
     from softgpt_cli.evaluate.run import evaluate
     from softgpt_cli.finetune.run import finetune
-    from softgpt_cli.sim.goals import make_bank
+    from softgpt_cli.sim.banks import make_bank
 
     secs = {"goals": 0.0, "finetune": 0.0, "evaluate": 0.0}
     scores: dict[str, list[float]] = {k: [] for k in ("policy", *REFERENCES)}

@@ -67,13 +67,6 @@ def default_envs() -> int:
     return os.cpu_count() or 1
 
 
-def check_envs(B: int) -> int:
-    """``B`` if it is a valid number of scenes in parallel, else a UserError."""
-    if B < 1:
-        raise UserError(f"--envs must be at least 1, got {B}")
-    return B
-
-
 def envs_option(fn):
     """``--envs B``: scenes in parallel (sim/vec.py); the command receives ``envs`` (checked, an int)."""
     @click.option("--envs", type=int, default=None,
@@ -81,6 +74,7 @@ def envs_option(fn):
                        "[default: the number of cores].")
     @functools.wraps(fn)
     def wrapper(*a, envs, **kw):
+        from softgpt_cli.sim.vec import check_envs  # before the stage loads anything heavy
         return fn(*a, envs=check_envs(default_envs() if envs is None else envs), **kw)
     return wrapper
 

@@ -90,17 +90,17 @@ def test_other_sim_settings_and_old_files_are_refused(bank_dir, tmp_path):
 
 def test_an_unfinished_bank_is_continued(bank_dir, tmp_path, monkeypatch):
     from softgpt_cli.config import load_recipe
-    from softgpt_cli.sim import goals
+    from softgpt_cli.sim import banks, goals
     d = fmt.read_bank_record(bank_dir / "shaping.h5")
     part = tmp_path / "shaping.h5"
     fmt.write_bank(part, "shaping", d["settings"], d["goals"][:3], "{}", 0, complete=False)  # killed after 3
     with pytest.raises(UserError, match="unfinished"):
         goals.read_bank(part, "shaping")
     made = []
-    run_goal = goals.run_goal
-    monkeypatch.setattr(goals, "run_goal", lambda *a, **k: made.append(a[3:6]) or run_goal(*a, **k))
-    goals.make_bank(part, "shaping", load_recipe(None, SETS), picture=False)
-    assert made == [("test", 0, 1)]
+    run_goals = banks.run_goals
+    monkeypatch.setattr(banks, "run_goals", lambda *a, **k: made.extend(a[4]) or run_goals(*a, **k))
+    banks.make_bank(part, "shaping", load_recipe(None, SETS), picture=False)
+    assert made == [("test", 1)]
     bank = goals.read_bank(part, "shaping")
     np.testing.assert_array_equal(bank.split("train")[0].particles, d["goals"][0]["particles"])
     np.testing.assert_allclose(bank.split("test")[1].particles, d["goals"][3]["particles"], atol=1e-4)

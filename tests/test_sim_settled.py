@@ -56,7 +56,7 @@ def test_gymnasium_env_checker_passes_without_warnings(task, tmp_path):
     from gymnasium.utils.env_checker import check_env
 
     from softgpt_cli.config import load_recipe
-    from softgpt_cli.sim.goals import make_bank
+    from softgpt_cli.sim.banks import make_bank
 
     recipe = load_recipe(sets=["sim.n_particles=600", "sim.lqt_points=2", "sim.horizon=8",
                                "sim.surface_points=64", "sim.settle_time=0.01", "goals.train=1", "goals.test=1"])
@@ -84,7 +84,9 @@ def test_scattered_pieces_settle_without_crushed_particles():
     """Pieces a few cells across used to collapse while settling (J ~ 1e-5 at 32^3) and then blow
     up under the gathering program; the compression limit keeps every particle's J >= SIG_MIN^3,
     and the program that blew up (test goal 1 of bank seed 0) runs through."""
-    from softgpt_cli.sim.goals import goal_seed, run_goal, task_sim
+    from softgpt_cli.sim.banks import run_goals
+    from softgpt_cli.sim.goals import task_sim
+    from softgpt_cli.sim.vec import Scenes
     from softgpt_cli.sim.kernels import SIG_MIN
 
     cfg = task_sim("gathering", dataclasses.replace(SimConfig(), threads=1))
@@ -93,6 +95,8 @@ def test_scattered_pieces_settle_without_crushed_particles():
         env.reset(seed=seed)
         J = np.linalg.det(env.sim.state()["F"].astype(np.float64))
         assert J.min() >= SIG_MIN ** 3 * 0.999, (seed, J.min())
-    goal, frames = run_goal(env, "gathering", cfg, "test", 0, 1, attempts=1)
-    assert len(frames) == cfg.horizon + 1
     env.close()
+    scenes = Scenes(("dual-flats", "random"), 1, cfg)
+    [(goal, frames)] = run_goals(scenes, "gathering", cfg, 0, [("test", 1)], attempts=1)
+    assert len(frames) == cfg.horizon + 1
+    scenes.close()

@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from softgpt_cli.checkpoint import atomic_write
-from softgpt_cli.common import log, stage_options
+from softgpt_cli.common import envs_option, log, stage_options
 from softgpt_cli.errors import UserError
 
 
@@ -25,7 +25,8 @@ from softgpt_cli.errors import UserError
               help="With --compare: normalized incremental IoU to reach [default: recipe evaluate.threshold].")
 @stage_options(default_output="results", output_help="Output folder: TASK.json, TASK.h5 and TASK_snapshots.png, "
                "or with --compare learning_curves.png and .md.")
-def evaluate(task, policy_path, episodes, goals, compare, threshold, args):
+@envs_option
+def evaluate(task, policy_path, episodes, goals, compare, threshold, envs, args):
     """Run a policy on the test goals, beside the oracle (each goal's own program), the
     task's default program and uniform random actions."""
     recipe = args.recipe()
@@ -58,7 +59,8 @@ def evaluate(task, policy_path, episodes, goals, compare, threshold, args):
         log(f"evaluating the newest {task} policy: {policy_path}")
     elif not policy_path.is_file():
         raise UserError(f"policy file {str(policy_path)!r} does not exist")
-    summary = run_eval(task, policy_path, args.output, recipe, args.seed, args.device, episodes, goals=goals)
+    summary = run_eval(task, policy_path, args.output, recipe, args.seed, args.device, episodes, goals=goals,
+                       envs=envs)
     if not args.quiet:
         print_table(summary)
     click.echo(f"wrote {args.output / (task + '.json')}, {args.output / (task + '.h5')} and {summary['snapshots']}")

@@ -22,10 +22,11 @@ import numpy as np
 
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.checkpoint import atomic_write
-from softgpt_cli.common import Console, warn, watch_steps
+from softgpt_cli.common import Console, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
-from softgpt_cli.world import get_task
+from softgpt_cli.sim.vec import Episode
+from softgpt_cli.world import get_task, get_tool
 
 METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 SNAPSHOT_FRAMES = 5
@@ -36,25 +37,35 @@ Actor = Callable[[dict, int], np.ndarray]
 """act(obs, t) -> action for one episode."""
 
 
-def run_episode(env, act: Actor, seed: int, keep_frames: bool, goal=None) -> dict:
-    """One test episode (from ``goal``'s start when given); per-step metrics (T+1), rewards (T), frames."""
-    obs, info = env.reset(seed=seed, options=None if goal is None else {"goal": goal})
-    rows = [info]
-    rewards, frames = [], [(env.particles(), obs["pose"])] if keep_frames else []
-    for t in range(env.max_steps):
-        obs, r, terminated, truncated, info = env.step(act(obs, t))
+class TestEpisode(Episode):
+    """One test episode from its goal's own start: per-step metrics (T+1), rewards (T), frames."""
+
+    def __init__(self, name: str, act: Actor, seed: int, goal, keep_frames: bool):
+        super().__init__(seed, {"goal": goal})
+        self.name, self.policy = name, act
+        self.reads = ("particles",) if keep_frames else ()
+
+    def start(self, obs, info, extra) -> None:
+        self.rows, self.rewards = [info], []
+        self.frames = [(extra["particles"], obs["pose"])] if self.reads else []
+
+    def act(self, obs, t: int) -> np.ndarray:
+        return self.policy(obs, t)
+
+    def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
         if info.get("blowup", False):
-            break
-        rows.append(info)
-        rewards.append(r)
-        if keep_frames:
-            frames.append((env.particles(), obs["pose"]))
-        if terminated or truncated:
-            break
-    out = {m: np.array([row[m] for row in rows], np.float32) for m in METRICS}
-    out["reward"] = np.array(rewards, np.float32)
-    out["frames"] = frames
-    return out
+            return True
+        self.rows.append(info)
+        self.rewards.append(reward)
+        if self.reads:
+            self.frames.append((extra["particles"], obs["pose"]))
+        return False
+
+    def result(self) -> dict:
+        out = {m: np.array([row[m] for row in self.rows], np.float32) for m in METRICS}
+        out["reward"] = np.array(self.rewards, np.float32)
+        out["frames"] = self.frames
+        return out
 
 
 def summarise(episodes: list[dict]) -> dict:
@@ -66,30 +77,39 @@ def summarise(episodes: list[dict]) -> dict:
             "std": {k: float(np.std(v)) for k, v in final.items()}}
 
 
-def reference_policies(env, task: str, sim_cfg, seed: int) -> dict[str, Callable[[object], Actor]]:
-    """Per goal, an actor of each reference: the goal's own program, the default program, random actions."""
+def reference_policies(action_dim: int, task: str, sim_cfg, seed: int) -> dict[str, Callable[[object, int], Actor]]:
+    """Per (goal, episode seed), an actor of each reference: the goal's own program, the default
+    program, random actions (from the episode's own generator: scores do not depend on --envs)."""
     from softgpt_cli.sim.targets import scripted_policy
 
     default = scripted_policy(task, sim_cfg)
-    rng = np.random.default_rng(seed)
-    return {"oracle": lambda goal: scripted_policy(task, sim_cfg, goal.params).act,
-            "default": lambda goal: default.act,
-            "random": lambda goal: lambda obs, t: rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)}
+
+    def random(goal, episode_seed: int) -> Actor:
+        rng = np.random.default_rng([seed, episode_seed])
+        return lambda obs, t: rng.uniform(-1, 1, action_dim).astype(np.float32)
+    return {"oracle": lambda goal, s: scripted_policy(task, sim_cfg, goal.params).act,
+            "default": lambda goal, s: default.act,
+            "random": random}
 
 
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
-             device: str, episodes: int | None = None, references: bool = True, goals: Path | None = None) -> dict:
+             device: str, episodes: int | None = None, references: bool = True, goals: Path | None = None,
+             envs: int = 1) -> dict:
     """Evaluate ``policy_path`` (and the references) on ``task``'s test goals; returns the summary.
 
     ``goals``: the goal bank (default: the one the policy was trained with, else the task's
     file in datasets/targets); its sim settings must be the policy's (or the recipe's).
+    ``envs`` scenes run the (independent) test episodes in parallel; the results do not depend on it.
     """
+    from softgpt_cli.sim.vec import check_envs
     from softgpt_cli.finetune import inputs
+    from softgpt_cli.sim.goals import read_bank
 
     get_task(task)
+    check_envs(envs)
     n = episodes or recipe.evaluate.episodes
     seeds = [recipe.evaluate.seed_offset + seed * 1000 + i for i in range(n)]
-    policies: dict[str, Callable[[object], Actor]] = {}
+    policies: dict[str, Callable[[object, int], Actor]] = {}
     parents, meta, sim_cfg = [], {}, recipe.sim
     if policy_path is not None:
         from softgpt_cli.finetune.policy import load_policy
@@ -100,33 +120,39 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
         if goals is None and policy.goals_path and Path(policy.goals_path).is_file():
             goals = Path(policy.goals_path)
 
-        def conditioned(goal) -> Actor:
-            policy.set_goal(inputs.goal_points(goal, sim_cfg))
-            return policy.act
+        def conditioned(goal, episode_seed) -> Actor:
+            g = policy.goal_embedding(inputs.goal_points(goal, sim_cfg))  # per episode: scenes run goals side by side
+            return lambda obs, t: policy.act(obs, t, goal=g)
         policies["policy"] = conditioned
         parents = [policy_path]
         meta = {"variant": policy.variant}
+    bank = read_bank(inputs.goals_path(task, goals), task, sim_cfg)  # refuses a bank of other sim settings
+    bank_goals = bank.split("test")
+    if not bank_goals:
+        raise UserError(f"{str(bank.path)!r} holds no test goals")
     from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.render import render_sequence
     init_taichi(device, sim_cfg.deterministic, sim_cfg.threads)
-    env = inputs.make_env(task, sim_cfg, device, goals, split="test")  # refuses a bank of other sim settings
-    parents.append(env.bank.path)
-    test_goals = [env.goals[i % len(env.goals)] for i in range(n)]
+    parents.append(bank.path)
+    test_goals = [bank_goals[i % len(bank_goals)] for i in range(n)]
     if references or not policies:
-        policies.update(reference_policies(env, task, sim_cfg, seed))
+        policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed))
     out_dir.mkdir(parents=True, exist_ok=True)
-    results, all_eps, t0 = {}, {}, time.perf_counter()
-    with Console.progress() as progress:  # step-level, over every policy's test episodes
-        bar = progress.add_task(f"evaluate {task}", total=len(policies) * n * env.max_steps)
-        watch_steps(env, lambda info: progress.advance(bar))
-        for k, (name, make) in enumerate(policies.items()):
-            all_eps[name] = []
-            for i, (s, g) in enumerate(zip(seeds, test_goals)):
-                Console.progress_note(k * n + i, len(policies) * n, "test episodes")
-                all_eps[name].append(run_episode(env, make(g), s, keep_frames=(i == 0), goal=g))
-                progress.update(bar, completed=(k * n + i + 1) * env.max_steps)  # episodes may end early
-            results[name] = summarise(all_eps[name])
-    env.close()
+    # every (policy, test episode) is independent: one list, run B at a time
+    runs = [TestEpisode(name, make(g, s), s, g, keep_frames=(i == 0))
+            for name, make in policies.items() for i, (s, g) in enumerate(zip(seeds, test_goals))]
+    t0 = time.perf_counter()
+    scenes = inputs.make_scenes(task, sim_cfg, device, bank.path, "test", min(envs, len(runs)))
+    try:
+        with Console.progress() as progress:  # step-level, over every policy's test episodes
+            bar = progress.add_task(f"evaluate {task}", total=len(runs) * sim_cfg.horizon)
+            Console.progress_note(0, len(runs), "test episodes")
+            scenes.run(runs, lambda ep: progress.advance(bar))
+            progress.update(bar, completed=len(runs) * sim_cfg.horizon)  # episodes may end early
+    finally:
+        scenes.close()
+    all_eps = {name: [ep.result() for ep in runs if ep.name == name] for name in policies}
+    results = {name: summarise(eps) for name, eps in all_eps.items()}
     if "oracle" in results and results["oracle"]["mean"]["norm_inc_iou"] < ORACLE_MIN:
         warn(f"{task}: the oracle (each goal's own program) reaches only "
              f"{results['oracle']['mean']['norm_inc_iou']:.3f} normalized incremental IoU (< {ORACLE_MIN}); "

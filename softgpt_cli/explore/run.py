@@ -214,7 +214,7 @@ def explore(output: Path, jobs: list[Job], recipe: Recipe, seed: int, device: st
     ``envs`` scenes run each round's episodes in parallel; the file does not depend on it.
     The agents' checkpoints (``OUT.h5.agents/``) are removed after success unless ``keep_agents``
     (keep them to grow the file later with the same learning agents)."""
-    from softgpt_cli.common import check_envs
+    from softgpt_cli.sim.vec import check_envs
     from softgpt_cli.sim.engine import init_taichi
 
     check_envs(envs)

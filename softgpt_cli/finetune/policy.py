@@ -48,20 +48,25 @@ class Policy:
         self.goals_path = ck["paths"].get("goals")
         self.goal = None
 
+    def goal_embedding(self, points: np.ndarray) -> np.ndarray:
+        """E(g) of a goal's surface cloud (P, 3) (``inputs.goal_points``)."""
+        return self.perceive(points)["eps"]
+
     def set_goal(self, points: np.ndarray) -> None:
-        """Condition on a goal: its surface cloud (P, 3) (``inputs.goal_points``), encoded to E(g)."""
-        self.goal = self.perceive(points)["eps"]
+        """Condition on a goal: its surface cloud (P, 3), encoded to E(g)."""
+        self.goal = self.goal_embedding(points)
 
     @torch.no_grad()
-    def act(self, obs: dict, t: int) -> np.ndarray:
-        """obs {"points" (P, 3), "pose" (D,)} at step t -> action in [-1, 1]^A (the tanh of the mean)."""
+    def act(self, obs: dict, t: int, goal: np.ndarray | None = None) -> np.ndarray:
+        """obs {"points" (P, 3), "pose" (D,)} at step t -> action in [-1, 1]^A (the tanh of the mean).
+
+        ``goal``: an E(g) from :meth:`goal_embedding` (episodes side by side), else the set goal."""
         from softgpt_cli.finetune.agent import policy_obs
-        if self.goal is None:
+        goal = self.goal if goal is None else goal
+        if goal is None:
             raise RuntimeError("set_goal(points) before act(): the policy is goal-conditioned")
         eps = self.perceive(obs["points"])["eps"]
-        o = policy_obs(eps, self.goal, obs["pose"], t, self.sim.horizon)
-        _, _, mean = self.actor.sample(torch.as_tensor(o, dtype=torch.float32, device=self.device)[None])
-        return mean[0].cpu().numpy()
+        return self.actor.act(policy_obs(eps, goal, obs["pose"], t, self.sim.horizon), deterministic=True)
 
 
 def read_checkpoint(path: Path) -> dict:

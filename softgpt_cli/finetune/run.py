@@ -284,7 +284,7 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
     default: the task's file in datasets/targets), which must match ``recipe.sim``. ``envs``
     scenes run each round's episodes in parallel; the result does not depend on it.
     """
-    from softgpt_cli.common import check_envs
+    from softgpt_cli.sim.vec import check_envs
     get_task(task)
     variant = variant or recipe.finetune.variant
     get_variant(variant)

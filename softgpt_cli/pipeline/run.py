@@ -35,6 +35,8 @@ from softgpt_cli.world import TABLE1, cells, check_pair, get_task
 class Pipeline:
     def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str):
         self.recipe, self.dir, self.seed, self.device = recipe, run_dir, seed, device
+        from softgpt_cli.common import default_envs
+        self.envs = recipe.run.envs or default_envs()
         self.manifest_path = run_dir / "run.json"
         self.stages_done = 0
         self.jobs = self.explore_jobs()  # bad cells, tasks or variants fail before anything is written
@@ -85,7 +87,7 @@ class Pipeline:
         jobs = self.jobs
         self.stage("explore", {"recipe": r.section_hash("sim", "explore"), "jobs": [j.__dict__ for j in jobs],
                                "seed": self.seed}, [], [data],
-                   lambda: explore(data, jobs, r, self.seed, self.device))
+                   lambda: explore(data, jobs, r, self.seed, self.device, envs=self.envs))
 
         from softgpt_cli.skeleton.run import skeletonise_file
         self.stage("skeletonise", {"recipe": r.section_hash("skeleton"), "seed": self.seed}, [data], [graphs, skel],
@@ -95,12 +97,13 @@ class Pipeline:
         self.stage("pretrain", {"recipe": r.section_hash("pretrain"), "seed": self.seed}, [graphs], [model],
                    lambda: pretrain([graphs], model, r, self.seed, self.device))
 
-        from softgpt_cli.sim.goals import make_bank
+        from softgpt_cli.sim.banks import make_bank
         banks = {}
         for task in r.run.tasks:
             banks[task] = d / "goals" / f"{task}.h5"
             self.stage(f"goals/{task}", {"recipe": r.section_hash("sim", "goals"), "seed": self.seed}, [],
-                       [banks[task]], lambda t=task: make_bank(banks[t], t, r, self.seed, self.device))
+                       [banks[task]], lambda t=task: make_bank(banks[t], t, r, self.seed, self.device,
+                                                               envs=self.envs))
 
         from softgpt_cli.finetune.run import finetune
         policies = []
@@ -113,7 +116,7 @@ class Pipeline:
                                {"recipe": r.section_hash("sim", "finetune"), "variant": variant},
                                [model, skel, banks[task]], [out],
                                lambda t=task, v=variant, s=s, o=out: finetune(
-                                   t, v, model, skel, o, r, s, self.device, goals=banks[t]))
+                                   t, v, model, skel, o, r, s, self.device, goals=banks[t], envs=self.envs))
 
         from softgpt_cli.evaluate.run import evaluate
         results = {}
@@ -124,7 +127,8 @@ class Pipeline:
                                                               "references": first},
                        [pol, banks[task]], [out / f"{task}.json"],
                        lambda t=task, p=pol, o=out, f=first: evaluate(t, p, o, r, self.seed, self.device,
-                                                                      references=f, goals=banks[t]))
+                                                                      references=f, goals=banks[t],
+                                                                      envs=self.envs))
             results[(task, variant, s)] = json.loads((out / f"{task}.json").read_text())
 
         from softgpt_cli.pipeline.report import write_report

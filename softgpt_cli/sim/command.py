@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from softgpt_cli.common import envs_option
 from softgpt_cli.world import TASKS
 
 
@@ -25,8 +26,9 @@ from softgpt_cli.world import TASKS
 @click.option("-o", "--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder of the goal files. [default: datasets/targets, or $SOFTGPT_TARGETS]")
 @click.option("--quiet", is_flag=True, help="Print nothing but errors.")
+@envs_option
 def make_targets(task: str, recipe_path: str | None, sets: tuple[str, ...], seed: int, device: str,
-                 out_dir: Path | None, quiet: bool):
+                 out_dir: Path | None, quiet: bool, envs: int):
     """Make the goal bank of each task at the recipe's sim settings.
 
     Each goal is the final state of the task's program with parameters drawn at
@@ -40,7 +42,7 @@ def make_targets(task: str, recipe_path: str | None, sets: tuple[str, ...], seed
 
     from softgpt_cli.config import load_recipe
     from softgpt_cli.errors import UserError
-    from softgpt_cli.sim.goals import make_bank
+    from softgpt_cli.sim.banks import make_bank
     from softgpt_cli.sim.targets import target_path
 
     if not 0 <= seed < 100:
@@ -48,7 +50,7 @@ def make_targets(task: str, recipe_path: str | None, sets: tuple[str, ...], seed
     recipe = load_recipe(recipe_path, sets)
     for name in (TASKS if task == "all" else [task]):
         t0 = time.perf_counter()
-        path = make_bank(target_path(name, out_dir), name, recipe, seed, device)
+        path = make_bank(target_path(name, out_dir), name, recipe, seed, device, envs=envs)
         if not quiet:
             click.echo(f"{path}: {name} goal bank, {recipe.goals.train} train + {recipe.goals.test} test goals "
                        f"({time.perf_counter() - t0:.1f} s)")

@@ -103,76 +103,7 @@ def bank_settings(task: str, recipe, seed: int) -> dict:
             "program_version": PROGRAM_VERSION}
 
 
-# ---------------------------------------------------------------- making goals
-def run_goal(env, task: str, sim_cfg, split: str, seed: int, index: int, attempts: int = 3) -> tuple[Goal, list]:
-    """One goal: a randomised start from the goal's seed, the program with drawn parameters.
-
-    Returns the goal and its frames (particles, pose). A blow-up draws new parameters.
-    """
-    from softgpt_cli.sim.targets import ScriptedPolicy, draw_params
-
-    s = goal_seed(split, seed, index)
-    rng = np.random.default_rng(s)
-    for _ in range(attempts):
-        params = draw_params(task, rng)
-        policy = ScriptedPolicy(task, sim_cfg, params)
-        obs, _ = env.reset(seed=s)
-        start, pose0 = env.particles().copy(), np.asarray(env.pose(), np.float32).copy()
-        frames = [(start, pose0)]
-        for t in range(env.max_steps):
-            obs, _, terminated, truncated, info = env.step(policy.act(obs, t))
-            if info["blowup"]:
-                break
-            frames.append((env.particles(), env.pose()))
-        else:
-            return Goal(split, index, s, params, start, pose0, env.particles().copy(), sim_cfg.grid), frames
-    raise RuntimeError(f"the {task} program blew the simulation up {attempts} times for goal {split} {index}")
-
-
-def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu", picture: bool = True) -> Path:
-    """Make (or continue) the task's goal bank at ``recipe.sim`` and write it to ``path``."""
-    from softgpt_cli import dataformat as fmt
-    from softgpt_cli.console import Console
-    from softgpt_cli.sim.env import DoughEnv
-
-    t = world.get_task(task)
-    settings = bank_settings(task, recipe, seed)
-    path = Path(path)
-    done: list[Goal] = []
-    if path.exists():
-        try:
-            old = fmt.read_bank_record(path)
-        except UserError:
-            old = None  # an old or foreign file: made anew
-        if old is not None and old["settings"] == settings:
-            if old["complete"]:
-                return path
-            done = [Goal(grid=recipe.sim.grid, **g) for g in old["goals"]]
-    want = [(sp, i) for sp, n in (("train", recipe.goals.train), ("test", recipe.goals.test)) for i in range(n)]
-    have = {(g.split, g.index) for g in done}
-    cfg = task_sim(task, recipe.sim)
-    env = DoughEnv(t.tool, t.shape, cfg, target="initial", device=device)
-    first = None
-    with Console.progress() as progress:
-        bar = progress.add_task(f"goals {t.name}", total=len(want), completed=len(have))
-        for sp, i in want:
-            if (sp, i) in have:
-                continue
-            goal, frames = run_goal(env, t.name, cfg, sp, seed, i)
-            first = first or (goal, frames)
-            done.append(goal)
-            fmt.write_bank(path, t.name, settings, [g.record() for g in done], recipe.to_json(), seed,
-                           complete=len(done) == len(want))  # rewritten per goal: a kill loses one goal
-            progress.update(bar, completed=len(done))
-    env.close()
-    if picture and first:
-        from softgpt_cli.sim.render import render_sequence
-        goal, frames = first
-        render_sequence(frames, t.tool, path.with_suffix(".png"),
-                        [f"{task} {goal.split} goal {goal.index}, t={i}" for i in range(len(frames))])
-    return path
-
-
+# ---------------------------------------------------------------- reading a bank (making one: sim/banks.py)
 def read_bank(path: Path, task: str, sim_cfg=None) -> GoalBank:
     """The task's goal bank from ``path``; with ``sim_cfg``, refused unless made with those settings."""
     from softgpt_cli import dataformat as fmt

@@ -24,7 +24,6 @@ import gymnasium
 import numpy as np
 
 from softgpt_cli import world
-from softgpt_cli.common import check_envs
 from softgpt_cli.sim.config import SimConfig
 
 
@@ -58,6 +57,15 @@ def make_vec_env(task_or_cell, B: int, sim: SimConfig | None = None, device: str
         return gymnasium.vector.SyncVectorEnv([fn], autoreset_mode=mode)
     fns = [functools.partial(_make_scene, task_or_cell, sim, device, 1, env_kw) for _ in range(B)]
     return gymnasium.vector.AsyncVectorEnv(fns, context="spawn", daemon=True, autoreset_mode=mode)
+
+
+def check_envs(B: int) -> int:
+    """``B`` if it is a valid number of scenes in parallel, else a UserError."""
+    if B < 1:
+        from softgpt_cli.errors import UserError
+
+        raise UserError(f"--envs must be at least 1, got {B}")
+    return B
 
 
 class Scene(gymnasium.Wrapper):

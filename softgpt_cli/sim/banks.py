@@ -1,0 +1,119 @@
+"""Making goal banks (``softgpt make-targets``): each goal is a program episode on a scene.
+
+A goal (sim/goals.py) is the final state of the task's program (``targets.program``) with
+parameters drawn at random, run from a randomised start. The goals are independent
+episodes, so B scenes make them B at a time (sim/vec.py); each goal draws its start from its
+goal seed and its parameters from its own generator, so a bank does not depend on B.
+Resumable: the file is rewritten after each batch and a rerun with the same settings
+continues it.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from softgpt_cli import world
+from softgpt_cli.errors import UserError
+from softgpt_cli.sim.goals import Goal, bank_settings, goal_seed, task_sim
+from softgpt_cli.sim.vec import Episode, Scenes, check_envs
+
+
+class GoalAttempt(Episode):
+    """One attempt at a goal: a randomised start from the goal's seed, the program with parameters
+    drawn from the goal's own generator (after a blow-up the next attempt draws new ones)."""
+
+    reads = ("particles", "pose")
+
+    def __init__(self, task: str, sim_cfg, split: str, seed: int, index: int, rng: np.random.Generator):
+        from softgpt_cli.sim.targets import ScriptedPolicy, draw_params
+
+        super().__init__(goal_seed(split, seed, index))
+        self.split, self.index, self.grid = split, index, sim_cfg.grid
+        self.params = draw_params(task, rng)
+        self.policy = ScriptedPolicy(task, sim_cfg, self.params)
+        self.blown = False
+
+    def start(self, obs, info, extra) -> None:
+        self.frames = [(extra["particles"], np.asarray(extra["pose"], np.float32))]
+
+    def act(self, obs, t: int) -> np.ndarray:
+        return self.policy.act(obs, t)
+
+    def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
+        if info["blowup"]:
+            self.blown = True
+            return True
+        self.frames.append((extra["particles"], extra["pose"]))
+        return False
+
+    def goal(self) -> Goal:
+        (start, pose0), (final, _) = self.frames[0], self.frames[-1]
+        return Goal(self.split, self.index, self.seed, self.params, start, pose0, final, self.grid)
+
+
+def run_goals(scenes: Scenes, task: str, sim_cfg, seed: int, todo: list[tuple[str, int]],
+              attempts: int = 3) -> list[tuple[Goal, list]]:
+    """The goals ``todo`` ((split, index) pairs) on ``scenes``, in order: (goal, frames (particles, pose))."""
+    rngs = {key: np.random.default_rng(goal_seed(key[0], seed, key[1])) for key in todo}
+    done: dict = {}
+    for _ in range(attempts):
+        tries = [GoalAttempt(task, sim_cfg, sp, seed, i, rngs[(sp, i)]) for sp, i in todo if (sp, i) not in done]
+        if not tries:
+            break
+        scenes.run(tries)
+        done.update({(ep.split, ep.index): (ep.goal(), ep.frames) for ep in tries if not ep.blown})
+    missing = [key for key in todo if key not in done]
+    if missing:
+        raise RuntimeError(f"the {task} program blew the simulation up {attempts} times for goal "
+                           f"{missing[0][0]} {missing[0][1]}")
+    return [done[key] for key in todo]
+
+
+def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu", picture: bool = True,
+              envs: int = 1) -> Path:
+    """Make (or continue) the task's goal bank at ``recipe.sim`` and write it to ``path``;
+    ``envs`` scenes make goals in parallel (the goals do not depend on it)."""
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.console import Console
+
+    check_envs(envs)
+    t = world.get_task(task)
+    settings = bank_settings(task, recipe, seed)
+    path = Path(path)
+    done: list[Goal] = []
+    if path.exists():
+        try:
+            old = fmt.read_bank_record(path)
+        except UserError:
+            old = None  # an old or foreign file: made anew
+        if old is not None and old["settings"] == settings:
+            if old["complete"]:
+                return path
+            done = [Goal(grid=recipe.sim.grid, **g) for g in old["goals"]]
+    want = [(sp, i) for sp, n in (("train", recipe.goals.train), ("test", recipe.goals.test)) for i in range(n)]
+    have = {(g.split, g.index) for g in done}
+    todo = [key for key in want if key not in have]
+    cfg = task_sim(task, recipe.sim)
+    first = None
+    if todo:
+        B = min(envs, len(todo))
+        scenes = Scenes((t.tool, t.shape), B, cfg, device)
+        try:
+            with Console.progress() as progress:
+                bar = progress.add_task(f"goals {t.name}", total=len(want), completed=len(have))
+                for k in range(0, len(todo), B):
+                    made = run_goals(scenes, t.name, cfg, seed, todo[k:k + B])
+                    first = first or made[0]
+                    done += [goal for goal, _ in made]
+                    fmt.write_bank(path, t.name, settings, [g.record() for g in done], recipe.to_json(), seed,
+                                   complete=len(done) == len(want))  # rewritten per batch: a kill loses B goals
+                    progress.update(bar, completed=len(done))
+        finally:
+            scenes.close()
+    if picture and first:
+        from softgpt_cli.sim.render import render_sequence
+        goal, frames = first
+        render_sequence(frames, t.tool, path.with_suffix(".png"),
+                        [f"{task} {goal.split} goal {goal.index}, t={i}" for i in range(len(frames))])
+    return path
