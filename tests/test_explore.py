@@ -23,7 +23,7 @@ def softgpt(*args, **kw):
 def test_every_table1_cell_records_a_valid_file(tmp_path):
     out = tmp_path / "all.h5"
     proc = softgpt("explore", "--all", "--scale", "1e-9", "-o", str(out), *TINY,
-                   "--set", "explore.keep_noncontact=true")
+                   "--set", "explore.keep_noncontact=true", "--envs", "1")  # 11 cells: no worker start per cell
     assert proc.returncode == 0, proc.stderr
     assert softgpt("dataset", "validate", str(out)).returncode == 0
     info = json.loads(softgpt("dataset", "info", str(out), "--json").stdout)

@@ -24,7 +24,7 @@ TINY = ["--set", "sim.n_particles=300", "--set", "sim.horizon=2", "--set", "sim.
 def test_episodes_that_keep_blowing_up_stop_with_exit_2_and_leave_nothing(tmp_path, monkeypatch):
     out = tmp_path / "z.h5"
     args = ["explore", "--tool", "knife", "--shape", "ball", "--episodes", "1", "-o", str(out), *TINY,
-            "--set", "sim.lqt_points=1", "--quiet"]
+            "--set", "sim.lqt_points=1", "--quiet", "--envs", "1"]  # in this process: the patch below reaches it
     # A substep above the CFL limit is refused when the recipe loads, before anything runs.
     res = CliRunner().invoke(cli, [*args, "--set", "sim.dt=1e-2"])
     assert res.exit_code == 2 and "sim.dt=0.01 is out of range" in res.stderr, res.output

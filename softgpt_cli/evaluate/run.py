@@ -142,15 +142,12 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
     runs = [TestEpisode(name, make(g, s), s, g, keep_frames=(i == 0))
             for name, make in policies.items() for i, (s, g) in enumerate(zip(seeds, test_goals))]
     t0 = time.perf_counter()
-    scenes = inputs.make_scenes(task, sim_cfg, device, bank.path, "test", min(envs, len(runs)))
-    try:
-        with Console.progress() as progress:  # step-level, over every policy's test episodes
-            bar = progress.add_task(f"evaluate {task}", total=len(runs) * sim_cfg.horizon)
-            Console.progress_note(0, len(runs), "test episodes")
-            scenes.run(runs, lambda ep: progress.advance(bar))
-            progress.update(bar, completed=len(runs) * sim_cfg.horizon)  # episodes may end early
-    finally:
-        scenes.close()
+    with inputs.make_scenes(task, sim_cfg, device, bank.path, "test", min(envs, len(runs))) as scenes, \
+            Console.progress() as progress:  # step-level, over every policy's test episodes
+        bar = progress.add_task(f"evaluate {task}", total=len(runs) * sim_cfg.horizon)
+        Console.progress_note(0, len(runs), "test episodes")
+        scenes.run(runs, lambda ep: progress.advance(bar))
+        progress.update(bar, completed=len(runs) * sim_cfg.horizon)  # episodes may end early
     all_eps = {name: [ep.result() for ep in runs if ep.name == name] for name in policies}
     results = {name: summarise(eps) for name, eps in all_eps.items()}
     if "oracle" in results and results["oracle"]["mean"]["norm_inc_iou"] < ORACLE_MIN:

@@ -202,9 +202,6 @@ class CellExplorer:
                     agent.update(ex.batch_size)
         return ep.result(steps)
 
-    def close(self) -> None:
-        self.scenes.close()
-
 
 def explore(output: Path, jobs: list[Job], recipe: Recipe, seed: int, device: str,
             shard: tuple[int, int] = (0, 1), overwrite: bool = False, keep_agents: bool = False,
@@ -271,14 +268,12 @@ def _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress
     if _done(c, job):
         return
     cell = CellExplorer(job, recipe, seed, shard, device, agents_dir / f"{job.tool}__{job.shape}.pt", envs)
-    try:
+    with cell.scenes:
         missing = cell.episodes_done - c["episodes"]
         for result in cell.pending[len(cell.pending) - missing:] if missing > 0 else []:
             writer.write_episode(job.tool, job.shape, *result)  # checkpointed but not yet written
         c = writer.count(job.tool, job.shape)
         _explore_rounds(cell, writer, c, progress, bar, note)
-    finally:
-        cell.close()
 
 
 def _explore_rounds(cell, writer, c, progress, bar, note) -> None:

@@ -329,7 +329,7 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
             return output
     output.parent.mkdir(parents=True, exist_ok=True)
     tuner = Finetuner(task, variant, models, recipe, seed, device, bank, envs)
-    try:
+    with tuner.scenes:
         if ck is not None:
             tuner.restore(ck)
             log(f"resuming {output} after {len(tuner.rows)} episodes")
@@ -350,8 +350,6 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
                 row = rows[-1]
                 progress.update(bar, completed=index, description=f"finetune {task}/{variant} IoU {row['iou']:.3f} "
                                                                   f"return {row['return']:.3f}")
-    finally:
-        tuner.scenes.close()
     last = tuner.rows[-1]
     log(f"{task}/{variant}: {len(tuner.rows)} episodes, {last['env_steps']} real steps, "
         f"{last['imagined_steps']} imagined, final IoU {last['iou']:.3f} ({tuner.wall:.1f} s)")

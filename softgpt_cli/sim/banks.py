@@ -98,19 +98,15 @@ def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu",
     first = None
     if todo:
         B = min(envs, len(todo))
-        scenes = Scenes((t.tool, t.shape), B, cfg, device)
-        try:
-            with Console.progress() as progress:
-                bar = progress.add_task(f"goals {t.name}", total=len(want), completed=len(have))
-                for k in range(0, len(todo), B):
-                    made = run_goals(scenes, t.name, cfg, seed, todo[k:k + B])
-                    first = first or made[0]
-                    done += [goal for goal, _ in made]
-                    fmt.write_bank(path, t.name, settings, [g.record() for g in done], recipe.to_json(), seed,
-                                   complete=len(done) == len(want))  # rewritten per batch: a kill loses B goals
-                    progress.update(bar, completed=len(done))
-        finally:
-            scenes.close()
+        with Scenes((t.tool, t.shape), B, cfg, device) as scenes, Console.progress() as progress:
+            bar = progress.add_task(f"goals {t.name}", total=len(want), completed=len(have))
+            for k in range(0, len(todo), B):
+                made = run_goals(scenes, t.name, cfg, seed, todo[k:k + B])
+                first = first or made[0]
+                done += [goal for goal, _ in made]
+                fmt.write_bank(path, t.name, settings, [g.record() for g in done], recipe.to_json(), seed,
+                               complete=len(done) == len(want))  # rewritten per batch: a kill loses B goals
+                progress.update(bar, completed=len(done))
     if picture and first:
         from softgpt_cli.sim.render import render_sequence
         goal, frames = first

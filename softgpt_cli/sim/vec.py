@@ -186,8 +186,16 @@ class Scenes:
         """``name(*args)`` on every scene (e.g. an attribute such as the tool)."""
         return self.vec.call(name, *args)
 
-    def close(self) -> None:
-        self.vec.close()
+    def close(self, terminate: bool = False) -> None:
+        """Close the scenes; ``terminate`` stops the workers at once (after an error or Ctrl-C a
+        worker's reply may be half read, and a polite close would wait for it forever)."""
+        self.vec.close(terminate=terminate)
+
+    def __enter__(self) -> "Scenes":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(terminate=exc_type is not None)
 
 
 def _row(obs, i: int):
