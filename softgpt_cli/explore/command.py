@@ -28,7 +28,8 @@ def _shard(value: str) -> tuple[int, int]:
 @click.option("--shard", default="0/1", show_default=True, help="I/N: this process's share, with disjoint seeds.")
 @click.option("--ray", "ray_address", metavar="ADDRESS",
               help="Run --shards tasks on a Ray cluster (ADDRESS: local, auto or ray://host:port; needs "
-                   "pip install 'softgpt[ray]'), task I being --shard I/N, then merge them into -o.")
+                   "pip install 'softgpt[ray]'), task I being --shard I/N, then merge them into -o [default: none, "
+                   "this process; each Ray task runs one scene].")
 @click.option("--shards", type=int, help="With --ray: how many shards [default: the number of cores].")
 @click.option("--keep-agents", is_flag=True,
               help="Keep the agents' checkpoints (e.g. data.h5.agents/) after success, to grow the file later with the "
