@@ -9,8 +9,8 @@ construction) and a bank made with other settings is refused.
 
 Training and test goals come from disjoint seeds (:func:`goal_seed`). The bank file
 is a ``target`` file (datasets/FORMAT.md, 1.1) written and read by
-``softgpt_cli.dataformat``; making it is resumable: the file is rewritten after
-each goal and a rerun with the same settings continues it.
+``softgpt_cli.dataformat``. Making a bank (resumable, B goals at a time on parallel
+scenes) is ``sim/banks.py``.
 """
 from __future__ import annotations
 
