@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from softgpt_cli.common import stage_options
+from softgpt_cli.common import envs_option, stage_options
 from softgpt_cli.errors import UserError
 
 
@@ -28,13 +28,15 @@ def _shard(value: str) -> tuple[int, int]:
 @click.option("--shard", default="0/1", show_default=True, help="I/N: this process's share, with disjoint seeds.")
 @click.option("--ray", "ray_address", metavar="ADDRESS",
               help="Run --shards tasks on a Ray cluster (ADDRESS: local, auto or ray://host:port; needs "
-                   "pip install 'softgpt[ray]'), task I being --shard I/N, then merge them into -o.")
+                   "pip install 'softgpt[ray]'), task I being --shard I/N, then merge them into -o [default: none, "
+                   "this process; each Ray task runs one scene].")
 @click.option("--shards", type=int, help="With --ray: how many shards [default: the number of cores].")
 @click.option("--keep-agents", is_flag=True,
               help="Keep the agents' checkpoints (e.g. data.h5.agents/) after success, to grow the file later with the "
                    "same agents [default: removed].")
+@envs_option
 @stage_options(default_output="data.h5")
-def explore(tool, shape, all_cells, samples, episodes, scale, shard, ray_address, shards, keep_agents, args):
+def explore(tool, shape, all_cells, samples, episodes, scale, shard, ray_address, shards, keep_agents, envs, args):
     """Run the maximum-exploration SAC agent and record point clouds and tool poses."""
     if not all_cells and not (tool and shape):
         raise UserError("give --tool and --shape, or --all")
@@ -64,5 +66,5 @@ def explore(tool, shape, all_cells, samples, episodes, scale, shard, ray_address
         out = explore_on_ray(ray_address, n, args.output, jobs, recipe, args.seed, args.device, args.overwrite)
     else:
         out = run_explore(args.output, jobs, recipe, args.seed, args.device, _shard(shard), args.overwrite,
-                          keep_agents=keep_agents)
+                          keep_agents=keep_agents, envs=envs)
     click.echo(f"wrote {out}")

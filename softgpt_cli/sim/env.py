@@ -82,7 +82,8 @@ class DoughEnv(gymnasium.Env):
         options: {"particles": (n,3)} and/or {"pose": (D,)} start from a given state (as given: unsettled);
         {"start_seed": s} starts from the settled shape that ``reset(seed=s)`` starts from (a goal's
         start, deformation included); {"target": Target} sets the target from this episode on
-        (goal banks: sim/goals.py).
+        (goal banks: sim/goals.py); {"clearance": c} starts the tool c above (or around) the dough
+        instead of the tool's default gap.
         """
         super().reset(seed=seed)
         options = options or {}
@@ -106,7 +107,8 @@ class DoughEnv(gymnasium.Env):
         else:
             particles = rest["x"]
             self.sim.reset(particles, rest["F"], rest["Vr"])
-        pose = self.tool.initial_pose(particles) if pose is None else np.asarray(pose, float)
+        gap = {} if options.get("clearance") is None else {"clearance": float(options["clearance"])}
+        pose = self.tool.initial_pose(particles, **gap) if pose is None else np.asarray(pose, float)
         self.sim.set_tool_pose(pose)
         self._priority = self.np_random.random(len(particles))  # tracked surface: ranks for the episode
         self.t, self._blown = 0, False
