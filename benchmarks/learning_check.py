@@ -49,8 +49,12 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
         t1 = time.perf_counter()
         policy = finetune(task, "sac", model, skel, d / "policy.pt", recipe, seed=s, episodes=episodes, goals=bank)
         t2 = time.perf_counter()
-        summary = evaluate(task, policy, d / "results", recipe, seed=s, device="cpu", episodes=test_goals,
-                           goals=bank)
+        done = d / "results" / f"{task}.json"  # a finished evaluation of this policy is kept
+        if done.exists() and done.stat().st_mtime > policy.stat().st_mtime:
+            summary = json.loads(done.read_text())
+        else:
+            summary = evaluate(task, policy, d / "results", recipe, seed=s, device="cpu", episodes=test_goals,
+                               goals=bank)
         secs["goals"] += t1 - t0
         secs["finetune"] += t2 - t1
         secs["evaluate"] += time.perf_counter() - t2
@@ -83,7 +87,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default="rolling,cutting,gathering,shaping")
     ap.add_argument("--episodes", type=int, default=100, help="Real training episodes per seed.")
-    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--seeds", type=int, default=3, help="Seeds 0 .. N-1 (a rerun with more seeds reuses the "
+                                                           "finished ones in --work).")
     ap.add_argument("--train-goals", type=int, default=16)
     ap.add_argument("--test-goals", type=int, default=16, help="Fresh test goals per seed (one episode each).")
     ap.add_argument("--model", type=Path, help="SoftGPT checkpoint whose encoder is the frozen perception.")

@@ -90,8 +90,8 @@ def test_ctrl_c_then_info_then_resume_then_already_complete(tmp_path):
     m = re.search(rf"interrupted: rerun the same command to resume \((\d+) of {N} episodes done\)", err.splitlines()[-1])
     assert m, err
     n = len(list(parts.glob("*.h5")))  # what is on disk is what a resume continues from
-    # the message may miss the one episode whose part was written as the signal landed
-    assert 1 <= n < N and int(m.group(1)) in (n - 1, n) and not out.exists()
+    # a part and the count in the message change together (Console.keep_together)
+    assert 1 <= n < N and int(m.group(1)) == n and not out.exists()
 
     info = CliRunner().invoke(cli, ["dataset", "info", str(out), "--json"])
     assert info.exit_code == 0 and json.loads(info.output)["unfinished"] is True

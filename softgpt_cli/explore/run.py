@@ -323,10 +323,11 @@ def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
             cell.episodes_done, cell.next_index = have["episodes"], index
             cell.save(pending=recorded)
             for result in recorded:
-                writer.write_episode(job.tool, job.shape, *result)
-                c = writer.count(job.tool, job.shape)
+                with Console.keep_together():  # the episode on disk and the count after Ctrl-C agree
+                    writer.write_episode(job.tool, job.shape, *result)
+                    c = writer.count(job.tool, job.shape)
+                    note(_progress(c, job))
                 progress.update(bar, completed=_progress(c, job))
-                note(_progress(c, job))
         if failed:
             raise UserError(failed)
     log(f"{job.tool}/{job.shape}: {c['episodes']} episodes, {c['contact']} contact samples "

@@ -47,9 +47,12 @@ class FinetuneConfig(SACConfig):
     """Adam learning rate of the world model while finetuning (sr from scratch, full fine-tuned)."""
     softgpt_batch_size: int = 16
     """Windows of real episodes per SoftGPT gradient step."""
-    policy_input: str = "nodes"
-    """What the actor, critics and reward model see of eps and E(g): "nodes" (every object
-    node's embedding, K x hidden numbers each) or "pooled" (mean and max over the nodes)."""
+    policy_input: str = "pooled"
+    """What the actor, critics and reward model see of eps and E(g): "pooled" (mean and max over
+    the object nodes, 2 x hidden numbers each) or "nodes" (every node's embedding, K x hidden
+    each). Pooled is the default: in benchmarks/learning_check.py (rolling, 100 episodes) the
+    node-input policy ended below random (0.79x over 3 seeds; its 2Kh + D + 1 ~ 1,930 inputs
+    for ~800 updates), the pooled one at 4.7x random on seed 0 (docs/results/learning_check)."""
     torch_threads: int = 1
     """CPU threads for torch while finetuning (0: torch's default); its networks are small,
     and more threads than free cores slow every update many times over."""

@@ -343,11 +343,13 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
                 stop = min(round_end(index, recipe.finetune.round_episodes), n_episodes)
                 # step-level progress: a fraction of an episode per real step of any scene
                 rows = tuner.run_round(index, stop, lambda ep: progress.advance(bar, 1 / recipe.sim.horizon))
-                for row in rows:
-                    _append_row(log_file, row)
-                    tuner.rows.append(row)
-                save_checkpoint(output, tuner.checkpoint())
-                index = stop
+                with Console.keep_together():  # the checkpoint and the count after Ctrl-C agree
+                    for row in rows:
+                        _append_row(log_file, row)
+                        tuner.rows.append(row)
+                    save_checkpoint(output, tuner.checkpoint())
+                    index = stop
+                    Console.progress_note(index, n_episodes, "episodes")
                 row = rows[-1]
                 progress.update(bar, completed=index, description=f"finetune {task}/{variant} IoU {row['iou']:.3f} "
                                                                   f"return {row['return']:.3f}")
