@@ -6,7 +6,7 @@ every component at +-1 (its top speed), through the environment's own LQT plans,
 ``--steps`` environment steps (LQT points), starting a new settled episode every
 ``sim.horizon`` actions. After every environment step the dough must be finite and
 no particle faster than one cell per substep (what the environment calls a blow-up).
-The cpu preset runs in the test suite (tests/test_sim_stability.py); the paper preset
+The cpu preset runs in the test suite (tests/test_sim_settled.py); the paper preset
 is too slow for CI and runs here:
 
     python benchmarks/sim_stability.py --preset paper [--steps 1000]
