@@ -2,7 +2,7 @@
 """Does the maximum-exploration agent explore? SAC against uniform random actions, over seeds.
 
     python benchmarks/explore_vs_random.py [--episodes 100] [--last 20] [--seeds 3]
-        [--cell knife/ball] [--set sim.n_particles=500 ...]
+        [--cell knife/ball] [--work DIR] [--set sim.n_particles=500 ...]
 
 For each seed, both agents run the same episode seeds of one Table 1 cell with the
 same recipe (random: the explorer with learning switched off, so the same start
@@ -46,6 +46,7 @@ def main():
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--cell", default="knife/ball")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="recipe override, repeatable")
+    ap.add_argument("--work", type=Path, help="keep the datasets here (a rerun resumes them)")
     a = ap.parse_args()
     from softgpt_cli.common import Console
     from softgpt_cli.config import load_recipe
@@ -56,6 +57,9 @@ def main():
     per = {"sac": [], "random": []}
     t_start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
+        if a.work is not None:
+            a.work.mkdir(parents=True, exist_ok=True)
+            tmp = a.work
         for seed in range(a.seeds):
             for name, extra in (("sac", []), ("random", [f"explore.learning_starts={10**9}"])):
                 recipe = load_recipe(None, a.sets + extra)
