@@ -43,7 +43,7 @@ if new:
     reset = lambda s: env.reset(seed=[s * B + i for i in range(B)])
     adim = env.single_action_space.shape[0]
 else:
-    from softgpt_cli.sim.goals import make_task_env
+    from softgpt_cli.sim.env import make_task_env  # where today's revision keeps it
     env = make_task_env("rolling", sim)
     step = lambda a: env.step(a[0])
     reset = lambda s: env.reset(seed=s)
@@ -65,10 +65,10 @@ env.close()
 """
 
 
-def run(src: Path, B: int, episodes: int, new: bool) -> dict:
+def run(src: Path, B: int, episodes: int, new: bool, targets: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(src), ENABLE_TAICHI_HEADER_PRINT="0", TI_LOG_LEVEL="error")
     if new:
-        env["SOFTGPT_TARGETS"] = str(REPO / "datasets" / "targets")
+        env["SOFTGPT_TARGETS"] = str(targets)
     out = subprocess.run([sys.executable, "-c", WORKER, str(B), str(episodes), "new" if new else "today"],
                          env=env, capture_output=True, text=True, cwd=src)
     if out.returncode:
@@ -94,12 +94,21 @@ def main():
         old.mkdir()
         tar = subprocess.run(["git", "-C", str(REPO), "archive", a.today], check=True, capture_output=True).stdout
         subprocess.run(["tar", "-x", "-C", str(old)], input=tar, check=True)
+        targets = Path(tmp) / "targets"  # a small rolling goal bank at the new default (none is committed)
+        from dataclasses import replace
+        from softgpt_cli.config import load_recipe
+        from softgpt_cli.console import Console
+        from softgpt_cli.sim.banks import make_bank
+        from softgpt_cli.sim.config import GoalConfig
+        Console.quiet = True
+        recipe = load_recipe(None, [])
+        make_bank(targets / "rolling.h5", "rolling", replace(recipe, goals=GoalConfig(2, 1)), picture=False)
         configs = [("today_B1", old, 1, False)] + [(f"new_B{b}", REPO, int(b), True) for b in a.envs.split(",")]
         rounds: dict[str, list] = {name: [] for name, *_ in configs}
         info = {}
         for r in range(a.rounds):
             for name, src, B, new in configs:
-                res = run(src, B, a.episodes, new)
+                res = run(src, B, a.episodes, new, targets)
                 rounds[name].append(round(res["frames_per_s"], 3))
                 info[name] = {k: res[k] for k in ("grid", "particles", "substeps_per_frame")}
                 print(f"round {r + 1} {name}: {res['frames_per_s']:.2f} frames/s", file=sys.stderr, flush=True)
