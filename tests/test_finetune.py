@@ -209,3 +209,20 @@ def test_default_skeleton_model_is_the_one_the_graph_file_records(models, tmp_pa
     assert resolve_skeleton(tmp_path / "softgpt.pt", moved, None) == tmp_path / "g.skel.pt"  # beside the model
     with pytest.raises(UserError, match="--skeleton-model"):
         resolve_skeleton(model, {"dataset_hashes": []}, None)
+
+
+def test_the_episode_end_is_terminal_for_the_critic(models, tmp_path, monkeypatch):
+    """The policy sees t/T and the return stops at T: the last transition of every episode is
+    stored as done (no bootstrap from a state at t = T), the others are not."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.policy import read_checkpoint
+    from softgpt_cli.finetune.run import finetune
+
+    model, skel, targets = models
+    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+    recipe = load_recipe(None, TINY)
+    out = finetune("rolling", "sac", model, skel, tmp_path / "policy.pt", recipe, seed=0, episodes=2)
+    done = read_checkpoint(out)["agent"]["buffer"]["done"]
+    T = recipe.sim.horizon
+    assert len(done) == 2 * T
+    np.testing.assert_array_equal(done, np.tile([0.0] * (T - 1) + [1.0], 2))

@@ -145,7 +145,11 @@ class RealEpisode(Episode):
             warn(f"episode {self.index}: the simulator blew up at step {t}; the episode ends there")
             return True
         frame2 = self.tuner.perceive(obs["points"])
-        self.steps.append((self.o, self.a, reward, self.obs_vector(frame2, obs["pose"], t + 1), float(terminated),
+        # The episode's end at T is terminal for the critic: the task's return stops there and the
+        # policy sees t/T, so bootstrapping from a state at t = T (never the start of a stored
+        # transition) would add a value the critic only extrapolates.
+        done = float(terminated or truncated)
+        self.steps.append((self.o, self.a, reward, self.obs_vector(frame2, obs["pose"], t + 1), done,
                            self.frame["link"], frame2["link"], t))
         self.ret += reward
         self.frames.append(frame2), self.poses.append(obs["pose"]), self.contacts.append(bool(info.get("contact", False)))
