@@ -136,7 +136,28 @@ def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Te
     d = torch.baddbmm(sq, a, b.transpose(-1, -2), alpha=-2).view(*lead, K, K2)  # |a|^2 + |b|^2 - 2ab
     if not squared:
         d = d.clamp_min(1e-12).sqrt()
-    return d.amin(-1).mean(-1) + d.amin(-2).mean(-1)
+    # min(...).values, not amin: the same minima, and with its backward (a scatter to the one
+    # index) the loss's forward and backward take ~0.6x the time of amin's (ties are measure zero)
+    return d.min(-1).values.mean(-1) + d.min(-2).values.mean(-1)
+
+
+def _window_variance(x: torch.Tensor) -> torch.Tensor:
+    """Variance over steps and nodes of each window's latents (B, L, K, H), averaged over the
+    hidden channels -> (B,). From the first two moments over a view (B, L*K, H): ~20x faster on
+    CPU than ``x.var(dim=(1, 2))``'s strided reduction, and in float32 exact enough for latents
+    of order one."""
+    v = x.reshape(x.shape[0], -1, x.shape[-1])  # a view when each window's frames are contiguous
+    m = v.mean(1)
+    return ((v * v).mean(1) - m * m).clamp_min(0).mean(-1)
+
+
+
+def _channel_std(x: torch.Tensor) -> torch.Tensor:
+    """Std over every window, step and node of each hidden channel of latents (B, L, K, H),
+    averaged over the channels (a collapse monitor), from the same two moments."""
+    v = x.reshape(x.shape[0], -1, x.shape[-1])
+    m = v.mean(1).mean(0)
+    return ((v * v).mean(1).mean(0) - m * m).clamp_min(0).sqrt().mean()
 
 
 # ---------------------------------------------------------------- the world model
@@ -304,21 +325,22 @@ class SoftGPT(nn.Module):
         # ranks averages to the same loss whatever each window's share of padding
         n = mask.sum(1).clamp_min(1)  # (B,) real steps per window
         # relative to the targets' spread, so shrinking the latent cannot lower it (no collapse by scale)
-        spread = target.var(dim=(1, 2), correction=0).mean(-1).clamp_min(1e-8)  # (B,)
+        spread = _window_variance(target).clamp_min(1e-8)  # (B,)
         latent = ((((pred - target) ** 2).mean((-1, -2)) * mask).sum(1) / n / spread).mean()
         truth = self.object_features(batch["skeleton"], batch["radius"])  # (B, L+1, K, 4)
 
-        x = self.decoder(torch.cat([z_all, pred], 1))  # (B, 2L+1, K, 4): E(s_t) then predictions
-        true = torch.cat([truth, truth[:, 1:]], 1)
-        per_frame = chamfer(x, true, squared=True) + node_weight * (x - true).pow(2).sum(-1).mean(-1)
+        def node_loss(x, true):  # (B, T, K, 4) decoded and true nodes -> (B, T)
+            return chamfer(x, true, squared=True) + node_weight * (x - true).pow(2).sum(-1).mean(-1)
         frame_mask = batch.get("frame_mask")  # (B, L+1): real frames (front padding is not)
         if frame_mask is None:
             frame_mask = torch.cat([torch.ones_like(mask[:, :1]), mask], 1)
-        recon = ((per_frame[:, :L1] * frame_mask).sum(1) / frame_mask.sum(1).clamp_min(1)).mean()
-        pred_skel = ((per_frame[:, L1:] * mask).sum(1) / n).mean()
+        per_frame = node_loss(self.decoder(z_all), truth)  # (B, L+1): E(s_t) against s_t
+        recon = ((per_frame * frame_mask).sum(1) / frame_mask.sum(1).clamp_min(1)).mean()
+        per_step = node_loss(self.decoder(pred), truth[:, 1:])  # (B, L): prediction against s_{t+1}
+        pred_skel = ((per_step * mask).sum(1) / n).mean()
         loss = latent + aux_weight * (recon + pred_skel)
         logs = {"losses/latent": latent, "losses/recon": recon, "losses/pred_skeleton": pred_skel,
-                "losses/total": loss, "stats/latent_std": z.detach().flatten(0, -2).std(0, correction=0).mean()}
+                "losses/total": loss, "stats/latent_std": _channel_std(z.detach())}
         return loss, {k: v.detach() for k, v in logs.items()}
 
 
