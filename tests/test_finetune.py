@@ -226,3 +226,42 @@ def test_the_episode_end_is_terminal_for_the_critic(models, tmp_path, monkeypatc
     T = recipe.sim.horizon
     assert len(done) == 2 * T
     np.testing.assert_array_equal(done, np.tile([0.0] * (T - 1) + [1.0], 2))
+
+
+def test_a_residual_policy_acts_on_the_default_program_in_training_and_in_evaluation(models, tmp_path,
+                                                                                     monkeypatch):
+    """finetune.residual = s: the env gets clip(program_t + s a) while the buffer keeps the policy's
+    own a, and the evaluated policy maps its action through the same program."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.agent import policy_obs
+    from softgpt_cli.finetune.inputs import goal_points
+    from softgpt_cli.finetune.policy import load_policy, read_checkpoint
+    from softgpt_cli.finetune.run import finetune
+    from softgpt_cli.sim import targets
+    from softgpt_cli.sim.env import DoughEnv
+    from softgpt_cli.sim.goals import make_task_env
+
+    model, skel, bank = models
+    monkeypatch.setenv("SOFTGPT_TARGETS", str(bank))
+    program = [np.array([0.8, -0.6, 0.3], np.float32), np.array([-0.9, 0.0, 0.7], np.float32)]  # fits T = 3
+    monkeypatch.setattr(targets, "scripted_actions", lambda task, sim, params=None: list(program))
+    sent = []
+    step = DoughEnv.step
+    monkeypatch.setattr(DoughEnv, "step", lambda self, a: sent.append(np.array(a, np.float32)) or step(self, a))
+    recipe = load_recipe(None, TINY + ("finetune.residual=0.5",))
+    T = recipe.sim.horizon
+    out = finetune("rolling", "sac", model, skel, tmp_path / "policy.pt", recipe, seed=0, episodes=2)
+    table = np.zeros((T + 1, 3), np.float32)
+    table[:len(program)] = program
+    act = np.asarray(read_checkpoint(out)["agent"]["buffer"]["act"], np.float32)
+    assert len(sent) == len(act) == 2 * T
+    np.testing.assert_allclose(np.stack(sent), np.clip(table[np.arange(2 * T) % T] + 0.5 * act, -1, 1), atol=1e-6)
+
+    policy = load_policy(out)
+    env = make_task_env("rolling", policy.sim, split="test")
+    obs, _ = env.reset(seed=5)
+    policy.set_goal(goal_points(env.goal, policy.sim))
+    for t in range(T):
+        own = policy.actor.act(policy_obs(policy.perceive(obs["points"])["eps"], policy.goal, obs["pose"], t, T),
+                               deterministic=True)
+        np.testing.assert_allclose(policy.act(obs, t), np.clip(table[t] + 0.5 * own, -1, 1), atol=1e-6)

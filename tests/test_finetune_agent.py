@@ -260,3 +260,33 @@ def test_pooled_input_sees_every_node_alike_and_trains():
                          rng.integers(0, Kn, Kn), step=i % 8)
     assert agent.buffer.obs.shape[1] == 2 * L + D + 1
     assert np.isfinite(list(agent.update(8).values())).all()
+
+
+def test_thinking_moves_the_tool_as_the_env_would_under_a_residual_prior():
+    """With finetune.residual the imagined step t gets the env's action clip(program_t + s a),
+    the program step picked by the state's own t/T."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.prior import ActionPrior
+    from softgpt_cli.sim.targets import scripted_actions
+
+    sim = load_recipe(None, ()).sim
+    prior = ActionPrior("rolling", sim, 0.5)
+    agent = ThinkingSAC(F, D, A, K, "full", hidden=32, think_horizon=3, dynamics=FakeDynamics(), seed=0,
+                        buffer_size=100, horizon=sim.horizon, prior=prior)
+    seen = []
+    next_pose = agent.dynamics.next_pose
+    agent.dynamics.next_pose = lambda pose, a: seen.append(a.detach().clone()) or next_pose(pose, a)
+    obs = torch.rand(4, O)
+    t0 = torch.tensor([0, 2, 5, 7])
+    obs[:, -1] = t0 / sim.horizon
+    act = torch.rand(4, A) * 2 - 1
+    _, actions, _ = agent.think(obs, torch.zeros(4, K, dtype=torch.long), act)
+    program = np.zeros((sim.horizon + 1, A), np.float32)
+    program[:len(scripted_actions("rolling", sim))] = scripted_actions("rolling", sim)
+    policy_actions = [act] + [actions[:, h] for h in range(2)]  # a_t, then the imagined states' actions
+    for h, (a, env_a) in enumerate(zip(policy_actions, seen)):
+        want = np.clip(program[np.minimum(t0.numpy() + h, sim.horizon)] + 0.5 * a.detach().numpy(), -1, 1)
+        np.testing.assert_allclose(env_a.numpy(), want, atol=1e-6)
+    # the numpy path (the real env, evaluate) agrees with the torch one, and s = 0 is the identity
+    np.testing.assert_allclose(prior.env_action(2, act[1].numpy()), seen[0][1].numpy(), atol=1e-6)
+    np.testing.assert_array_equal(ActionPrior("rolling", sim, 0.0).env_action(3, act[0].numpy()), act[0].numpy())

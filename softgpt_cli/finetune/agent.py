@@ -170,7 +170,7 @@ class ThinkingSAC(SAC):
                  buffer_size: int = 100_000, think_horizon: int = 3, lam: float = 0.5,
                  dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu",
                  horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None,
-                 pooled: bool = False):
+                 pooled: bool = False, prior=None):
         self.variant = VARIANTS[variant]
         if self.variant.thinking and dynamics is None:
             raise ValueError(f"variant {variant!r} thinks and needs a world model")
@@ -188,6 +188,7 @@ class ThinkingSAC(SAC):
             self.reward_model = RewardModel(latent_dim, hidden, view.pool if pooled else None).to(self.device)
             self.r_optimizer = torch.optim.Adam(self.reward_model.parameters(), lr=lr)
         self.imagined_steps = 0
+        self.prior = prior  # finetune/prior.py: the policy's action -> the env's (None: the same)
 
     # ------------------------------------------------------------ observation layout
     def split(self, obs: torch.Tensor):
@@ -221,7 +222,8 @@ class ThinkingSAC(SAC):
         eps, goal, pose, time = self.split(obs)
         a, memory, states, actions, logps = act, history, [], [], []
         for _ in range(H):
-            pose = self.dynamics.next_pose(pose, a)  # p_{n+1} from p_n and a_n
+            env_a = a if self.prior is None else self.prior.env_action_t(time, a)
+            pose = self.dynamics.next_pose(pose, env_a)  # p_{n+1} from p_n and a_n
             eps, memory = self.dynamics.imagine(eps, link, pose, memory)  # eps~_{n+1} = SoftGPT(eps~_n, p_{n+1})
             time = time + 1.0 / self.horizon
             o = self.join(eps, goal, pose, time)

@@ -16,7 +16,8 @@ class FinetuneConfig(SACConfig):
               "episodes": "[1, inf)", "update_every": "[1, inf)", "updates_per_interval": "[1, inf)",
               "softgpt_every": "[1, inf)", "softgpt_updates": "[0, inf)", "think_horizon": "[1, 1000]",
               "lam": "[0, 1]", "softgpt_lr": "(0, 1]", "softgpt_batch_size": "[1, inf)", "torch_threads": "[0, 1024]",
-              "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]"}
+              "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]",
+              "residual": "[0, 2]"}
     episodes: int = 10
     """Real training episodes."""
     variant: str = "full"
@@ -53,6 +54,10 @@ class FinetuneConfig(SACConfig):
     each). Pooled is the default: in benchmarks/learning_check.py (rolling, 100 episodes) the
     node-input policy ended below random (0.79x over 3 seeds; its 2Kh + D + 1 ~ 1,930 inputs
     for ~800 updates), the pooled one at 4.7x random on seed 0 (docs/results/learning_check)."""
+    residual: float = 0.0
+    """0: the paper's policy (its action goes to the env). s > 0: the policy learns a residual on
+    the task's default program, the env getting clip(program_t + s a, -1, 1) (finetune/prior.py;
+    residual policy learning, beyond the paper)."""
     torch_threads: int = 1
     """CPU threads for torch while finetuning (0: torch's default); its networks are small,
     and more threads than free cores slow every update many times over."""

@@ -29,6 +29,7 @@ class Policy:
         from softgpt_cli.finetune.agent import PooledObs, obs_dim_of
         from softgpt_cli.finetune.inputs import skeleton_from_record
         from softgpt_cli.finetune.latent import Perception
+        from softgpt_cli.finetune.prior import ActionPrior
         from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
         from softgpt_cli.world import TOOLS, get_task
 
@@ -49,6 +50,7 @@ class Policy:
                            view).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
         self.actor.eval()
+        self.prior = ActionPrior(self.task, self.sim, self.recipe.finetune.residual)
         self.goals_path = ck["paths"].get("goals")
         self.goal = None
 
@@ -62,7 +64,8 @@ class Policy:
 
     @torch.no_grad()
     def act(self, obs: dict, t: int, goal: np.ndarray | None = None) -> np.ndarray:
-        """obs {"points" (P, 3), "pose" (D,)} at step t -> action in [-1, 1]^A (the tanh of the mean).
+        """obs {"points" (P, 3), "pose" (D,)} at step t -> the env's action in [-1, 1]^A: the tanh of
+        the mean, through the run's action prior (none, or a residual on the default program).
 
         ``goal``: an E(g) from :meth:`goal_embedding` (episodes side by side), else the set goal."""
         from softgpt_cli.finetune.agent import policy_obs
@@ -70,7 +73,8 @@ class Policy:
         if goal is None:
             raise RuntimeError("set_goal(points) before act(): the policy is goal-conditioned")
         eps = self.perceive(obs["points"])["eps"]
-        return self.actor.act(policy_obs(eps, goal, obs["pose"], t, self.sim.horizon), deterministic=True)
+        a = self.actor.act(policy_obs(eps, goal, obs["pose"], t, self.sim.horizon), deterministic=True)
+        return self.prior.env_action(t, a)
 
 
 def read_checkpoint(path: Path) -> dict:

@@ -136,8 +136,8 @@ class RealEpisode(Episode):
 
     def act(self, obs, t: int) -> np.ndarray:
         self.o = self.obs_vector(self.frame, obs["pose"], t)
-        self.a = self.policy(self.o, t)
-        return self.a
+        self.a = self.policy(self.o, t)  # the policy's action: what the buffer keeps
+        return self.tuner.prior.env_action(t, self.a)
 
     def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
         t = len(self.steps)
@@ -165,6 +165,7 @@ class Finetuner:
         import torch
         from softgpt_cli.finetune.agent import ThinkingSAC
         from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics, world_model_for
+        from softgpt_cli.finetune.prior import ActionPrior
         from softgpt_cli.finetune import inputs
         from softgpt_cli.rl.rounds import Acting
 
@@ -179,6 +180,7 @@ class Finetuner:
         self.encoder_record = {k: models.ckpt[k] for k in ("model_config", "model")}
         self.perceive = Perception(skeleton_model, encoder, device)
         ft, spec = recipe.finetune, TOOLS[self.tool]
+        self.prior = ActionPrior(task, recipe.sim, ft.residual)
         # no more scenes than a round has episodes: the others would idle
         self.scenes = inputs.make_scenes(task, recipe.sim, device, models.goals_path, "train",
                                          min(envs, ft.round_episodes))
@@ -194,7 +196,7 @@ class Finetuner:
                                  variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
                                  ft.lam, dynamics, seed=seed, device=device, horizon=recipe.sim.horizon,
                                  alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim,
-                                 pooled=ft.policy_input == "pooled")
+                                 pooled=ft.policy_input == "pooled", prior=self.prior)
         self.acting = Acting(ft.round_episodes)
         # the variants that do not think are ~10x cheaper per update: give them more of them
         self.updates_per_interval = ft.updates_per_interval if self.variant.thinking \

@@ -1,0 +1,46 @@
+"""The action prior under a finetuned policy: none (the paper), or the task's default program.
+
+With ``finetune.residual`` = s > 0 the policy learns a residual on top of the task's default
+program (residual policy learning: Silver et al. 2018, Johannink et al. 2019): at step t the
+env gets clip(program_t + s a, -1, 1), where a in [-1, 1]^A is the policy's own action. The
+replay buffer, the critics and the actor see only a; the env, the thinking rollouts (through
+the pose the env would reach) and ``softgpt evaluate`` all map a through the same prior, so a
+policy is evaluated exactly as it was trained. The program is open loop and t/T is in the
+observation, so Q(o, a) stays a function of what the policy sees.
+
+s = 0 (the default) is the paper's policy: the env gets a unchanged.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class ActionPrior:
+    """``env_action(t, a)`` (numpy) and ``env_action_t(time, a)`` (torch, time = t/T) of a policy action."""
+
+    def __init__(self, task: str, sim_cfg, scale: float):
+        from softgpt_cli.sim.targets import scripted_actions
+        from softgpt_cli.world import get_task, get_tool
+        self.scale, self.T = float(scale), int(sim_cfg.horizon)
+        table = np.zeros((self.T + 1, get_tool(get_task(task).tool).action_dim), np.float32)  # no-ops after it
+        if self.scale > 0:
+            program = scripted_actions(task, sim_cfg)
+            table[:len(program)] = program
+        self.table = table
+        self._torch = {}
+
+    def env_action(self, t: int, a: np.ndarray) -> np.ndarray:
+        """The env's action at step t for the policy's action a (A,)."""
+        if self.scale == 0:
+            return a
+        return np.clip(self.table[min(int(t), self.T)] + self.scale * np.asarray(a, np.float32), -1, 1)
+
+    def env_action_t(self, time, a):
+        """The same for a batch: time (B, 1) = t/T, a (B, A) -> (B, A), differentiable in a."""
+        if self.scale == 0:
+            return a
+        import torch
+        if a.device not in self._torch:
+            self._torch[a.device] = torch.as_tensor(self.table, device=a.device)
+        idx = (time.squeeze(-1) * self.T).round().long().clamp(0, self.T)
+        return (self._torch[a.device][idx] + self.scale * a).clamp(-1, 1)
