@@ -133,7 +133,10 @@ def main() -> None:
                                     "substeps": sim.substeps, "dt": sim.dt, "horizon": sim.horizon},
                           "finetune": {"alpha0": recipe.finetune.alpha0,
                                        "target_entropy": recipe.finetune.target_entropy,
-                                       "plain_updates_per_step": recipe.finetune.plain_updates_per_step},
+                                       "plain_updates_per_step": recipe.finetune.plain_updates_per_step,
+                                       "policy_input": recipe.finetune.policy_input,
+                                       "residual": recipe.finetune.residual},
+                          "set": a.sets,
                           "wall_s": round(time.perf_counter() - t0, 1)}), flush=True)
     if tmp is not None:
         tmp.cleanup()
