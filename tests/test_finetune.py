@@ -24,7 +24,7 @@ from softgpt_cli.finetune.variants import VARIANTS
 TINY = ("sim.n_particles=300", "sim.horizon=3", "sim.lqt_points=2", "sim.surface_points=128",
         "finetune.hidden=32", "finetune.batch_size=16", "finetune.learning_starts=3", "finetune.update_every=3",
         "finetune.updates_per_interval=2", "finetune.softgpt_every=3", "finetune.softgpt_updates=2",
-        "finetune.think_horizon=2")
+        "finetune.think_horizon=2", "finetune.residual=0")  # the default program does not fit 3 steps
 ROW_KEYS = {"episode", "return", "iou", "norm_inc_iou", "sdf_loss", "density_loss", "env_steps",
             "imagined_steps", "wall_time", "task", "variant", "seed"}
 
@@ -179,6 +179,18 @@ def test_bad_inputs_exit_2_with_one_line(args, message, models, tmp_path, monkey
     assert res.exit_code == 2, res.output
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0]
+
+
+def test_a_residual_on_a_program_longer_than_the_episode_is_refused_in_one_line(models, tmp_path, monkeypatch):
+    model, skel, targets = models
+    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+    res = CliRunner().invoke(cli, ["finetune", "--task", "rolling", "--model", str(model), "--skeleton-model",
+                                   str(skel), "-o", str(tmp_path / "p.pt"), "--quiet",
+                                   *[a for s in (*TINY, "finetune.residual=0.5") for a in ("--set", s)]])
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "finetune.residual" in lines[0] and "sim.horizon" in lines[0], lines
+    assert not (tmp_path / "p.pt").exists()
 
 
 def test_load_policy_refuses_other_files(models):

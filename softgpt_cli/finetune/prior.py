@@ -8,11 +8,14 @@ the pose the env would reach) and ``softgpt evaluate`` all map a through the sam
 policy is evaluated exactly as it was trained. The program is open loop and t/T is in the
 observation, so Q(o, a) stays a function of what the policy sees.
 
-s = 0 (the default) is the paper's policy: the env gets a unchanged.
+s = 0 is the paper's policy (recipes/paper.toml): the env gets a unchanged. The default is
+s = 0.5 (finetune.residual's docstring says what it measured).
 """
 from __future__ import annotations
 
 import numpy as np
+
+from softgpt_cli.errors import UserError
 
 
 class ActionPrior:
@@ -24,7 +27,11 @@ class ActionPrior:
         self.scale, self.T = float(scale), int(sim_cfg.horizon)
         table = np.zeros((self.T + 1, get_tool(get_task(task).tool).action_dim), np.float32)  # no-ops after it
         if self.scale > 0:
-            program = scripted_actions(task, sim_cfg)
+            try:
+                program = scripted_actions(task, sim_cfg)
+            except UserError as e:
+                raise UserError(f"finetune.residual puts the policy on the task's default program, but {e}; "
+                                f"or set finetune.residual=0 (the paper's policy)") from None
             table[:len(program)] = program
         self.table = table
         self._torch = {}

@@ -161,11 +161,10 @@ class Finetuner:
     """One run: scenes, frozen perception, the agent, the world model and the counters."""
 
     def __init__(self, task: str, variant: str, models: Models, recipe: Recipe, seed: int, device: str,
-                 bank, envs: int = 1):
+                 bank, prior, envs: int = 1):
         import torch
         from softgpt_cli.finetune.agent import ThinkingSAC
         from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics, world_model_for
-        from softgpt_cli.finetune.prior import ActionPrior
         from softgpt_cli.finetune import inputs
         from softgpt_cli.rl.rounds import Acting
 
@@ -180,7 +179,7 @@ class Finetuner:
         self.encoder_record = {k: models.ckpt[k] for k in ("model_config", "model")}
         self.perceive = Perception(skeleton_model, encoder, device)
         ft, spec = recipe.finetune, TOOLS[self.tool]
-        self.prior = ActionPrior(task, recipe.sim, ft.residual)
+        self.prior = prior  # finetune/prior.py: the policy's action -> the env's
         # no more scenes than a round has episodes: the others would idle
         self.scenes = inputs.make_scenes(task, recipe.sim, device, models.goals_path, "train",
                                          min(envs, ft.round_episodes))
@@ -316,10 +315,12 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
 def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite, goals,
               envs):
     from softgpt_cli.finetune import inputs
+    from softgpt_cli.finetune.prior import ActionPrior
     from softgpt_cli.rl.rounds import round_end
     from softgpt_cli.sim.goals import read_bank
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device, goals)
     bank = read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before Taichi starts
+    prior = ActionPrior(task, recipe.sim, recipe.finetune.residual)  # as does a program longer than T
     inputs.init(device, recipe.sim)  # after the model files: a wrong file is refused before Taichi starts
     settings = settings_of(task, variant, recipe, seed, models.hashes)
     log_file = log_path_for(output)
@@ -335,7 +336,7 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
             log(f"{output} is already complete ({ck['episodes_done']} of {n_episodes} episodes)")
             return output
     output.parent.mkdir(parents=True, exist_ok=True)
-    tuner = Finetuner(task, variant, models, recipe, seed, device, bank, envs)
+    tuner = Finetuner(task, variant, models, recipe, seed, device, bank, prior, envs)
     with tuner.scenes:
         if ck is not None:
             tuner.restore(ck)
