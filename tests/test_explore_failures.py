@@ -75,11 +75,13 @@ def test_a_run_that_writes_nothing_leaves_nothing_that_blocks_the_next(tmp_path)
 
 def test_ctrl_c_then_info_then_resume_then_already_complete(tmp_path):
     out = tmp_path / "d.h5"
-    N = 24  # enough tiny episodes that the run is still going when the signal lands (12 were not, once,
-    # on a machine loaded by two other trainings: the run had ended before the signal)
+    N = 12  # enough tiny episodes that the run is still going when the signal lands
     args = ["explore", "--tool", "knife", "--shape", "ball", "--episodes", str(N), "-o", str(out), *TINY]
+    # Ctrl-C as in a terminal even where the tests run in the background: a job started with & by a
+    # non-interactive shell ignores SIGINT, and the child would inherit that and never see the signal
     proc = subprocess.Popen([sys.executable, "-m", "softgpt_cli", *args, "--quiet"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     parts = tmp_path / "d.h5.parts"
     deadline = time.time() + 240
     while time.time() < deadline and not list(parts.glob("*.h5")):
