@@ -54,12 +54,13 @@ class FinetuneConfig(SACConfig):
     each). Pooled is the default: in benchmarks/learning_check.py (rolling, 100 episodes) the
     node-input policy ended below random (0.79x over 3 seeds; its 2Kh + D + 1 ~ 1,930 inputs
     for ~800 updates), the pooled one at 4.7x random on seed 0 (docs/results/learning_check)."""
-    residual: float = 0.5
+    residual: float = 0.25
     """s > 0: the policy learns a residual on the task's default program, the env getting
     clip(program_t + s a, -1, 1) (finetune/prior.py; residual policy learning, beyond the paper).
     0: the paper's policy, whose action goes to the env as it is (recipes/paper.toml). In
-    benchmarks/learning_check.py s = 0.5 took rolling from 0.18 to 0.59 of the oracle on seed 0
-    (README, "does a policy learn?")."""
+    benchmarks/learning_check.py (100 episodes, 3 seeds) rolling scored 0.18 with s = 0, 0.50
+    with s = 0.5 and 0.59 with s = 0.25, gathering 0.04, 0.10 and 0.20 (README, "does a policy
+    learn?")."""
     torch_threads: int = 1
     """CPU threads for torch while finetuning (0: torch's default); its networks are small,
     and more threads than free cores slow every update many times over."""

@@ -9,7 +9,7 @@ policy is evaluated exactly as it was trained. The program is open loop and t/T 
 observation, so Q(o, a) stays a function of what the policy sees.
 
 s = 0 is the paper's policy (recipes/paper.toml): the env gets a unchanged. The default is
-s = 0.5 (finetune.residual's docstring says what it measured).
+s = 0.25 (finetune.residual's docstring says what it measured).
 """
 from __future__ import annotations
 
