@@ -277,3 +277,13 @@ def test_a_residual_policy_acts_on_the_default_program_in_training_and_in_evalua
         own = policy.actor.act(policy_obs(policy.perceive(obs["points"])["eps"], policy.goal, obs["pose"], t, T),
                                deterministic=True)
         np.testing.assert_allclose(policy.act(obs, t), np.clip(table[t] + 0.5 * own, -1, 1), atol=1e-6)
+
+    # a policy file from before finetune.residual acted without a prior, whatever today's default
+    from softgpt_cli.checkpoint import save_checkpoint
+    ck = read_checkpoint(out)
+    del ck["recipe"]["finetune"]["residual"]
+    save_checkpoint(tmp_path / "old.pt", ck)
+    old = load_policy(tmp_path / "old.pt")
+    old.set_goal(goal_points(env.goal, old.sim))
+    np.testing.assert_array_equal(old.act(obs, 0), old.actor.act(
+        policy_obs(old.perceive(obs["points"])["eps"], old.goal, obs["pose"], 0, T), deterministic=True))

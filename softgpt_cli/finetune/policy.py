@@ -50,7 +50,8 @@ class Policy:
                            view).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
         self.actor.eval()
-        self.prior = ActionPrior(self.task, self.sim, self.recipe.finetune.residual)
+        # a checkpoint from before finetune.residual acted without a prior (not with today's default)
+        self.prior = ActionPrior(self.task, self.sim, ck["recipe"].get("finetune", {}).get("residual", 0.0))
         self.goals_path = ck["paths"].get("goals")
         self.goal = None
 
