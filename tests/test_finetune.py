@@ -278,6 +278,10 @@ def test_a_residual_policy_acts_on_the_default_program_in_training_and_in_evalua
                                deterministic=True)
         np.testing.assert_allclose(policy.act(obs, t), np.clip(table[t] + 0.5 * own, -1, 1), atol=1e-6)
 
+    from softgpt_cli.evaluate.run import evaluate
+    summary = evaluate("rolling", out, tmp_path / "eval", recipe, seed=0, device="cpu", episodes=1, references=False)
+    assert summary["residual"] == 0.5  # the results say which prior the policy acted through
+
     # a policy file from before finetune.residual acted without a prior, whatever today's default
     from softgpt_cli.checkpoint import save_checkpoint
     ck = read_checkpoint(out)

@@ -125,7 +125,7 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
             return lambda obs, t: policy.act(obs, t, goal=g)
         policies["policy"] = conditioned
         parents = [policy_path]
-        meta = {"variant": policy.variant}
+        meta = {"variant": policy.variant, "residual": policy.prior.scale}  # the action prior it acts through
     bank = read_bank(inputs.goals_path(task, goals), task, sim_cfg)  # refuses a bank of other sim settings
     bank_goals = bank.split("test")
     if not bank_goals:
