@@ -44,14 +44,14 @@ class Policy:
         tool = TOOLS[get_task(self.task).tool]
         latent = self.perceive.latent_dim
         # a checkpoint from before finetune.policy_input saw every node
-        pooled = ck["recipe"].get("finetune", {}).get("policy_input", "nodes") == "pooled"
+        recorded = ck["recipe"].get("finetune", {})  # keys missing from older checkpoints: what they did then
+        pooled = recorded.get("policy_input", "nodes") == "pooled"
         view = PooledObs(latent, self.perceive.n_nodes, tool.pose_dim) if pooled else None
         self.actor = Actor(obs_dim_of(latent, tool.pose_dim), tool.action_dim, self.recipe.finetune.hidden,
                            view).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
         self.actor.eval()
-        # a checkpoint from before finetune.residual acted without a prior (not with today's default)
-        self.prior = ActionPrior(self.task, self.sim, ck["recipe"].get("finetune", {}).get("residual", 0.0))
+        self.prior = ActionPrior(self.task, self.sim, recorded.get("residual", 0.0))  # before it: no prior
         self.goals_path = ck["paths"].get("goals")
         self.goal = None
 

@@ -141,23 +141,13 @@ def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Te
     return d.min(-1).values.mean(-1) + d.min(-2).values.mean(-1)
 
 
-def _window_variance(x: torch.Tensor) -> torch.Tensor:
-    """Variance over steps and nodes of each window's latents (B, L, K, H), averaged over the
-    hidden channels -> (B,). From the first two moments over a view (B, L*K, H): ~20x faster on
-    CPU than ``x.var(dim=(1, 2))``'s strided reduction, and in float32 exact enough for latents
-    of order one."""
-    v = x.reshape(x.shape[0], -1, x.shape[-1])  # a view when each window's frames are contiguous
-    m = v.mean(1)
-    return ((v * v).mean(1) - m * m).clamp_min(0).mean(-1)
-
-
-
-def _channel_std(x: torch.Tensor) -> torch.Tensor:
-    """Std over every window, step and node of each hidden channel of latents (B, L, K, H),
-    averaged over the channels (a collapse monitor), from the same two moments."""
+def _window_moments(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and mean square over steps and nodes of each window's latents (B, L, K, H) -> (B, H)
+    each, over a view (B, L*K, H) (a view when each window's frames are contiguous): ~20x faster
+    on CPU than ``x.var(dim=(1, 2))``'s strided reduction, and in float32 exact enough for
+    latents of order one."""
     v = x.reshape(x.shape[0], -1, x.shape[-1])
-    m = v.mean(1).mean(0)
-    return ((v * v).mean(1).mean(0) - m * m).clamp_min(0).sqrt().mean()
+    return v.mean(1), (v * v).mean(1)
 
 
 # ---------------------------------------------------------------- the world model
@@ -325,7 +315,8 @@ class SoftGPT(nn.Module):
         # ranks averages to the same loss whatever each window's share of padding
         n = mask.sum(1).clamp_min(1)  # (B,) real steps per window
         # relative to the targets' spread, so shrinking the latent cannot lower it (no collapse by scale)
-        spread = _window_variance(target).clamp_min(1e-8)  # (B,)
+        m1, m2 = _window_moments(target)
+        spread = (m2 - m1 * m1).clamp_min(0).mean(-1).clamp_min(1e-8)  # (B,): per-window variance, mean over channels
         latent = ((((pred - target) ** 2).mean((-1, -2)) * mask).sum(1) / n / spread).mean()
         truth = self.object_features(batch["skeleton"], batch["radius"])  # (B, L+1, K, 4)
 
@@ -339,8 +330,11 @@ class SoftGPT(nn.Module):
         per_step = node_loss(self.decoder(pred), truth[:, 1:])  # (B, L): prediction against s_{t+1}
         pred_skel = ((per_step * mask).sum(1) / n).mean()
         loss = latent + aux_weight * (recon + pred_skel)
+        with torch.no_grad():  # a collapse monitor: std of each channel over all windows, steps and nodes
+            m1, m2 = (m.mean(0) for m in _window_moments(z))
+            latent_std = (m2 - m1 * m1).clamp_min(0).sqrt().mean()
         logs = {"losses/latent": latent, "losses/recon": recon, "losses/pred_skeleton": pred_skel,
-                "losses/total": loss, "stats/latent_std": _channel_std(z.detach())}
+                "losses/total": loss, "stats/latent_std": latent_std}
         return loss, {k: v.detach() for k, v in logs.items()}
 
 
