@@ -16,7 +16,7 @@ from softgpt_cli.cli import cli
 from softgpt_cli.config import load_recipe
 from softgpt_cli.worldmodel.model import load_softgpt
 from softgpt_cli.worldmodel.synthetic import blob, write_graph_file
-from softgpt_cli.worldmodel.train import pretrain
+from softgpt_cli.worldmodel.train import evenly_spaced, load_graph_episodes, pretrain
 
 CELLS = (("rolling-pin", "ball"), ("dual-flats", "two-balls"), ("knife", "cuboid"))
 TINY = ["pretrain.model.layers=2", "pretrain.model.heads=2", "pretrain.model.window=8", "pretrain.batch_size=32",
@@ -82,6 +82,19 @@ def test_three_disjoint_splits_by_episode(trained, graphs):
         seed = int(ds.attrs["split_seed"])
         keys = [r.key for r in ds.episodes()]
     assert test == {f"{graphs.name}:{k}" for k in fmt.split_episodes(keys, 0.2, seed)}  # the file's own split
+
+
+def test_evaluated_held_out_episodes_spread_over_the_cells(graphs):
+    # the file lists its episodes cell by cell: a cap on the evaluated episodes must not keep one cell
+    _, valid, test, info = load_graph_episodes([graphs], 0.15, 0.2, 6)
+    with fmt.open_dataset(graphs, "graph") as ds:
+        whole = {f"{graphs.name}:{k}" for k in fmt.split_episodes([r.key for r in ds.episodes()], 0.2,
+                                                                   int(ds.attrs["split_seed"]))}
+    assert len(test) == len(info["test_episodes"]) == 6 and len(valid) == 6
+    assert set(info["test_episodes"]) < whole and info["held_out_episodes"]["test"] == len(whole)
+    cells = {k.split(":")[1].rsplit("/", 1)[0] for k in info["test_episodes"]}
+    assert cells == {f"{t}/{s}" for t, s in CELLS}, cells
+    assert evenly_spaced(10, 4) == [0, 3, 6, 9] and evenly_spaced(3, 5) == [0, 1, 2]
 
 
 def test_two_episodes_train_without_early_stopping(tmp_path):

@@ -70,6 +70,12 @@ def train_step(model, batch, optimizer, scheduler=None, grad_clip: float = 1.0,
 
 
 # ---------------------------------------------------------------- data
+def evenly_spaced(n: int, k: int) -> list[int]:
+    """``min(n, k)`` indices spread evenly over ``range(n)``: the files list their episodes cell by
+    cell, so the first k of a split would be one or two cells only."""
+    return sorted({round(i * (n - 1) / max(1, k - 1)) for i in range(k)}) if n > k else list(range(n))
+
+
 def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction: float, eval_episodes: int):
     """Episodes of every graph file in three disjoint splits by episode -> (train, valid, test, info).
 
@@ -104,8 +110,13 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
     K = {e["skeleton"].shape[1] for v in splits.values() for e in v}
     if len(K) > 1:
         raise UserError(f"graph files mix skeletons of {sorted(K)} nodes; skeletonise them with one K")
-    return (splits["train"], splits["valid"][:eval_episodes], splits["test"][:eval_episodes],
-            {"dataset_hashes": hashes, "valid_episodes": keys["valid"], "test_episodes": keys["test"],
+    held_out = {}  # the evaluated episodes of valid and test, spread over the cells
+    for name in ("valid", "test"):
+        pick = evenly_spaced(len(splits[name]), eval_episodes)
+        held_out[name] = ([splits[name][i] for i in pick], [keys[name][i] for i in pick], len(splits[name]))
+    return (splits["train"], held_out["valid"][0], held_out["test"][0],
+            {"dataset_hashes": hashes, "valid_episodes": held_out["valid"][1], "test_episodes": held_out["test"][1],
+             "held_out_episodes": {k: v[2] for k, v in held_out.items()},
              "n_object_nodes": K.pop()})
 
 
@@ -279,7 +290,8 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
             f"{best['score']:.3f} x persistence)")
     # the reported figures are the test split's, which neither training nor the choice of step saw
     metrics = {"split": "test", **rollout_metrics(model, test, cfg.rollout_horizon),
-               **split_sizes(train=train_eps, valid=valid_eps, test=test_eps)}
+               **split_sizes(train=train_eps, valid=valid_eps, test=test_eps),
+               **{f"split/{k}_held_out_episodes": n for k, n in info["held_out_episodes"].items()}}
     metrics["best_step"] = best["step"] if cfg.keep_best and valid is not None else step
     if valid is not None:
         metrics["valid/latent_1step_vs_persistence"] = best["score"] if cfg.keep_best else _selection_score(model, valid)
