@@ -130,7 +130,8 @@ Did SoftGPT-full need fewer real episodes than SAC?
             shutil.copyfile(summ["snapshots"], dst)
             snaps.append(dst)
     stages = pipe.manifest["stages"]
-    timing = ["| stage | seconds |", "|---|---|"] + [f"| {k} | {v['seconds']:.1f} |" for k, v in stages.items()]
+    timing = ["| stage | seconds (of the attempt that finished it: time before a stop or kill is not counted) |",
+              "|---|---|"] + [f"| {k} | {v['seconds']:.1f} |" for k, v in stages.items()]
     timing.append(f"| **total** | **{sum(v['seconds'] for v in stages.values()):.1f}** |")
     text = f"""# SoftGPT run report: recipe `{r.name}`
 
@@ -156,7 +157,7 @@ softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platfor
 
 ## 5. Final metrics (test seeds disjoint from training; mean over test episodes and seeds)
 
-{_final_metrics(results)}
+{_final_metrics(results) if results else "(none: this recipe's run.tasks is empty, so nothing was evaluated)"}
 
 {chr(10).join(f'![{p.stem}](figures/{p.name})' for p in snaps)}
 
