@@ -90,9 +90,10 @@ def test_evaluated_held_out_episodes_spread_over_the_cells(graphs):
     with fmt.open_dataset(graphs, "graph") as ds:
         whole = {f"{graphs.name}:{k}" for k in fmt.split_episodes([r.key for r in ds.episodes()], 0.2,
                                                                    int(ds.attrs["split_seed"]))}
-    assert len(test) == len(info["test_episodes"]) == 6 and len(valid) == 6
-    assert set(info["test_episodes"]) < whole and info["held_out_episodes"]["test"] == len(whole)
-    cells = {k.split(":")[1].rsplit("/", 1)[0] for k in info["test_episodes"]}
+    evaluated = info["evaluated_episodes"]["test"]
+    assert len(test) == len(evaluated) == 6 and len(valid) == len(info["evaluated_episodes"]["valid"]) == 6
+    assert set(evaluated) < whole == set(info["test_episodes"])  # the checkpoint keeps the whole split
+    cells = {k.split(":")[1].rsplit("/", 1)[0] for k in evaluated}
     assert cells == {f"{t}/{s}" for t, s in CELLS}, cells
     assert evenly_spaced(10, 4) == [0, 3, 6, 9] and evenly_spaced(3, 5) == [0, 1, 2]
 

@@ -110,13 +110,10 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
     K = {e["skeleton"].shape[1] for v in splits.values() for e in v}
     if len(K) > 1:
         raise UserError(f"graph files mix skeletons of {sorted(K)} nodes; skeletonise them with one K")
-    held_out = {}  # the evaluated episodes of valid and test, spread over the cells
-    for name in ("valid", "test"):
-        pick = evenly_spaced(len(splits[name]), eval_episodes)
-        held_out[name] = ([splits[name][i] for i in pick], [keys[name][i] for i in pick], len(splits[name]))
-    return (splits["train"], held_out["valid"][0], held_out["test"][0],
-            {"dataset_hashes": hashes, "valid_episodes": held_out["valid"][1], "test_episodes": held_out["test"][1],
-             "held_out_episodes": {k: v[2] for k, v in held_out.items()},
+    pick = {name: evenly_spaced(len(splits[name]), eval_episodes) for name in ("valid", "test")}
+    return (splits["train"], *([splits[name][i] for i in pick[name]] for name in ("valid", "test")),
+            {"dataset_hashes": hashes, "valid_episodes": keys["valid"], "test_episodes": keys["test"],
+             "evaluated_episodes": {name: [keys[name][i] for i in pick[name]] for name in ("valid", "test")},
              "n_object_nodes": K.pop()})
 
 
@@ -252,7 +249,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
             **model_record(model), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
             "step": step, "rng": rng_state(gen), "run_config": run_config, "recipe": recipe.to_json(),
             "dataset_hashes": info["dataset_hashes"], "valid_episodes": info["valid_episodes"],
-            "test_episodes": info["test_episodes"], "history": history, "metrics": metrics or {}, "complete": complete, "world_size": world,
+            "test_episodes": info["test_episodes"], "evaluated_episodes": info["evaluated_episodes"], "history": history, "metrics": metrics or {}, "complete": complete, "world_size": world,
             "best_state": best["state"], "best_step": best["step"], "best_score": best["score"],
             "softgpt_version": __version__,
         })
@@ -291,7 +288,7 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     # the reported figures are the test split's, which neither training nor the choice of step saw
     metrics = {"split": "test", **rollout_metrics(model, test, cfg.rollout_horizon),
                **split_sizes(train=train_eps, valid=valid_eps, test=test_eps),
-               **{f"split/{k}_held_out_episodes": n for k, n in info["held_out_episodes"].items()}}
+               **{f"split/{k}_held_out_episodes": len(info[f"{k}_episodes"]) for k in ("valid", "test")}}
     metrics["best_step"] = best["step"] if cfg.keep_best and valid is not None else step
     if valid is not None:
         metrics["valid/latent_1step_vs_persistence"] = best["score"] if cfg.keep_best else _selection_score(model, valid)
