@@ -15,6 +15,12 @@ import click
 from softgpt_cli.errors import UserError
 
 
+def evenly_spaced(n: int, k: int) -> list[int]:
+    """``min(n, k)`` distinct indices spread evenly over ``range(n)``, first and last included
+    (held-out episodes or windows to evaluate, frames to show)."""
+    return sorted({round(i * (n - 1) / max(1, k - 1)) for i in range(k)}) if n > k else list(range(n))
+
+
 @dataclass(frozen=True)
 class StageArgs:
     """The shared options of one stage invocation."""

@@ -16,7 +16,8 @@ from softgpt_cli.cli import cli
 from softgpt_cli.config import load_recipe
 from softgpt_cli.worldmodel.model import load_softgpt
 from softgpt_cli.worldmodel.synthetic import blob, write_graph_file
-from softgpt_cli.worldmodel.train import evenly_spaced, load_graph_episodes, pretrain
+from softgpt_cli.common import evenly_spaced
+from softgpt_cli.worldmodel.train import load_graph_episodes, pretrain
 
 CELLS = (("rolling-pin", "ball"), ("dual-flats", "two-balls"), ("knife", "cuboid"))
 TINY = ["pretrain.model.layers=2", "pretrain.model.heads=2", "pretrain.model.window=8", "pretrain.batch_size=32",

@@ -22,7 +22,7 @@ import numpy as np
 
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.checkpoint import atomic_write
-from softgpt_cli.common import Console, warn
+from softgpt_cli.common import Console, evenly_spaced, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
 from softgpt_cli.sim.vec import Episode
@@ -186,7 +186,7 @@ def _snapshots(render_sequence, frames_by_policy: dict, tool: str, path: Path, t
 
     rows = []
     for name, frames in frames_by_policy.items():
-        idx = np.linspace(0, len(frames) - 1, min(SNAPSHOT_FRAMES, len(frames))).round().astype(int)
+        idx = evenly_spaced(len(frames), SNAPSHOT_FRAMES)
         row_path = path.with_name(f".{path.stem}_{name}.png")
         render_sequence([frames[i] for i in idx], tool, row_path, [f"{name} t={i}" for i in idx])
         rows.append(Image.open(row_path).convert("RGB"))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import torch
 
+from softgpt_cli.common import evenly_spaced
 from softgpt_cli.worldmodel.graph import ShiftedDataset
 from softgpt_cli.worldmodel.model import SoftGPT, chamfer
 
@@ -88,7 +89,7 @@ def validation_loss(model, data: ShiftedDataset, batch_size: int, aux_weight: fl
     was_training = model.training
     model.eval()
     n = len(data)
-    idx = torch.linspace(0, n - 1, min(n, max_windows)).round().long().unique()
+    idx = torch.tensor(evenly_spaced(n, max_windows), dtype=torch.long)
     totals: dict[str, float] = {}
     for chunk in idx.split(batch_size):
         _, logs = model(data.batch(chunk.to(data.index.device)), aux_weight=aux_weight, node_weight=node_weight)

@@ -19,7 +19,7 @@ import torch
 
 from softgpt_cli import __version__
 from softgpt_cli import dataformat as fmt
-from softgpt_cli.common import Console, log, warn
+from softgpt_cli.common import Console, evenly_spaced, log, warn
 from softgpt_cli.errors import UserError
 from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features
 from softgpt_cli.worldmodel.metrics import format_metrics, rollout_metrics, validation_loss
@@ -70,12 +70,6 @@ def train_step(model, batch, optimizer, scheduler=None, grad_clip: float = 1.0,
 
 
 # ---------------------------------------------------------------- data
-def evenly_spaced(n: int, k: int) -> list[int]:
-    """``min(n, k)`` indices spread evenly over ``range(n)``: the files list their episodes cell by
-    cell, so the first k of a split would be one or two cells only."""
-    return sorted({round(i * (n - 1) / max(1, k - 1)) for i in range(k)}) if n > k else list(range(n))
-
-
 def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction: float, eval_episodes: int):
     """Episodes of every graph file in three disjoint splits by episode -> (train, valid, test, info).
 
@@ -110,8 +104,10 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
     K = {e["skeleton"].shape[1] for v in splits.values() for e in v}
     if len(K) > 1:
         raise UserError(f"graph files mix skeletons of {sorted(K)} nodes; skeletonise them with one K")
+    # a file lists its episodes cell by cell: evaluate up to eval_episodes spread over each split
     pick = {name: evenly_spaced(len(splits[name]), eval_episodes) for name in ("valid", "test")}
-    return (splits["train"], *([splits[name][i] for i in pick[name]] for name in ("valid", "test")),
+    valid, test = ([splits[name][i] for i in pick[name]] for name in ("valid", "test"))
+    return (splits["train"], valid, test,
             {"dataset_hashes": hashes, "valid_episodes": keys["valid"], "test_episodes": keys["test"],
              "evaluated_episodes": {name: [keys[name][i] for i in pick[name]] for name in ("valid", "test")},
              "n_object_nodes": K.pop()})
