@@ -11,7 +11,9 @@ pose and the same reward). Two figures per agent and seed:
 - shape change: the mean shape loss (10 density + 10 SDF) of an episode's final state
   against its own initial state, over the last ``--last`` episodes;
 - contact share: the share of *all* recorded steps (every episode) whose step touched
-  the dough (what ``dataset info`` counts as samples).
+  the dough (what ``dataset info`` counts as samples);
+- episode length: recorded steps per episode (an episode ends early once the tool has left
+  the dough for ``explore.release_steps`` steps, so a longer one stayed in contact longer).
 
 Prints one JSON line: per agent the mean and standard deviation over seeds of both,
 the per-seed ratios of shape change (SAC / random) with their mean and spread, the
@@ -29,14 +31,14 @@ import numpy as np
 
 
 def episode_figures(path, tool, shape, last):
-    """(final shape losses of the last ``last`` episodes, contact steps, all steps)."""
+    """(final shape losses of the last ``last`` episodes, contact steps, all steps, episodes)."""
     from softgpt_cli import dataformat as fmt
     with fmt.open_dataset(path) as ds:
         refs = ds.episodes(tool, shape)
         losses = [10 * ds.episode_attrs(r)["final_density_loss"] + 10 * ds.episode_attrs(r)["final_sdf_loss"]
                   for r in refs[-last:]]
         contact = [np.asarray(ds.read(r, ("contact",))["contact"], bool) for r in refs]
-    return losses, int(sum(c.sum() for c in contact)), int(sum(len(c) for c in contact))
+    return losses, int(sum(c.sum() for c in contact)), int(sum(len(c) for c in contact)), len(refs)
 
 
 def main():
@@ -65,15 +67,16 @@ def main():
                 recipe = load_recipe(None, a.sets + extra)
                 t0 = time.perf_counter()
                 path = explore(Path(tmp) / f"{name}{seed}.h5", [Job(tool, shape, 0, a.episodes)], recipe, seed, "cpu")
-                losses, n_contact, n_steps = episode_figures(path, tool, shape, a.last)
+                losses, n_contact, n_steps, n_eps = episode_figures(path, tool, shape, a.last)
                 per[name].append({"shape_change": float(np.mean(losses)), "contact_share": n_contact / max(n_steps, 1),
-                                  "steps": n_steps, "seconds": round(time.perf_counter() - t0, 1)})
+                                  "episode_length": n_steps / max(n_eps, 1), "steps": n_steps,
+                                  "seconds": round(time.perf_counter() - t0, 1)})
     out = {"benchmark": "explore_vs_random", "cell": a.cell, "episodes": a.episodes, "last": a.last,
            "seeds": a.seeds, "sets": a.sets,
            "machine": f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"}
     for name, rows in per.items():
         out[name] = {k: {"mean": float(np.mean([r[k] for r in rows])), "std": float(np.std([r[k] for r in rows]))}
-                     for k in ("shape_change", "contact_share")}
+                     for k in ("shape_change", "contact_share", "episode_length")}
         out[name]["per_seed"] = rows
     ratios = [s["shape_change"] / max(r["shape_change"], 1e-12) for s, r in zip(per["sac"], per["random"])]
     out["shape_change_ratio"] = {"per_seed": ratios, "mean": float(np.mean(ratios)), "std": float(np.std(ratios))}

@@ -5,6 +5,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from softgpt_cli import dataformat as fmt
@@ -13,7 +14,7 @@ from softgpt_cli.world import cells
 
 TINY = ["--set", "sim.n_particles=300", "--set", "sim.horizon=2", "--set", "sim.lqt_points=2",
         "--set", "sim.surface_points=64", "--set", "explore.learning_starts=1", "--set", "explore.batch_size=4",
-        "--set", "explore.hidden=32", "--quiet"]
+        "--set", "explore.hidden=32", "--set", "explore.round_episodes=1", "--quiet"]  # R = 1: a kill can land between rounds
 
 
 def softgpt(*args, **kw):
@@ -88,3 +89,31 @@ def test_bad_input_is_one_line_exit_2(tmp_path, args, message):
     assert proc.returncode == 2
     assert message in proc.stderr and proc.stderr.count("\n") == 1
     assert not list(tmp_path.iterdir())
+
+
+def test_an_episode_ends_when_the_tool_has_left_the_dough_and_the_critic_sees_the_end(tmp_path):
+    """explore.release_steps: the tool starts 0.3 above the dough, out of reach of one step, so
+    every step ends without contact; release_steps = 1 ends each episode at its first step (a
+    terminal transition in the replay), 0 runs the whole horizon."""
+    from softgpt_cli.checkpoint import load_checkpoint
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.explore.run import Job, explore
+
+    sets = [s for s in TINY[1::2] if "=" in s and "horizon" not in s]
+    lengths = {}
+    for release in (1, 0):
+        recipe = load_recipe(None, [*sets, "sim.horizon=3", "explore.start_clearance=0.3",
+                                    f"explore.release_steps={release}", "explore.learning_starts=100"])
+        out = explore(tmp_path / f"r{release}.h5", [Job("knife", "ball", 0, 3)], recipe, 0, "cpu", keep_agents=True)
+        with fmt.open_dataset(out) as ds:
+            contact = [ds.read(r, ("contact",))["contact"] for r in ds.episodes("knife", "ball")]
+        assert not any(c.any() for c in contact)
+        lengths[release] = [len(c) for c in contact]
+        buffer = load_checkpoint(tmp_path / f"r{release}.h5.agents" / "knife__ball.pt", "agent")["agent"]["buffer"]
+        done = np.asarray(buffer["done"])
+        assert len(done) == sum(lengths[release])
+        if release:
+            assert done.all()  # leaving the dough ends the episode for the critic too
+        else:
+            assert not done.any()  # the horizon is a truncation, not an end
+    assert lengths == {1: [1, 1, 1], 0: [3, 3, 3]}

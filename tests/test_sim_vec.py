@@ -1,9 +1,12 @@
-"""make_vec_env: B scenes in worker processes give what one environment gives, seed for seed."""
+"""make_vec_env and Scenes: B scenes in worker processes give what one environment gives, seed for seed."""
+from dataclasses import replace
+
 import numpy as np
 
 from softgpt_cli.sim.config import SimConfig
 from softgpt_cli.sim.env import DoughEnv
 from softgpt_cli.sim import make_vec_env
+from softgpt_cli.sim.vec import Episode, Scenes
 
 SIM = SimConfig(n_particles=600, lqt_points=2, horizon=2, surface_points=64, settle_time=0.01)
 DOWN = np.array([0.0, -1.0, 0.0], np.float32)
@@ -33,3 +36,43 @@ def test_same_seeds_same_data_whatever_B():
         for t in range(3):
             assert np.array_equal(frames[t][i], want[t]), (i, t)
         assert rewards[i] == r
+
+
+class Fixed(Episode):
+    """Pushes down for ``length`` steps, then ends itself; keeps the clouds it saw."""
+
+    def __init__(self, seed: int, length: int):
+        super().__init__(seed)
+        self.length = length
+
+    def start(self, obs, info, extra):
+        self.frames = [obs["points"]]
+
+    def act(self, obs, t):
+        assert t == len(self.frames) - 1  # the episode's own step count, not the scene's
+        return DOWN
+
+    def record(self, obs, reward, terminated, truncated, info, extra):
+        self.frames.append(obs["points"])
+        return len(self.frames) - 1 >= self.length
+
+
+def test_a_scene_whose_episode_ends_takes_the_next_and_the_data_stays_the_same():
+    sim = replace(SIM, horizon=3)
+    lengths = (1, 3, 1, 2)
+    runs, steps = {}, {}
+    for B in (1, 2):
+        episodes = [Fixed(20 + i, n) for i, n in enumerate(lengths)]
+        with Scenes(("knife", "ball"), B, sim) as scenes:
+            calls = []
+            step = scenes.vec.step
+            scenes.vec.step = lambda a: calls.append(1) or step(a)
+            scenes.run(episodes)
+        runs[B], steps[B] = episodes, len(calls)
+    assert steps[1] == sum(lengths)
+    # batches of two in lockstep would take max(1, 3) + max(1, 2) = 5 steps; refilled: 4
+    assert steps[2] == 4
+    for a, b in zip(runs[1], runs[2]):
+        assert len(a.frames) == len(b.frames) == a.length + 1
+        for x, y in zip(a.frames, b.frames):
+            assert np.array_equal(x, y)

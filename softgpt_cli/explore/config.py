@@ -10,7 +10,8 @@ from softgpt_cli.rl.config import SACConfig
 class ExploreConfig(SACConfig):
     RANGES = {**SACConfig.RANGES,  # valid values, checked when a recipe is loaded (not a field)
               "samples": "[0, inf)", "episodes": "[1, inf)", "scale": "(0, 1000]", "updates_per_step": "[0, 1000]",
-              "start_clearance": "[-0.05, 0.5]", "contact_weight": "[0, inf)", "contact_bonus": "[0, inf)"}
+              "start_clearance": "[-0.05, 0.5]", "contact_weight": "[0, inf)", "contact_bonus": "[0, inf)",
+              "release_steps": "[0, 100000]"}
     samples: int = 0
     """Stop a cell at this many contact samples (0: use episodes)."""
     episodes: int = 4
@@ -19,6 +20,10 @@ class ExploreConfig(SACConfig):
     """Keep steps without tool-dough contact in the file (they are counted separately)."""
     scale: float = 1.0
     """With --all: multiply Table 1's counts by this."""
+    round_episodes: int = 8
+    """R (rl/rounds.py): episodes per round. Explorer episodes end early (``release_steps``), and a
+    scene that finishes takes the round's next episode at once, so R > --envs keeps every scene
+    busy (8 against 2: 4.2 contact samples/s against 3.8 with R = 2, knife/cuboid, 48 episodes)."""
     updates_per_step: int = 4
     """Gradient steps per environment step (4: an explorer that learns within a few dozen episodes;
     benchmarks/explore_vs_random.py)."""
@@ -32,5 +37,12 @@ class ExploreConfig(SACConfig):
     contact_bonus: float = 0.1
     """Reward per step that ends with the tool touching the dough (the shape change is about 0.05-0.4
     per step), so the explorer stays where it can deform the dough."""
+    release_steps: int = 1
+    """End an episode once the tool has been out of contact for this many steps in a row (0: every
+    episode runs the whole horizon). A step without contact shows the world model nothing of dough
+    dynamics (persistence is exact there) and costs a whole simulated step; the explorer drove the
+    tool flat in two or three steps and slid off (51-64% contact on the pin and knife cells, issue
+    #12). The end is terminal for the explorer's critic, so leaving the dough forfeits the rest of
+    the episode's reward: the pull to stay in contact that a larger bonus did not give."""
     record_particles: bool = False
     """Also store the full particle state of every frame."""

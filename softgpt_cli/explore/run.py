@@ -4,14 +4,15 @@ Each episode's own initial state plays the target (paper section III-B): the
 environment (``DoughEnv(target="initial")``) rewards the growth of the shape loss
 10 density + 10 SDF against it, minus the change of the tool-dough contact loss;
 the explorer adds a pull to the dough of the same size as the shape reward
-(``contact_shaping``) and starts the tool touching the dough (``start_clearance``).
+(``contact_shaping``), starts the tool touching the dough (``start_clearance``) and ends an
+episode (terminal for its critic) once the tool has left the dough for ``release_steps`` steps.
 
 Schedule (rl/rounds.py), so that the file does not depend on ``--envs``: a cell's
 episodes (attempts, blown-up ones included) run in rounds of ``explore.round_episodes``
 consecutive numbers. Every episode of a round acts with the policy as at the round's
 start, with its own noise generator seeded from its episode seed, and takes random
 actions at step t while (the agent's steps before the round) + t < ``learning_starts``.
-The round's episodes run on B scenes at once (ceil(R / B) lockstep batches); then, in
+The round's episodes run on B scenes at once (a scene takes the next as its own ends); then, in
 episode order, each step goes into the replay buffer followed by ``updates_per_step``
 updates once the agent has ``learning_starts`` steps (as many updates as one update per
 step always gave). The contact budget (``--samples``) and the blow-up count are applied
@@ -103,6 +104,7 @@ class ExploreEpisode(Episode):
         self.particles = [extra["particles"]] if "particles" in extra else None
         self.shape_params = extra["shape_params"]
         self.feat, self.prev, self.n_contact = features(obs, 0, self.cell.recipe.sim.horizon), info, 0
+        self.apart = 0  # steps in a row that ended without contact
 
     def act(self, obs, t: int) -> np.ndarray:
         self.a = self.policy(self.feat, t)
@@ -115,8 +117,10 @@ class ExploreEpisode(Episode):
                  f"episode ended, the bad frame is not recorded")
             return True
         reward += contact_shaping(self.prev, info, ex.contact_weight, ex.contact_bonus)
+        self.apart = 0 if info["contact"] else self.apart + 1
+        released = 0 < ex.release_steps <= self.apart
         next_feat = features(obs, t + 1, self.cell.recipe.sim.horizon)
-        self.steps.append((self.feat, self.a, reward, next_feat, float(terminated)))
+        self.steps.append((self.feat, self.a, reward, next_feat, float(terminated or released)))
         self.infos.append(info)
         for k, v in (("points", obs["points"]), ("tool_pose", obs["pose"]), ("action", self.a), ("reward", reward),
                      ("contact", bool(info["contact"]))):
@@ -125,7 +129,7 @@ class ExploreEpisode(Episode):
             self.particles.append(extra["particles"])
         self.n_contact += bool(info["contact"])
         self.feat, self.prev = next_feat, info
-        return self.contact_left is not None and self.n_contact >= self.contact_left
+        return released or (self.contact_left is not None and self.n_contact >= self.contact_left)
 
     def result(self, steps: int):
         """(data, attrs) of the episode's first ``steps`` steps, or None when it has none."""

@@ -1,4 +1,4 @@
-"""B scenes stepping together: ``make_vec_env`` (a gymnasium VectorEnv) and lockstep episodes over it.
+"""B scenes stepping together: ``make_vec_env`` (a gymnasium VectorEnv) and episodes run over it.
 
 B > 1 runs a pool of one-thread worker processes (gymnasium's AsyncVectorEnv, started with
 "spawn": a forked Taichi runtime is not safe), one scene each; B = 1 runs the scene in this
@@ -10,10 +10,11 @@ scene i exactly as ``DoughEnv.reset(seed=s_i)`` would. On the CPU the engine's r
 depend on the thread count, so the same seeds give the same data whatever B (tested).
 
 The stages do not drive the vector env by hand: :class:`Scenes` runs a list of
-:class:`Episode` objects B at a time in lockstep. Each episode brings its scene's seed and
-reset options (a goal, a start state), picks its actions and records what it sees; scenes
-finish at different times (a blow-up or a stage's own stop ends one early) and wait, unstepped,
-for the others. Autoreset is disabled: a new episode starts only when the runner resets it.
+:class:`Episode` objects on the B scenes, stepping them together. Each episode brings its
+scene's seed and reset options (a goal, a start state), picks its actions and records what it
+sees; episodes end at different times (a blow-up or a stage's own stop ends one early), and a
+scene whose episode ended starts the next one in the list at once (a scene with none left waits,
+unstepped). Autoreset is disabled: a new episode starts only when the runner resets it.
 """
 from __future__ import annotations
 
@@ -69,10 +70,10 @@ def check_envs(B: int) -> int:
 
 
 class Scene(gymnasium.Wrapper):
-    """One scene of a lockstep batch: its own reset options and an idle flag, both set with ``set_attr``.
+    """One of the B scenes: its own reset options and an idle flag, both set with ``set_attr``.
 
     A vector reset gives every scene the same options and a vector step steps every scene; a
-    lockstep batch needs each scene's own options (its goal) and lets a finished scene wait
+    run of episodes needs each scene's own options (its goal) and lets a finished scene wait
     without stepping (a blown-up DoughEnv refuses to step again)."""
 
     def __init__(self, env):
@@ -103,7 +104,7 @@ def _blank(space):
 
 
 class Episode:
-    """One episode of a lockstep batch; a stage subclasses it.
+    """One episode to run on one of the scenes; a stage subclasses it.
 
     ``seed`` and ``options`` start its scene (``reset(seed=..., options=...)``); ``reads`` names
     scene methods (``particles``, ``pose``) whose values ``start`` and ``record`` get in ``extra``.
@@ -129,7 +130,7 @@ class Episode:
 
 
 class Scenes:
-    """B scenes running :class:`Episode` lists in lockstep (see the module docstring)."""
+    """B scenes running :class:`Episode` lists, stepped together (see the module docstring)."""
 
     def __init__(self, task_or_cell, B: int, sim: SimConfig | None = None, device: str = "cpu", **env_kw):
         self.vec = make_vec_env(task_or_cell, B, sim, device, **env_kw)
@@ -137,38 +138,50 @@ class Scenes:
         self._idle = [False] * B
 
     def run(self, episodes: list[Episode], on_step=None) -> None:
-        """Run ``episodes`` B at a time, in order; ``on_step(episode)`` after each of an episode's steps."""
-        for k in range(0, len(episodes), self.B):
-            self._batch(episodes[k:k + self.B], on_step)
+        """Run ``episodes`` in order on the B scenes; ``on_step(episode)`` after each of an episode's steps.
 
-    def _batch(self, batch: list[Episode], on_step) -> None:
-        n, B = len(batch), self.B
-        live = np.arange(B) < n
-        pad = [None] * (B - n)
-        self.vec.set_attr("next_options", [ep.options for ep in batch] + pad)
-        obs, infos = self.vec.reset(seed=[ep.seed for ep in batch] + pad,
-                                    options={"reset_mask": live.copy()} if n < B else None)
-        self._set_idle(~live)
-        extra = self._read(batch)
-        for i, ep in enumerate(batch):
-            ep.start(_row(obs, i), _info(infos, i), extra[i])
-        t = 0
-        while live.any():
-            actions = np.zeros((B, *self.vec.single_action_space.shape), np.float32)
-            for i in np.flatnonzero(live):
-                actions[i] = batch[i].act(_row(obs, i), t)
-            obs, rewards, terminated, truncated, infos = self.vec.step(actions)
-            extra = self._read(batch)
-            for i in np.flatnonzero(live):
-                stop = batch[i].record(_row(obs, i), float(rewards[i]), bool(terminated[i]), bool(truncated[i]),
+        A scene whose episode ends takes the next one at once (the others go on stepping), so
+        episodes that end early (a blow-up, a stage's own stop) keep no core waiting. An episode's
+        data depends only on its own seed, options and actions, not on its scene or start time."""
+        queue = list(episodes)[::-1]  # pop() takes the next in order
+        slots: list[Episode | None] = [None] * self.B
+        obs, steps = [None] * self.B, [0] * self.B
+        self._refill(slots, queue, obs, steps)
+        while any(ep is not None for ep in slots):
+            live = [i for i, ep in enumerate(slots) if ep is not None]
+            actions = np.zeros((self.B, *self.vec.single_action_space.shape), np.float32)
+            for i in live:
+                actions[i] = slots[i].act(obs[i], steps[i])
+            out, rewards, terminated, truncated, infos = self.vec.step(actions)
+            extra = self._read(slots)
+            for i in live:
+                obs[i], steps[i] = _row(out, i), steps[i] + 1
+                stop = slots[i].record(obs[i], float(rewards[i]), bool(terminated[i]), bool(truncated[i]),
                                        _info(infos, i), extra[i])
+                ep = slots[i]
                 if stop or terminated[i] or truncated[i]:
-                    live[i] = False
+                    slots[i] = None
                 if on_step is not None:
-                    on_step(batch[i])
-            if live.any():
-                self._set_idle(~live)
-            t += 1
+                    on_step(ep)
+            self._refill(slots, queue, obs, steps)
+
+    def _refill(self, slots: list, queue: list, obs: list, steps: list) -> None:
+        """Start the next queued episodes on the free scenes; the scenes left without one wait."""
+        free = [i for i, ep in enumerate(slots) if ep is None and queue]
+        for i in free[:len(queue)]:
+            slots[i], steps[i] = queue.pop(), 0
+        fresh = [i for i in free if slots[i] is not None]
+        if fresh:
+            mask = np.zeros(self.B, bool)
+            mask[fresh] = True
+            self.vec.set_attr("next_options", [slots[i].options if mask[i] else None for i in range(self.B)])
+            first, infos = self.vec.reset(seed=[slots[i].seed if mask[i] else None for i in range(self.B)],
+                                          options=None if mask.all() else {"reset_mask": mask})
+            extra = self._read([slots[i] if mask[i] else None for i in range(self.B)])
+            for i in fresh:
+                obs[i] = _row(first, i)
+                slots[i].start(obs[i], _info(infos, i), extra[i])
+        self._set_idle([ep is None for ep in slots])
 
     def _set_idle(self, idle) -> None:
         idle = [bool(x) for x in idle]
@@ -176,11 +189,13 @@ class Scenes:
             self.vec.set_attr("idle", idle)
             self._idle = idle
 
-    def _read(self, batch: list[Episode]) -> list[dict]:
-        names = sorted({r for ep in batch for r in ep.reads})
+    def _read(self, slots: list[Episode | None]) -> list[dict]:
+        """What each slot's episode ``reads`` from its scene (an empty dict for an empty slot)."""
+        names = sorted({r for ep in slots if ep is not None for r in ep.reads})
         values = {name: self.vec.call(name) for name in names}
         copy = lambda v: v.copy() if isinstance(v, np.ndarray) else v  # noqa: E731 (in-process scenes return their own arrays)
-        return [{name: copy(values[name][i]) for name in ep.reads} for i, ep in enumerate(batch)]
+        return [{name: copy(values[name][i]) for name in ep.reads} if ep is not None else {}
+                for i, ep in enumerate(slots)]
 
     def call(self, name: str, *args) -> tuple:
         """``name(*args)`` on every scene (e.g. an attribute such as the tool)."""
