@@ -213,3 +213,27 @@ def test_merge_refuses_mixed_kinds_and_versions(tmp_path):
     with pytest.raises(UserError, match="different format versions"):
         fmt.merge([tmp_path / "a.h5", tmp_path / "b.h5"], tmp_path / "m.h5")
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_the_writers_running_count_matches_the_files_across_a_resume(tmp_path):
+    """count() is read from the files once, then kept as episodes are written: it must agree with
+    what a fresh writer reads back, over a finished file and new parts, and name episodes in order."""
+    path = tmp_path / "d.h5"
+    w = fmt.DatasetWriter(path, "interaction", "{}", 0, [], {"s": 1})
+    for i in range(3):
+        w.write_episode("knife", "ball", interaction_episode("knife", T=2 + i, seed=i), {"seed": i})
+    w.finalize()
+    w = fmt.DatasetWriter(path, "interaction", "{}", 0, [], {"s": 1})  # resumes over the final file
+    assert w.count("knife", "ball")["episodes"] == 3
+    for i in range(3, 5):
+        w.write_episode("knife", "ball", interaction_episode("knife", T=2 + i, seed=i), {"seed": i})
+        w.write_episode("dual-flats", "random", interaction_episode("dual-flats", T=3, seed=i), {"seed": i})
+    kept = {cell: w.count(*cell) for cell in (("knife", "ball"), ("dual-flats", "random"))}
+    w.close()
+    w = fmt.DatasetWriter(path, "interaction", "{}", 0, [], {"s": 1})
+    assert kept == {cell: w.count(*cell) for cell in kept}
+    assert kept[("knife", "ball")]["steps"] == 2 + 3 + 4 + 5 + 6
+    assert [r.name for r in w.episodes("knife", "ball")] == [fmt.episode_name(i) for i in range(5)]
+    w.finalize()
+    with fmt.open_dataset(path) as ds:
+        assert ds.composition() == kept

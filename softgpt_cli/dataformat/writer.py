@@ -31,7 +31,8 @@ def _atomic_h5(path: Path):
         yield f
 
 
-def _write_episode_group(g: h5py.Group, kind: str, data: dict, attrs: dict) -> None:
+def _write_episode_group(g: h5py.Group, kind: str, data: dict, attrs: dict) -> dict:
+    """Write one episode into ``g``; returns what it adds to its cell's count."""
     T, _ = _check_episode(kind, data)
     for name, (dtype, trail, length, _) in SCHEMA[kind].items():
         if name not in data:
@@ -45,9 +46,11 @@ def _write_episode_group(g: h5py.Group, kind: str, data: dict, attrs: dict) -> N
     for k, v in attrs.items():
         g.attrs[k] = v
     g.attrs["length"] = T
+    n_contact = int(np.asarray(data["contact"]).sum()) if "contact" in data else 0
     if "contact" in data:
-        g.attrs["n_contact"] = int(np.asarray(data["contact"]).sum())
+        g.attrs["n_contact"] = n_contact
     g.attrs["complete"] = True  # written last: a group without it is ignored
+    return {"episodes": 1, "steps": int(T), "contact": n_contact}
 
 
 
@@ -72,6 +75,10 @@ class DatasetWriter:
         self._settings = self.attrs["settings"]
         self._changed = False
         self._keep_final = False
+        # per cell: episodes, steps and contact samples, read from the files once and then kept up
+        # to date as episodes are written (the lock makes this the only writer); reading them
+        # again after every episode opened every part file, a cost that grew with the cell
+        self._counts: dict[tuple[str, str], dict] = {}
         # fresh: nothing of an earlier run was found (no final file, no parts), so stage state kept
         # beside the output (such as explore's agents) is stale and must not be resumed
         self.fresh = True
@@ -154,6 +161,11 @@ class DatasetWriter:
 
     def count(self, a: str, b: str) -> dict:
         """Episodes, steps and contact samples written for one cell."""
+        if (a, b) not in self._counts:
+            self._counts[(a, b)] = self._read_count(a, b)
+        return dict(self._counts[(a, b)])
+
+    def _read_count(self, a: str, b: str) -> dict:
         c = {"episodes": 0, "steps": 0, "contact": 0}
         if self._keep_final:
             with Dataset(self.path) as ds:
@@ -169,11 +181,13 @@ class DatasetWriter:
 
     def write_episode(self, a: str, b: str, data: dict, attrs: dict) -> EpisodeRef:
         """Write one finished episode; after this returns it survives any crash."""
-        name = episode_name(len(self.episodes(a, b)))
+        count = self.count(a, b)
+        name = episode_name(count["episodes"])
         self._claim_parts()
         part = self.parts / f"{a}__{b}__{name}.h5"
         with _atomic_h5(part) as f:
-            _write_episode_group(f.create_group(f"{a}/{b}/{name}"), self.kind, data, attrs)
+            added = _write_episode_group(f.create_group(f"{a}/{b}/{name}"), self.kind, data, attrs)
+        self._counts[(a, b)] = {k: count[k] + added[k] for k in count}
         self._changed = True
         return EpisodeRef(a, b, name)
 
