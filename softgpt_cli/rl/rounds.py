@@ -15,9 +15,9 @@ Episodes are numbered 0, 1, 2, ... and grouped in rounds of R consecutive number
 
 So episode i's data depends only on its seed and on the agent at the start of its round, and B
 scenes can run a round's R episodes (each scene taking the next as soon as its own ends) with
-bit-identical results for any B. A run that stops inside a round (its episode count is not a multiple of R) keeps the
-round's acting copy in its checkpoint, so extending it later continues the round as an
-uninterrupted run would. R = 1 acts with the freshest policy: the old per-episode schedule.
+bit-identical results for any B. A run that stops inside a round (its episode count is not a
+multiple of R) keeps the round's acting copy in its checkpoint, so extending it later continues
+the round as an uninterrupted run would. R = 1 acts with the freshest policy: the old per-episode schedule.
 """
 from __future__ import annotations
 
