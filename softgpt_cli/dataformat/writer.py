@@ -46,9 +46,9 @@ def _write_episode_group(g: h5py.Group, kind: str, data: dict, attrs: dict) -> d
     for k, v in attrs.items():
         g.attrs[k] = v
     g.attrs["length"] = T
-    n_contact = int(np.asarray(data["contact"]).sum()) if "contact" in data else 0
+    n_contact = 0
     if "contact" in data:
-        g.attrs["n_contact"] = n_contact
+        n_contact = g.attrs["n_contact"] = int(np.asarray(data["contact"]).sum())
     g.attrs["complete"] = True  # written last: a group without it is ignored
     return {"episodes": 1, "steps": int(T), "contact": n_contact}
 

@@ -167,10 +167,11 @@ class Scenes:
 
     def _refill(self, slots: list, queue: list, obs: list, steps: list) -> None:
         """Start the next queued episodes on the free scenes; the scenes left without one wait."""
-        free = [i for i, ep in enumerate(slots) if ep is None and queue]
-        for i in free[:len(queue)]:
-            slots[i], steps[i] = queue.pop(), 0
-        fresh = [i for i in free if slots[i] is not None]
+        fresh = []
+        for i, ep in enumerate(slots):
+            if ep is None and queue:
+                slots[i], steps[i] = queue.pop(), 0
+                fresh.append(i)
         if fresh:
             mask = np.zeros(self.B, bool)
             mask[fresh] = True
