@@ -109,11 +109,35 @@ def test_an_episode_ends_when_the_tool_has_left_the_dough_and_the_critic_sees_th
             contact = [ds.read(r, ("contact",))["contact"] for r in ds.episodes("knife", "ball")]
         assert not any(c.any() for c in contact)
         lengths[release] = [len(c) for c in contact]
-        buffer = load_checkpoint(tmp_path / f"r{release}.h5.agents" / "knife__ball.pt", "agent")["agent"]["buffer"]
-        done = np.asarray(buffer["done"])
+        ck = load_checkpoint(tmp_path / f"r{release}.h5.agents" / "knife__ball.pt", "agent")
+        # the steps the learner has replayed, then those still to be replayed (one round of lag)
+        done = np.concatenate([np.asarray(ck["agent"]["buffer"]["done"]).ravel(),
+                               np.asarray([row[4] for row in ck["unlearned"]], np.float32)])
         assert len(done) == sum(lengths[release])
         if release:
             assert done.all()  # leaving the dough ends the episode for the critic too
         else:
             assert not done.any()  # the horizon is a truncation, not an end
     assert lengths == {1: [1, 1, 1], 0: [3, 3, 3]}
+
+
+def test_a_run_grown_from_inside_a_round_records_what_one_uninterrupted_run_records(tmp_path):
+    """Rounds of 2 with one round of policy lag (explore/run.py): 3 episodes, then grown to 5 with
+    the kept agents, must give the 5 episodes one run of 5 gives. The stop falls inside round 1, so
+    the grown run must continue that round with its acting copy and replay its steps only once
+    the round is whole; episodes 4 and 5 act with the policy that replayed round 0 alone."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.explore.run import Job, explore
+
+    sets = [s for s in TINY[1::2] if "=" in s and "round_episodes" not in s]
+    recipe = load_recipe(None, [*sets, "explore.round_episodes=2", "explore.release_steps=0"])
+    runs = {}
+    for name, sizes in (("once", (5,)), ("grown", (3, 5))):
+        for n in sizes:
+            out = explore(tmp_path / f"{name}.h5", [Job("knife", "ball", 0, n)], recipe, 0, "cpu", keep_agents=True)
+        with fmt.open_dataset(out) as ds:
+            runs[name] = [ds.read(r, ("action", "points")) for r in ds.episodes("knife", "ball")]
+    assert len(runs["once"]) == len(runs["grown"]) == 5
+    for a, b in zip(runs["once"], runs["grown"]):
+        assert np.array_equal(a["action"], b["action"]) and np.array_equal(a["points"], b["points"])
+    assert not np.array_equal(runs["once"][3]["action"], runs["once"][4]["action"])

@@ -9,19 +9,21 @@ episode (terminal for its critic) once the tool has left the dough for ``release
 
 Schedule (rl/rounds.py), so that the file does not depend on ``--envs``: a cell's
 episodes (attempts, blown-up ones included) run in rounds of ``explore.round_episodes``
-consecutive numbers. Every episode of a round acts with the policy as at the round's
-start, with its own noise generator seeded from its episode seed, and takes random
-actions at step t while (the agent's steps before the round) + t < ``learning_starts``.
-The round's episodes run on B scenes at once (a scene takes the next as its own ends); then, in
-episode order, each step goes into the replay buffer followed by ``updates_per_step``
-updates once the agent has ``learning_starts`` steps (as many updates as one update per
-step always gave). The contact budget (``--samples``) and the blow-up count are applied
-in that order too, so a round may record fewer episodes than it ran.
+consecutive numbers. Every episode of a round acts with the policy as it was when the
+previous round started (one round of lag: the previous round's updates run on a thread
+while the scenes run this one), with its own noise generator seeded from its episode seed,
+and takes random actions at step t while (the agent's steps then) + t < ``learning_starts``.
+The round's episodes run on B scenes at once (a scene takes the next as its own ends). When
+they are in, the contact budget (``--samples``) and the blow-up count are applied in episode
+order (a round may record fewer episodes than it ran), and once the round is whole the
+learner replays its kept steps in that order: each goes into the replay buffer followed by
+``updates_per_step`` updates once the agent has ``learning_starts`` steps.
 
-Resumable: at the end of each round the agent's checkpoint (with the round's recorded
-episodes inside it) is saved atomically, then the episodes are written. A kill at any
-point loses at most the round in progress (rerun, it gives the same episodes); on resume,
-checkpointed episodes the file lacks are written first, so nothing is lost or duplicated.
+Resumable: at the end of each round the agent's checkpoint is saved atomically with the
+round's recorded episodes and the steps the learner has yet to replay, then the episodes
+are written. A kill at any point loses at most the round in progress (rerun, it gives the
+same episodes); on resume, checkpointed episodes the file lacks are written first and the
+checkpointed steps are replayed, so nothing is lost or duplicated.
 """
 from __future__ import annotations
 
@@ -95,7 +97,8 @@ class ExploreEpisode(Episode):
         super().__init__(episode_seed(cell.seed, cell.shard[0], cell.cell_index, index),
                          {"clearance": ex.start_clearance})
         self.cell, self.index, self.policy, self.contact_left = cell, index, act, contact_left
-        self.reads = ("particles", "shape_params") if ex.record_particles else ("shape_params",)
+        self.later_reads = ("particles",) if ex.record_particles else ()
+        self.reads = (*self.later_reads, "shape_params")  # the shape's parameters: at the start only
         self.steps: list[tuple] = []  # (features, action, reward, next features, done): the replay's rows
         self.infos: list[dict] = []  # each step's info (metrics, contact)
 
@@ -103,6 +106,7 @@ class ExploreEpisode(Episode):
         self.frames = {"points": [obs["points"]], "tool_pose": [obs["pose"]], "action": [], "reward": [], "contact": []}
         self.particles = [extra["particles"]] if "particles" in extra else None
         self.shape_params = extra["shape_params"]
+        self.reads = self.later_reads
         self.feat, self.prev, self.n_contact = features(obs, 0, self.cell.recipe.sim.horizon), info, 0
         self.apart = 0  # steps in a row that ended without contact
 
@@ -167,44 +171,51 @@ class CellExplorer:
         self.episodes_done = 0
         self.next_index = 0
         self.pending: list = []  # the last round's recorded episodes, saved before they are written
+        self.unlearned: list = []  # kept steps not yet replayed (a whole round's, or the round's so far)
         if ckpt_path.exists():
             ck = load_checkpoint(ckpt_path, "explore agent checkpoint", keys=("agent", "pending"))
             self.agent.load_state_dict(ck["agent"])
             self.acting.load_state_dict(ck.get("acting"), self.agent)
             self.episodes_done, self.pending = ck["episodes_done"], as_numpy(list(ck["pending"] or []))
+            self.unlearned = as_numpy(list(ck.get("unlearned") or []))
             self.next_index = ck["next_index"]
 
-    def save(self, pending: list) -> None:
+    def save(self, pending: list, unlearned: list) -> None:
+        """Checkpoint the agent (the learner idle), the acting copy, the recorded episodes still to
+        be written and the steps still to be replayed."""
         save_checkpoint(self.ckpt_path, {"agent": self.agent.state_dict(), "acting": self.acting.state_dict(),
                                          "episodes_done": self.episodes_done, "next_index": self.next_index,
-                                         "pending": pending})
+                                         "pending": pending, "unlearned": unlearned})
 
     def collect(self, start: int, stop: int, contact_left: int | None, on_step=None) -> list[ExploreEpisode]:
-        """Episodes start..stop-1 of one round, acting with the round's policy (B scenes at a time)."""
+        """Episodes start..stop-1 of one round, acting with the round's copy (B scenes at a time)."""
         ex = self.recipe.explore
-        self.acting.begin(start, self.agent)
         episodes = [ExploreEpisode(self, i, self.acting.actor_for(
             episode_seed(self.seed, self.shard[0], self.cell_index, i), ex.learning_starts,
             TOOLS[self.job.tool].action_dim), contact_left) for i in range(start, stop)]
         self.scenes.run(episodes, on_step)
         return episodes
 
-    def replay(self, ep: ExploreEpisode, contact_left: int | None):
-        """Episode ``ep``'s steps (up to the contact budget left now) into the buffer, each followed by
-        ``updates_per_step`` updates once learning; returns its (data, attrs) or None (no step)."""
-        ex, agent = self.recipe.explore, self.agent
+    def kept_steps(self, ep: ExploreEpisode, contact_left: int | None) -> int:
+        """How many of ``ep``'s steps fit the contact budget left now (an earlier episode of the
+        round may have used it up)."""
         steps = len(ep.steps)
-        if contact_left is not None:  # an earlier episode of the round may have used the budget up
+        if contact_left is not None:
             contact = np.cumsum(ep.frames["contact"][:steps])
             steps = min(steps, int(np.searchsorted(contact, contact_left)) + 1)
-        for feat, a, r, next_feat, done in ep.steps[:steps]:
+        return steps
+
+    def learn(self, rows: list) -> None:
+        """Replay transitions (features, action, reward, next features, done) in order: each into
+        the buffer, followed by ``updates_per_step`` updates once learning (the learner thread)."""
+        ex, agent = self.recipe.explore, self.agent
+        for feat, a, r, next_feat, done in rows:
             learning = agent.global_step >= ex.learning_starts
             agent.buffer.add(feat, a, r, next_feat, done)
             agent.global_step += 1
             if learning:
                 for _ in range(ex.updates_per_step):
                     agent.update(ex.batch_size)
-        return ep.result(steps)
 
 
 def explore(output: Path, jobs: list[Job], recipe: Recipe, seed: int, device: str,
@@ -215,10 +226,23 @@ def explore(output: Path, jobs: list[Job], recipe: Recipe, seed: int, device: st
     ``envs`` scenes run each round's episodes in parallel; the file does not depend on it.
     The agents' checkpoints (``OUT.h5.agents/``) are removed after success unless ``keep_agents``
     (keep them to grow the file later with the same learning agents)."""
+    import torch
+
     from softgpt_cli.sim.vec import check_envs
-    from softgpt_cli.sim.engine import init_taichi
 
     check_envs(envs)
+    threads = torch.get_num_threads()
+    if envs > 1:  # the scene workers take the cores: the learner thread gets one, not one per core
+        torch.set_num_threads(1)
+    try:
+        return _explore(output, jobs, recipe, seed, device, shard, overwrite, keep_agents, envs)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _explore(output, jobs, recipe, seed, device, shard, overwrite, keep_agents, envs) -> Path:
+    from softgpt_cli.sim.engine import init_taichi
+
 
     for j in jobs:
         check_pair(j.tool, j.shape)
@@ -282,17 +306,24 @@ def _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress
 
 def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
     """Rounds of the cell's episodes until it has what it needs; each round's episodes are
-    recorded (checkpoint, then the files) in episode order when the round ends."""
-    from softgpt_cli.rl.rounds import round_end
+    recorded (checkpoint, then the files) in episode order when the round ends, and a whole
+    round's steps are replayed on the learner thread while the scenes run the next round."""
+    from softgpt_cli.rl.rounds import Background, round_end
 
     job, recipe, horizon = cell.job, cell.recipe, cell.recipe.sim.horizon
-    goal = job.samples or job.episodes
+    R, goal = recipe.explore.round_episodes, job.samples or job.episodes
     t0 = time.perf_counter()
     index = max(c["episodes"], cell.next_index)  # attempts, blown-up ones included
     blowups = 0
+    learner = Background()
+    cell.acting.begin(index, cell.agent)  # a resumed round keeps its checkpointed copy
+    carry = cell.unlearned  # steps not yet replayed: a whole round's, or those of the round so far
+    if index % R == 0 and carry:
+        learner.start(cell.learn, carry)
+        carry = []
     while not _done(c, job):
         left = job.samples - c["contact"] if job.samples else None
-        stop = round_end(index, recipe.explore.round_episodes)
+        stop = round_end(index, R)
         if not job.samples:  # no more episodes than the cell still needs (blow-ups take another round)
             stop = min(stop, index + job.episodes - c["episodes"])
         steps, contact = [0], [0]  # step-level progress: a fraction of an episode per step, or contact samples
@@ -303,10 +334,12 @@ def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
             progress.update(bar, completed=min(goal, c["contact"] + contact[0] if job.samples
                                                else c["episodes"] + steps[0] / horizon))
         episodes = cell.collect(index, stop, left, on_step)
-        have, recorded, failed = dict(c), [], None
+        have, recorded, rows, failed = dict(c), [], list(carry), None
         for ep in episodes:  # in episode order, as one scene would have run them
             index = ep.index + 1
-            result = cell.replay(ep, job.samples - have["contact"] if job.samples else None)
+            kept = cell.kept_steps(ep, job.samples - have["contact"] if job.samples else None)
+            rows += ep.steps[:kept]
+            result = ep.result(kept)
             if result is None:
                 blowups += 1
                 if blowups >= MAX_BLOWUPS:
@@ -323,15 +356,22 @@ def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
             have["contact"] += int(np.sum(result[0]["contact"]))
             if _done(have, job):
                 break
+        learner.join()  # the agent has replayed every whole round before this one
+        whole = index % R == 0  # else the cell stopped inside the round (or retries a blow-up in it)
+        if whole:
+            cell.acting.begin(index, cell.agent)  # the next round acts with it: one round of lag
+        carry = [] if whole else rows
         if recorded:
             cell.episodes_done, cell.next_index = have["episodes"], index
-            cell.save(pending=recorded)
-            for result in recorded:
-                with Console.keep_together():  # the episode on disk and the count after Ctrl-C agree
-                    writer.write_episode(job.tool, job.shape, *result)
-                    c = writer.count(job.tool, job.shape)
-                    note(_progress(c, job))
-                progress.update(bar, completed=_progress(c, job))
+            cell.save(pending=recorded, unlearned=rows)
+        if whole and not failed and not _done(have, job):  # (a finished cell's are in the checkpoint)
+            learner.start(cell.learn, rows)
+        for result in recorded:
+            with Console.keep_together():  # the episode on disk and the count after Ctrl-C agree
+                writer.write_episode(job.tool, job.shape, *result)
+                c = writer.count(job.tool, job.shape)
+                note(_progress(c, job))
+            progress.update(bar, completed=_progress(c, job))
         if failed:
             raise UserError(failed)
     log(f"{job.tool}/{job.shape}: {c['episodes']} episodes, {c['contact']} contact samples "

@@ -18,10 +18,16 @@ scenes can run a round's R episodes (each scene taking the next as soon as its o
 bit-identical results for any B. A run that stops inside a round (its episode count is not a
 multiple of R) keeps the round's acting copy in its checkpoint, so extending it later continues
 the round as an uninterrupted run would. R = 1 acts with the freshest policy: the old per-episode schedule.
+
+Explore's variant (one round of policy lag): round k acts with the policy as it was before
+round k - 1's replay, so that replay runs on a :class:`Background` thread while the scenes run
+round k. The rule is the same with "the round's start" read as "the end of round k - 2's
+replay"; the data still depends only on the seeds, never on B or on the timing of the threads.
 """
 from __future__ import annotations
 
 import copy
+import threading
 
 import numpy as np
 
@@ -82,3 +88,31 @@ class Acting:
         self.actor = copy.deepcopy(agent.actor).requires_grad_(False).eval()
         self.actor.load_state_dict(d["actor"])
         self.round, self.start_step = d["round"], d["start_step"]
+
+
+class Background:
+    """One job at a time on a worker thread: ``start(fn, *args)``, then ``join()`` (re-raises the
+    job's exception). The thread is a daemon, so a killed stage never waits for it; whatever the
+    job changes must be read only after ``join``."""
+
+    def __init__(self):
+        self._thread, self._error = None, None
+
+    def start(self, fn, *args) -> None:
+        self.join()
+
+        def run():
+            try:
+                fn(*args)
+            except BaseException as e:  # noqa: BLE001 (handed to join's caller)
+                self._error = e
+        self._thread = threading.Thread(target=run, daemon=True)
+        self._thread.start()
+
+    def join(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err

@@ -116,13 +116,15 @@ class SAC:
         self.qf2_target.load_state_dict(self.qf2.state_dict())
         for m in (self.qf1, self.qf2, self.qf1_target, self.qf2_target):
             m.to(self.device)
-        self.q_optimizer = torch.optim.Adam([*self.qf1.parameters(), *self.qf2.parameters()], lr=lr)
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr)
+        # foreach: one multi-tensor kernel per Adam phase instead of one per parameter (about 15% of
+        # an update on this CPU; PyTorch only picks it by itself for CUDA tensors)
+        self.q_optimizer = torch.optim.Adam([*self.qf1.parameters(), *self.qf2.parameters()], lr=lr, foreach=True)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr, foreach=True)
         # Adam moves log alpha by about lr per update, so a run of a few hundred updates ends
         # near alpha0: alpha0 sets the exploration a short run actually gets (issue #16).
         self.target_entropy = -float(act_dim) if target_entropy is None else float(target_entropy)
         self.log_alpha = torch.full((1,), float(np.log(alpha0)), requires_grad=True, device=self.device)
-        self.a_optimizer = torch.optim.Adam([self.log_alpha], lr=lr)
+        self.a_optimizer = torch.optim.Adam([self.log_alpha], lr=lr, foreach=True)
         self.buffer = ReplayBuffer(obs_dim, act_dim, buffer_size)
         self.rng = np.random.default_rng(seed)
         self.act_dim = act_dim
@@ -190,8 +192,7 @@ class SAC:
         """Polyak-average the target critics towards the online ones."""
         with torch.no_grad():
             for net, targ in ((self.qf1, self.qf1_target), (self.qf2, self.qf2_target)):
-                for p, tp in zip(net.parameters(), targ.parameters()):
-                    tp.mul_(1 - self.tau).add_(self.tau * p)
+                torch._foreach_lerp_(list(targ.parameters()), list(net.parameters()), self.tau)
 
     # ------------------------------------------------------------ state
     _MODULES = ("actor", "qf1", "qf2", "qf1_target", "qf2_target", "q_optimizer", "actor_optimizer", "a_optimizer")
