@@ -122,22 +122,28 @@ def test_an_episode_ends_when_the_tool_has_left_the_dough_and_the_critic_sees_th
 
 
 def test_a_run_grown_from_inside_a_round_records_what_one_uninterrupted_run_records(tmp_path):
-    """Rounds of 2 with one round of policy lag (explore/run.py): 3 episodes, then grown to 5 with
-    the kept agents, must give the 5 episodes one run of 5 gives. The stop falls inside round 1, so
-    the grown run must continue that round with its acting copy and replay its steps only once
-    the round is whole; episodes 4 and 5 act with the policy that replayed round 0 alone."""
+    """Rounds of 2 (explore/run.py): 3 episodes, then grown to 5 with the kept agents, must give the
+    5 episodes one run of 5 gives, with the learner overlapping the next round (one round of policy
+    lag) and without. The stop falls inside round 1, so the grown run must continue that round with
+    its acting copy and replay its steps only once the round is whole. The lag shows: round 1 acts
+    with the untrained policy when the updates overlap, with round 0's updates when they do not."""
     from softgpt_cli.config import load_recipe
     from softgpt_cli.explore.run import Job, explore
 
     sets = [s for s in TINY[1::2] if "=" in s and "round_episodes" not in s]
-    recipe = load_recipe(None, [*sets, "explore.round_episodes=2", "explore.release_steps=0"])
     runs = {}
-    for name, sizes in (("once", (5,)), ("grown", (3, 5))):
-        for n in sizes:
-            out = explore(tmp_path / f"{name}.h5", [Job("knife", "ball", 0, n)], recipe, 0, "cpu", keep_agents=True)
-        with fmt.open_dataset(out) as ds:
-            runs[name] = [ds.read(r, ("action", "points")) for r in ds.episodes("knife", "ball")]
-    assert len(runs["once"]) == len(runs["grown"]) == 5
-    for a, b in zip(runs["once"], runs["grown"]):
-        assert np.array_equal(a["action"], b["action"]) and np.array_equal(a["points"], b["points"])
-    assert not np.array_equal(runs["once"][3]["action"], runs["once"][4]["action"])
+    for overlap in ("true", "false"):
+        recipe = load_recipe(None, [*sets, "explore.round_episodes=2", "explore.release_steps=0",
+                                    f"explore.overlap_updates={overlap}"])
+        for name, sizes in (("once", (5,)), ("grown", (3, 5))):
+            for n in sizes:
+                out = explore(tmp_path / f"{name}-{overlap}.h5", [Job("knife", "ball", 0, n)], recipe, 0, "cpu",
+                              keep_agents=True)
+            with fmt.open_dataset(out) as ds:
+                runs[name, overlap] = [ds.read(r, ("action", "points")) for r in ds.episodes("knife", "ball")]
+        assert len(runs["once", overlap]) == len(runs["grown", overlap]) == 5
+        for a, b in zip(runs["once", overlap], runs["grown", overlap]):
+            assert np.array_equal(a["action"], b["action"]) and np.array_equal(a["points"], b["points"])
+    lagged, fresh = runs["once", "true"], runs["once", "false"]
+    assert all(np.array_equal(lagged[i]["action"], fresh[i]["action"]) for i in (0, 1))  # round 0: both untrained
+    assert not np.array_equal(lagged[2]["action"][1:], fresh[2]["action"][1:])  # round 1 (its first step is random)

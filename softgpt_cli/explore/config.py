@@ -24,6 +24,11 @@ class ExploreConfig(SACConfig):
     """R (rl/rounds.py): episodes per round. Explorer episodes end early (``release_steps``), and a
     scene that finishes takes the round's next episode at once, so R > --envs keeps every scene
     busy (8 against 2: 4.2 contact samples/s against 3.8 with R = 2, knife/cuboid, 48 episodes)."""
+    overlap_updates: bool = True
+    """Replay a whole round's steps (their SAC updates) on a learner thread while the scenes run the
+    next round, which then acts with the policy from before that replay: one round of policy lag
+    (rl/rounds.py). The updates were a quarter of the data recipe's wall time with both scene
+    workers waiting (benchmarks/explore_rate.py). False: replay before the next round starts."""
     updates_per_step: int = 4
     """Gradient steps per environment step (4: an explorer that learns within a few dozen episodes;
     benchmarks/explore_vs_random.py)."""

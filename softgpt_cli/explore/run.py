@@ -11,7 +11,8 @@ Schedule (rl/rounds.py), so that the file does not depend on ``--envs``: a cell'
 episodes (attempts, blown-up ones included) run in rounds of ``explore.round_episodes``
 consecutive numbers. Every episode of a round acts with the policy as it was when the
 previous round started (one round of lag: the previous round's updates run on a thread
-while the scenes run this one), with its own noise generator seeded from its episode seed,
+while the scenes run this one; ``explore.overlap_updates`` false: the policy after the
+previous round's updates, no thread), with its own noise generator seeded from its episode seed,
 and takes random actions at step t while (the agent's steps then) + t < ``learning_starts``.
 The round's episodes run on B scenes at once (a scene takes the next as its own ends). When
 they are in, the contact budget (``--samples``) and the blow-up count are applied in episode
@@ -311,7 +312,7 @@ def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
     from softgpt_cli.rl.rounds import Background, round_end
 
     job, recipe, horizon = cell.job, cell.recipe, cell.recipe.sim.horizon
-    R, goal = recipe.explore.round_episodes, job.samples or job.episodes
+    R, lag, goal = recipe.explore.round_episodes, recipe.explore.overlap_updates, job.samples or job.episodes
     t0 = time.perf_counter()
     index = max(c["episodes"], cell.next_index)  # attempts, blown-up ones included
     blowups = 0
@@ -358,13 +359,16 @@ def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
                 break
         learner.join()  # the agent has replayed every whole round before this one
         whole = index % R == 0  # else the cell stopped inside the round (or retries a blow-up in it)
-        if whole:
-            cell.acting.begin(index, cell.agent)  # the next round acts with it: one round of lag
         carry = [] if whole else rows
+        if whole and not lag:
+            cell.learn(rows)  # the freshest policy for the next round
+            rows = []
+        if whole:
+            cell.acting.begin(index, cell.agent)  # the next round acts with it (one round of lag: not this one's)
         if recorded:
             cell.episodes_done, cell.next_index = have["episodes"], index
             cell.save(pending=recorded, unlearned=rows)
-        if whole and not failed and not _done(have, job):  # (a finished cell's are in the checkpoint)
+        if whole and rows and not failed and not _done(have, job):  # (a finished cell's are in the checkpoint)
             learner.start(cell.learn, rows)
         for result in recorded:
             with Console.keep_together():  # the episode on disk and the count after Ctrl-C agree

@@ -28,4 +28,4 @@ class SACConfig:
     """R: episodes collected per round, all acting with the policy as at the round's start, the
     round's updates run after it in episode order (rl/rounds.py). The data then does not depend on
     how many scenes run in parallel (--envs); R = 1 is the freshest policy, R >= --envs keeps every
-    scene busy."""
+    scene busy. The explorer overlaps a round's updates with the next round (explore.overlap_updates)."""
