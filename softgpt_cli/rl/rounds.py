@@ -19,10 +19,11 @@ bit-identical results for any B. A run that stops inside a round (its episode co
 multiple of R) keeps the round's acting copy in its checkpoint, so extending it later continues
 the round as an uninterrupted run would. R = 1 acts with the freshest policy: the old per-episode schedule.
 
-Explore's variant (one round of policy lag): round k acts with the policy as it was before
-round k - 1's replay, so that replay runs on a :class:`Background` thread while the scenes run
-round k. The rule is the same with "the round's start" read as "the end of round k - 2's
-replay"; the data still depends only on the seeds, never on B or on the timing of the threads.
+Explore's variant (``explore.overlap_updates``, its default): one round of policy lag. Round k
+acts with the policy as it was before round k - 1's replay, so that replay runs on a
+:class:`Background` thread while the scenes run round k. The rule is the same with "the round's
+start" read as "the end of round k - 2's replay"; the data still depends only on the seeds,
+never on B or on the timing of the threads, and the checkpoint keeps the steps not yet replayed.
 """
 from __future__ import annotations
 
