@@ -27,8 +27,9 @@ class ExploreConfig(SACConfig):
     overlap_updates: bool = True
     """Replay a whole round's steps (their SAC updates) on a learner thread while the scenes run the
     next round, which then acts with the policy from before that replay: one round of policy lag
-    (rl/rounds.py). The updates were a quarter of the data recipe's wall time with both scene
-    workers waiting (benchmarks/explore_rate.py). False: replay before the next round starts."""
+    (rl/rounds.py). Between rounds the updates took 28-32% of the wall time with both scene workers
+    waiting (knife/cuboid, 96 episodes); benchmarks/explore_rate.py measures both settings side by
+    side. False: replay before the next round starts (the freshest policy)."""
     updates_per_step: int = 4
     """Gradient steps per environment step (4: an explorer that learns within a few dozen episodes;
     benchmarks/explore_vs_random.py)."""
