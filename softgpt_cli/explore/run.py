@@ -277,12 +277,15 @@ def _explore(output, jobs, recipe, seed, device, shard, overwrite, keep_agents, 
         shutil.rmtree(agents_dir, ignore_errors=True)
     return output
 
+
 def _progress(c: dict, job: Job) -> int:
     goal = job.samples or job.episodes
     return min(goal, c["contact"] if job.samples else c["episodes"])
 
+
 def _done(c: dict, job: Job) -> bool:
     return c["contact"] >= job.samples if job.samples else c["episodes"] >= job.episodes
+
 
 def _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress, note=lambda n: None,
                   envs: int = 1) -> None:
@@ -299,6 +302,7 @@ def _explore_cell(writer, job, recipe, seed, device, shard, agents_dir, progress
             writer.write_episode(job.tool, job.shape, *result)  # checkpointed but not yet written
         c = writer.count(job.tool, job.shape)
         _explore_rounds(cell, writer, c, progress, bar, note)
+
 
 def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
     """Rounds of the cell's episodes until it has what it needs; each round's episodes are
@@ -376,9 +380,11 @@ def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
     log(f"{job.tool}/{job.shape}: {c['episodes']} episodes, {c['contact']} contact samples "
         f"({time.perf_counter() - t0:.1f} s)")
 
+
 MAX_BLOWUPS = 3
 """Episodes in a row that blow up at their first step before explore gives up: the settings
 make the simulation unstable, and retrying with new seeds would never end."""
+
 
 def _blowup_message(job: Job, recipe: Recipe, n: int) -> str:
     sim = recipe.sim
@@ -387,6 +393,7 @@ def _blowup_message(job: Job, recipe: Recipe, n: int) -> str:
     return (f"the simulator blew up at the first step of {n} episodes in a row ({job.tool}/{job.shape}): "
             f"the substep is too long for this grid and material (CFL limit); {fix}, or lower "
             f"sim.move_scale (now {sim.move_scale:g}) if the tool moves too fast")
+
 
 def _only_contact(data: dict):
     """Keep the frames around contact steps only (the option keep_noncontact=false).
@@ -408,6 +415,7 @@ def _only_contact(data: dict):
         return None
     out = {k: v[s:e] if k in ("action", "reward", "contact") else v[s:e + 1] for k, v in data.items()}
     return out
+
 
 def jobs_for(tool: str | None, shape: str | None, all_cells: bool, samples: int, episodes: int,
              scale: float) -> list[Job]:
