@@ -147,3 +147,16 @@ def test_a_run_grown_from_inside_a_round_records_what_one_uninterrupted_run_reco
     lagged, fresh = runs["once", "true"], runs["once", "false"]
     assert all(np.array_equal(lagged[i]["action"], fresh[i]["action"]) for i in (0, 1))  # round 0: both untrained
     assert not np.array_equal(lagged[2]["action"][1:], fresh[2]["action"][1:])  # round 1 (its first step is random)
+
+
+def test_an_error_on_the_learner_thread_reaches_the_stage_once():
+    from softgpt_cli.rl.rounds import Background
+
+    learner, done = Background(), []
+    learner.start(lambda: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        learner.join()
+    learner.join()  # reported once
+    learner.start(done.append, 1)
+    learner.join()
+    assert done == [1]
