@@ -6,6 +6,7 @@ import only click at module level, and decorate themselves with
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 from dataclasses import dataclass
 from pathlib import Path
@@ -86,6 +87,20 @@ def envs_option(fn):
 
 
 from softgpt_cli.console import Console, log, warn, watch_steps  # noqa: E402,F401 (their home; re-exported)
+
+
+@contextlib.contextmanager
+def torch_threads(n: int):
+    """Run a stage's torch work on ``n`` CPU threads (0: leave torch's setting), restored after."""
+    import torch
+
+    before = torch.get_num_threads()
+    if n > 0:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def require_file(path) -> Path:

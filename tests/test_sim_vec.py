@@ -76,3 +76,30 @@ def test_a_scene_whose_episode_ends_takes_the_next_and_the_data_stays_the_same()
         assert len(a.frames) == len(b.frames) == a.length + 1
         for x, y in zip(a.frames, b.frames):
             assert np.array_equal(x, y)
+
+
+class StartRead(Fixed):
+    """Reads the tool pose at every step and the shape's parameters at the start only."""
+
+    reads, start_reads = ("pose",), ("shape_params",)
+
+    def start(self, obs, info, extra):
+        super().start(obs, info, extra)
+        self.extras = [extra]
+
+    def record(self, obs, reward, terminated, truncated, info, extra):
+        self.extras.append(extra)
+        return super().record(obs, reward, terminated, truncated, info, extra)
+
+
+def test_start_reads_reach_the_start_only_and_cost_one_call_per_start():
+    episodes = [StartRead(30 + i, n) for i, n in enumerate((2, 1, 2))]
+    with Scenes(("knife", "ball"), 2, SIM) as scenes:
+        names = []
+        call = scenes.vec.call
+        scenes.vec.call = lambda name, *a: names.append(name) or call(name, *a)
+        scenes.run(episodes)
+    for ep in episodes:
+        assert set(ep.extras[0]) == {"pose", "shape_params"} and ep.extras[0]["shape_params"]["shape"] == "ball"
+        assert all(set(e) == {"pose"} for e in ep.extras[1:]) and len(ep.extras) == ep.length + 1
+    assert names.count("shape_params") == 2  # two refills: episodes 0 and 1 together, then episode 2

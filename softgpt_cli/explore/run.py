@@ -92,14 +92,15 @@ def settings_of(recipe: Recipe, seed: int, shard: tuple[int, int]) -> dict:
 class ExploreEpisode(Episode):
     """One explorer episode as its scene runs it: the frames to record and the transitions to replay."""
 
+    start_reads = ("shape_params",)
+
     def __init__(self, cell: "CellExplorer", index: int, act, contact_left: int | None):
         ex = cell.recipe.explore
         # the tool starts at the explorer's own clearance from the (settled) dough
         super().__init__(episode_seed(cell.seed, cell.shard[0], cell.cell_index, index),
                          {"clearance": ex.start_clearance})
         self.cell, self.index, self.policy, self.contact_left = cell, index, act, contact_left
-        self.later_reads = ("particles",) if ex.record_particles else ()
-        self.reads = (*self.later_reads, "shape_params")  # the shape's parameters: at the start only
+        self.reads = ("particles",) if ex.record_particles else ()
         self.steps: list[tuple] = []  # (features, action, reward, next features, done): the replay's rows
         self.infos: list[dict] = []  # each step's info (metrics, contact)
 
@@ -107,7 +108,6 @@ class ExploreEpisode(Episode):
         self.frames = {"points": [obs["points"]], "tool_pose": [obs["pose"]], "action": [], "reward": [], "contact": []}
         self.particles = [extra["particles"]] if "particles" in extra else None
         self.shape_params = extra["shape_params"]
-        self.reads = self.later_reads
         self.feat, self.prev, self.n_contact = features(obs, 0, self.cell.recipe.sim.horizon), info, 0
         self.apart = 0  # steps in a row that ended without contact
 
@@ -227,18 +227,12 @@ def explore(output: Path, jobs: list[Job], recipe: Recipe, seed: int, device: st
     ``envs`` scenes run each round's episodes in parallel; the file does not depend on it.
     The agents' checkpoints (``OUT.h5.agents/``) are removed after success unless ``keep_agents``
     (keep them to grow the file later with the same learning agents)."""
-    import torch
-
+    from softgpt_cli.common import torch_threads
     from softgpt_cli.sim.vec import check_envs
 
     check_envs(envs)
-    threads = torch.get_num_threads()
-    if envs > 1:  # the scene workers take the cores: the learner thread gets one, not one per core
-        torch.set_num_threads(1)
-    try:
+    with torch_threads(1 if envs > 1 else 0):  # scene workers take the cores: the learner gets one
         return _explore(output, jobs, recipe, seed, device, shard, overwrite, keep_agents, envs)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _explore(output, jobs, recipe, seed, device, shard, overwrite, keep_agents, envs) -> Path:

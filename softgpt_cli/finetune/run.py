@@ -299,17 +299,12 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
     n_episodes = recipe.finetune.episodes if episodes is None else episodes
     if n_episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {n_episodes}")
-    import torch
+    from softgpt_cli.common import torch_threads
     from softgpt_cli.finetune import inputs
     goals = inputs.goals_path(task, goals)
-    threads = torch.get_num_threads()
-    if recipe.finetune.torch_threads > 0:
-        torch.set_num_threads(recipe.finetune.torch_threads)
-    try:
+    with torch_threads(recipe.finetune.torch_threads):
         return _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes,
                          overwrite, goals, envs)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite, goals,

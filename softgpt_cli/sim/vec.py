@@ -107,12 +107,15 @@ class Episode:
     """One episode to run on one of the scenes; a stage subclasses it.
 
     ``seed`` and ``options`` start its scene (``reset(seed=..., options=...)``); ``reads`` names
-    scene methods (``particles``, ``pose``) whose values ``start`` and ``record`` get in ``extra``.
+    scene methods (``particles``, ``pose``) whose values ``start`` and ``record`` get in ``extra``,
+    ``start_reads`` those only ``start`` gets.
     The episode is over when the env ends it (terminated: a blow-up or a goal; truncated: the
     horizon) or when ``record`` returns True.
     """
 
     reads: tuple[str, ...] = ()
+    start_reads: tuple[str, ...] = ()
+    """Read at the start only (with ``reads``): what does not change during the episode."""
 
     def __init__(self, seed: int | None, options: dict | None = None):
         self.seed, self.options = seed, options
@@ -178,7 +181,7 @@ class Scenes:
             self.vec.set_attr("next_options", [slots[i].options if mask[i] else None for i in range(self.B)])
             first, infos = self.vec.reset(seed=[slots[i].seed if mask[i] else None for i in range(self.B)],
                                           options=None if mask.all() else {"reset_mask": mask})
-            extra = self._read([slots[i] if mask[i] else None for i in range(self.B)])
+            extra = self._read([slots[i] if mask[i] else None for i in range(self.B)], start=True)
             for i in fresh:
                 obs[i] = _row(first, i)
                 slots[i].start(obs[i], _info(infos, i), extra[i])
@@ -190,13 +193,15 @@ class Scenes:
             self.vec.set_attr("idle", idle)
             self._idle = idle
 
-    def _read(self, slots: list[Episode | None]) -> list[dict]:
-        """What each slot's episode ``reads`` from its scene (an empty dict for an empty slot)."""
-        names = sorted({r for ep in slots if ep is not None for r in ep.reads})
+    def _read(self, slots: list[Episode | None], start: bool = False) -> list[dict]:
+        """What each slot's episode ``reads`` (at its ``start``: and ``start_reads``) from its scene
+        (an empty dict for an empty slot); one round trip to the workers per name."""
+        wanted = [None if ep is None else ep.reads + (ep.start_reads if start else ()) for ep in slots]
+        names = sorted({r for w in wanted if w is not None for r in w})
         values = {name: self.vec.call(name) for name in names}
         copy = lambda v: v.copy() if isinstance(v, np.ndarray) else v  # noqa: E731 (in-process scenes return their own arrays)
-        return [{name: copy(values[name][i]) for name in ep.reads} if ep is not None else {}
-                for i, ep in enumerate(slots)]
+        return [{name: copy(values[name][i]) for name in w} if w is not None else {}
+                for i, w in enumerate(wanted)]
 
     def call(self, name: str, *args) -> tuple:
         """``name(*args)`` on every scene (e.g. an attribute such as the tool)."""
