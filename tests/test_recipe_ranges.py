@@ -64,6 +64,7 @@ def test_interval_edges():
     ("run.seeds=0,-1", "'run.seeds' is -1"),
     ("finetune.residual=-0.1", "'finetune.residual' is -0.1, outside its valid range [0, 2]"),
     ("explore.release_steps=-1", "'explore.release_steps' is -1, outside its valid range [0, 100000]"),
+    ("explore.overlap_updates=maybe", "'explore.overlap_updates' expects bool, got 'maybe'"),
 ])
 def test_out_of_range_is_one_line_exit_2_before_anything_is_written(tmp_path, setting, shown):
     out = tmp_path / "x.h5"
