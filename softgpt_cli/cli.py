@@ -12,6 +12,7 @@ from pathlib import Path
 import click
 
 from softgpt_cli import __version__
+from softgpt_cli.console import table_console
 from softgpt_cli.errors import UserError
 
 
@@ -38,22 +39,18 @@ class _Group(click.Group):
         return sorted(self.commands, key=lambda n: (order.get(n, len(order)), n))
 
 
-def _table_console():
-    """A rich console on stdout for tables, at most 100 columns wide."""
-    from rich.console import Console
-    con = Console()
-    con.width = min(con.width, 100)
-    return con
-
-
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="softgpt")
-def cli():
+@click.option("--verbose", is_flag=True, help="Show the libraries' own messages too (Taichi's banner).")
+def cli(verbose):
     """SoftGPT: learn goal-oriented dough manipulation with a pre-trained world model.
 
     Pipeline: explore -> skeletonise -> pretrain -> finetune -> evaluate
     (or all of them: softgpt run RECIPE).
     """
+    if verbose:
+        import os
+        os.environ["SOFTGPT_VERBOSE"] = "1"
 
 
 # ---------------------------------------------------------------- dataset
@@ -131,7 +128,7 @@ def dataset_info(file, as_json):
     if as_json:
         click.echo(json.dumps(info))
         return
-    con = _table_console()
+    con = table_console()
     con.print(f"[bold]{file}[/bold]: {info['kind']} file, format {info['format_version']}, "
               f"softgpt {info['softgpt_version']} ({info['git_commit'][:10] or 'no git'}), "
               f"made {info['created_utc']}, recipe {info['recipe_name']!r}, seed {info['seed']}")
@@ -167,7 +164,7 @@ def _unfinished_info(file: Path, left: dict, as_json: bool) -> None:
     if as_json:
         click.echo(json.dumps(info))
         return
-    con = _table_console()
+    con = table_console()
     con.print(f"[bold]{file}[/bold] is unfinished ({left['kind']}): {left['parts']} episode(s) finished so far, "
               f"in {left['folder']}/; rerun the command that makes it to resume and finish it")
     if left["kind"] in ("interaction", "graph") and comp:
@@ -251,4 +248,21 @@ _register()
 
 
 def main():
-    cli(prog_name="softgpt")
+    import os
+    import signal
+    try:
+        cli(prog_name="softgpt")
+    except SystemExit as e:
+        # The command is over: its files are written, its error or its resume hint shown. A Ctrl-C
+        # from here on could only kill the interpreter's exit halfway (Python restores the default
+        # SIGINT action while it finalises), so it is ignored.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if e.code == 130:
+            # After Ctrl-C, leave at once with 130: an interrupt that landed inside a library's
+            # embedded Python call (pybind11 runs those with PyRun_*) makes CPython end a run that
+            # handled it by killing itself with SIGINT (exit -2 instead of 130), and the runtimes'
+            # exit handlers have nothing left to do (the stage closed its files and workers).
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)
+        raise

@@ -59,7 +59,8 @@ def stage_options(default_output: str | None = None, output_help: str = "Output 
         @click.option("--quiet", is_flag=True, help="No progress bars or log lines.")
         @functools.wraps(fn)
         def wrapper(*a, recipe_path, sets, seed, device, output, resume, quiet, **kw):
-            args = StageArgs(recipe_path, tuple(sets), seed, device, output, not resume, quiet)
+            from softgpt_cli.seeds import check_seed
+            args = StageArgs(recipe_path, tuple(sets), check_seed(seed), device, output, not resume, quiet)
             Console.quiet, Console.note = quiet, None
             return fn(*a, args=args, **kw)
 

@@ -24,6 +24,13 @@ class Console:
             cls._console = RichConsole(stderr=True)
         return cls._console
 
+    @staticmethod
+    def verbose() -> bool:
+        """``softgpt --verbose``: libraries' own chatter (Taichi's banner) on stderr too. An
+        environment variable, so the scene workers (other processes) see it as well."""
+        import os
+        return os.environ.get("SOFTGPT_VERBOSE", "") not in ("", "0")
+
     @classmethod
     def log(cls, msg: str) -> None:
         if not cls.quiet:
@@ -67,6 +74,14 @@ class Console:
 
 log = Console.log
 warn = Console.warn
+
+
+def table_console():
+    """A rich console on stdout for a command's tables (what it reports), at most 100 columns wide."""
+    from rich.console import Console as RichConsole
+    con = RichConsole()
+    con.width = min(con.width, 100)
+    return con
 
 
 def watch_steps(env, on_step) -> None:

@@ -48,3 +48,35 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+def finetune_inputs(d, sets) -> tuple:
+    """(softgpt.pt, skel.pt, targets folder) at tiny sizes in folder ``d``, for the recipe ``sets``:
+    untrained models (the loop does not care) and a rolling bank of synthetic goals."""
+    import torch
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.sim.goals import sim_settings
+    from softgpt_cli.sim.shapes import make_shape
+    from softgpt_cli.skeleton.config import SkeletonConfig
+    from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict
+    from softgpt_cli.checkpoint import save_checkpoint
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, model_record
+
+    torch.manual_seed(0)
+    save_checkpoint(d / "softgpt.pt", {**model_record(SoftGPT(SoftGPTConfig(hidden=16, layers=2, heads=2, window=4))),
+                                       "dataset_hashes": []})
+    cfg = SkeletonConfig()
+    save_checkpoint(d / "skel.pt", checkpoint_dict(SkeletonTrainer(build_model(128, cfg, 0), cfg), 0, {}, []))
+    targets = d / "targets"
+    recipe = load_recipe(None, sets)
+    goals = []
+    for i, split in enumerate(("train", "train", "test")):  # synthetic goals: a ball to a flattened block
+        start = make_shape("ball", 300, np.random.default_rng(i), True, floor_y=0.03)
+        cake = make_shape("cuboid", 300, np.random.default_rng(i), False, floor_y=0.03)
+        cake[:, 1] *= 0.5
+        goals.append({"split": split, "index": i if split == "train" else 0, "seed": i, "params": {},
+                      "initial_particles": start, "initial_pose": [0.5, 0.35, 0.5, 1, 0, 0, 0], "particles": cake})
+    settings = {"task": "rolling", "sim": sim_settings("rolling", recipe.sim)}
+    fmt.write_bank(targets / "rolling.h5", "rolling", settings, goals, recipe.to_json(), 0, complete=True)
+    return d / "softgpt.pt", d / "skel.pt", targets

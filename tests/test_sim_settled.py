@@ -52,19 +52,43 @@ def test_a_zero_action_barely_changes_the_settled_dough():
 
 
 @pytest.mark.parametrize("task", list(world.TASKS))
-def test_gymnasium_env_checker_passes_without_warnings(task, tmp_path):
+def test_gymnasium_env_checker_passes_without_warnings(task, tmp_path, monkeypatch):
+    """As on a fresh clone: no bank in datasets/targets, so the id makes one for its sim settings
+    on first use (one line says so), caches it, and the next make takes it from the cache."""
     from gymnasium.utils.env_checker import check_env
 
     from softgpt_cli.config import load_recipe
-    from softgpt_cli.sim.banks import make_bank
 
-    recipe = load_recipe(sets=["sim.n_particles=600", "sim.lqt_points=2", "sim.horizon=8",
-                               "sim.surface_points=64", "sim.settle_time=0.01", "goals.train=1", "goals.test=1"])
-    bank = make_bank(tmp_path / f"{task}.h5", task, recipe, picture=False)  # a task's id needs a goal bank
-    env = gymnasium.make(env_id(task), sim=recipe.sim, goals=bank)
+    monkeypatch.setenv("SOFTGPT_TARGETS", str(tmp_path / "none"))
+    monkeypatch.setenv("SOFTGPT_CACHE", str(tmp_path / "cache"))
+    sim = load_recipe(sets=["sim.n_particles=300", "sim.lqt_points=2", "sim.horizon=8",
+                            "sim.surface_points=64", "sim.settle_time=0.01"]).sim
+    env = gymnasium.make(env_id(task), sim=sim)
+    banks = list((tmp_path / "cache").rglob("*.h5"))
+    assert len(banks) == 1 and banks[0].name.startswith(task)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any checker warning fails the test
         check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+    again = gymnasium.make(env_id(task), sim=sim)  # from the cache: nothing made anew
+    assert list((tmp_path / "cache").rglob("*.h5")) == banks and again.unwrapped.bank.path == banks[0]
+    again.close()
+
+
+def test_stable_baselines3_sac_learns_on_an_id(tmp_path, monkeypatch):
+    sb3 = pytest.importorskip("stable_baselines3")
+    from softgpt_cli.config import load_recipe
+
+    monkeypatch.setenv("SOFTGPT_TARGETS", str(tmp_path / "none"))
+    monkeypatch.setenv("SOFTGPT_CACHE", str(tmp_path / "cache"))
+    sim = load_recipe(sets=["sim.n_particles=300", "sim.lqt_points=2", "sim.horizon=8",
+                            "sim.surface_points=64", "sim.settle_time=0.01"]).sim
+    env = gymnasium.make(env_id("gathering"), sim=sim)
+    model = sb3.SAC("MultiInputPolicy", env, learning_starts=4, batch_size=4, buffer_size=64, seed=0)
+    model.learn(12)
+    assert model.num_timesteps == 12 and model.replay_buffer.size() == 12
+    action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
+    assert env.action_space.contains(action)
     env.close()
 
 

@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli import seeds
 from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.common import Console, evenly_spaced, warn
 from softgpt_cli.config import Recipe
@@ -85,7 +86,7 @@ def reference_policies(action_dim: int, task: str, sim_cfg, seed: int) -> dict[s
     default = scripted_policy(task, sim_cfg)
 
     def random(goal, episode_seed: int) -> Actor:
-        rng = np.random.default_rng([seed, episode_seed])
+        rng = seeds.child(episode_seed, "actions")
         return lambda obs, t: rng.uniform(-1, 1, action_dim).astype(np.float32)
     return {"oracle": lambda goal, s: scripted_policy(task, sim_cfg, goal.params).act,
             "default": lambda goal, s: default.act,
@@ -108,7 +109,7 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
     get_task(task)
     check_envs(envs)
     n = episodes or recipe.evaluate.episodes
-    seeds = [recipe.evaluate.seed_offset + seed * 1000 + i for i in range(n)]
+    episode_seeds = [seeds.seed("evaluate", seed=seed, episode=i) for i in range(n)]
     policies: dict[str, Callable[[object, int], Actor]] = {}
     parents, meta, sim_cfg = [], {}, recipe.sim
     if policy_path is not None:
@@ -140,7 +141,7 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
     out_dir.mkdir(parents=True, exist_ok=True)
     # every (policy, test episode) is independent: one list, run B at a time
     runs = [TestEpisode(name, make(g, s), s, g, keep_frames=(i == 0))
-            for name, make in policies.items() for i, (s, g) in enumerate(zip(seeds, test_goals))]
+            for name, make in policies.items() for i, (s, g) in enumerate(zip(episode_seeds, test_goals))]
     t0 = time.perf_counter()
     with inputs.make_scenes(task, sim_cfg, device, bank.path, "test", min(envs, len(runs))) as scenes, \
             Console.progress() as progress:  # step-level, over every policy's test episodes
@@ -155,7 +156,7 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
              f"{results['oracle']['mean']['norm_inc_iou']:.3f} normalized incremental IoU (< {ORACLE_MIN}); "
              f"the goals are not reproducible at these settings (sim.deterministic=true makes them so)")
     summary = {"task": task, "policy": str(policy_path) if policy_path else None, **meta,
-               "parents": fmt.parent_record(parents), "seeds": seeds, "episodes": n,
+               "parents": fmt.parent_record(parents), "seeds": episode_seeds, "episodes": n,
                "goals": [f"{g.split}/{g.index}" for g in test_goals],
                "results": results, "seconds": round(time.perf_counter() - t0, 2)}
     frames_by_policy = {k: v[0]["frames"] for k, v in all_eps.items()}
@@ -201,8 +202,9 @@ def _snapshots(render_sequence, frames_by_policy: dict, tool: str, path: Path, t
 
 
 def print_table(summary: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
+
+    from softgpt_cli.console import table_console
 
     table = Table(title=f"{summary['task']}: final state over {summary['episodes']} test episodes (mean ± std)")
     table.add_column("policy")
@@ -210,9 +212,7 @@ def print_table(summary: dict) -> None:
         table.add_column(m, justify="right")
     for name, res in summary["results"].items():
         table.add_row(name, *[f"{res['mean'][m]:.3f} ± {res['std'][m]:.3f}" for m in (*METRICS, "return")])
-    con = Console()
-    con.width = min(con.width, 100)
-    con.print(table)
+    table_console().print(table)
 
 
 def newest_policy(task: str, root: Path = Path("runs")) -> Path | None:

@@ -9,7 +9,7 @@ from softgpt_cli.rl.config import SACConfig
 @dataclass(frozen=True)
 class ExploreConfig(SACConfig):
     RANGES = {**SACConfig.RANGES,  # valid values, checked when a recipe is loaded (not a field)
-              "samples": "[0, inf)", "episodes": "[1, inf)", "scale": "(0, 1000]", "updates_per_step": "[0, 1000]",
+              "samples": "[0, inf)", "episodes": "[1, 16777215]", "scale": "(0, 1000]", "updates_per_step": "[0, 1000]",
               "start_clearance": "[-0.05, 0.5]", "contact_weight": "[0, inf)", "contact_bonus": "[0, inf)",
               "release_steps": "[0, 100000]"}
     samples: int = 0

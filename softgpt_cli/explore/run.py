@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli import seeds
 from softgpt_cli.checkpoint import as_numpy, load_checkpoint, save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
@@ -69,8 +70,8 @@ def feature_dim(tool: str) -> int:
 
 
 def episode_seed(seed: int, shard: int, cell: int, episode: int) -> int:
-    """Disjoint per (seed, shard, cell, episode) for shard < 100 and episode < 1e6."""
-    return seed * 10**9 + shard * 10**7 + cell * 10**6 + episode
+    """An explorer episode's seed (softgpt_cli/seeds.py: disjoint from every other stream)."""
+    return seeds.seed("explore", seed=seed, shard=shard, cell=cell, episode=episode)
 
 
 @dataclass(frozen=True)
@@ -85,7 +86,7 @@ class Job:
 def settings_of(recipe: Recipe, seed: int, shard: tuple[int, int]) -> dict:
     """What must match for a rerun to continue the same output (targets may grow)."""
     ex = replace(recipe.explore, samples=0, episodes=0, scale=1.0)
-    return {"stage": "explore", "seed": seed, "shard": list(shard),
+    return {"stage": "explore", "seed": seed, "shard": list(shard), "seeds": seeds.VERSION,
             "recipe": Recipe(sim=recipe.sim, explore=ex).section_hash("sim", "explore")}
 
 
@@ -166,7 +167,8 @@ class CellExplorer:
         ex = recipe.explore
         self.scenes = Scenes((job.tool, job.shape), min(envs, ex.round_episodes), recipe.sim, device)
         self.agent = SAC(feature_dim(job.tool), TOOLS[job.tool].action_dim, ex.hidden, ex.lr, ex.gamma,
-                         ex.tau, ex.buffer_size, seed=episode_seed(seed, shard[0], self.cell_index, 999_999))
+                         ex.tau, ex.buffer_size,
+                         seed=seeds.seed("explore-agent", seed=seed, shard=shard[0], cell=self.cell_index))
         self.acting = Acting(ex.round_episodes)
         self.ckpt_path = ckpt_path
         self.episodes_done = 0
@@ -206,11 +208,14 @@ class CellExplorer:
             steps = min(steps, int(np.searchsorted(contact, contact_left)) + 1)
         return steps
 
-    def learn(self, rows: list) -> None:
+    def learn(self, rows: list, cancelled=None) -> None:
         """Replay transitions (features, action, reward, next features, done) in order: each into
-        the buffer, followed by ``updates_per_step`` updates once learning (the learner thread)."""
+        the buffer, followed by ``updates_per_step`` updates once learning (the learner thread,
+        which returns early once ``cancelled`` is set)."""
         ex, agent = self.recipe.explore, self.agent
         for feat, a, r, next_feat, done in rows:
+            if cancelled is not None and cancelled.is_set():
+                return
             learning = agent.global_step >= ex.learning_starts
             agent.buffer.add(feat, a, r, next_feat, done)
             agent.global_step += 1
@@ -302,18 +307,28 @@ def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
     """Rounds of the cell's episodes until it has what it needs; each round's episodes are
     recorded (checkpoint, then the files) in episode order when the round ends, and a whole
     round's steps are replayed on the learner thread while the scenes run the next round."""
-    from softgpt_cli.rl.rounds import Background, round_end
+    from softgpt_cli.rl.rounds import Background
 
+    learner = Background()
+    try:
+        _rounds(cell, writer, c, progress, bar, note, learner)
+    except BaseException:
+        learner.stop()  # first the learner (Ctrl-C or an error), then the scenes (the caller's with)
+        raise
+
+
+def _rounds(cell, writer, c, progress, bar, note, learner) -> None:
+    from softgpt_cli.rl.rounds import round_end
+
+    t0 = time.perf_counter()
     job, recipe, horizon = cell.job, cell.recipe, cell.recipe.sim.horizon
     R, lag, goal = recipe.explore.round_episodes, recipe.explore.overlap_updates, job.samples or job.episodes
-    t0 = time.perf_counter()
     index = max(c["episodes"], cell.next_index)  # attempts, blown-up ones included
     blowups = 0
-    learner = Background()
     cell.acting.begin(index, cell.agent)  # a resumed round keeps its checkpointed copy
     carry = cell.unlearned  # steps not yet replayed: a whole round's, or those of the round so far
     if index % R == 0 and carry:
-        learner.start(cell.learn, carry)
+        learner.start(cell.learn, carry, learner.cancelled)
         carry = []
     while not _done(c, job):
         left = job.samples - c["contact"] if job.samples else None
@@ -362,7 +377,7 @@ def _explore_rounds(cell, writer, c, progress, bar, note) -> None:
             cell.episodes_done, cell.next_index = have["episodes"], index
             cell.save(pending=recorded, unlearned=rows)
         if whole and rows and not failed and not _done(have, job):  # (a finished cell's are in the checkpoint)
-            learner.start(cell.learn, rows)
+            learner.start(cell.learn, rows, learner.cancelled)
         for result in recorded:
             with Console.keep_together():  # the episode on disk and the count after Ctrl-C agree
                 writer.write_episode(job.tool, job.shape, *result)

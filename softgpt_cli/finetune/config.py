@@ -13,7 +13,7 @@ from softgpt_cli.rl.config import SACConfig
 @dataclass(frozen=True)
 class FinetuneConfig(SACConfig):
     RANGES = {**SACConfig.RANGES,  # valid values, checked when a recipe is loaded (not a field)
-              "episodes": "[1, inf)", "update_every": "[1, inf)", "updates_per_interval": "[1, inf)",
+              "episodes": "[1, 16777215]", "update_every": "[1, inf)", "updates_per_interval": "[1, inf)",
               "softgpt_every": "[1, inf)", "softgpt_updates": "[0, inf)", "think_horizon": "[1, 1000]",
               "lam": "[0, 1]", "softgpt_lr": "(0, 1]", "softgpt_batch_size": "[1, inf)", "torch_threads": "[0, 1024]",
               "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]",

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli import dataformat as fmt
+from softgpt_cli import seeds
 from softgpt_cli.checkpoint import as_numpy, atomic_write, save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
@@ -43,8 +44,8 @@ METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 
 
 def episode_seed(seed: int, episode: int) -> int:
-    """Training seeds: disjoint from evaluate's (1e6 + ...) for episode < 1e5 and seed < 90."""
-    return 10**7 + seed * 10**5 + episode
+    """A real episode's seed (softgpt_cli/seeds.py: disjoint from every other stream)."""
+    return seeds.seed("finetune", seed=seed, episode=episode)
 
 
 def log_path_for(output: Path) -> Path:
@@ -55,7 +56,7 @@ def log_path_for(output: Path) -> Path:
 def settings_of(task: str, variant: str, recipe: Recipe, seed: int, hashes: dict) -> dict:
     """What must match for a rerun to continue a run (more episodes may be asked for)."""
     ft = replace(recipe.finetune, episodes=0, variant="", torch_threads=0)
-    return {"stage": "finetune", "task": task, "variant": variant, "seed": seed, **hashes,
+    return {"stage": "finetune", "task": task, "variant": variant, "seed": seed, "seeds": seeds.VERSION, **hashes,
             "recipe": Recipe(sim=recipe.sim, finetune=ft).section_hash("sim", "finetune")}
 
 

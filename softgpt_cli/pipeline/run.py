@@ -35,6 +35,10 @@ from softgpt_cli.world import TABLE1, cells, check_pair, get_task
 class Pipeline:
     def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str):
         self.recipe, self.dir, self.seed, self.device = recipe, run_dir, seed, device
+        from softgpt_cli.seeds import check_seed
+        check_seed(seed)
+        for s in recipe.run.seeds:
+            check_seed(s, "run.seeds")
         from softgpt_cli.common import default_envs
         self.envs = recipe.run.envs or default_envs()
         self.manifest_path = run_dir / "run.json"

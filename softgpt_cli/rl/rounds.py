@@ -32,16 +32,14 @@ import threading
 
 import numpy as np
 
-ACTION_STREAM = 0x5AC7
-"""Mixed into an episode's seed for its action generators, so they never repeat the stream the
-env draws its start shape from with the same seed."""
-
-
 def episode_generators(episode_seed: int):
-    """(numpy Generator, torch CPU Generator) for one episode's random actions and action noise."""
+    """(numpy Generator, torch CPU Generator) for one episode's random actions and action noise:
+    the seed's "actions" child (seeds.py), never the stream its env draws the start shape from."""
     import torch
 
-    rng = np.random.default_rng([int(episode_seed), ACTION_STREAM])
+    from softgpt_cli import seeds
+
+    rng = seeds.child(episode_seed, "actions")
     gen = torch.Generator().manual_seed(int(rng.integers(2**62)))
     return rng, gen
 
@@ -93,11 +91,16 @@ class Acting:
 
 class Background:
     """One job at a time on a worker thread: ``start(fn, *args)``, then ``join()`` (re-raises the
-    job's exception). The thread is a daemon, so a killed stage never waits for it; whatever the
-    job changes must be read only after ``join``."""
+    job's exception); whatever the job changes must be read only after ``join``.
+
+    ``stop()`` is the way out after Ctrl-C or an error: the job sees ``cancelled`` set (a
+    long job checks it between units of work and returns), and the thread is joined, so the
+    interpreter never exits with a thread inside torch (which aborts the process). A stopped
+    job's half-done work is not to be saved: the checkpoint from before it still holds its input."""
 
     def __init__(self):
         self._thread, self._error = None, None
+        self.cancelled = threading.Event()
 
     def start(self, fn, *args) -> None:
         self.join()
@@ -109,6 +112,17 @@ class Background:
                 self._error = e
         self._thread = threading.Thread(target=run, daemon=True)
         self._thread.start()
+
+    def stop(self) -> None:
+        """Cancel the running job, wait for it to return and drop its error (the caller is
+        already leaving on an error of its own)."""
+        self.cancelled.set()
+        try:
+            self.join()
+        except BaseException:  # noqa: BLE001
+            pass
+        finally:
+            self.cancelled.clear()
 
     def join(self) -> None:
         if self._thread is not None:

@@ -9,13 +9,16 @@ continues it.
 """
 from __future__ import annotations
 
+import json
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from softgpt_cli import world
+from softgpt_cli import seeds, world
 from softgpt_cli.errors import UserError
-from softgpt_cli.sim.goals import Goal, bank_settings, goal_seed, task_sim
+from softgpt_cli.sim.config import GoalConfig, SimConfig
+from softgpt_cli.sim.goals import Goal, bank_settings, goal_seed, sim_settings, task_sim
 from softgpt_cli.sim.vec import Episode, Scenes, check_envs
 
 
@@ -55,7 +58,7 @@ class GoalAttempt(Episode):
 def run_goals(scenes: Scenes, task: str, sim_cfg, seed: int, todo: list[tuple[str, int]],
               attempts: int = 3) -> list[tuple[Goal, list]]:
     """The goals ``todo`` ((split, index) pairs) on ``scenes``, in order: (goal, frames (particles, pose))."""
-    rngs = {key: np.random.default_rng(goal_seed(key[0], seed, key[1])) for key in todo}
+    rngs = {key: seeds.child(goal_seed(key[0], seed, key[1]), "params") for key in todo}
     done: dict = {}
     for _ in range(attempts):
         tries = [GoalAttempt(task, sim_cfg, sp, seed, i, rngs[(sp, i)]) for sp, i in todo if (sp, i) not in done]
@@ -113,3 +116,58 @@ def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu",
         render_sequence(frames, t.tool, path.with_suffix(".png"),
                         [f"{task} {goal.split} goal {goal.index}, t={i}" for i in range(len(frames))])
     return path
+
+
+# ---------------------------------------------------------------- the gymnasium ids' banks
+def make_id_env(task: str, sim=None, device: str = "cpu", goals=None, split: str = "train", **kw):
+    """What the gymnasium ids make: ``make_task_env``, with :func:`default_bank`'s bank when no
+    ``goals`` are given, so ``gymnasium.make(id)`` works on a fresh clone, with or without ``sim=``."""
+    from softgpt_cli.sim.config import SimConfig
+    from softgpt_cli.sim.goals import make_task_env
+
+    sim = SimConfig() if sim is None else sim
+    return make_task_env(task, sim, device, default_bank(task, sim, device) if goals is None else goals, split, **kw)
+
+
+@dataclass(frozen=True)
+class BankRecipe:
+    """What :func:`make_bank` reads of a recipe, for an env that has none: sim and goal settings."""
+    sim: SimConfig
+    goals: GoalConfig = GoalConfig()
+
+    def to_json(self) -> str:
+        return json.dumps({"sim": asdict(self.sim), "goals": asdict(self.goals)}, sort_keys=True)
+
+
+def default_bank(task: str, sim_cfg, device: str = "cpu") -> Path:
+    """The bank an env uses when none is given: datasets/targets/TASK.h5 if it was made at these sim
+    settings, else one made for them on first use (the default goal counts, bank seed 0) and cached
+    under ``$SOFTGPT_CACHE`` (default ~/.cache/softgpt) by a hash of the settings."""
+    import hashlib
+
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.console import log
+    from softgpt_cli.sim.target_files import target_path
+
+    name = world.get_task(task).name
+    recipe = BankRecipe(sim_cfg)
+    key = hashlib.sha256(json.dumps(bank_settings(name, recipe, 0), sort_keys=True).encode()).hexdigest()[:12]
+    cached = _cache_dir() / f"{name}-{key}.h5"
+    for path in (target_path(name), cached):
+        try:
+            d = fmt.read_bank_record(path) if path.exists() else None
+        except UserError:  # an old or foreign file: not this env's
+            d = None
+        if d is not None and d["complete"] and d["settings"]["sim"] == sim_settings(name, sim_cfg):
+            return path
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    log(f"making the {name} goal bank for these sim settings once ({recipe.goals.train} train + "
+        f"{recipe.goals.test} test goals), cached in {str(cached)!r}")
+    return make_bank(cached, name, recipe, 0, device, picture=False)
+
+
+def _cache_dir() -> Path:
+    import os
+    env = os.environ.get("SOFTGPT_CACHE")
+    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "softgpt"
+    return base / "goals"

@@ -20,7 +20,7 @@ from softgpt_cli.world import TASKS
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
               help="Override one recipe key, e.g. --set sim.n_particles=3000 (repeatable) [default: none].")
 @click.option("--seed", type=int, default=0, show_default=True,
-              help="Bank seed: the goals' start shapes and program parameters (< 100).")
+              help="Bank seed: the goals' start shapes and program parameters.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True,
               help="Where the simulator runs.")
 @click.option("-o", "--out-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
@@ -45,8 +45,8 @@ def make_targets(task: str, recipe_path: str | None, sets: tuple[str, ...], seed
     from softgpt_cli.sim.banks import make_bank
     from softgpt_cli.sim.targets import target_path
 
-    if not 0 <= seed < 100:
-        raise UserError(f"--seed must be in 0..99 (goal seeds are disjoint per bank seed below 100), got {seed}")
+    from softgpt_cli.seeds import check_seed
+    check_seed(seed)
     recipe = load_recipe(recipe_path, sets)
     for name in (TASKS if task == "all" else [task]):
         t0 = time.perf_counter()

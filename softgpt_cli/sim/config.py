@@ -173,7 +173,7 @@ def particles_per_cell(cfg: SimConfig, shape: str) -> float:
 @dataclass(frozen=True)
 class GoalConfig:
     """The goal bank of each task (sim/goals.py), made at the recipe's sim settings."""
-    RANGES = {"train": "[1, 99999]", "test": "[1, 99999]"}  # goal_seed keeps < 10^5 goals per split disjoint
+    RANGES = {"train": "[1, 99999]", "test": "[1, 99999]"}  # seeds.py: a goal index has 24 bits
     train: int = 16
     """Training goals per task (an episode starts from one drawn at random)."""
     test: int = 16

@@ -18,6 +18,7 @@ on this CPU; not one, because Taichi's compile time grows faster than the kernel
 """
 
 import contextlib
+import io
 import os
 import sys
 
@@ -63,7 +64,10 @@ def init_taichi(device: str = "cpu", deterministic: bool = False, threads: int =
         K.clear_pool()
         ti.reset()
     kw = dict(default_fp=ti.f32, random_seed=0, offline_cache=True)
-    with contextlib.redirect_stdout(sys.stderr):  # ti.init prints its banner to stdout
+    from softgpt_cli.console import Console
+
+    # ti.init prints "[Taichi] Starting on arch=..." to stdout: stderr under --verbose, else nowhere
+    with contextlib.redirect_stdout(sys.stderr if Console.verbose() else io.StringIO()):
         if device == "cpu":
             ti.init(arch=ti.cpu, cpu_max_num_threads=n_threads, **kw)
         else:

@@ -244,7 +244,7 @@ def register_envs() -> None:
     """Register one gymnasium id per task (idempotent)."""
     for task in world.TASKS:
         if env_id(task) not in gymnasium.registry:
-            gymnasium.register(env_id(task), entry_point="softgpt_cli.sim.goals:make_task_env",
+            gymnasium.register(env_id(task), entry_point="softgpt_cli.sim.banks:make_id_env",
                                kwargs={"task": task}, disable_env_checker=False)
 
 

@@ -31,8 +31,10 @@ UNCHECKED = ("deterministic", "threads", "surface_points", "alpha", "tracked_sur
 
 
 def goal_seed(split: str, seed: int, index: int) -> int:
-    """Disjoint per split, bank seed (< 100) and goal (< 10^5), and from finetune's and evaluate's seeds."""
-    return (3 if split == "train" else 4) * 10**7 + seed * 10**5 + index
+    """A goal's seed: one stream per split (softgpt_cli/seeds.py: disjoint from every other)."""
+    from softgpt_cli import seeds
+
+    return seeds.seed(f"goal-{split}", seed=seed, index=index)
 
 
 def task_sim(task: str, sim_cfg):
@@ -98,8 +100,9 @@ class GoalBank:
 
 
 def bank_settings(task: str, recipe, seed: int) -> dict:
+    from softgpt_cli import seeds
     from softgpt_cli.sim.targets import PROGRAM_VERSION
-    return {"task": world.get_task(task).name, "sim": sim_settings(task, recipe.sim),
+    return {"seeds": seeds.VERSION, "task": world.get_task(task).name, "sim": sim_settings(task, recipe.sim),
             "train": recipe.goals.train, "test": recipe.goals.test, "seed": seed,
             "program_version": PROGRAM_VERSION}
 
@@ -127,12 +130,14 @@ def read_bank(path: Path, task: str, sim_cfg=None) -> GoalBank:
 
 
 # ---------------------------------------------------------------- the goal-conditioned env
-class GoalEnv(gymnasium.Wrapper):
+class GoalEnv(gymnasium.Env):
     """A task's DoughEnv whose episodes are (start, goal) pairs of a goal bank.
 
     ``reset(seed)`` draws a goal of ``split`` from the seed (``options={"goal": Goal}``
     picks one) and starts from the goal's own initial state, with the goal as target.
-    Everything else is the wrapped DoughEnv's public API (step, particles, pose, ...).
+    Everything else is the inner DoughEnv's public API (step, particles, pose, ...). An env of
+    its own, not a gymnasium Wrapper: it is what the task ids make (``unwrapped`` is itself, so
+    gymnasium's checker checks the goal-conditioned episodes).
     """
 
     def __init__(self, task: str, sim_cfg, bank: GoalBank | Path | str | None = None, device: str = "cpu",
@@ -149,7 +154,9 @@ class GoalEnv(gymnasium.Wrapper):
         self.goals = bank.split(split)
         if not self.goals:
             raise UserError(f"{str(bank.path)!r} holds no {split} goals")
-        super().__init__(DoughEnv(t.tool, t.shape, cfg, target="initial", device=device, **kw))
+        self.env = DoughEnv(t.tool, t.shape, cfg, target="initial", device=device, **kw)
+        self.observation_space, self.action_space = self.env.observation_space, self.env.action_space
+        self.metadata, self.render_mode = self.env.metadata, self.env.render_mode
         self.goal: Goal | None = None
         self._warned = False
 
@@ -159,10 +166,11 @@ class GoalEnv(gymnasium.Wrapper):
         return getattr(self.env, name)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)  # np_random: default_rng(seed) for a seed, else the stream goes on
         options = dict(options or {})
         goal = options.pop("goal", None)
         if goal is None:
-            goal = self.goals[int(np.random.default_rng(seed).integers(len(self.goals)))]
+            goal = self.goals[int(self.np_random.integers(len(self.goals)))]
         self.goal = goal
         # The goal's own start: its seed's settled shape, deformation gradient included, so that
         # the goal's program reproduces the goal (the stored positions alone would start at F = I:
@@ -181,6 +189,9 @@ class GoalEnv(gymnasium.Wrapper):
     def step(self, action):
         return self.env.step(action)
 
+    def render(self):
+        return self.env.render()
+
     def close(self):
         self.env.close()
 
@@ -188,7 +199,8 @@ class GoalEnv(gymnasium.Wrapper):
 def make_task_env(task: str, sim=None, device: str = "cpu", goals=None, split: str = "train", **kw) -> GoalEnv:
     """The environment of one of the paper's tasks: its yield stress, episodes drawn from a goal bank
     (``goals``: a GoalBank or its file, default datasets/targets/TASK.h5). The gymnasium ids
-    ``softgpt/{Rolling,Cutting,Gathering,Shaping}-v0`` (sim.env) make this."""
+    ``softgpt/{Rolling,Cutting,Gathering,Shaping}-v0`` make it through ``sim.banks.make_id_env``,
+    which finds or makes a bank for the env's settings when none is given."""
     from softgpt_cli.sim.config import SimConfig
     return GoalEnv(task, SimConfig() if sim is None else sim, goals, device, split, **kw)
 

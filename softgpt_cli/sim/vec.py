@@ -18,6 +18,7 @@ unstepped). Autoreset is disabled: a new episode starts only when the runner res
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 
@@ -29,8 +30,14 @@ from softgpt_cli.sim.config import SimConfig
 
 
 def _make_scene(task_or_cell, sim: SimConfig, device: str, threads: int, env_kw=None):
+    import multiprocessing
+    import signal
+
     from softgpt_cli.sim.env import DoughEnv
     from softgpt_cli.sim.goals import make_task_env
+
+    if multiprocessing.parent_process() is not None:  # a worker: Ctrl-C is the stage's to handle
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # (blocked until here: sigint_blocked)
 
     sim = dataclasses.replace(sim, threads=threads)
     if isinstance(task_or_cell, str):
@@ -57,7 +64,33 @@ def make_vec_env(task_or_cell, B: int, sim: SimConfig | None = None, device: str
         fn = functools.partial(_make_scene, task_or_cell, sim, device, sim.threads, env_kw)
         return gymnasium.vector.SyncVectorEnv([fn], autoreset_mode=mode)
     fns = [functools.partial(_make_scene, task_or_cell, sim, device, 1, env_kw) for _ in range(B)]
-    return gymnasium.vector.AsyncVectorEnv(fns, context="spawn", daemon=True, autoreset_mode=mode)
+    with sigint_blocked():  # the workers inherit the mask: a terminal's Ctrl-C reaches this process only
+        return gymnasium.vector.AsyncVectorEnv(fns, context="spawn", daemon=True, autoreset_mode=mode)
+
+
+@contextlib.contextmanager
+def sigint_blocked():
+    """SIGINT blocked in this thread for the block: processes started in it start with it blocked
+    (a signal mask survives fork and exec) until their scene ignores it (:func:`_make_scene`),
+    so Ctrl-C in a terminal, which goes to the whole process group, never interrupts a scene
+    worker halfway. The stage stops its workers itself (:meth:`Scenes.close`); a Ctrl-C that
+    lands inside the block is delivered at its end."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    from multiprocessing import resource_tracker
+
+    # The pool's queues start multiprocessing's resource tracker on first use, and starting it
+    # unblocks SIGINT in this thread (resource_tracker.py): start it before blocking.
+    resource_tracker.ensure_running()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def check_envs(B: int) -> int:
@@ -208,9 +241,15 @@ class Scenes:
         return self.vec.call(name, *args)
 
     def close(self, terminate: bool = False) -> None:
-        """Close the scenes; ``terminate`` stops the workers at once (after an error or Ctrl-C a
-        worker's reply may be half read, and a polite close would wait for it forever)."""
-        self.vec.close(terminate=terminate)
+        """Close the scenes. ``terminate`` (after an error or Ctrl-C) stops the workers at once: the
+        step they were taking is dropped (its episodes' round is rerun on resume), and a reply the
+        stage was reading when it was interrupted may be half read, so a polite close could wait
+        for it forever. The workers never see the Ctrl-C themselves (:func:`sigint_blocked`)."""
+        import warnings
+
+        with warnings.catch_warnings():  # gymnasium warns that a pending step is dropped: that is the point
+            warnings.filterwarnings("ignore", message=".*while waiting for a pending call")
+            self.vec.close(terminate=terminate)
 
     def __enter__(self) -> "Scenes":
         return self
