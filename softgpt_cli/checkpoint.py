@@ -120,6 +120,9 @@ def load_checkpoint(path: str | Path, what: str, *, kind: str | tuple | None = N
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{what} {str(path)!r} does not exist" + (f"; {hint}" if hint else ""))
+    if path.suffix == ".safetensors":
+        ck = read_weights(path, what, device)
+        return _checked(ck, path, what, kind, keys)
     with open(path, "rb") as f:
         head = f.read(8)
     if head == b"\x89HDF\r\n\x1a\n":
@@ -135,12 +138,68 @@ def load_checkpoint(path: str | Path, what: str, *, kind: str | tuple | None = N
         raise UserError(f"{str(path)!r} is not a readable {what} (not a torch file of tensors)") from None
     except Exception as e:  # noqa: BLE001 - torch raises several types for a non-checkpoint file
         raise UserError(f"{str(path)!r} is not a readable {what} ({type(e).__name__})") from None
+    return _checked(ck, path, what, kind, keys)
+
+
+def _checked(ck, path: Path, what: str, kind, keys) -> dict:
     kinds = kind if isinstance(kind, tuple) else (kind,)
     if not isinstance(ck, dict) or (kind is not None and ck.get("kind") not in kinds) \
             or any(k not in ck for k in keys):
         found = ck.get("kind") if isinstance(ck, dict) else None
         raise UserError(f"{str(path)!r} is not a {what}" + (f" (it is a {found} file)" if found else ""))
     return ck
+
+
+# ---------------------------------------------------------------- shipped weights
+TRAINING_STATE = ("optimizer", "scheduler", "rng", "history", "best_state")
+"""Checkpoint entries that only a resumed training needs: never shipped."""
+
+
+def write_weights(ckpt: dict, path: str | Path) -> tuple[Path, Path]:
+    """Ship a checkpoint: its weights (``ckpt["model"]``, a state dict) as ``path`` (safetensors,
+    the ecosystem's format for weights that loads without running code) and every other entry
+    but the training state as JSON beside it (``path`` with .json). Both written atomically."""
+    import json
+
+    from safetensors.torch import save_file
+
+    path = Path(path).with_suffix(".safetensors")
+    meta = {k: v for k, v in ckpt.items() if k != "model" and k not in TRAINING_STATE}
+    text = json.dumps(as_numpy(meta), indent=1, sort_keys=True, default=_plain)
+    tensors = {k: v.detach().cpu().clone().contiguous() for k, v in ckpt["model"].items()}  # no shared storage
+    atomic_write(path, lambda tmp: save_file(tensors, str(tmp)))
+    return path, atomic_write(path.with_suffix(".json"), text + "\n")
+
+
+def read_weights(path: str | Path, what: str = "weights file", device="cpu") -> dict:
+    """The checkpoint dict that :func:`write_weights` shipped (``"model"``: the state dict)."""
+    import json
+
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    path = Path(path)
+    meta_path = path.with_suffix(".json")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as e:
+        raise UserError(f"{str(path)!r} has no readable {meta_path.name} beside it ({type(e).__name__}); "
+                        f"a shipped {what} is the pair NAME.safetensors + NAME.json") from None
+    try:
+        weights = load_file(str(path), device=str(device))
+    except (SafetensorError, OSError, ValueError) as e:
+        raise UserError(f"{str(path)!r} is not a readable safetensors file ({e})") from None
+    return {**meta, "model": weights}
+
+
+def _plain(value):
+    """JSON for what ``as_numpy`` leaves: numpy arrays and scalars."""
+    import numpy as np
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"a {type(value).__name__} cannot be shipped as JSON")
 
 
 # ---------------------------------------------------------------- RNG states

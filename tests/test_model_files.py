@@ -106,3 +106,50 @@ def test_saved_checkpoints_hold_only_tensors_and_plain_values(tmp_path):
     expected = (np.random.random(), torch.rand(1).item(), gen.random())
     set_rng_state(ck["rng"], gen)
     assert (np.random.random(), torch.rand(1).item(), gen.random()) == expected  # restored exactly
+
+
+def test_shipped_weights_load_without_pickle_and_give_the_same_models(tmp_path):
+    """write_weights ships a checkpoint as NAME.safetensors + NAME.json (no optimiser, no RNG), and
+    every loader takes the pair as it takes the .pt: the same weights, the same outputs."""
+    import json
+
+    import torch
+
+    from softgpt_cli.checkpoint import read_weights, save_checkpoint, write_weights
+    from softgpt_cli.errors import UserError
+    from softgpt_cli.skeleton.config import SkeletonConfig
+    from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict, load_skeleton_model
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig, load_softgpt, model_record
+
+    torch.manual_seed(0)
+    model = SoftGPT(SoftGPTConfig(hidden=8, layers=1, heads=1, window=2))
+    pt = save_checkpoint(tmp_path / "softgpt.pt", {**model_record(model), "optimizer": {"state": {}},
+                                                   "rng": {"torch": torch.get_rng_state()}, "step": 7})
+    st, meta = write_weights(torch.load(pt, weights_only=True), tmp_path / "shipped" / "softgpt")
+    assert (st.name, meta.name) == ("softgpt.safetensors", "softgpt.json")
+    record = json.loads(meta.read_text())
+    assert record["step"] == 7 and "optimizer" not in record and "rng" not in record
+    a, _ = load_softgpt(pt)
+    b, ck = load_softgpt(st)
+    assert ck["kind"] == "softgpt-world-model"
+    for k, v in a.state_dict().items():
+        assert torch.equal(v, b.state_dict()[k]), k
+    cfg = SkeletonConfig()
+    skel_pt = save_checkpoint(tmp_path / "skel.pt", checkpoint_dict(SkeletonTrainer(build_model(64, cfg, 0), cfg),
+                                                                    0, {}, []))
+    skel_st, _ = write_weights(torch.load(skel_pt, weights_only=True), tmp_path / "shipped" / "skeleton")
+    clouds = torch.rand(2, 64, 3)
+    with torch.no_grad():
+        sa, sb = load_skeleton_model(skel_pt).skeletonise(clouds), load_skeleton_model(skel_st).skeletonise(clouds)
+    for x, y in zip(sa if isinstance(sa, tuple) else (sa,), sb if isinstance(sb, tuple) else (sb,)):
+        assert torch.equal(torch.as_tensor(x), torch.as_tensor(y))
+    # a pair of the wrong kind, a missing sidecar and a corrupt file are one clear error each
+    with pytest.raises(UserError, match="is not a SoftGPT checkpoint"):
+        load_softgpt(skel_st)
+    (tmp_path / "lone.safetensors").write_bytes(st.read_bytes())
+    with pytest.raises(UserError, match="has no readable lone.json beside it"):
+        read_weights(tmp_path / "lone.safetensors")
+    (tmp_path / "bad.safetensors").write_bytes(b"\x00" * 64)
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(UserError, match="is not a readable safetensors file"):
+        read_weights(tmp_path / "bad.safetensors")

@@ -155,3 +155,88 @@ def test_checkpoint_with_the_old_pooled_latent_is_refused(model, tmp_path):
     rec["model"]["pool_proj.weight"] = torch.zeros(H, K * H)  # what a pooled-latent SoftGPT saved
     with pytest.raises(UserError, match="old pooled"):
         load_softgpt(save_checkpoint(tmp_path / "old.pt", rec))
+
+
+# ---------------------------------------------------------------- the residual decoder
+def still_episodes(n=3, T=5, K=K, contact=True):
+    """Graph-feature episodes in which the dough does not move (the tool touches it, or hovers)."""
+    import numpy as np
+    from softgpt_cli.worldmodel.graph import graph_features
+    from softgpt_cli.worldmodel.synthetic import blob
+    out = []
+    for e, tool in zip(range(n), ("rolling-pin", "knife", "dual-flats")):
+        s, r, link = blob("ball", (0.08 + 0.01 * e, 0.09, 0.08), (0.45 + 0.05 * e, 0.09, 0.5), K)
+        pose = np.zeros((T + 1, TOOLS[tool].pose_dim), np.float32)
+        pose[:, :3], pose[:, 3] = (0.5, 0.2, 0.5), 1.0
+        pose[:, 1] += np.linspace(0, -0.02, T + 1)  # the tool moves; the dough does not
+        ep = {"skeleton": np.repeat(s[None], T + 1, 0), "radius": np.repeat(r[None], T + 1, 0),
+              "link": np.repeat(link[None], T + 1, 0), "tool_pose": pose, "contact": np.full(T, contact)}
+        out.append(graph_features(ep, tool))
+    return out
+
+
+@pytest.mark.parametrize("residual", [True, False])
+def test_an_unchanged_state_decodes_to_itself_only_with_the_residual_decoder(residual):
+    from softgpt_cli.worldmodel.graph import ShiftedDataset
+    from softgpt_cli.worldmodel.metrics import rollout_metrics
+    torch.manual_seed(0)
+    model = SoftGPT(SoftGPTConfig(hidden=H, layers=2, heads=2, window=W, n_object_nodes=K, decoder_hidden=16,
+                                  residual_decoder=residual)).eval()
+    data = ShiftedDataset(still_episodes(), W)
+    s, r, link, pose = data.skeleton[:, 0], data.radius[:, 0], data.link[:, 0], data.pose[:, 1]
+    with torch.no_grad():
+        eps = model.state_embedding(s, r, link)
+        pred, _ = model.imagine(eps, link, pose, data.tool)  # the fresh model predicts no change
+        s1, r1 = model.decode_prediction(pred, eps, s, r)
+        m = rollout_metrics(model, data, 4)
+        loss = model(data.batch(torch.arange(len(data))))[1]["losses/pred_skeleton"]
+    error = max((s1 - s).abs().max(), (r1 - r).abs().max())
+    assert m["frames/1step"] == 3 * 5 and m["frames/4step"] == 3 * 2
+    if residual:
+        assert error <= 1e-6  # exactly the input skeleton: no decoder floor
+        for h in (1, 4):  # the decoded prediction is persistence, bit for bit
+            assert m[f"skeleton/{h}step_model"] == m[f"skeleton/{h}step_persistence"]
+        assert loss < 1e-6
+    else:  # a latent read alone decodes with the decoder's error
+        assert error > 1e-2
+        assert m["skeleton/1step_model"] > 10 * m["skeleton/1step_persistence"]
+        assert loss > 1e-2
+
+
+def test_untrained_residual_model_is_persistence_in_skeleton_space_on_real_dynamics():
+    from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features
+    from softgpt_cli.worldmodel.metrics import rollout_metrics
+    from softgpt_cli.worldmodel.synthetic import episode
+    eps = [graph_features(episode(tool, "ball", T=8, K=K, seed=i), tool)
+           for i, tool in enumerate(("rolling-pin", "knife", "dual-flats"))]
+    data, gains = ShiftedDataset(eps, W), {}
+    for residual in (True, False):
+        torch.manual_seed(0)
+        model = SoftGPT(SoftGPTConfig(hidden=H, layers=2, heads=2, window=W, n_object_nodes=K, decoder_hidden=16,
+                                      residual_decoder=residual))
+        model.set_feature_stats(feature_stats(eps))
+        gains[residual] = rollout_metrics(model, data, 4)
+    assert gains[True]["frames/1step"] > 5
+    assert gains[True]["skeleton/1step_gain"] == gains[True]["skeleton/4step_gain"] == 0.0
+    assert gains[False]["skeleton/1step_gain"] < -1  # the decoder floor: several times persistence's error
+
+
+def test_checkpoints_from_before_the_residual_decoder_decode_as_before(model, tmp_path):
+    assert model.config.residual_decoder  # new models
+    rec = model_record(model)
+    del rec["model_config"]["residual_decoder"]  # what a checkpoint written before the field holds
+    old, _ = load_softgpt(save_checkpoint(tmp_path / "old.pt", rec))
+    assert not old.config.residual_decoder
+    skeleton, radius, link, pose = graphs(2)
+    eps = old.state_embedding(skeleton, radius, link)
+    pred = eps + 0.1
+    for a, b in zip(old.decode_prediction(pred, eps, skeleton, radius), model.decode(pred)):
+        torch.testing.assert_close(a, b)  # the latent read alone, as before
+    assert load_softgpt(save_checkpoint(tmp_path / "new.pt", model_record(model)))[0].config.residual_decoder
+
+
+def test_a_checkpoint_of_another_version_is_one_user_error(model, tmp_path):
+    rec = model_record(model)
+    rec["model_config"]["from_the_future"] = 1
+    with pytest.raises(UserError, match="cannot rebuild"):
+        load_softgpt(save_checkpoint(tmp_path / "future.pt", rec))

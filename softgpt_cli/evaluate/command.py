@@ -1,4 +1,4 @@
-"""``softgpt evaluate``: measure a policy on a task, or compare learning curves."""
+"""``softgpt evaluate``: measure a policy on a task, compare learning curves, or measure a world model."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,7 +11,9 @@ from softgpt_cli.errors import UserError
 
 
 @click.command()
-@click.option("--task", help="rolling, cutting, gathering or shaping [default: none; needed unless --compare].")
+@click.argument("data", required=False, type=click.Path(path_type=Path))
+@click.option("--task", help="rolling, cutting, gathering or shaping [default: none; needed unless --compare "
+              "or --world-model].")
 @click.option("--policy", "policy_path", type=click.Path(path_type=Path),
               help="A finetuned policy.pt [default: the newest one for the task under runs/].")
 @click.option("--episodes", type=int, help="Test episodes, cycling through the test goals "
@@ -23,13 +25,35 @@ from softgpt_cli.errors import UserError
                    "[default: none].")
 @click.option("--threshold", type=float,
               help="With --compare: normalized incremental IoU to reach [default: recipe evaluate.threshold].")
+@click.option("--world-model", "world_model", type=click.Path(path_type=Path),
+              help="Instead: measure this SoftGPT model (a softgpt pretrain .pt) against persistence on "
+                   "DATA [default: none].")
+@click.option("--skeleton-model", "skeleton_model", type=click.Path(path_type=Path),
+              help="With --world-model and an interaction file: the skeleton model that turns its clouds "
+                   "into graphs [default: the one the SoftGPT's graph files record].")
 @stage_options(default_output="results", output_help="Output folder: TASK.json, TASK.h5 and TASK_snapshots.png, "
-               "or with --compare learning_curves.png and .md.")
+               "with --compare learning_curves.png and .md, with --world-model world_model.json.")
 @envs_option
-def evaluate(task, policy_path, episodes, goals, compare, threshold, envs, args):
+def evaluate(data, task, policy_path, episodes, goals, compare, threshold, world_model, skeleton_model, envs, args):
     """Run a policy on the test goals, beside the oracle (each goal's own program), the
-    task's default program and uniform random actions."""
+    task's default program and uniform random actions.
+
+    With --world-model MODEL DATA (no --task): measure a SoftGPT model against
+    persistence ("nothing changes") on every contact step of DATA, a graph file from
+    skeletonise or an interaction file from explore (skeletonised first with the
+    model's own skeleton model, or --skeleton-model), per tool/shape cell and overall,
+    at 1 and 4 steps in latent and skeleton space (pretrain's metric keys); writes
+    OUTPUT/world_model.json and prints the table, e.g.
+
+    \b
+      softgpt evaluate --world-model softgpt.pt graphs.h5 -o results/
+    """
     recipe = args.recipe()
+    if world_model is not None or data is not None:
+        return _world_model(world_model, data, skeleton_model, args, recipe, task=task, policy=policy_path,
+                            episodes=episodes, goals=goals, compare=compare, threshold=threshold)
+    if skeleton_model is not None:
+        raise UserError("--skeleton-model goes with --world-model MODEL DATA")
     if episodes is not None and episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
     if compare:
@@ -64,3 +88,22 @@ def evaluate(task, policy_path, episodes, goals, compare, threshold, envs, args)
     if not args.quiet:
         print_table(summary)
     click.echo(f"wrote {args.output / (task + '.json')}, {args.output / (task + '.h5')} and {summary['snapshots']}")
+
+
+def _world_model(model, data, skeleton_model, args, recipe, **others) -> None:
+    """``evaluate --world-model MODEL DATA``: evaluate/world_model.py."""
+    if model is None:
+        raise UserError(f"a data file ({data}) is read only with --world-model MODEL: give the SoftGPT model to "
+                        f"measure on it")
+    if data is None:
+        raise UserError("--world-model needs the data file to measure on: softgpt evaluate --world-model "
+                        "MODEL DATA.h5 (a graph or interaction file)")
+    given = [f"--{k}" for k, v in others.items() if v not in (None, ())]
+    if given:
+        raise UserError(f"{', '.join(given)} belong to a policy evaluation, not to --world-model MODEL DATA")
+    from softgpt_cli.evaluate.world_model import OUTPUT, evaluate_world_model, print_table
+
+    report = evaluate_world_model(model, data, args.output, recipe, args.seed, args.device, skeleton_model)
+    if not args.quiet:
+        print_table(report)
+    click.echo(f"wrote {args.output / OUTPUT}")

@@ -43,6 +43,11 @@ class SoftGPTConfig:
     """Hidden width of the anti-collapse skeleton decoder (one small MLP shared by the nodes)."""
     dropout: float = 0.0
     """Dropout in the GPT-2 blocks (attention weights, both residual branches) while training."""
+    residual_decoder: bool = True
+    """Decode a predicted latent as the change from the real state it was predicted from: the real
+    skeleton plus decoder(prediction) - decoder(E(s_t)), so a state that does not change decodes to
+    itself exactly (no decoder floor). False: decoder(prediction) alone (checkpoints written before
+    this field load with False)."""
 
     def __post_init__(self):
         # The tool-dependent sizes default to the registry at construction (a checkpoint stores them).

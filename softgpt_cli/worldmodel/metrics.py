@@ -8,10 +8,15 @@ with persistence ("nothing changes": eps_t, s_t), only over rollouts in which th
 tool touches the dough, since elsewhere persistence is right by construction.
 
 Latent error: mean squared difference per latent number (K nodes x hidden). Skeleton error: Chamfer
-(L2, dough units) between the decoded and the true skeleton, each node as
-(position, radius); ``persistence`` is the true s_t, ``persistence_decoded`` the
-decoded E(s_t) (persistence seen through the same decoder, which isolates the
-dynamics from decoding error), ``recon_floor`` the decoder's error on E(s_{t+h}).
+(L2, dough units) between the predicted and the true skeleton, each node as
+(position, radius); the prediction is decoded as ``SoftGPT.decode_prediction`` does (with the
+residual decoder: s_t plus the decoded change, so a prediction of no change is persistence
+exactly). ``persistence`` is the true s_t, ``persistence_decoded`` the decoded E(s_t) and
+``recon_floor`` the decoder's error on E(s_{t+h}): what reading a latent alone costs (the
+floor the residual decoder removes).
+
+``rollout_totals`` sums the errors over a set of episodes and ``summarise`` turns totals (of one
+set, or of several added up: a file evaluated in chunks, cells into the whole) into the metrics.
 """
 from __future__ import annotations
 
@@ -26,9 +31,15 @@ def _nodes(skeleton, radius):
     return torch.cat([skeleton, radius.unsqueeze(-1)], -1)  # (..., K, 4)
 
 
-@torch.no_grad()
 def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
     """1-step and H-step open-loop errors with their persistence baselines (flat dict of floats)."""
+    return summarise([rollout_totals(model, data, horizon)])
+
+
+@torch.no_grad()
+def rollout_totals(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
+    """Summed errors and counts of the contact rollouts of ``data``:
+    {"horizon": H, "sums": {key: float}, "counts": {h: rollouts}} (see ``summarise``)."""
     was_training = model.training
     model.eval()
     W = model.config.window
@@ -64,11 +75,28 @@ def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
             true_z, true_nodes = z[:, t + h], truth[:, t + h]
             add(f"latent/{h}step_model", ((pred - true_z) ** 2).mean((-1, -2)), keep)
             add(f"latent/{h}step_persistence", ((z[:, t] - true_z) ** 2).mean((-1, -2)), keep)
-            add(f"skeleton/{h}step_model", chamfer(_nodes(*model.decode(pred)), true_nodes), keep)
+            predicted = model.decode_prediction(pred, z[:, t], skel[:, t], rad[:, t])  # from the last real s_t
+            add(f"skeleton/{h}step_model", chamfer(_nodes(*predicted), true_nodes), keep)
             add(f"skeleton/{h}step_persistence", chamfer(truth[:, t], true_nodes), keep)
             add(f"skeleton/{h}step_persistence_decoded", chamfer(decoded[:, t], true_nodes), keep)
             add(f"skeleton/{h}step_recon_floor", recon[:, t + h], keep)
     model.train(was_training)
+    return {"horizon": H, "sums": sums, "counts": counts}
+
+
+def summarise(totals: list[dict]) -> dict:
+    """The metrics of ``rollout_totals`` of one or more sets of episodes, added up: mean errors,
+    ``frames/{h}step`` (contact rollouts) and ``{space}/{h}step_gain`` (share of persistence's
+    error removed)."""
+    H = totals[0]["horizon"]
+    assert all(t["horizon"] == H for t in totals), "totals of different horizons"
+    sums: dict[str, float] = {}
+    counts = {1: 0, H: 0}
+    for t in totals:
+        for key, v in t["sums"].items():
+            sums[key] = sums.get(key, 0.0) + v
+        for h, n in t["counts"].items():
+            counts[h] += n
     out: dict = {"horizon": H}
     for key, v in sums.items():
         h = int(key.split("/")[1].split("step")[0])

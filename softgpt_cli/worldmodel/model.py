@@ -173,7 +173,8 @@ class SoftGPT(nn.Module):
         self.head_out = nn.Linear(H, H)
         nn.init.zeros_(self.head_out.weight)
         nn.init.zeros_(self.head_out.bias)
-        # anti-collapse decoder, per node: latent node -> (position, radius)
+        # anti-collapse decoder, per node: latent node -> (position, radius); a prediction is read as
+        # a change from the real state it came from (decode_prediction, config.residual_decoder)
         self.decoder = nn.Sequential(nn.Linear(H, c.decoder_hidden), nn.GELU(),
                                      nn.Linear(c.decoder_hidden, c.object_features))
         # feature normalisation, set from the training data (set_feature_stats), saved with the weights
@@ -292,6 +293,20 @@ class SoftGPT(nn.Module):
         x = self.decoder(self.nodes(latent))
         return x[..., :3] * self.pos_std + self.pos_mean, x[..., 3] * self.rad_std + self.rad_mean
 
+    def decode_prediction(self, pred, latent, skeleton, radius):
+        """Skeleton (..., K, 3) and radii (..., K) of a predicted latent, rolled out from the real state
+        (its latent E(s_t), skeleton (..., K, 3), radii (..., K)), in dough units.
+
+        With ``config.residual_decoder``: the real skeleton plus the decoded change
+        decoder(pred) - decoder(E(s_t)), so a latent that did not change decodes to the real
+        skeleton exactly and the decoder's own error cancels where it is the same for both;
+        otherwise ``decode(pred)`` (models written before the field).
+        """
+        if not self.config.residual_decoder:
+            return self.decode(pred)
+        d = self.decoder(self.nodes(pred)) - self.decoder(self.nodes(latent))  # (..., K, 4): normalised change
+        return skeleton + d[..., :3] * self.pos_std, radius + d[..., 3] * self.rad_std
+
     # -------------------------------------------------------- training loss
     def forward(self, batch, aux_weight: float = 1.0, node_weight: float = 1.0):
         """World-model loss of a graph.make_batch batch -> (loss, logs of detached scalars).
@@ -299,7 +314,8 @@ class SoftGPT(nn.Module):
         latent: MSE of the predicted eps~_{t+1} against E(s_{t+1}) (stop-gradient target), divided by
         the variance of the window's targets.
         recon / pred_skeleton: decoder loss of E(s_t) against s_t and of the prediction
-        against s_{t+1}, on normalised (position, radius) nodes: squared Chamfer plus
+        against s_{t+1} (decoded as decode_prediction does: with ``residual_decoder``, s_t plus
+        the decoded change), on normalised (position, radius) nodes: squared Chamfer plus
         ``node_weight`` x the node-matched squared error (Point2Skeleton's slots keep their
         order). These keep the encoder from collapsing to a constant, which would zero
         the latent term on its own.
@@ -325,9 +341,13 @@ class SoftGPT(nn.Module):
         frame_mask = batch.get("frame_mask")  # (B, L+1): real frames (front padding is not)
         if frame_mask is None:
             frame_mask = torch.cat([torch.ones_like(mask[:, :1]), mask], 1)
-        per_frame = node_loss(self.decoder(z_all), truth)  # (B, L+1): E(s_t) against s_t
+        decoded = self.decoder(z_all)  # (B, L+1, K, 4)
+        per_frame = node_loss(decoded, truth)  # (B, L+1): E(s_t) against s_t
         recon = ((per_frame * frame_mask).sum(1) / frame_mask.sum(1).clamp_min(1)).mean()
-        per_step = node_loss(self.decoder(pred), truth[:, 1:])  # (B, L): prediction against s_{t+1}
+        x = self.decoder(pred)  # (B, L, K, 4)
+        if self.config.residual_decoder:  # s_t plus the decoded change: exactly s_t where nothing changes
+            x = truth[:, :-1] + (x - decoded[:, :-1])
+        per_step = node_loss(x, truth[:, 1:])  # (B, L): prediction against s_{t+1}
         pred_skel = ((per_step * mask).sum(1) / n).mean()
         loss = latent + aux_weight * (recon + pred_skel)
         with torch.no_grad():  # a collapse monitor: std of each channel over all windows, steps and nodes
@@ -350,8 +370,13 @@ def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
         raise UserError(f"{str(path)!r} is a SoftGPT with the old pooled 32-number latent; this version's "
                         f"latent is per node (worldmodel/README.md): run softgpt pretrain again")
     mc = dict(ckpt["model_config"])
-    model = SoftGPT(SoftGPTConfig(**mc)).to(device)
-    model.load_state_dict(ckpt["model"])
+    mc.setdefault("residual_decoder", False)  # written before the field: the decoder read a prediction alone
+    try:
+        model = SoftGPT(SoftGPTConfig(**mc)).to(device)
+        model.load_state_dict(ckpt["model"])
+    except (TypeError, RuntimeError) as e:  # unknown config keys, or weights of another shape
+        raise UserError(f"{str(path)!r} holds a SoftGPT this softgpt cannot rebuild "
+                        f"({str(e).splitlines()[0]}); run softgpt pretrain again") from None
     return model.eval(), ckpt
 
 

@@ -1,0 +1,152 @@
+"""``softgpt evaluate --world-model``: a SoftGPT model against persistence on every contact step of a file.
+
+The data is a graph file (skeletonise's output) or an interaction file (explore's), which is
+first skeletonised in memory with the model's own visual model (the Point2Skeleton its graph
+files record, as finetune finds it, or ``--skeleton-model``) by skeletonise's own
+``skeletonise_frames``. Every episode is rolled out open loop by pretrain's metrics
+(``worldmodel.metrics``): per Table 1 cell (tool/shape) and over the whole file, each contact
+step at 1 and 4 steps, in latent and in skeleton space, with pretrain's metric keys.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from softgpt_cli.errors import UserError
+
+HORIZON = 4
+"""Steps of the longer open-loop rollout (pretrain's default ``rollout_horizon``)."""
+KEYS = ("frames/1step", "latent/1step_gain", "latent/4step_gain", "skeleton/1step_gain", "skeleton/4step_gain")
+"""What is reported per cell and overall (null where there is no contact rollout to measure)."""
+OUTPUT = "world_model.json"
+"""The file written in the output folder."""
+CHUNK = 64
+"""Episodes rolled out at once (bounds memory on a large file; the sums are the same)."""
+
+
+def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path, recipe, seed: int = 0,
+                         device: str = "cpu", skeleton_path: Path | None = None) -> dict:
+    """Evaluate the SoftGPT at ``model_path`` on every episode of ``data_path``; write
+    ``out_dir/world_model.json`` and return what it holds. Every input is checked before
+    anything is written."""
+    import torch
+
+    from softgpt_cli import __version__
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.checkpoint import atomic_write
+    from softgpt_cli.worldmodel.metrics import summarise
+    from softgpt_cli.worldmodel.model import load_softgpt
+
+    if Path(out_dir).exists() and not Path(out_dir).is_dir():
+        raise UserError(f"-o {str(out_dir)!r} is a file; the output is a folder (it gets {OUTPUT})")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise UserError("--device cuda was given but CUDA is not available here; use --device cpu")
+    with fmt.open_dataset(data_path, ("graph", "interaction")) as ds:
+        if skeleton_path is not None and ds.kind != "interaction":
+            raise UserError(f"--skeleton-model is for an interaction file; {str(data_path)!r} is a {ds.kind} "
+                            f"file, whose skeletons are already made")
+        model, ckpt = load_softgpt(model_path, device)
+        torch.manual_seed(seed)
+        skeleton = _skeleton_model(model_path, ckpt, skeleton_path, model, device) if ds.kind == "interaction" else None
+        cells = _read_cells(ds, model, skeleton, recipe.skeleton.batch_frames, device)
+        kind = ds.kind
+    totals = {cell: _totals(model, eps, device) for cell, eps in cells.items()}
+    overall = summarise([t for ts in totals.values() for t in ts])
+    report = {
+        "model": str(model_path), "model_sha256": fmt.file_sha256(model_path),
+        "data": str(data_path), "data_sha256": fmt.file_sha256(data_path), "data_kind": kind,
+        "skeleton_model": None if skeleton is None else str(skeleton[0]),
+        "skeleton_model_sha256": None if skeleton is None else fmt.file_sha256(skeleton[0]),
+        "horizon": overall["horizon"],  # HORIZON, or the model's window if that is shorter
+        "overall": _keys(overall),
+        "cells": {f"{tool}/{shape}": _keys(summarise(ts)) for (tool, shape), ts in totals.items()},
+        "softgpt_version": __version__, "git_commit": fmt.git_commit(), "seed": seed, "device": device,
+    }
+    atomic_write(Path(out_dir) / OUTPUT, json.dumps(report, indent=1))
+    return report
+
+
+def _skeleton_model(model_path: Path, ckpt: dict, skeleton_path: Path | None, model, device: str):
+    """(path, Point2Skeleton) of the visual model that turns the clouds into the model's graphs."""
+    from softgpt_cli.finetune.run import resolve_skeleton
+    from softgpt_cli.skeleton.train import load_skeleton_model
+
+    path = resolve_skeleton(Path(model_path), ckpt, skeleton_path)
+    skel = load_skeleton_model(path, device)
+    if skel.config.n_skeleton != model.config.n_object_nodes:
+        raise UserError(f"skeleton model {str(path)!r} makes {skel.config.n_skeleton} skeletal points but "
+                        f"{str(model_path)!r} reads {model.config.n_object_nodes}; pass the --skeleton-model "
+                        f"the SoftGPT was trained with")
+    return path, skel
+
+
+def _read_cells(ds, model, skeleton, batch_frames: int, device: str) -> dict[tuple[str, str], list[dict]]:
+    """Every episode of ``ds`` in graph.graph_features layout, by (tool, shape) cell."""
+    from softgpt_cli.common import Console
+    from softgpt_cli.world import TOOL_INDEX
+    from softgpt_cli.worldmodel.graph import graph_features
+
+    refs = ds.episodes()
+    if not refs:
+        raise UserError(f"{str(ds.path)!r} has no complete episodes to evaluate on")
+    K, n_tools = model.config.n_object_nodes, model.config.n_tools
+    for ref in refs:
+        if TOOL_INDEX.get(ref.tool, n_tools) >= n_tools:
+            raise UserError(f"{str(ds.path)!r} has episodes of the tool {ref.tool!r}, which the SoftGPT "
+                            f"model does not know")
+    if skeleton is not None:
+        need = skeleton[1].config.npoint[0]
+        fewest = min(ds.field_shape(r, "points")[1] for r in refs)
+        if fewest < need:
+            raise UserError(f"{str(ds.path)!r} has clouds of {fewest} points; the skeleton model "
+                            f"{str(skeleton[0])!r} needs at least {need}")
+    cells: dict[tuple[str, str], list[dict]] = {}
+    with Console.progress() as bar:
+        task = bar.add_task("skeletonise" if skeleton is not None else "read graphs", total=len(refs))
+        for ref in refs:
+            if skeleton is None:
+                ep = ds.read(ref, ("skeleton", "radius", "link", "tool_pose", "contact"))
+            else:
+                from softgpt_cli.skeleton.run import skeletonise_frames
+                ep = ds.read(ref, ("points", "tool_pose", "contact"))
+                ep["skeleton"], ep["radius"], ep["link"] = skeletonise_frames(skeleton[1], ep.pop("points"),
+                                                                            batch_frames, device)
+            if ep["skeleton"].shape[1] != K:
+                raise UserError(f"{str(ds.path)!r} has skeletons of {ep['skeleton'].shape[1]} nodes; the SoftGPT "
+                                f"model reads {K}")
+            cells.setdefault((ref.tool, ref.shape), []).append(graph_features(ep, ref.tool))
+            bar.advance(task)
+    return cells
+
+
+def _totals(model, episodes: list[dict], device: str) -> list[dict]:
+    """pretrain's rollout sums over ``episodes``, CHUNK episodes at a time."""
+    from softgpt_cli.worldmodel.graph import ShiftedDataset
+    from softgpt_cli.worldmodel.metrics import rollout_totals
+    return [rollout_totals(model, ShiftedDataset(episodes[i:i + CHUNK], model.config.window, device), HORIZON)
+            for i in range(0, len(episodes), CHUNK)]
+
+
+def _keys(metrics: dict) -> dict:
+    return {k: metrics.get(k) for k in KEYS}
+
+
+def print_table(report: dict) -> None:
+    """The report as a rich table on stdout: one row per cell and one for the whole file."""
+    from rich.table import Table
+
+    from softgpt_cli.console import table_console
+
+    table = Table(title=f"{Path(report['model']).name} on {Path(report['data']).name}: gain over persistence "
+                        f"(share of its error removed), open loop from every contact step")
+    table.add_column("tool/shape", no_wrap=True)
+    for k in KEYS:  # latent/1step_gain -> "latent 1-step" on two lines
+        space, h = k.split("/")
+        table.add_column("contact\nsteps" if space == "frames" else f"{space}\n{h.split('step')[0]}-step",
+                         justify="right")
+    rows = [*report["cells"].items(), ("overall", report["overall"])]
+    for name, m in rows:
+        table.add_row(f"[bold]{name}[/bold]" if name == "overall" else name,
+                      *[str(m[k]) if k.startswith("frames") else "n/a" if m[k] is None else f"{100 * m[k]:+.1f}%"
+                        for k in KEYS])
+    table_console().print(table)
