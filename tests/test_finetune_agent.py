@@ -42,6 +42,9 @@ class FakeDynamics(torch.nn.Module):
     def history(self, eps, link, next_pose):
         return eps.shape[1]  # the memory here is the rollout's position
 
+    def prefix(self, memory, n):
+        return n or None
+
 
 def make_agent(variant="full", H=3, lam=0.5, seed=0):
     return ThinkingSAC(F, D, A, K, variant, hidden=32, think_horizon=H, lam=lam,
@@ -194,7 +197,7 @@ def test_imagined_rollouts_continue_the_real_history_window():
     t = 3
     as_t = lambda x: torch.as_tensor(np.asarray(x), dtype=torch.float32)  # noqa: E731
     history = agent.real_history(np.array([t]), t, include_self=False)
-    assert history.shape[:2] == (1, t)
+    assert history.tokens.shape[:2] == (1, t) and len(history.kv) == model.config.layers
     o_t = as_t(agent.buffer.obs[t])[None]
     with torch.no_grad():
         states, _, _ = agent.think(o_t, torch.as_tensor(link[t])[None].long(), as_t(acts[t])[None], history=history)
@@ -290,3 +293,51 @@ def test_thinking_moves_the_tool_as_the_env_would_under_a_residual_prior():
     # the numpy path (the real env, evaluate) agrees with the torch one, and s = 0 is the identity
     np.testing.assert_allclose(prior.env_action(2, act[1].numpy()), seen[0][1].numpy(), atol=1e-6)
     np.testing.assert_array_equal(ActionPrior("rolling", sim, 0.0).env_action(3, act[0].numpy()), act[0].numpy())
+
+
+def test_thinking_with_the_transformer_cache_gives_the_rollouts_and_values_of_the_whole_sequence():
+    """[speed] A rollout's memory keeps the transformer's keys and values (worldmodel.model.Memory),
+    so each imagined step passes one token: the imagined latents, the values and their gradient
+    with respect to the action are those of passing the whole sequence, to float rounding, at every
+    step t of an episode (history lengths 0..7), also past the window (the cache is dropped)."""
+    from softgpt_cli.finetune.latent import SoftGPTDynamics
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
+
+    for window in (16, 4):
+        torch.manual_seed(0)
+        Kn, Hh = 5, 8
+        model = SoftGPT(SoftGPTConfig(hidden=Hh, layers=3, heads=2, window=window, n_object_nodes=Kn)).eval()
+        for p in model.parameters():  # a model that predicts change (a fresh head predicts none)
+            torch.nn.init.normal_(p, 0.0, 0.3)
+        L, D_, A_ = Kn * Hh, 7, 3
+        dyn = SoftGPTDynamics(model, "knife", lambda pose, a: pose + 0.1 * torch.nn.functional.pad(a, (0, D_ - A_)))
+        agent = ThinkingSAC(L, D_, A_, Kn, "full", hidden=16, think_horizon=3, dynamics=dyn, buffer_size=200)
+        rng = np.random.default_rng(0)
+        for e in range(4):
+            obs = np.concatenate([rng.normal(size=L), rng.normal(size=L), rng.uniform(0.3, 0.7, D_), [0.0]])
+            for t in range(8):
+                nxt = obs.copy()
+                nxt[:L], nxt[-1] = rng.normal(size=L), (t + 1) / 8
+                lk = rng.integers(0, Kn, Kn)
+                agent.buffer.add(obs, rng.uniform(-1, 1, A_), 0.0, nxt, 0.0, lk, lk, step=t)
+                obs = nxt
+        for t in range(8):
+            idx = np.flatnonzero(agent.buffer.step[:agent.buffer.size] == t)
+            cached = agent.real_history(idx, t + 1, include_self=True)
+            whole = None if t + 1 > window else cached.tokens  # a plain token history: no cache
+            obs = torch.as_tensor(agent.buffer.next_obs[idx])
+            link = torch.as_tensor(agent.buffer.next_link[idx]).long()
+            act = torch.zeros(len(idx), A_, requires_grad=True)
+            outs = []
+            for memory in (cached, cached.tokens):
+                torch.manual_seed(1)  # the policy's samples along the rollout
+                states, _, _ = agent.think(obs, link, act, history=memory)
+                torch.manual_seed(1)
+                q = agent.values(obs, link, act, (agent.qf1,), history=memory)[0]
+                grad, = torch.autograd.grad(q.sum(), act)
+                outs.append((states, q, grad))
+            for a, b in zip(*outs):
+                torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+            assert whole is None or cached.kv is not None
+            prefix = dyn.prefix(cached, t)
+            assert (prefix is None) == (t == 0) and (t == 0 or torch.equal(prefix.tokens, cached.tokens[:, :t]))

@@ -44,6 +44,9 @@ class LatentDynamics(Protocol):
     def history(self, eps: torch.Tensor, link: torch.Tensor, next_pose: torch.Tensor):
         """The memory of h real steps: (B, h, F) latents, (B, h, K) links, (B, h, D) next poses."""
 
+    def prefix(self, memory, n: int):
+        """The memory of the first ``n`` of the real steps ``memory`` remembers (None for 0)."""
+
     def parameters(self) -> Iterable[nn.Parameter]:
         ...
 
@@ -316,8 +319,9 @@ class ThinkingSAC(SAC):
         if thinking:
             t = int(self.buffer.step[idx[0]])
             with frozen(self.dynamics):
-                history = self.real_history(idx, t, include_self=False)  # the steps before s_t
-                batch["next_history"] = self.real_history(idx, t + 1, include_self=True)  # ... before s_{t+1}
+                # the memory of the steps before s_{t+1}; that of the steps before s_t is its prefix
+                batch["next_history"] = self.real_history(idx, t + 1, include_self=True)
+                history = self.dynamics.prefix(batch["next_history"], t)
         info = self.reward_step(batch) if self.reward_model is not None else {}
         with frozen(self.dynamics, self.reward_model):
             info |= self.critic_step(batch["obs"], batch["act"], self.q_target(batch))

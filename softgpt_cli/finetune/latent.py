@@ -75,16 +75,24 @@ class SoftGPTDynamics(nn.Module):
         return self.pose_fn(pose, action)
 
     def imagine(self, eps, link, next_pose, memory=None):
+        from softgpt_cli.worldmodel.model import Memory
+
         tool = torch.full(eps.shape[:1], self.tool_id, dtype=torch.long, device=eps.device)
-        return self.model.imagine(eps, link, next_pose, tool, history=memory)
+        return self.model.imagine(eps, link, next_pose, tool, history=Memory(None) if memory is None else memory)
 
     def history(self, eps, link, next_pose):
-        """Memory (B, h, H) of h real steps (B, h, ...): each step's scene embedding, as imagine
-        extends its memory; a rollout from it continues at position h, as the real window did."""
+        """Memory of h real steps (B, h, ...): each step's scene embedding, as imagine extends its
+        memory, and the transformer's cache of them (worldmodel.model.Memory); a rollout from it
+        continues at position h, as the real window did."""
+        from softgpt_cli.worldmodel.model import Memory
+
         B, h = eps.shape[:2]
         tool = torch.full((B * h,), self.tool_id, dtype=torch.long, device=eps.device)
         _, seq = self.model.imagine(eps.flatten(0, 1), link.flatten(0, 1), next_pose.flatten(0, 1), tool)  # (Bh, 1, H)
-        return seq.view(B, h, -1)
+        return Memory.of(self.model, seq.view(B, h, -1))
+
+    def prefix(self, memory, n: int):
+        return memory.prefix(n) if n else None
 
 
 # ---------------------------------------------------------------- world-model training

@@ -85,13 +85,21 @@ class CausalSelfAttention(nn.Module):
         self.dropout = dropout
         self.resid_drop = nn.Dropout(dropout)
 
-    def forward(self, x):
+    def forward(self, x, past=None):
+        """Attention of tokens x (B, T, C); with ``past`` ((B, nh, T', hs) keys and values of the
+        T' tokens before them), x's tokens attend to those too. Returns (out, (keys, values) of
+        past and x's tokens): what a later call takes as its ``past``."""
         B, T, C = x.shape
         q, k, v = self.c_attn(x).split(C, dim=2)
         q, k, v = (z.view(B, T, self.n_head, C // self.n_head).transpose(1, 2) for z in (q, k, v))  # (B, nh, T, hs)
-        y = F.scaled_dot_product_attention(q, k, v, is_causal=True,
+        mask = None
+        if past is not None:
+            k, v = torch.cat([past[0], k], 2), torch.cat([past[1], v], 2)
+            if T > 1:  # the new tokens among themselves causally, every past token to all
+                mask = torch.ones(T, k.shape[2], dtype=torch.bool, device=x.device).tril(k.shape[2] - T)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=past is None,
                                            dropout_p=self.dropout if self.training else 0.0)  # (B, nh, T, hs)
-        return self.resid_drop(self.c_proj(y.transpose(1, 2).contiguous().view(B, T, C)))  # (B, T, C)
+        return self.resid_drop(self.c_proj(y.transpose(1, 2).contiguous().view(B, T, C))), (k, v)  # (B, T, C)
 
 
 class MLP(nn.Module):
@@ -115,9 +123,11 @@ class Block(nn.Module):
         self.ln_2 = nn.LayerNorm(C)
         self.mlp = MLP(C, dropout)
 
-    def forward(self, x):
-        x = x + self.attn(self.ln_1(x))
-        return x + self.mlp(self.ln_2(x))
+    def forward(self, x, past=None):
+        """(out, keys and values): see CausalSelfAttention.forward."""
+        a, kv = self.attn(self.ln_1(x), past)
+        x = x + a
+        return x + self.mlp(self.ln_2(x)), kv
 
 
 # ---------------------------------------------------------------- config
@@ -256,12 +266,25 @@ class SoftGPT(nn.Module):
     # -------------------------------------------------------- dynamics verbs
     def transformer(self, seq):
         """GPT-2 over graph tokens (B, T, H) -> context (B, T, H), causal."""
-        T = seq.shape[1]
+        return self.transformer_cached(seq)[0]
+
+    def transformer_cached(self, seq, past: list | None = None):
+        """GPT-2 over graph tokens (B, T, H) that follow the tokens whose per-layer keys and values
+        ``past`` holds (None: none) -> (context (B, T, H), keys and values of all of them).
+
+        The same context as ``transformer`` over the whole sequence (causal attention: a token's
+        keys and values do not depend on later tokens), at the cost of the new tokens only; what
+        thinking uses to extend a rollout one imagined step at a time (:class:`Memory`).
+        """
+        T0 = 0 if past is None else past[0][0].shape[2]
+        T = T0 + seq.shape[1]
         assert T <= self.config.window, f"sequence of {T} graphs exceeds the window {self.config.window}"
-        x = seq + self.wpe(torch.arange(T, device=seq.device))  # (B, T, H)
-        for block in self.h:
-            x = block(x)
-        return self.ln_f(x)
+        x = seq + self.wpe(torch.arange(T0, T, device=seq.device))  # (B, T - T0, H)
+        present = []
+        for i, block in enumerate(self.h):
+            x, kv = block(x, None if past is None else past[i])
+            present.append(kv)
+        return self.ln_f(x), present
 
     def step(self, state, scene_nodes, context):
         """eps~_{t+1} (..., K, H) = eps_t + head(scene node embeddings, transformer context (..., H))."""
@@ -284,6 +307,9 @@ class SoftGPT(nn.Module):
         """
         z = self.nodes(state)  # (B, K, H)
         g, obj = self.encode_scene(z, link, next_pose, tool_id)  # (B, H), (B, K, H)
+        if isinstance(history, Memory):
+            ctx, history = history.extend(self, g)
+            return self.step(z, obj, ctx).reshape(state.shape), history
         seq = g.unsqueeze(1) if history is None else torch.cat([history, g.unsqueeze(1)], 1)[:, -self.config.window:]
         nxt = self.step(z, obj, self.transformer(seq)[:, -1])  # (B, K, H)
         return nxt.reshape(state.shape), seq
@@ -359,6 +385,40 @@ class SoftGPT(nn.Module):
 
 
 # ---------------------------------------------------------------- checkpoint
+class Memory:
+    """What ``imagine`` remembers of a rollout: the graph tokens so far (B, T, H) and, while they
+    fit the window, the transformer's per-layer keys and values of them, so each imagined step
+    costs one token's pass instead of the whole sequence's (the same context to float rounding).
+    Past the window the sequence is cropped, positions shift and the cache is dropped: those
+    steps pass the whole cropped sequence, as ``imagine`` with a token history does."""
+
+    def __init__(self, tokens, kv: list | None = None):
+        self.tokens, self.kv = tokens, kv
+
+    @classmethod
+    def of(cls, model: "SoftGPT", tokens) -> "Memory":
+        """The memory of real graph tokens (B, T, H) (None or T = 0: an empty one)."""
+        if tokens is None or tokens.shape[1] == 0:
+            return cls(None)
+        return cls(tokens, model.transformer_cached(tokens)[1] if tokens.shape[1] <= model.config.window else None)
+
+    def prefix(self, n: int) -> "Memory":
+        """The memory of the first ``n`` tokens (causal: their cache is the first n entries)."""
+        if n == 0:
+            return Memory(None)
+        kv = None if self.kv is None else [(k[:, :, :n], v[:, :, :n]) for k, v in self.kv]
+        return Memory(self.tokens[:, :n], kv)
+
+    def extend(self, model: "SoftGPT", g) -> tuple:
+        """(context of the new token g (B, H), the memory with it)."""
+        tokens = g.unsqueeze(1) if self.tokens is None else torch.cat([self.tokens, g.unsqueeze(1)], 1)
+        if tokens.shape[1] <= model.config.window and (self.kv is not None or self.tokens is None):
+            ctx, kv = model.transformer_cached(g.unsqueeze(1), self.kv)
+            return ctx[:, -1], Memory(tokens, kv)
+        tokens = tokens[:, -model.config.window:]
+        return model.transformer(tokens)[:, -1], Memory(tokens, None)
+
+
 def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
     """Rebuild the model from a checkpoint's config and weights -> (model in eval mode, ckpt dict)."""
     from softgpt_cli.checkpoint import load_checkpoint
