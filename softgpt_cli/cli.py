@@ -18,25 +18,53 @@ from softgpt_cli.errors import UserError
 
 class _Group(click.Group):
     """Turns a UserError anywhere below into one line on stderr and exit code 2, and Ctrl-C
-    into one line saying how to resume and exit code 130 (128 + SIGINT, as shells do)."""
+    into one line saying how to resume and exit code 130 (128 + SIGINT, as shells do).
+
+    Whatever error follows a Ctrl-C is the Ctrl-C's doing (an extension module interrupted
+    while it loads reports "ImportError: initialization failed", a pipe read halfway a broken
+    pipe), so once SIGINT has come, any error ends the command as the interrupt it is."""
 
     def invoke(self, ctx):
-        from softgpt_cli.common import Console
+        import signal
+        import threading
+
+        interrupted = []
+
+        def on_sigint(signum, frame):
+            interrupted.append(signum)
+            raise KeyboardInterrupt
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, on_sigint) if main else None
         try:
             return super().invoke(ctx)
         except UserError as e:
-            click.echo(f"error: {e}", err=True)
-            ctx.exit(2)
+            if not interrupted:
+                click.echo(f"error: {e}", err=True)
+                ctx.exit(2)
+            _interrupted(ctx)
         except KeyboardInterrupt:
-            note = Console.note
-            done = f" ({note[0]} of {note[1]} {note[2]} done)" if note else ""
-            click.echo(f"\ninterrupted: rerun the same command to resume{done}", err=True)
-            ctx.exit(130)
+            _interrupted(ctx)
+        except Exception:
+            if not interrupted:
+                raise
+            _interrupted(ctx)
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
 
     def list_commands(self, ctx):
         """Stages in pipeline order (click sorts by name), then the helpers."""
         order = {name: i for i, name in enumerate(_ORDER)}
         return sorted(self.commands, key=lambda n: (order.get(n, len(order)), n))
+
+
+def _interrupted(ctx) -> None:
+    """The resume hint (with how far the stage got) and exit 130."""
+    from softgpt_cli.common import Console
+    note = Console.note
+    done = f" ({note[0]} of {note[1]} {note[2]} done)" if note else ""
+    click.echo(f"\ninterrupted: rerun the same command to resume{done}", err=True)
+    ctx.exit(130)
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

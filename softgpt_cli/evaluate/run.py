@@ -101,7 +101,16 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
     ``goals``: the goal bank (default: the one the policy was trained with, else the task's
     file in datasets/targets); its sim settings must be the policy's (or the recipe's).
     ``envs`` scenes run the (independent) test episodes in parallel; the results do not depend on it.
+    The policy acts on ``finetune.torch_threads`` torch threads, as it was trained: float rounding
+    depends on the thread count, so the results do not depend on what ran before in the process.
     """
+    from softgpt_cli.common import torch_threads
+
+    with torch_threads(recipe.finetune.torch_threads):
+        return _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs)
+
+
+def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs) -> dict:
     from softgpt_cli.sim.vec import check_envs
     from softgpt_cli.finetune import inputs
     from softgpt_cli.sim.goals import read_bank
