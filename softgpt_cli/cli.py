@@ -37,17 +37,15 @@ class _Group(click.Group):
         previous = signal.signal(signal.SIGINT, on_sigint) if main else None
         try:
             return super().invoke(ctx)
-        except UserError as e:
-            if not interrupted:
-                click.echo(f"error: {e}", err=True)
-                ctx.exit(2)
-            _interrupted(ctx)
         except KeyboardInterrupt:
             _interrupted(ctx)
-        except Exception:
-            if not interrupted:
+        except Exception as e:
+            if interrupted:
+                _interrupted(ctx)
+            if not isinstance(e, UserError):
                 raise
-            _interrupted(ctx)
+            click.echo(f"error: {e}", err=True)
+            ctx.exit(2)
         finally:
             if main:
                 signal.signal(signal.SIGINT, previous)

@@ -122,7 +122,6 @@ def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu",
 def make_id_env(task: str, sim=None, device: str = "cpu", goals=None, split: str = "train", **kw):
     """What the gymnasium ids make: ``make_task_env``, with :func:`default_bank`'s bank when no
     ``goals`` are given, so ``gymnasium.make(id)`` works on a fresh clone, with or without ``sim=``."""
-    from softgpt_cli.sim.config import SimConfig
     from softgpt_cli.sim.goals import make_task_env
 
     sim = SimConfig() if sim is None else sim
@@ -145,7 +144,6 @@ def default_bank(task: str, sim_cfg, device: str = "cpu") -> Path:
     under ``$SOFTGPT_CACHE`` (default ~/.cache/softgpt) by a hash of the settings."""
     import hashlib
 
-    from softgpt_cli import dataformat as fmt
     from softgpt_cli.console import log
     from softgpt_cli.sim.target_files import target_path
 
@@ -154,16 +152,25 @@ def default_bank(task: str, sim_cfg, device: str = "cpu") -> Path:
     key = hashlib.sha256(json.dumps(bank_settings(name, recipe, 0), sort_keys=True).encode()).hexdigest()[:12]
     cached = _cache_dir() / f"{name}-{key}.h5"
     for path in (target_path(name), cached):
-        try:
-            d = fmt.read_bank_record(path) if path.exists() else None
-        except UserError:  # an old or foreign file: not this env's
-            d = None
-        if d is not None and d["complete"] and d["settings"]["sim"] == sim_settings(name, sim_cfg):
+        if path.exists() and _made_for(path, name, sim_cfg):
             return path
     cached.parent.mkdir(parents=True, exist_ok=True)
     log(f"making the {name} goal bank for these sim settings once ({recipe.goals.train} train + "
         f"{recipe.goals.test} test goals), cached in {str(cached)!r}")
     return make_bank(cached, name, recipe, 0, device, picture=False)
+
+
+def _made_for(path: Path, task: str, sim_cfg) -> bool:
+    """Whether the bank at ``path`` is a finished one of ``task`` at these sim settings (its
+    attributes only: the goals are read once, by the env)."""
+    from softgpt_cli import dataformat as fmt
+    try:
+        with fmt.Dataset(path, "target") as ds:
+            attrs = ds.f.attrs
+            return (attrs.get("task") == task and bool(attrs.get("complete"))
+                    and ds.settings().get("sim") == sim_settings(task, sim_cfg))
+    except UserError:  # an old or foreign file: not this env's
+        return False
 
 
 def _cache_dir() -> Path:

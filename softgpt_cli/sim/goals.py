@@ -21,7 +21,7 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 
-from softgpt_cli import world
+from softgpt_cli import seeds, world
 from softgpt_cli.console import warn
 from softgpt_cli.errors import UserError
 
@@ -32,8 +32,6 @@ UNCHECKED = ("deterministic", "threads", "surface_points", "alpha", "tracked_sur
 
 def goal_seed(split: str, seed: int, index: int) -> int:
     """A goal's seed: one stream per split (softgpt_cli/seeds.py: disjoint from every other)."""
-    from softgpt_cli import seeds
-
     return seeds.seed(f"goal-{split}", seed=seed, index=index)
 
 
@@ -100,7 +98,6 @@ class GoalBank:
 
 
 def bank_settings(task: str, recipe, seed: int) -> dict:
-    from softgpt_cli import seeds
     from softgpt_cli.sim.targets import PROGRAM_VERSION
     return {"seeds": seeds.VERSION, "task": world.get_task(task).name, "sim": sim_settings(task, recipe.sim),
             "train": recipe.goals.train, "test": recipe.goals.test, "seed": seed,
