@@ -68,7 +68,7 @@ env.close()
 def run(src: Path, B: int, episodes: int, new: bool, targets: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(src), ENABLE_TAICHI_HEADER_PRINT="0", TI_LOG_LEVEL="error")
     if new:
-        env["SOFTGPT_TARGETS"] = str(targets)
+        env["SOFTGPT_GOALS"] = str(targets)
     out = subprocess.run([sys.executable, "-c", WORKER, str(B), str(episodes), "new" if new else "today"],
                          env=env, capture_output=True, text=True, cwd=src)
     if out.returncode:

@@ -5,7 +5,8 @@ env steps per second while finetuning, at the default sizes. Prints one JSON lin
 
 Models are freshly initialised at their default sizes (SoftGPT hidden 32, 12 layers,
 4 heads; Point2Skeleton for sim.surface_points points): cost does not depend on
-the weights. A small rolling goal bank is made in a temporary folder. The env-rate runs use ``finetune.run.finetune`` itself (sac and full);
+the weights. A small rolling goal bank is made in a temporary folder. The env-rate runs use
+``finetune.run.finetune`` itself (sac and full);
 its first episode includes Taichi's kernel compilation, so the rate is given with
 and without it.
 """
@@ -79,11 +80,11 @@ def main() -> None:
 
     Console.quiet = True
     recipe = load_recipe(None, a.sets)
-    if recipe.finetune.torch_threads > 0:
-        torch.set_num_threads(recipe.finetune.torch_threads)
+    if recipe.finetune.threads > 0:
+        torch.set_num_threads(recipe.finetune.threads)
     with tempfile.TemporaryDirectory() as tmp:
         from softgpt_cli.sim.banks import make_bank
-        os.environ["SOFTGPT_TARGETS"] = tmp  # a small goal bank at these settings, for this run only
+        os.environ["SOFTGPT_GOALS"] = tmp  # a small goal bank at these settings, for this run only
         make_bank(Path(tmp) / "rolling.h5", "rolling", replace(recipe, goals=GoalConfig(2, 1)), picture=False)
         model, skel = make_models(Path(tmp), recipe)
         ms = {v: update_ms(v, model, recipe, a.updates) for v in ("sac", "full")}

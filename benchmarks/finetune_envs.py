@@ -48,12 +48,12 @@ def main() -> None:
 
     Console.quiet = True
     recipe = load_recipe(None, ["sim.lqt_points=4", *a.sets])
-    torch.set_num_threads(max(1, recipe.finetune.torch_threads))
+    torch.set_num_threads(max(1, recipe.finetune.threads))
     load_before = os.getloadavg()
     best: dict[int, dict] = {}
     logs: dict[int, list] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        os.environ["SOFTGPT_TARGETS"] = tmp
+        os.environ["SOFTGPT_GOALS"] = tmp
         make_bank(Path(tmp) / "rolling.h5", "rolling", replace(recipe, goals=GoalConfig(4, 1)), picture=False,
                   envs=2)
         model, skel = make_models(Path(tmp), recipe)

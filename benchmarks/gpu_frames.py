@@ -69,7 +69,8 @@ def main():
             e.step(e.action_space.sample())
     env_fps = len(envs) * a.frames / (time.perf_counter() - t)
     print(json.dumps({"part": "taichi_frames", "device": a.device, "preset": a.preset, "scenes": a.scenes,
-                      "particles": cfg.n_particles, "grid": cfg.grid, "substeps_per_frame": cfg.lqt_points * cfg.substeps,
+                      "particles": cfg.n_particles, "grid": cfg.grid,
+                      "substeps_per_frame": cfg.lqt_points * cfg.substeps,
                       "sim_frames_per_s": round(sim_fps, 2), "env_frames_per_s": round(env_fps, 2),
                       "env_scenes": len(envs), "setup_s": round(setup, 1), "finite": finite,
                       "load": os.getloadavg()}))

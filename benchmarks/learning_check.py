@@ -120,8 +120,8 @@ def main() -> None:
         perception = "untrained"
     else:
         model, skel, perception = a.model, a.skeleton_model, str(a.model)
-    if recipe.finetune.torch_threads > 0:
-        torch.set_num_threads(recipe.finetune.torch_threads)
+    if recipe.finetune.threads > 0:
+        torch.set_num_threads(recipe.finetune.threads)
     sim = recipe.sim
     for task in tasks:
         t0 = time.perf_counter()

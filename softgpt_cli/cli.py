@@ -260,15 +260,18 @@ def _register():
         cli.add_command(cmd)
 
 
-_ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "run", "dataset", "recipe", "make-targets"]
+_ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "run", "dataset", "recipe", "make-goals",
+          "export-model"]
 _COMMANDS = [
     ("softgpt_cli.explore.command", "explore"),
     ("softgpt_cli.skeleton.command", "skeletonise"),
     ("softgpt_cli.worldmodel.command", "pretrain"),
+    ("softgpt_cli.worldmodel.command", "export_model"),
     ("softgpt_cli.finetune.command", "finetune"),
     ("softgpt_cli.evaluate.command", "evaluate"),
     ("softgpt_cli.pipeline.command", "run"),
-    ("softgpt_cli.sim.command", "make_targets"),
+    ("softgpt_cli.sim.command", "make_goals"),
+    ("softgpt_cli.sim.command", "make_targets"),  # the old name, hidden
 ]
 _register()
 

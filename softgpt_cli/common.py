@@ -13,7 +13,6 @@ from pathlib import Path
 
 import click
 
-from softgpt_cli.errors import UserError
 
 
 def evenly_spaced(n: int, k: int) -> list[int]:
@@ -38,32 +37,47 @@ class StageArgs:
         return load_recipe(self.recipe_path, self.sets)
 
 
-def stage_options(default_output: str | None = None, output_help: str = "Output file."):
+def stage_options(default_output: str | None = None, output_help: str = "Output file.", *,
+                  recipe_option: bool = True, resume_option: bool = True, seed_help: str = "Random seed."):
     """Add --recipe, --set, --seed, --device, -o/--output, --resume/--overwrite, --quiet.
 
     The wrapped function receives one ``args: StageArgs`` instead of the seven options.
+    ``recipe_option``/``resume_option`` False leave out --recipe (a command that takes the recipe
+    as its argument) and --resume/--overwrite (a command that always continues its output).
     """
 
     def deco(fn):
-        @click.option("--recipe", "recipe_path", type=click.Path(dir_okay=False),
-                      help="TOML recipe whose values override the defaults [default: none, the built-in defaults].")
-        @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
-                      help="Override one recipe key, e.g. --set sim.n_particles=500 (repeatable) [default: none].")
-        @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
-        @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu",
-                      show_default=True, help="Where simulation and training run.")
-        @click.option("-o", "--output", type=click.Path(path_type=Path), default=default_output,
-                      help=output_help + (f" [default: {default_output}]" if default_output else ""))
-        @click.option("--resume/--overwrite", "resume", default=True,
-                      help="Continue an output made with the same settings, or start it anew [default: --resume].")
-        @click.option("--quiet", is_flag=True, help="No progress bars or log lines.")
+        options = []
+        if recipe_option:
+            options.append(click.option(
+                "--recipe", "recipe_path", type=click.Path(dir_okay=False),
+                help="TOML recipe whose values override the defaults [default: none, the built-in defaults]."))
+        options += [
+            click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+                         help="Override one recipe key, e.g. --set sim.n_particles=500 (repeatable) [default: none]."),
+            click.option("--seed", type=int, default=0, show_default=True, help=seed_help),
+            click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu",
+                         show_default=True, help="Where simulation and training run."),
+            click.option("-o", "--output", type=click.Path(path_type=Path), default=default_output,
+                         help=output_help + (f" [default: {default_output}]" if default_output else "")),
+        ]
+        if resume_option:
+            options.append(click.option(
+                "--resume/--overwrite", "resume", default=True,
+                help="Continue an output made with the same settings, or start it anew [default: --resume]."))
+        options.append(click.option("--quiet", is_flag=True, help="No progress bars or log lines."))
+
         @functools.wraps(fn)
-        def wrapper(*a, recipe_path, sets, seed, device, output, resume, quiet, **kw):
+        def wrapper(*a, sets, seed, device, output, quiet, **kw):
             from softgpt_cli.seeds import check_seed
+            recipe_path = kw.pop("recipe_path") if recipe_option else None  # else the command's own argument
+            resume = kw.pop("resume") if resume_option else True
             args = StageArgs(recipe_path, tuple(sets), check_seed(seed), device, output, not resume, quiet)
             Console.quiet, Console.note = quiet, None
             return fn(*a, args=args, **kw)
 
+        for option in reversed(options):
+            wrapper = option(wrapper)
         return wrapper
 
     return deco
@@ -102,10 +116,3 @@ def torch_threads(n: int):
         yield
     finally:
         torch.set_num_threads(before)
-
-
-def require_file(path) -> Path:
-    p = Path(path)
-    if not p.exists():
-        raise UserError(f"file {str(p)!r} does not exist")
-    return p

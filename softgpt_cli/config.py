@@ -113,6 +113,10 @@ def _check_range(key: str, value, spec: str | None) -> None:
             raise UserError(f"recipe key {key!r} is {v!r}, outside its valid range {spec}")
 
 
+RENAMED = {"finetune.torch_threads": "finetune.threads"}
+"""Recipe keys under their old names (one release), read as the new ones: recorded recipes stay readable."""
+
+
 def _apply(obj, overrides: dict, prefix: str = ""):
     """Return a copy of dataclass ``obj`` with nested ``overrides`` applied."""
     hints = typing.get_type_hints(type(obj))
@@ -122,6 +126,9 @@ def _apply(obj, overrides: dict, prefix: str = ""):
     changes = {}
     for k, v in overrides.items():
         key = f"{prefix}{k}"
+        if key in RENAMED:
+            key = RENAMED[key]
+            k = key.rsplit(".", 1)[-1]
         if k in derived:
             raise UserError(f"recipe key {key!r} is derived from the other settings and cannot be set")
         if k not in names:

@@ -38,7 +38,7 @@ class Console:
 
     @classmethod
     def warn(cls, msg: str) -> None:
-        cls.get().print(f"[yellow]warning:[/yellow] {msg}")
+        cls.get().print(f"[yellow]warning:[/yellow] {msg}", soft_wrap=True)  # one line: the terminal wraps it
 
     @classmethod
     def progress_note(cls, done: int, total: int, unit: str) -> None:

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
-import pytest
 
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.world import TOOLS
@@ -40,16 +40,6 @@ def write_interaction(path, cells=(("knife", "ball"),), episodes: int = 2, T: in
     return written
 
 
-@pytest.fixture
-def one_torch_thread():
-    """As finetune runs (finetune.torch_threads): small networks, and no oversubscribed cores."""
-    import torch
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def finetune_inputs(d, sets) -> tuple:
     """(softgpt.pt, skel.pt, targets folder) at tiny sizes in folder ``d``, for the recipe ``sets``:
     untrained models (the loop does not care) and a rolling bank of synthetic goals."""
@@ -80,3 +70,16 @@ def finetune_inputs(d, sets) -> tuple:
     settings = {"task": "rolling", "sim": sim_settings("rolling", recipe.sim)}
     fmt.write_bank(targets / "rolling.h5", "rolling", settings, goals, recipe.to_json(), 0, complete=True)
     return d / "softgpt.pt", d / "skel.pt", targets
+
+
+FINETUNE_TINY = (
+        "sim.n_particles=300", "sim.horizon=3", "sim.lqt_points=2", "sim.surface_points=128",
+        "finetune.hidden=32", "finetune.batch_size=16", "finetune.learning_starts=3", "finetune.update_every=3",
+        "finetune.updates_per_interval=2", "finetune.softgpt_every=3", "finetune.softgpt_updates=2",
+        "finetune.think_horizon=2", "finetune.residual=0")  # the default program does not fit 3 steps
+"""A finetune recipe of seconds per run (tests/conftest.py's finetune_models are made for it)."""
+
+
+def read_log(path) -> list[dict]:
+    """The rows of a finetune learning log."""
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]

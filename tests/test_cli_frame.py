@@ -19,7 +19,8 @@ def run(*args):
 
 def test_help_is_fast_and_imports_nothing_heavy():
     code = ("import sys, time; t=time.perf_counter(); from softgpt_cli.cli import cli; "
-            "print(time.perf_counter()-t); print(sorted(m for m in ('torch','taichi','open3d','h5py') if m in sys.modules))")
+            "print(time.perf_counter()-t); "
+            "print(sorted(m for m in ('torch','taichi','open3d','h5py') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
     assert float(out[0]) < 1.0
     assert out[1] == "[]"
@@ -52,13 +53,13 @@ def test_recipe_overrides_and_errors(tmp_path):
     assert load_recipe(toml).sim.n_particles == 123 and load_recipe(toml).name == "r"
 
 
-@pytest.mark.parametrize("recipe", ["quick", "cpu-study", "paper"])
+@pytest.mark.parametrize("recipe", ["quick", "data", "cpu-study", "paper"])
 def test_shipped_recipes_load(recipe):
     from pathlib import Path
-    path = Path(__file__).parent.parent / "recipes" / f"{recipe}.toml"
-    if not path.exists():
-        pytest.skip(f"{path} not written yet")
-    load_recipe(path)
+    r = load_recipe(Path(__file__).parent.parent / "recipes" / f"{recipe}.toml")
+    assert r.name == recipe
+    sizes = (r.sim.grid, r.sim.n_particles)
+    assert sizes == ((64, 10000) if recipe == "paper" else (32, 1500))  # the paper's sizes, else the cpu preset
 
 
 def test_dataset_info_json_and_table(tmp_path):

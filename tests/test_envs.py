@@ -1,4 +1,4 @@
-"""--envs B: the same seed gives the same data whatever B (explore, finetune, make-targets, evaluate).
+"""--envs B: the same seed gives the same data whatever B (explore, finetune, make-goals, evaluate).
 
 B = 1 runs the scene in this process, B = 2 in two one-thread worker processes; on the CPU the
 engine is bit-identical on any thread count, so the comparisons are exact. Rounds of
@@ -16,8 +16,7 @@ from click.testing import CliRunner
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.cli import cli
 from softgpt_cli.config import load_recipe
-from tests.helpers import one_torch_thread  # noqa: F401 (a fixture)
-from tests.test_finetune import TINY as FINETUNE_TINY, models, read_log  # noqa: F401 (models: a fixture)
+from tests.helpers import FINETUNE_TINY, read_log
 
 EXPLORE_TINY = ("sim.n_particles=300", "sim.horizon=2", "sim.lqt_points=2", "sim.surface_points=64",
                 "explore.learning_starts=1", "explore.batch_size=4", "explore.hidden=32", "explore.round_episodes=2",
@@ -45,11 +44,11 @@ def test_explore_records_the_same_file_whatever_envs(tmp_path):
 
 
 @pytest.mark.parametrize("variant", ["sac", "full"])
-def test_finetune_logs_the_same_rows_whatever_envs(variant, models, tmp_path, monkeypatch, one_torch_thread):
+def test_finetune_logs_the_same_rows_whatever_envs(variant, finetune_models, tmp_path, monkeypatch, one_torch_thread):
     from softgpt_cli.finetune.run import finetune
 
-    model, skel, targets = models
-    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+    model, skel, targets = finetune_models
+    monkeypatch.setenv("SOFTGPT_GOALS", str(targets))
     recipe = load_recipe(None, (*FINETUNE_TINY, "finetune.round_episodes=2"))
     rows = {}
     for B in (1, 2):
@@ -99,7 +98,7 @@ def test_evaluate_gives_the_same_summary_whatever_envs(banks, tmp_path):
     ["explore", "--tool", "knife", "--shape", "ball"],
     ["finetune", "--task", "rolling", "--model", "missing.pt"],
     ["evaluate", "--task", "rolling"],
-    ["make-targets", "--task", "rolling"],
+    ["make-goals", "--task", "rolling"],
 ])
 def test_envs_below_one_is_one_line_exit_2(command, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

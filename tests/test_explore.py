@@ -14,7 +14,8 @@ from softgpt_cli.world import cells
 
 TINY = ["--set", "sim.n_particles=300", "--set", "sim.horizon=2", "--set", "sim.lqt_points=2",
         "--set", "sim.surface_points=64", "--set", "explore.learning_starts=1", "--set", "explore.batch_size=4",
-        "--set", "explore.hidden=32", "--set", "explore.round_episodes=1", "--quiet"]  # R = 1: a kill can land between rounds
+        "--set", "explore.hidden=32", "--set", "explore.round_episodes=1",
+        "--quiet"]  # R = 1: a kill can land between rounds
 
 
 def softgpt(*args, **kw):

@@ -90,7 +90,8 @@ def test_ctrl_c_then_info_then_resume_then_already_complete(tmp_path):
     proc.send_signal(signal.SIGINT)
     err = proc.communicate()[1]
     assert proc.returncode == 130, err
-    m = re.search(rf"interrupted: rerun the same command to resume \((\d+) of {N} episodes done\)", err.splitlines()[-1])
+    m = re.search(rf"interrupted: rerun the same command to resume \((\d+) of {N} episodes done\)",
+                  err.splitlines()[-1])
     assert m, err
     n = len(list(parts.glob("*.h5")))  # what is on disk is what a resume continues from
     # a part and the count in the message change together (Console.keep_together)

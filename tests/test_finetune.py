@@ -2,11 +2,10 @@
 
 Tiny SoftGPT and skeleton checkpoints are built with their modules' own save
 functions (untrained: the loop does not care), and a tiny rolling
-goal bank is written through the dataset module into a folder that SOFTGPT_TARGETS points at.
+goal bank is written through the dataset module into a folder that SOFTGPT_GOALS points at.
 """
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -20,36 +19,22 @@ from click.testing import CliRunner
 
 from softgpt_cli.cli import cli
 from softgpt_cli.finetune.variants import VARIANTS
-from tests.helpers import finetune_inputs
+from tests.helpers import FINETUNE_TINY as TINY, read_log
 
-TINY = ("sim.n_particles=300", "sim.horizon=3", "sim.lqt_points=2", "sim.surface_points=128",
-        "finetune.hidden=32", "finetune.batch_size=16", "finetune.learning_starts=3", "finetune.update_every=3",
-        "finetune.updates_per_interval=2", "finetune.softgpt_every=3", "finetune.softgpt_updates=2",
-        "finetune.think_horizon=2", "finetune.residual=0")  # the default program does not fit 3 steps
 ROW_KEYS = {"episode", "return", "iou", "norm_inc_iou", "sdf_loss", "density_loss", "env_steps",
             "imagined_steps", "wall_time", "task", "variant", "seed"}
 
 
-@pytest.fixture(scope="module")
-def models(tmp_path_factory):
-    """(softgpt.pt, skel.pt, targets folder) at tiny sizes."""
-    return finetune_inputs(tmp_path_factory.mktemp("finetune_models"), TINY)
-
-
-def read_log(path: Path) -> list[dict]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-
-
 @pytest.mark.parametrize("variant", list(VARIANTS))
-def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models, tmp_path, monkeypatch):
+def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, finetune_models, tmp_path, monkeypatch):
     from softgpt_cli.config import load_recipe
     from softgpt_cli.finetune.policy import load_policy
     from softgpt_cli.finetune.run import finetune
     from softgpt_cli.sim.env import DoughEnv
     from softgpt_cli.sim.goals import make_task_env
 
-    model, skel, targets = models
-    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+    model, skel, targets = finetune_models
+    monkeypatch.setenv("SOFTGPT_GOALS", str(targets))
     sim_steps = []
     step_pose = DoughEnv.step_pose
     monkeypatch.setattr(DoughEnv, "step_pose", lambda self, goal: sim_steps.append(1) or step_pose(self, goal))
@@ -64,6 +49,12 @@ def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models,
     assert rows[-1]["env_steps"] == len(sim_steps) == 6
     assert (rows[-1]["imagined_steps"] > 0) == VARIANTS[variant].thinking
     assert rows[-1]["updates"] > 0
+    # the world model's error on the episode it has not trained on yet, beside persistence's (issue #28)
+    assert all("wm/1step_frames" in r for r in rows)
+    contact = [r for r in rows if r["wm/1step_frames"] > 0]
+    for r in contact:
+        assert r["wm/1step_model_sum"] >= 0 and r["wm/1step_persistence_sum"] >= 0
+        assert r["wm/1step_frames"] <= r["steps"] and "wm/2step_frames" in r  # think_horizon 2
 
     policy = load_policy(out)
     assert (policy.task, policy.variant, policy.episodes) == ("rolling", variant, 2)
@@ -71,7 +62,7 @@ def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models,
     obs, _ = env.reset(seed=123)
     with pytest.raises(RuntimeError, match="set_goal"):
         policy.act(obs, 0)
-    from softgpt_cli.finetune.inputs import goal_points
+    from softgpt_cli.sim.goals import goal_points
     policy.set_goal(goal_points(env.goal, policy.sim))
     a = policy.act(obs, 0)
     assert a.shape == (3,) and np.all(np.abs(a) <= 1)
@@ -79,11 +70,11 @@ def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, models,
 
 
 def _cli_env(targets: Path) -> dict:
-    return {**os.environ, "SOFTGPT_TARGETS": str(targets)}
+    return {**os.environ, "SOFTGPT_GOALS": str(targets)}
 
 
-def test_resume_after_kill_continues_the_log_without_gaps_or_repeats(models, tmp_path):
-    model, skel, targets = models
+def test_resume_after_kill_continues_the_log_without_gaps_or_repeats(finetune_models, tmp_path):
+    model, skel, targets = finetune_models
     out = tmp_path / "policy.pt"
     cmd = [sys.executable, "-m", "softgpt_cli", "finetune", "--task", "rolling", "--variant", "full",
            "--model", str(model), "--skeleton-model", str(skel), "--episodes", "4", "-o", str(out), "--quiet",
@@ -108,13 +99,13 @@ def test_resume_after_kill_continues_the_log_without_gaps_or_repeats(models, tmp
     assert steps == sorted(steps) and len(set(steps)) == 4  # buffer/schedule counters never go back
 
 
-def test_more_episodes_continue_a_run_and_other_settings_are_refused(models, tmp_path, monkeypatch):
+def test_more_episodes_continue_a_run_and_other_settings_are_refused(finetune_models, tmp_path, monkeypatch):
     from softgpt_cli.config import load_recipe
     from softgpt_cli.errors import UserError
     from softgpt_cli.finetune.run import finetune
 
-    model, skel, targets = models
-    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+    model, skel, targets = finetune_models
+    monkeypatch.setenv("SOFTGPT_GOALS", str(targets))
     recipe, out = load_recipe(None, TINY), tmp_path / "policy.pt"
     finetune("rolling", "full", model, skel, tmp_path / "once" / "policy.pt", recipe, episodes=2)
     finetune("rolling", "full", model, skel, out, recipe, episodes=1)
@@ -143,9 +134,9 @@ def test_more_episodes_continue_a_run_and_other_settings_are_refused(models, tmp
     (["--task", "rolling", "--model", "JUNK"], "SoftGPT checkpoint"),
     (["--task", "rolling", "--model", "MODEL", "--episodes", "0"], "at least 1"),
 ])
-def test_bad_inputs_exit_2_with_one_line(args, message, models, tmp_path, monkeypatch):
-    model, skel, targets = models
-    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+def test_bad_inputs_exit_2_with_one_line(args, message, finetune_models, tmp_path, monkeypatch):
+    model, skel, targets = finetune_models
+    monkeypatch.setenv("SOFTGPT_GOALS", str(targets))
     monkeypatch.chdir(tmp_path)
     (tmp_path / "junk.pt").write_text("not a checkpoint")
     args = [{"MODEL": str(model), "JUNK": "junk.pt"}.get(a, a) for a in args]
@@ -155,9 +146,9 @@ def test_bad_inputs_exit_2_with_one_line(args, message, models, tmp_path, monkey
     assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0]
 
 
-def test_a_residual_on_a_program_longer_than_the_episode_is_refused_in_one_line(models, tmp_path, monkeypatch):
-    model, skel, targets = models
-    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+def test_a_residual_on_a_program_longer_than_the_episode_is_refused_in_one_line(finetune_models, tmp_path, monkeypatch):
+    model, skel, targets = finetune_models
+    monkeypatch.setenv("SOFTGPT_GOALS", str(targets))
     res = CliRunner().invoke(cli, ["finetune", "--task", "rolling", "--model", str(model), "--skeleton-model",
                                    str(skel), "-o", str(tmp_path / "p.pt"), "--quiet",
                                    *[a for s in (*TINY, "finetune.residual=0.5") for a in ("--set", s)]])
@@ -167,23 +158,23 @@ def test_a_residual_on_a_program_longer_than_the_episode_is_refused_in_one_line(
     assert not (tmp_path / "p.pt").exists()
 
 
-def test_load_policy_refuses_other_files(models):
+def test_load_policy_refuses_other_files(finetune_models):
     from softgpt_cli.errors import UserError
     from softgpt_cli.finetune.policy import load_policy
 
     with pytest.raises(UserError, match="not a finetune checkpoint"):
-        load_policy(models[0])
+        load_policy(finetune_models[0])
     with pytest.raises(UserError, match="does not exist"):
         load_policy("missing.pt")
 
 
-def test_default_skeleton_model_is_the_one_the_graph_file_records(models, tmp_path):
+def test_default_skeleton_model_is_the_one_the_graph_file_records(finetune_models, tmp_path):
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.errors import UserError
     from softgpt_cli.finetune.run import resolve_skeleton
     from softgpt_cli.worldmodel.synthetic import episode
 
-    model, skel, _ = models
+    model, skel, _ = finetune_models
     graphs = tmp_path / "graphs.h5"
     w = fmt.DatasetWriter(graphs, "graph", "{}", 0, fmt.parent_record([skel]), {"t": 1})
     w.write_episode("rolling-pin", "ball", episode("rolling-pin", "ball", 3), {"seed": 0})
@@ -197,15 +188,15 @@ def test_default_skeleton_model_is_the_one_the_graph_file_records(models, tmp_pa
         resolve_skeleton(model, {"dataset_hashes": []}, None)
 
 
-def test_the_episode_end_is_terminal_for_the_critic(models, tmp_path, monkeypatch):
+def test_the_episode_end_is_terminal_for_the_critic(finetune_models, tmp_path, monkeypatch):
     """The policy sees t/T and the return stops at T: the last transition of every episode is
     stored as done (no bootstrap from a state at t = T), the others are not."""
     from softgpt_cli.config import load_recipe
     from softgpt_cli.finetune.policy import read_checkpoint
     from softgpt_cli.finetune.run import finetune
 
-    model, skel, targets = models
-    monkeypatch.setenv("SOFTGPT_TARGETS", str(targets))
+    model, skel, targets = finetune_models
+    monkeypatch.setenv("SOFTGPT_GOALS", str(targets))
     recipe = load_recipe(None, TINY)
     out = finetune("rolling", "sac", model, skel, tmp_path / "policy.pt", recipe, seed=0, episodes=2)
     done = read_checkpoint(out)["agent"]["buffer"]["done"]
@@ -214,23 +205,23 @@ def test_the_episode_end_is_terminal_for_the_critic(models, tmp_path, monkeypatc
     np.testing.assert_array_equal(done, np.tile([0.0] * (T - 1) + [1.0], 2))
 
 
-def test_a_residual_policy_acts_on_the_default_program_in_training_and_in_evaluation(models, tmp_path,
+def test_a_residual_policy_acts_on_the_default_program_in_training_and_in_evaluation(finetune_models, tmp_path,
                                                                                      monkeypatch):
     """finetune.residual = s: the env gets clip(program_t + s a) while the buffer keeps the policy's
     own a, and the evaluated policy maps its action through the same program."""
     from softgpt_cli.config import load_recipe
     from softgpt_cli.finetune.agent import policy_obs
-    from softgpt_cli.finetune.inputs import goal_points
+    from softgpt_cli.sim.goals import goal_points
     from softgpt_cli.finetune.policy import load_policy, read_checkpoint
     from softgpt_cli.finetune.run import finetune
-    from softgpt_cli.sim import targets
+    from softgpt_cli.sim import programs
     from softgpt_cli.sim.env import DoughEnv
     from softgpt_cli.sim.goals import make_task_env
 
-    model, skel, bank = models
-    monkeypatch.setenv("SOFTGPT_TARGETS", str(bank))
+    model, skel, bank = finetune_models
+    monkeypatch.setenv("SOFTGPT_GOALS", str(bank))
     program = [np.array([0.8, -0.6, 0.3], np.float32), np.array([-0.9, 0.0, 0.7], np.float32)]  # fits T = 3
-    monkeypatch.setattr(targets, "scripted_actions", lambda task, sim, params=None: list(program))
+    monkeypatch.setattr(programs, "scripted_actions", lambda task, sim, params=None: list(program))
     sent = []
     step = DoughEnv.step
     monkeypatch.setattr(DoughEnv, "step", lambda self, a: sent.append(np.array(a, np.float32)) or step(self, a))

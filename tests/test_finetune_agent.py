@@ -8,7 +8,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from tests.helpers import one_torch_thread  # noqa: F401 (a fixture)
 
 from softgpt_cli.finetune.agent import ThinkingSAC
 from softgpt_cli.finetune.variants import VARIANTS
@@ -270,7 +269,7 @@ def test_thinking_moves_the_tool_as_the_env_would_under_a_residual_prior():
     the program step picked by the state's own t/T."""
     from softgpt_cli.config import load_recipe
     from softgpt_cli.finetune.prior import ActionPrior
-    from softgpt_cli.sim.targets import scripted_actions
+    from softgpt_cli.sim.programs import scripted_actions
 
     sim = load_recipe(None, ()).sim
     prior = ActionPrior("rolling", sim, 0.5)

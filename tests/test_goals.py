@@ -1,4 +1,4 @@
-"""Goal banks: made by make-targets at the run's sim settings, reached by their own program, refused elsewhere."""
+"""Goal banks: made by make-goals at the run's sim settings, reached by their own program, refused elsewhere."""
 from __future__ import annotations
 
 import dataclasses
@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import SimConfig
-from softgpt_cli.sim.targets import PARAM_RANGES
+from softgpt_cli.sim.programs import PARAM_RANGES
 
 SETS = ("sim.n_particles=300", "sim.lqt_points=2", "sim.surface_points=64", "sim.horizon=8",
         "goals.train=2", "goals.test=2")
@@ -21,10 +21,10 @@ SIM = SimConfig(n_particles=300, lqt_points=2, surface_points=64, horizon=8)
 
 @pytest.fixture(scope="module")
 def bank_dir(tmp_path_factory):
-    from softgpt_cli.sim.command import make_targets
+    from softgpt_cli.sim.command import make_goals
     d = tmp_path_factory.mktemp("goals")
     args = ["--task", "shaping", "-o", str(d), "--quiet", *[a for s in SETS for a in ("--set", s)]]
-    res = CliRunner().invoke(make_targets, args)
+    res = CliRunner().invoke(make_goals, args)
     assert res.exit_code == 0, res.output
     return d
 
@@ -48,7 +48,7 @@ def test_bank_keeps_starts_parameters_and_settings(bank_dir):
 
 def test_oracle_reaches_its_goal_and_the_env_samples_pairs(bank_dir):
     from softgpt_cli.sim.goals import make_task_env
-    from softgpt_cli.sim.targets import scripted_policy
+    from softgpt_cli.sim.programs import scripted_policy
     env = make_task_env("shaping", SIM, goals=bank_dir / "shaping.h5", split="test")
     for goal in env.goals:
         obs, info = env.reset(seed=5, options={"goal": goal})
@@ -76,7 +76,7 @@ def test_gymnasium_id_runs_a_goal_bank(bank_dir):
 
 def test_other_sim_settings_and_old_files_are_refused(bank_dir, tmp_path):
     from softgpt_cli.sim.goals import make_task_env
-    with pytest.raises(UserError, match=r"other sim settings .*n_particles 300 vs 400.*make-targets"):
+    with pytest.raises(UserError, match=r"other sim settings .*n_particles 300 vs 400.*make-goals"):
         make_task_env("shaping", dataclasses.replace(SIM, n_particles=400), goals=bank_dir / "shaping.h5")
     with pytest.raises(UserError, match="holds goals of 'shaping', not 'rolling'"):
         make_task_env("rolling", SIM, goals=bank_dir / "shaping.h5")
@@ -86,7 +86,7 @@ def test_other_sim_settings_and_old_files_are_refused(bank_dir, tmp_path):
             f.attrs[k] = v
         f.attrs["format_version"], f.attrs["task"] = "1.0.0", "shaping"
         f.create_dataset("mass", data=np.zeros((4, 4, 4), np.float32))
-    with pytest.raises(UserError, match="single-target file .* remake it with softgpt make-targets"):
+    with pytest.raises(UserError, match="single-target file .* remake it with softgpt make-goals"):
         make_task_env("shaping", SIM, goals=old)
 
 

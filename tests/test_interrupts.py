@@ -34,7 +34,8 @@ pytestmark = pytest.mark.stress
 N = int(os.environ.get("STRESS_N", "20"))
 TINY = Path(__file__).parent / "data" / "tiny.toml"
 SIM = ["sim.n_particles=300", "sim.horizon=4", "sim.lqt_points=2", "sim.surface_points=128"]
-FT = [*SIM, "sim.horizon=8", "finetune.hidden=32", "finetune.batch_size=8", "finetune.learning_starts=3", "finetune.update_every=2",
+FT = [*SIM, "sim.horizon=8", "finetune.hidden=32", "finetune.batch_size=8", "finetune.learning_starts=3",
+      "finetune.update_every=2",
       "finetune.updates_per_interval=2", "finetune.softgpt_every=2", "finetune.softgpt_updates=2",
       "finetune.think_horizon=2", "finetune.residual=0"]
 VOLATILE = {"created_utc", "wall_time", "seconds", "git_commit"}
@@ -147,7 +148,7 @@ def test_explore(tmp_path):
 def test_make_goals(tmp_path):
     d = tmp_path / "o"
     d.mkdir()
-    cmd = [sys.executable, "-m", "softgpt_cli", "make-targets", "--task", "rolling", "--envs", "2", "-o", str(d),
+    cmd = [sys.executable, "-m", "softgpt_cli", "make-goals", "--task", "rolling", "--envs", "2", "-o", str(d),
            "--quiet", *_sets([*SIM, "sim.horizon=8", "goals.train=6", "goals.test=4"])]
     stress(cmd, d / "rolling.h5", h5_digest)
 
@@ -165,7 +166,7 @@ def test_finetune(tmp_path, inputs):
            str(model), "--skeleton-model", str(skel), "--episodes", "6", "--envs", "2", "-o", str(out), "--quiet",
            *_sets(FT)]
     stress(cmd, out, lambda p: (log_digest(p.with_name("policy.log.jsonl")), policy_digest(p)),
-           env={"SOFTGPT_TARGETS": str(targets)})
+           env={"SOFTGPT_GOALS": str(targets)})
 
 
 def test_evaluate(tmp_path, inputs):
@@ -173,7 +174,7 @@ def test_evaluate(tmp_path, inputs):
     policy = tmp_path / "policy.pt"
     res = subprocess.run([sys.executable, "-m", "softgpt_cli", "finetune", "--task", "rolling", "--variant", "sac",
                           "--model", str(model), "--skeleton-model", str(skel), "--episodes", "2", "-o", str(policy),
-                          "--quiet", *_sets(FT)], env={**os.environ, "SOFTGPT_TARGETS": str(targets)},
+                          "--quiet", *_sets(FT)], env={**os.environ, "SOFTGPT_GOALS": str(targets)},
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr[-2000:]
     out = tmp_path / "o"
@@ -181,7 +182,7 @@ def test_evaluate(tmp_path, inputs):
     cmd = [sys.executable, "-m", "softgpt_cli", "evaluate", "--task", "rolling", "--policy", str(policy), "--episodes",
            "6", "--envs", "2", "-o", str(out), "--quiet", *_sets(FT)]
     stress(cmd, out / "rolling.json", lambda p: json_digest(json.loads(p.read_text())["results"]),
-           env={"SOFTGPT_TARGETS": str(targets)})
+           env={"SOFTGPT_GOALS": str(targets)})
 
 
 def test_run(tmp_path):

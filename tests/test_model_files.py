@@ -62,7 +62,7 @@ def test_every_loader_refuses_the_payload(files):
     from softgpt_cli.checkpoint import load_checkpoint
     from softgpt_cli.errors import UserError
     from softgpt_cli.finetune.policy import load_policy
-    from softgpt_cli.skeleton.train import load_checkpoint as load_skeleton
+    from softgpt_cli.skeleton.train import read_checkpoint as load_skeleton
     from softgpt_cli.worldmodel.model import load_softgpt
 
     for load in (load_softgpt, load_policy, load_skeleton, lambda p: load_checkpoint(p, "checkpoint")):

@@ -46,7 +46,8 @@ def test_rerun_skips_finished_stages_and_completes_the_report(run_dir):
     after = json.loads((d / "run.json").read_text())["stages"]
     assert after["explore"] == before["explore"]
     assert fmt.file_sha256(d / "data" / "interaction.h5") == data_hash
-    for name in ("skeletonise", "pretrain", "goals/rolling", "finetune/rolling/sac/seed0", "finetune/rolling/full/seed0",
+    for name in ("skeletonise", "pretrain", "goals/rolling/seed0", "finetune/rolling/sac/seed0",
+                 "finetune/rolling/full/seed0",
                  "evaluate/rolling/full/seed0"):
         assert name in after
     report = (d / "report.md").read_text()
@@ -91,7 +92,7 @@ def test_evaluate_wrong_task_and_missing_policy(run_dir, tmp_path):
     res = softgpt("evaluate", "--task", "baking", "-o", str(tmp_path))
     assert res.returncode == 2 and "unknown task 'baking'" in res.stderr
     res = softgpt("finetune", "--task", "rolling", "--model", str(run_dir[0] / "models" / "softgpt.pt"),
-                  "--goals", str(run_dir[0] / "goals" / "rolling.h5"), "--recipe", str(TINY),
+                  "--goals", str(run_dir[0] / "goals" / "rolling" / "seed0.h5"), "--recipe", str(TINY),
                   "--set", "sim.n_particles=400", "-o", str(tmp_path / "p.pt"))
     assert res.returncode == 2 and "other sim settings" in res.stderr and res.stderr.count("\n") == 1
 
@@ -106,4 +107,42 @@ def test_bad_run_settings_fail_before_anything_is_written(tmp_path, override, me
     out = tmp_path / "run"
     res = softgpt("run", str(TINY), "-o", str(out), "--set", override)
     assert res.returncode == 2 and message in res.stderr and res.stderr.count("\n") == 1
+    assert not out.exists()
+
+
+def test_parts_are_kept_and_a_fresh_run_folder_runs_only_the_missing_ones(run_dir, tmp_path):
+    """The study's way (issue #28): --only runs some parts, each finished part's small results land in
+    run.parts, and a later run in another folder (a fresh clone) takes them from there."""
+    d = run_dir[0]
+    parts = tmp_path / "study" / "parts"
+    sets = ["--set", f"run.parts={parts}", "--set", "run.data=false",
+            "--set", f"run.world_model={d / 'models' / 'softgpt.pt'}"]
+    res = softgpt("run", str(TINY), "-o", str(tmp_path / "a"), *sets, "--only", "rolling/sac")
+    assert res.returncode == 0, res.stderr
+    sac = parts / "rolling" / "sac" / "seed0"
+    assert sorted(p.name for p in sac.iterdir()) == ["evaluation.json", "part.json", "policy.log.jsonl",
+                                                     "snapshots.png"]
+    assert (parts / "rolling" / "references" / "seed0" / "evaluation.json").is_file()
+    assert not (parts / "rolling" / "full").exists() and not (tmp_path / "study" / "report.md").exists()
+    assert "stage explore" not in res.stderr  # run.data = false: no data stages
+    part = json.loads((sac / "part.json").read_text())
+    assert part["stage_seconds"]["finetune/rolling/sac/seed0"] > 0 and part["git_commit"] is not None
+    res = softgpt("run", str(TINY), "-o", str(tmp_path / "b"), *sets)
+    assert res.returncode == 0, res.stderr
+    assert "rolling/sac/seed0: committed part" in res.stderr and "stage finetune/rolling/sac" not in res.stderr
+    assert "rolling/references/seed0: committed part" in res.stderr
+    assert (parts / "rolling" / "full" / "seed0" / "part.json").is_file()
+    report = (tmp_path / "study" / "report.md").read_text()
+    assert "SoftGPT-full" in report and "SAC" in report and "oracle (reference)" in report
+    assert "rolling/sac/seed0" in report  # its time, as committed
+
+
+@pytest.mark.parametrize("only, message", [("baking", "not one of this recipe's run.tasks"),
+                                           ("rolling/fancy", "not one of run.variants"),
+                                           ("rolling/sac/7", "seed 7 is not one of run.seeds"),
+                                           ("rolling//0", "is not TASK[/VARIANT[/SEED]]")])
+def test_bad_only_is_one_line(tmp_path, only, message):
+    out = tmp_path / "run"
+    res = softgpt("run", str(TINY), "-o", str(out), "--only", only)
+    assert res.returncode == 2 and message in res.stderr and res.stderr.count("\n") == 1, res.stderr
     assert not out.exists()

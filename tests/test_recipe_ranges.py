@@ -81,6 +81,7 @@ def test_recipe_command_lists_every_key_with_range_and_meaning():
     lines = res.output.splitlines()
     assert "  n_particles = 500    valid [100, 2000000]" in lines
     assert all(len(line) <= 100 for line in lines)
-    assert sum(1 for _ in describe(Recipe())) == sum(1 for line in lines if " = " in line and not line.startswith("      "))
+    assert sum(1 for _ in describe(Recipe())) == sum(1 for line in lines
+                                                     if " = " in line and not line.startswith("      "))
     bad = CliRunner().invoke(cli, ["recipe", "--set", "sim.horizon=0"])
     assert bad.exit_code == 2 and "valid range [1, 100000]" in bad.stderr

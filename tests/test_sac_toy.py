@@ -11,7 +11,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from tests.helpers import one_torch_thread  # noqa: F401 (a fixture)
 
 from softgpt_cli.rl.sac import SAC
 from softgpt_cli.finetune.config import FinetuneConfig

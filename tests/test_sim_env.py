@@ -121,7 +121,7 @@ def test_render_pictures(env, tmp_path):
 
 def test_programs_keep_their_pose_changes_at_smaller_scales():
     """A program's actions are split when the action scales shrink (goal banks: tests/test_goals.py)."""
-    from softgpt_cli.sim.targets import DEFAULT_PARAMS, scripted_actions
+    from softgpt_cli.sim.programs import DEFAULT_PARAMS, scripted_actions
 
     assert env_id("rolling") == "softgpt/Rolling-v0"
     cfg = dataclasses.replace(TINY, horizon=16, move_scale=0.025)

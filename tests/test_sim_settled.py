@@ -1,7 +1,6 @@
 """Settled starts, the gymnasium checker on every id, and no blow-up at full speed (cpu preset)."""
 import dataclasses
 import os
-import sys
 import warnings
 from pathlib import Path
 
@@ -14,7 +13,6 @@ from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import SimConfig, particles_per_cell
 from softgpt_cli.sim.env import DoughEnv, env_id
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 
 def test_presets_resolve_every_shape_and_fix_the_time_per_action():
@@ -53,13 +51,13 @@ def test_a_zero_action_barely_changes_the_settled_dough():
 
 @pytest.mark.parametrize("task", list(world.TASKS))
 def test_gymnasium_env_checker_passes_without_warnings(task, tmp_path, monkeypatch):
-    """As on a fresh clone: no bank in datasets/targets, so the id makes one for its sim settings
+    """As on a fresh clone: no bank in datasets/goals, so the id makes one for its sim settings
     on first use (one line says so), caches it, and the next make takes it from the cache."""
     from gymnasium.utils.env_checker import check_env
 
     from softgpt_cli.config import load_recipe
 
-    monkeypatch.setenv("SOFTGPT_TARGETS", str(tmp_path / "none"))
+    monkeypatch.setenv("SOFTGPT_GOALS", str(tmp_path / "none"))
     monkeypatch.setenv("SOFTGPT_CACHE", str(tmp_path / "cache"))
     sim = load_recipe(sets=["sim.n_particles=300", "sim.lqt_points=2", "sim.horizon=8",
                             "sim.surface_points=64", "sim.settle_time=0.01"]).sim
@@ -79,7 +77,7 @@ def test_stable_baselines3_sac_learns_on_an_id(tmp_path, monkeypatch):
     sb3 = pytest.importorskip("stable_baselines3")
     from softgpt_cli.config import load_recipe
 
-    monkeypatch.setenv("SOFTGPT_TARGETS", str(tmp_path / "none"))
+    monkeypatch.setenv("SOFTGPT_GOALS", str(tmp_path / "none"))
     monkeypatch.setenv("SOFTGPT_CACHE", str(tmp_path / "cache"))
     sim = load_recipe(sets=["sim.n_particles=300", "sim.lqt_points=2", "sim.horizon=8",
                             "sim.surface_points=64", "sim.settle_time=0.01"]).sim
@@ -95,7 +93,7 @@ def test_stable_baselines3_sac_learns_on_an_id(tmp_path, monkeypatch):
 def test_no_blow_up_in_random_full_speed_steps():
     """Every tool, random +-1 actions at the cpu preset. The suite runs 250 environment steps per
     tool; benchmarks/sim_stability.py runs 1,000 per tool at both presets (the README's figures)."""
-    from sim_stability import full_speed_run
+    from softgpt_cli.sim.stability import full_speed_run
 
     steps = int(os.environ.get("SOFTGPT_STABILITY_STEPS", "250"))
     cfg = dataclasses.replace(SimConfig(), horizon=50)

@@ -15,7 +15,7 @@ The contract is specified in ``datasets/FORMAT.md``. In short:
 
 Modules: ``schema`` (fields, versions, provenance), ``reader`` (:class:`Dataset`),
 ``writer`` (:class:`DatasetWriter`, crash-safe parts), ``merge`` (validate, merge),
-``targets`` (task goal banks). Stages import this package, not the modules.
+``goals`` (task goal banks). Stages import this package, not the modules.
 """
 from softgpt_cli.dataformat.schema import (  # noqa: F401  (the public names every stage uses)
     COMPRESSION, FORMAT_NAME, FORMAT_VERSION, KINDS, PER_FRAME_CHUNK, SCHEMA, SUPPORTED_MAJOR,
@@ -23,5 +23,5 @@ from softgpt_cli.dataformat.schema import (  # noqa: F401  (the public names eve
 )
 from softgpt_cli.dataformat.reader import Dataset, EpisodeRef, open_dataset  # noqa: F401
 from softgpt_cli.dataformat.writer import DatasetWriter, settings_diff, split_episodes, unfinished  # noqa: F401
-from softgpt_cli.dataformat.targets import GOAL_FIELDS, read_bank_record, write_bank  # noqa: F401
+from softgpt_cli.dataformat.goals import GOAL_FIELDS, read_bank_record, write_bank  # noqa: F401
 from softgpt_cli.dataformat.merge import merge, validate  # noqa: F401

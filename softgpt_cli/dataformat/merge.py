@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 
 from softgpt_cli.dataformat.reader import Dataset, EpisodeRef
-from softgpt_cli.dataformat.schema import KINDS, SCHEMA, _check_episode, episode_name, file_sha256, parent_record, provenance
-from softgpt_cli.dataformat.targets import _validate_target
+from softgpt_cli.dataformat.schema import (KINDS, SCHEMA, _check_episode, episode_name, file_sha256, parent_record,
+                                           provenance)
+from softgpt_cli.dataformat.goals import validate_goals
 from softgpt_cli.dataformat.writer import _all_keys, _atomic_h5, split_episodes
 from softgpt_cli.errors import UserError
 
@@ -22,8 +23,8 @@ def validate(path: str | Path) -> list[str]:
         for key in ("created_utc", "recipe", "seed", "parents", "softgpt_version"):
             if key not in ds.f.attrs:
                 problems.append(f"root attribute {key!r} missing")
-        if ds.kind == "target":
-            return problems + _validate_target(ds)
+        if ds.kind == "goals":
+            return problems + validate_goals(ds)
         schema = SCHEMA[ds.kind]
         for ga in ds.f:
             for gb in ds.f[ga]:

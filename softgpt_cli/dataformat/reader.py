@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 
 from softgpt_cli import __version__
-from softgpt_cli.dataformat.schema import FORMAT_NAME, SUPPORTED_MAJOR
+from softgpt_cli.dataformat.schema import FORMAT_NAME, OLD_KINDS, SUPPORTED_MAJOR
 from softgpt_cli.errors import UserError
 
 
@@ -74,7 +74,7 @@ class Dataset:
                 f"{__version__} supports ({SUPPORTED_MAJOR}.x); upgrade softgpt"
             )
         self.version = version
-        self.kind = str(a.get("kind"))
+        self.kind = OLD_KINDS.get(str(a.get("kind")), str(a.get("kind")))
         kinds = (kind,) if isinstance(kind, str) else kind
         if kinds and self.kind not in kinds:
             raise UserError(

@@ -13,7 +13,7 @@ import numpy as np
 from softgpt_cli import __version__
 
 FORMAT_NAME = "softgpt-dataset"
-FORMAT_VERSION = "1.1.0"
+FORMAT_VERSION = "1.2.0"
 SUPPORTED_MAJOR = 1
 COMPRESSION = dict(compression="gzip", compression_opts=4, shuffle=True, fletcher32=True)
 
@@ -46,7 +46,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "reward": ("float32", (), "T", True),
     },
 }
-KINDS = (*SCHEMA, "target")
+KINDS = (*SCHEMA, "goals")
+OLD_KINDS = {"target": "goals"}
+"""Kinds under their names in older files (1.1: a goal bank was a ``target`` file): read as the new name."""
 PER_FRAME_CHUNK = {"points", "particles", "skeleton"}
 """Large per-frame arrays get one frame per chunk; small ones are one chunk."""
 

@@ -19,22 +19,26 @@ from softgpt_cli.errors import UserError
 @click.option("--episodes", type=int, help="Test episodes, cycling through the test goals "
               "[default: recipe evaluate.episodes].")
 @click.option("--goals", "goals", type=click.Path(path_type=Path),
-              help="Goal bank whose test goals to use [default: the policy's, else datasets/targets/TASK.h5].")
+              help="Goal bank whose test goals to use [default: the policy's, else datasets/goals/TASK.h5].")
 @click.option("--compare", "compare", multiple=True, type=click.Path(path_type=Path),
               help="Instead: draw learning curves from finetune logs in these runs/ folders (repeatable) "
                    "[default: none].")
 @click.option("--threshold", type=float,
               help="With --compare: normalized incremental IoU to reach [default: recipe evaluate.threshold].")
 @click.option("--world-model", "world_model", type=click.Path(path_type=Path),
-              help="Instead: measure this SoftGPT model (a softgpt pretrain .pt) against persistence on "
-                   "DATA [default: none].")
+              help="Instead: measure this SoftGPT model (a softgpt pretrain .pt, or 'shipped' for the one in "
+                   "models/) against persistence on DATA [default: none].")
+@click.option("--split", type=click.Choice(["all", "test"]), default=None,
+              help="With --world-model: every episode of DATA, or only the model's own test episodes of it "
+                   "[default: all].")
 @click.option("--skeleton-model", "skeleton_model", type=click.Path(path_type=Path),
               help="With --world-model and an interaction file: the skeleton model that turns its clouds "
                    "into graphs [default: the one the SoftGPT's graph files record].")
 @stage_options(default_output="results", output_help="Output folder: TASK.json, TASK.h5 and TASK_snapshots.png, "
                "with --compare learning_curves.png and .md, with --world-model world_model.json.")
 @envs_option
-def evaluate(data, task, policy_path, episodes, goals, compare, threshold, world_model, skeleton_model, envs, args):
+def evaluate(data, task, policy_path, episodes, goals, compare, threshold, world_model, split, skeleton_model, envs,
+             args):
     """Run a policy on the test goals, beside the oracle (each goal's own program), the
     task's default program and uniform random actions.
 
@@ -47,13 +51,15 @@ def evaluate(data, task, policy_path, episodes, goals, compare, threshold, world
 
     \b
       softgpt evaluate --world-model softgpt.pt graphs.h5 -o results/
+      softgpt evaluate --world-model shipped fresh.h5 -o results/
     """
     recipe = args.recipe()
     if world_model is not None or data is not None:
-        return _world_model(world_model, data, skeleton_model, args, recipe, task=task, policy=policy_path,
+        return _world_model(world_model, data, skeleton_model, split, args, recipe, task=task, policy=policy_path,
                             episodes=episodes, goals=goals, compare=compare, threshold=threshold)
-    if skeleton_model is not None:
-        raise UserError("--skeleton-model goes with --world-model MODEL DATA")
+    if skeleton_model is not None or split is not None:
+        raise UserError(f"{'--skeleton-model' if skeleton_model is not None else '--split'} goes with "
+                        f"--world-model MODEL DATA")
     if episodes is not None and episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
     if compare:
@@ -90,7 +96,7 @@ def evaluate(data, task, policy_path, episodes, goals, compare, threshold, world
     click.echo(f"wrote {args.output / (task + '.json')}, {args.output / (task + '.h5')} and {summary['snapshots']}")
 
 
-def _world_model(model, data, skeleton_model, args, recipe, **others) -> None:
+def _world_model(model, data, skeleton_model, split, args, recipe, **others) -> None:
     """``evaluate --world-model MODEL DATA``: evaluate/world_model.py."""
     if model is None:
         raise UserError(f"a data file ({data}) is read only with --world-model MODEL: give the SoftGPT model to "
@@ -103,7 +109,10 @@ def _world_model(model, data, skeleton_model, args, recipe, **others) -> None:
         raise UserError(f"{', '.join(given)} belong to a policy evaluation, not to --world-model MODEL DATA")
     from softgpt_cli.evaluate.world_model import OUTPUT, evaluate_world_model, print_table
 
-    report = evaluate_world_model(model, data, args.output, recipe, args.seed, args.device, skeleton_model)
+    from softgpt_cli.worldmodel.shipped import world_model_path
+    model = world_model_path(model)
+    report = evaluate_world_model(model, data, args.output, recipe, args.seed, args.device, skeleton_model,
+                                  split or "all")
     if not args.quiet:
         print_table(report)
     click.echo(f"wrote {args.output / OUTPUT}")

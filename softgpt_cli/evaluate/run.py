@@ -26,10 +26,10 @@ from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.common import Console, evenly_spaced, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
+from softgpt_cli.sim.metrics import METRICS
 from softgpt_cli.sim.vec import Episode
 from softgpt_cli.world import get_task, get_tool
 
-METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 SNAPSHOT_FRAMES = 5
 ORACLE_MIN = 0.9
 """The oracle must reach this normalized incremental IoU on average, or the goals are not reproducible."""
@@ -81,7 +81,7 @@ def summarise(episodes: list[dict]) -> dict:
 def reference_policies(action_dim: int, task: str, sim_cfg, seed: int) -> dict[str, Callable[[object, int], Actor]]:
     """Per (goal, episode seed), an actor of each reference: the goal's own program, the default
     program, random actions (from the episode's own generator: scores do not depend on --envs)."""
-    from softgpt_cli.sim.targets import scripted_policy
+    from softgpt_cli.sim.programs import scripted_policy
 
     default = scripted_policy(task, sim_cfg)
 
@@ -99,20 +99,21 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
     """Evaluate ``policy_path`` (and the references) on ``task``'s test goals; returns the summary.
 
     ``goals``: the goal bank (default: the one the policy was trained with, else the task's
-    file in datasets/targets); its sim settings must be the policy's (or the recipe's).
+    file in datasets/goals); its sim settings must be the policy's (or the recipe's).
     ``envs`` scenes run the (independent) test episodes in parallel; the results do not depend on it.
-    The policy acts on ``finetune.torch_threads`` torch threads, as it was trained: float rounding
+    The policy acts on ``finetune.threads`` torch threads, as it was trained: float rounding
     depends on the thread count, so the results do not depend on what ran before in the process.
     """
     from softgpt_cli.common import torch_threads
 
-    with torch_threads(recipe.finetune.torch_threads):
+    with torch_threads(recipe.finetune.threads):
         return _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs)
 
 
 def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs) -> dict:
     from softgpt_cli.sim.vec import check_envs
-    from softgpt_cli.finetune import inputs
+    from softgpt_cli.sim.goals import bank_or_default, goal_points
+    from softgpt_cli.sim.vec import Scenes
     from softgpt_cli.sim.goals import read_bank
 
     get_task(task)
@@ -131,15 +132,18 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
             goals = Path(policy.goals_path)
 
         def conditioned(goal, episode_seed) -> Actor:
-            g = policy.goal_embedding(inputs.goal_points(goal, sim_cfg))  # per episode: scenes run goals side by side
+            g = policy.goal_embedding(goal_points(goal, sim_cfg))  # per episode: scenes run goals side by side
             return lambda obs, t: policy.act(obs, t, goal=g)
         policies["policy"] = conditioned
         parents = [policy_path]
         meta = {"variant": policy.variant, "residual": policy.prior.scale}  # the action prior it acts through
-    bank = read_bank(inputs.goals_path(task, goals), task, sim_cfg)  # refuses a bank of other sim settings
+    bank = read_bank(bank_or_default(task, goals), task, sim_cfg)  # refuses a bank of other sim settings
     bank_goals = bank.split("test")
     if not bank_goals:
         raise UserError(f"{str(bank.path)!r} holds no test goals")
+    if policy_path is not None:  # every input is good: warn of other physics than the world model's, once
+        from softgpt_cli.worldmodel.shipped import check_sim
+        check_sim({"sim": policy.model_sim}, sim_cfg, policy.model_path)
     from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.render import render_sequence
     init_taichi(device, sim_cfg.deterministic, sim_cfg.threads)
@@ -152,7 +156,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     runs = [TestEpisode(name, make(g, s), s, g, keep_frames=(i == 0))
             for name, make in policies.items() for i, (s, g) in enumerate(zip(episode_seeds, test_goals))]
     t0 = time.perf_counter()
-    with inputs.make_scenes(task, sim_cfg, device, bank.path, "test", min(envs, len(runs))) as scenes, \
+    with Scenes(task, min(envs, len(runs)), sim_cfg, device, goals=bank.path, split="test") as scenes, \
             Console.progress() as progress:  # step-level, over every policy's test episodes
         bar = progress.add_task(f"evaluate {task}", total=len(runs) * sim_cfg.horizon)
         Console.progress_note(0, len(runs), "test episodes")
@@ -178,7 +182,6 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
 
 def _write_results(out_dir, task, summary, all_eps, recipe, seed, parents) -> None:
     """The summary as JSON (atomically) and every step's metrics as an evaluation file."""
-    import os
     h5 = out_dir / f"{task}.h5"
     w = fmt.DatasetWriter(h5, "evaluation", recipe.to_json(), seed, fmt.parent_record(parents),
                           {"task": task, "seeds": summary["seeds"]}, overwrite=True)

@@ -24,11 +24,15 @@ CHUNK = 64
 """Episodes rolled out at once (bounds memory on a large file; the sums are the same)."""
 
 
-def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path, recipe, seed: int = 0,
-                         device: str = "cpu", skeleton_path: Path | None = None) -> dict:
-    """Evaluate the SoftGPT at ``model_path`` on every episode of ``data_path``; write
-    ``out_dir/world_model.json`` and return what it holds. Every input is checked before
-    anything is written."""
+SPLITS = ("all", "test")
+"""Which episodes of the file: every one, or only those the model's checkpoint holds out as its test split."""
+
+
+def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path | None, recipe, seed: int = 0,
+                         device: str = "cpu", skeleton_path: Path | None = None, split: str = "all") -> dict:
+    """Evaluate the SoftGPT at ``model_path`` on the episodes of ``data_path`` (``split``: all of
+    them, or the model's own test episodes of that file); write ``out_dir/world_model.json``
+    (unless None) and return what it holds. Every input is checked before anything is written."""
     import torch
 
     from softgpt_cli import __version__
@@ -37,7 +41,9 @@ def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path, recip
     from softgpt_cli.worldmodel.metrics import summarise
     from softgpt_cli.worldmodel.model import load_softgpt
 
-    if Path(out_dir).exists() and not Path(out_dir).is_dir():
+    if split not in SPLITS:
+        raise UserError(f"--split {split!r} is not one of {', '.join(SPLITS)}")
+    if out_dir is not None and Path(out_dir).exists() and not Path(out_dir).is_dir():
         raise UserError(f"-o {str(out_dir)!r} is a file; the output is a folder (it gets {OUTPUT})")
     if device == "cuda" and not torch.cuda.is_available():
         raise UserError("--device cuda was given but CUDA is not available here; use --device cpu")
@@ -48,7 +54,14 @@ def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path, recip
         model, ckpt = load_softgpt(model_path, device)
         torch.manual_seed(seed)
         skeleton = _skeleton_model(model_path, ckpt, skeleton_path, model, device) if ds.kind == "interaction" else None
-        cells = _read_cells(ds, model, skeleton, recipe.skeleton.batch_frames, device)
+        keep = None
+        if split == "test":
+            held_out = set(ckpt.get("test_episodes", []))
+            keep = {r.key for r in ds.episodes() if f"{Path(data_path).name}:{r.key}" in held_out}
+            if not keep:
+                raise UserError(f"{str(data_path)!r} holds none of the test episodes of {str(model_path)!r}; "
+                                f"--split test is for the graph file the model was pre-trained on")
+        cells = _read_cells(ds, model, skeleton, recipe.skeleton.batch_frames, device, keep)
         kind = ds.kind
     totals = {cell: _totals(model, eps, device) for cell, eps in cells.items()}
     overall = summarise([t for ts in totals.values() for t in ts])
@@ -57,12 +70,14 @@ def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path, recip
         "data": str(data_path), "data_sha256": fmt.file_sha256(data_path), "data_kind": kind,
         "skeleton_model": None if skeleton is None else str(skeleton[0]),
         "skeleton_model_sha256": None if skeleton is None else fmt.file_sha256(skeleton[0]),
+        "split": split, "episodes": sum(len(eps) for eps in cells.values()),
         "horizon": overall["horizon"],  # HORIZON, or the model's window if that is shorter
         "overall": _keys(overall),
         "cells": {f"{tool}/{shape}": _keys(summarise(ts)) for (tool, shape), ts in totals.items()},
         "softgpt_version": __version__, "git_commit": fmt.git_commit(), "seed": seed, "device": device,
     }
-    atomic_write(Path(out_dir) / OUTPUT, json.dumps(report, indent=1))
+    if out_dir is not None:
+        atomic_write(Path(out_dir) / OUTPUT, json.dumps(report, indent=1))
     return report
 
 
@@ -80,13 +95,15 @@ def _skeleton_model(model_path: Path, ckpt: dict, skeleton_path: Path | None, mo
     return path, skel
 
 
-def _read_cells(ds, model, skeleton, batch_frames: int, device: str) -> dict[tuple[str, str], list[dict]]:
-    """Every episode of ``ds`` in graph.graph_features layout, by (tool, shape) cell."""
+def _read_cells(ds, model, skeleton, batch_frames: int, device: str,
+                keep: set | None = None) -> dict[tuple[str, str], list[dict]]:
+    """Every episode of ``ds`` (those in ``keep``, if given) in graph.graph_features layout, by
+    (tool, shape) cell."""
     from softgpt_cli.common import Console
     from softgpt_cli.world import TOOL_INDEX
     from softgpt_cli.worldmodel.graph import graph_features
 
-    refs = ds.episodes()
+    refs = [r for r in ds.episodes() if keep is None or r.key in keep]
     if not refs:
         raise UserError(f"{str(ds.path)!r} has no complete episodes to evaluate on")
     K, n_tools = model.config.n_object_nodes, model.config.n_tools

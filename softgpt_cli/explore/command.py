@@ -22,9 +22,11 @@ def _shard(value: str) -> tuple[int, int]:
 @click.option("--shape", help="ball, two-balls, cuboid or random, Table 1's pairs only [default: none; needed unless "
                               "--all].")
 @click.option("--all", "all_cells", is_flag=True, help="Every Table 1 cell, with the paper's counts x --scale.")
-@click.option("--samples", type=int, help="Stop each cell at this many contact samples [default: recipe explore.samples].")
+@click.option("--samples", type=int, help="Stop each cell at this many contact samples (with --all: the same for "
+                                          "every cell, instead of Table 1's counts) [default: recipe explore.samples].")
 @click.option("--episodes", type=int, help="Episodes per cell when no --samples [default: recipe explore.episodes].")
-@click.option("--scale", type=float, help="With --all: multiply the paper's counts by this, e.g. 0.01 [default: recipe explore.scale].")
+@click.option("--scale", type=float,
+              help="With --all: multiply the paper's counts by this, e.g. 0.01 [default: recipe explore.scale].")
 @click.option("--shard", default="0/1", show_default=True, help="I/N: this process's share, with disjoint seeds.")
 @click.option("--ray", "ray_address", metavar="ADDRESS",
               help="Run --shards tasks on a Ray cluster (ADDRESS: local, auto or ray://host:port; needs "
@@ -58,6 +60,11 @@ def explore(tool, shape, all_cells, samples, episodes, scale, shard, ray_address
     ex = recipe.explore
     jobs = jobs_for(tool, shape, all_cells, samples if samples is not None else ex.samples,
                     episodes if episodes is not None else ex.episodes, scale if scale is not None else ex.scale)
+    if all_cells and samples is not None:
+        if scale is not None:
+            raise UserError("give --all with --samples (per cell) or with --scale (Table 1's counts), not both")
+        from dataclasses import replace
+        jobs = [replace(j, samples=samples) for j in jobs]
     if ray_address is not None:
         import os
 

@@ -23,13 +23,13 @@ class ExploreConfig(SACConfig):
     round_episodes: int = 8
     """R (rl/rounds.py): episodes per round. Explorer episodes end early (``release_steps``), and a
     scene that finishes takes the round's next episode at once, so R > --envs keeps every scene
-    busy (8 against 2: 4.2 contact samples/s against 3.8 with R = 2, knife/cuboid, 48 episodes)."""
+    busy (benchmarks/explore_rate.py; docs/figures.md)."""
     overlap_updates: bool = True
     """Replay a whole round's steps (their SAC updates) on a learner thread while the scenes run the
     next round, which then acts with the policy from before that replay: one round of policy lag
-    (rl/rounds.py). Between rounds the updates took 28-32% of the wall time with both scene workers
-    waiting (knife/cuboid, 96 episodes); benchmarks/explore_rate.py measures both settings side by
-    side. False: replay before the next round starts (the freshest policy)."""
+    (rl/rounds.py). Between rounds the scene workers would wait for the updates;
+    benchmarks/explore_rate.py measures both settings side by side. False: replay before the next
+    round starts (the freshest policy)."""
     updates_per_step: int = 4
     """Gradient steps per environment step (4: an explorer that learns within a few dozen episodes;
     benchmarks/explore_vs_random.py)."""
@@ -47,8 +47,8 @@ class ExploreConfig(SACConfig):
     """End an episode once the tool has been out of contact for this many steps in a row (0: every
     episode runs the whole horizon). A step without contact shows the world model nothing of dough
     dynamics (persistence is exact there) and costs a whole simulated step; the explorer drove the
-    tool flat in two or three steps and slid off (51-64% contact on the pin and knife cells, issue
-    #12). The end is terminal for the explorer's critic, so leaving the dough forfeits the rest of
-    the episode's reward: the pull to stay in contact that a larger bonus did not give."""
+    tool flat in two or three steps and slid off, so much of its data had no contact (issue #12).
+    The end is terminal for the explorer's critic, so leaving the dough forfeits the rest of the
+    episode's reward: the pull to stay in contact that a larger bonus did not give."""
     record_particles: bool = False
     """Also store the full particle state of every frame."""

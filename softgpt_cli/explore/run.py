@@ -426,9 +426,14 @@ def _only_contact(data: dict):
     return out
 
 
+def table1_jobs(scale: float, chosen=None) -> list[Job]:
+    """One job per Table 1 cell (``chosen`` ones only, if given): its contact samples x ``scale``."""
+    return [Job(t, s, max(1, int(round(TABLE1[(t, s)] * scale))), 0) for t, s in (chosen or cells())]
+
+
 def jobs_for(tool: str | None, shape: str | None, all_cells: bool, samples: int, episodes: int,
              scale: float) -> list[Job]:
     if all_cells:
-        return [Job(t, s, max(1, int(round(TABLE1[(t, s)] * scale))), 0) for t, s in cells()]
+        return table1_jobs(scale)
     check_pair(tool, shape)
     return [Job(tool, shape, samples, episodes)]

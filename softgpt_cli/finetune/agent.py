@@ -3,7 +3,8 @@
 An observation is one flat vector ``[eps (F), E(g) (F), pose (D), t/T (1)]``: the
 frozen encoder's embedding of the dough, the embedding of the episode's goal, the
 current tool pose (the action is an increment, so the next pose is relative to
-it) and the normalised time step (the episode has a fixed length T). On top of the shared :class:`~softgpt_cli.rl.sac.SAC` this agent adds
+it) and the normalised time step (the episode has a fixed length T). On top of the
+shared :class:`~softgpt_cli.rl.sac.SAC` this agent adds
 
 * a latent goal-oriented reward model eta(eps | E(g)), regressed on the real
   rewards and added to the Q target and to the policy objective (eq. 1);

@@ -11,14 +11,15 @@ from softgpt_cli.errors import UserError
 
 @click.command()
 @click.option("--task", required=True, help="rolling, cutting, gathering or shaping.")
-@click.option("--model", "model_path", required=True, type=click.Path(path_type=Path),
-              help="Pre-trained SoftGPT checkpoint (softgpt pretrain).")
+@click.option("--model", "model_path", type=click.Path(path_type=Path),
+              help="Pre-trained SoftGPT checkpoint (softgpt pretrain) [default: the shipped one, "
+                   "models/softgpt.safetensors].")
 @click.option("--skeleton-model", "skeleton_path", type=click.Path(path_type=Path),
               help="Point2Skeleton visual model [default: the one beside the SoftGPT's graph data].")
 @click.option("--variant", help="full, sac, s or sr (the paper's Fig. 3 curves) [default: recipe, full].")
 @click.option("--episodes", type=int, help="Real training episodes [default: recipe finetune.episodes].")
 @click.option("--goals", "goals", type=click.Path(path_type=Path),
-              help="Goal bank (softgpt make-targets) [default: datasets/targets/TASK.h5].")
+              help="Goal bank (softgpt make-goals) [default: datasets/goals/TASK.h5].")
 @envs_option
 @stage_options(default_output="policy.pt")
 def finetune(task, model_path, skeleton_path, variant, episodes, goals, envs, args):
@@ -35,6 +36,8 @@ def finetune(task, model_path, skeleton_path, variant, episodes, goals, envs, ar
     get_variant(variant or recipe.finetune.variant)
     if episodes is not None and episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
+    from softgpt_cli.worldmodel.shipped import world_model_path
+    model_path = world_model_path(model_path)
     if not model_path.is_file():
         raise UserError(f"SoftGPT checkpoint {str(model_path)!r} does not exist; make one with softgpt pretrain")
     if skeleton_path is not None and not skeleton_path.is_file():

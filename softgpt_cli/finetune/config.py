@@ -15,7 +15,7 @@ class FinetuneConfig(SACConfig):
     RANGES = {**SACConfig.RANGES,  # valid values, checked when a recipe is loaded (not a field)
               "episodes": "[1, 16777215]", "update_every": "[1, inf)", "updates_per_interval": "[1, inf)",
               "softgpt_every": "[1, inf)", "softgpt_updates": "[0, inf)", "think_horizon": "[1, 1000]",
-              "lam": "[0, 1]", "softgpt_lr": "(0, 1]", "softgpt_batch_size": "[1, inf)", "torch_threads": "[0, 1024]",
+              "lam": "[0, 1]", "softgpt_lr": "(0, 1]", "softgpt_batch_size": "[1, inf)", "threads": "[0, 1024]",
               "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]",
               "residual": "[0, 2]"}
     episodes: int = 10
@@ -25,9 +25,10 @@ class FinetuneConfig(SACConfig):
     update_every: int = 8
     """Actor, critic and reward model update interval, in env steps (paper: 250)."""
     updates_per_interval: int = 8
-    """Gradient steps at each update for the variants that think (sr, full: ~250 ms each)."""
+    """Gradient steps at each update for the variants that think (sr, full; each update also runs
+    the imagined rollouts, so it costs several plain ones: docs/figures.md)."""
     plain_updates_per_step: int = 4
-    """For the variants that do not think (sac, s; ~20 ms per update): gradient steps per real
+    """For the variants that do not think (sac, s): gradient steps per real
     step, taken ``update_every`` x this at each update. With 1 per step a 100-episode run has too
     few updates to leave the initial entropy (issue #16's calibration used 4)."""
     alpha0: float = 0.1
@@ -51,17 +52,15 @@ class FinetuneConfig(SACConfig):
     policy_input: str = "pooled"
     """What the actor, critics and reward model see of eps and E(g): "pooled" (mean and max over
     the object nodes, 2 x hidden numbers each) or "nodes" (every node's embedding, K x hidden
-    each). Pooled is the default: in benchmarks/learning_check.py (rolling, 100 episodes) the
-    node-input policy ended below random (0.79x over 3 seeds; its 2Kh + D + 1 ~ 1,930 inputs
-    for ~800 updates), the pooled one at 4.7x random on seed 0 (docs/results/learning_check)."""
+    each). Pooled is the default: with every node's embedding (2Kh + D + 1 ~ 1,930 inputs for a
+    few hundred updates) the policy did not learn within 100 episodes, the pooled one did
+    (docs/results/learning_check.md)."""
     residual: float = 0.25
     """s > 0: the policy learns a residual on the task's default program, the env getting
     clip(program_t + s a, -1, 1) (finetune/prior.py; residual policy learning, beyond the paper).
-    0: the paper's policy, whose action goes to the env as it is (recipes/paper.toml). In
-    benchmarks/learning_check.py (100 episodes, 3 seeds) rolling scored 0.18 with s = 0, 0.50
-    with s = 0.5 and 0.59 with s = 0.25, gathering 0.04, 0.10 and 0.20 (README, "does a policy
-    learn?")."""
-    torch_threads: int = 1
+    0: the paper's policy, whose action goes to the env as it is (recipes/paper.toml). 0.25 was
+    the best of 0, 0.25 and 0.5 in benchmarks/learning_check.py (docs/results/learning_check.md)."""
+    threads: int = 1
     """CPU threads for torch while finetuning (0: torch's default); its networks are small,
     and more threads than free cores slow every update many times over."""
 

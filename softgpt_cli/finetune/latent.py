@@ -125,3 +125,9 @@ def train_world_model(model, optimizer, episodes: list[dict], steps: int, batch_
                          aux_weight=pretrain.aux_weight, node_weight=pretrain.node_weight)
         logs = {f"world_model/{k.split('/')[-1]}": v for k, v in out.items() if k.startswith("losses/")}
     return logs
+
+
+def pose_fn(scenes):
+    """The scenes' action -> next-pose mapping as a batched torch function (every scene's is the same)."""
+    tool, scale = scenes.call("tool")[0], scenes.call("scale")[0]
+    return tool.pose_fn(scale)

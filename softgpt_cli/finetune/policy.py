@@ -27,7 +27,7 @@ class Policy:
         from softgpt_cli.config import recipe_from_dict
         from softgpt_cli.rl.sac import Actor
         from softgpt_cli.finetune.agent import PooledObs, obs_dim_of
-        from softgpt_cli.finetune.inputs import skeleton_from_record
+        from softgpt_cli.skeleton.train import skeleton_from_record
         from softgpt_cli.finetune.latent import Perception
         from softgpt_cli.finetune.prior import ActionPrior
         from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
@@ -53,10 +53,11 @@ class Policy:
         self.actor.eval()
         self.prior = ActionPrior(self.task, self.sim, recorded.get("residual", 0.0))  # before it: no prior
         self.goals_path = ck["paths"].get("goals")
+        self.model_path, self.model_sim = ck["paths"].get("model", "SoftGPT"), ck["encoder"].get("sim")
         self.goal = None
 
     def goal_embedding(self, points: np.ndarray) -> np.ndarray:
-        """E(g) of a goal's surface cloud (P, 3) (``inputs.goal_points``)."""
+        """E(g) of a goal's surface cloud (P, 3) (``sim.goals.goal_points``)."""
         return self.perceive(points)["eps"]
 
     def set_goal(self, points: np.ndarray) -> None:

@@ -9,7 +9,7 @@ policy is evaluated exactly as it was trained. The program is open loop and t/T 
 observation, so Q(o, a) stays a function of what the policy sees.
 
 s = 0 is the paper's policy (recipes/paper.toml): the env gets a unchanged. The default is
-s = 0.25 (finetune.residual's docstring says what it measured).
+s = 0.25 (finetune.residual says why).
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ class ActionPrior:
     """``env_action(t, a)`` (numpy) and ``env_action_t(time, a)`` (torch, time = t/T) of a policy action."""
 
     def __init__(self, task: str, sim_cfg, scale: float):
-        from softgpt_cli.sim.targets import scripted_actions
+        from softgpt_cli.sim.programs import scripted_actions
         from softgpt_cli.world import get_task, get_tool
         self.scale, self.T = float(scale), int(sim_cfg.horizon)
         table = np.zeros((self.T + 1, get_tool(get_task(task).tool).action_dim), np.float32)  # no-ops after it

@@ -34,13 +34,13 @@ from softgpt_cli.checkpoint import as_numpy, atomic_write, save_checkpoint
 from softgpt_cli.common import Console, log, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
+from softgpt_cli.sim.metrics import METRICS
 from softgpt_cli.finetune.agent import policy_obs  # noqa: F401 (also imported from here)
 from softgpt_cli.finetune.policy import CHECKPOINT_KIND, CHECKPOINT_VERSION, read_checkpoint
 from softgpt_cli.finetune.variants import get_variant
 from softgpt_cli.sim.vec import Episode
 from softgpt_cli.world import TOOLS, get_task
 
-METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -55,7 +55,7 @@ def log_path_for(output: Path) -> Path:
 
 def settings_of(task: str, variant: str, recipe: Recipe, seed: int, hashes: dict) -> dict:
     """What must match for a rerun to continue a run (more episodes may be asked for)."""
-    ft = replace(recipe.finetune, episodes=0, variant="", torch_threads=0)
+    ft = replace(recipe.finetune, episodes=0, variant="", threads=0)
     return {"stage": "finetune", "task": task, "variant": variant, "seed": seed, "seeds": seeds.VERSION, **hashes,
             "recipe": Recipe(sim=recipe.sim, finetune=ft).section_hash("sim", "finetune")}
 
@@ -71,6 +71,16 @@ def resolve_skeleton(model_path: Path, model_ckpt: dict, skeleton_path: Path | N
         if not Path(skeleton_path).is_file():
             raise UserError(f"skeleton model {str(skeleton_path)!r} does not exist")
         return Path(skeleton_path)
+    if model_ckpt.get("skeleton_model"):  # a shipped model names its own, beside it (worldmodel/shipped.py)
+        path = Path(model_path).parent / model_ckpt["skeleton_model"]
+        if not path.is_file():
+            raise UserError(f"{str(model_path)!r} was shipped with the skeleton model {path.name}, which is not "
+                            f"beside it; put it back or pass --skeleton-model PATH")
+        want = model_ckpt.get("skeleton_model_sha256")
+        if want and fmt.file_sha256(path) != want:
+            raise UserError(f"{str(path)!r} is not the skeleton model {Path(model_path).name} was trained with "
+                            f"(its sha256 differs from the one recorded); restore it or pass --skeleton-model")
+        return path
     candidates: list[Path] = []
     for d in model_ckpt.get("dataset_hashes", []):
         g = Path(d["path"] if isinstance(d, dict) else d)
@@ -153,7 +163,9 @@ class RealEpisode(Episode):
         self.steps.append((self.o, self.a, reward, self.obs_vector(frame2, obs["pose"], t + 1), done,
                            self.frame["link"], frame2["link"], t))
         self.ret += reward
-        self.frames.append(frame2), self.poses.append(obs["pose"]), self.contacts.append(bool(info.get("contact", False)))
+        self.frames.append(frame2)
+        self.poses.append(obs["pose"])
+        self.contacts.append(bool(info.get("contact", False)))
         self.frame, self.info = frame2, info
         return False
 
@@ -166,32 +178,37 @@ class Finetuner:
         import torch
         from softgpt_cli.finetune.agent import ThinkingSAC
         from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics, world_model_for
-        from softgpt_cli.finetune import inputs
+        from softgpt_cli.finetune.latent import pose_fn
         from softgpt_cli.rl.rounds import Acting
+        from softgpt_cli.sim.vec import Scenes
+        from softgpt_cli.skeleton.train import load_skeleton_model, skeleton_record
 
         self.task, self.variant, self.recipe, self.seed = task, get_variant(variant), recipe, seed
         self.device = device
         self.tool = get_task(task).tool
         encoder = models.encoder
-        skeleton_model, self.skeleton_record = inputs.load_skeleton(models.skeleton_path, device)
+        skeleton_model = load_skeleton_model(models.skeleton_path, device)
+        self.skeleton_record = skeleton_record(skeleton_model)
         self.paths = {"model": str(models.model_path), "skeleton": str(models.skeleton_path),
                       "goals": str(models.goals_path)}
         self.hashes = models.hashes
         self.encoder_record = {k: models.ckpt[k] for k in ("model_config", "model")}
+        self.encoder_record["sim"] = models.ckpt.get("sim")  # what the world model was trained on (evaluate warns)
         self.perceive = Perception(skeleton_model, encoder, device)
         ft, spec = recipe.finetune, TOOLS[self.tool]
         self.prior = prior  # finetune/prior.py: the policy's action -> the env's
         # no more scenes than a round has episodes: the others would idle
-        self.scenes = inputs.make_scenes(task, recipe.sim, device, models.goals_path, "train",
-                                         min(envs, ft.round_episodes))
+        self.scenes = Scenes(task, min(envs, ft.round_episodes), recipe.sim, device, goals=models.goals_path,
+                             split="train")
         self.goals = {f"{g.split}/{g.index}": g for g in bank.split("train")}
         self._goal_eps = {}  # E(g) per goal, encoded once
         self.world_model = self.wm_optimizer = dynamics = None
+        self.pretrained = encoder  # the pre-trained SoftGPT: measured on the real episodes when none thinks
         if self.variant.thinking:
             self.world_model = world_model_for(self.variant, encoder, seed)
             params = [p for p in self.world_model.parameters() if p.requires_grad]
             self.wm_optimizer = torch.optim.Adam(params, lr=ft.softgpt_lr)
-            dynamics = SoftGPTDynamics(self.world_model, self.tool, inputs.pose_fn(self.scenes))
+            dynamics = SoftGPTDynamics(self.world_model, self.tool, pose_fn(self.scenes))
         self.agent = ThinkingSAC(self.perceive.latent_dim, spec.pose_dim, spec.action_dim, self.perceive.n_nodes,
                                  variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
                                  ft.lam, dynamics, seed=seed, device=device, horizon=recipe.sim.horizon,
@@ -208,10 +225,10 @@ class Finetuner:
         self.settings = settings_of(task, variant, recipe, seed, self.hashes)
 
     def goal_embedding(self, goal) -> np.ndarray:
-        from softgpt_cli.finetune import inputs
+        from softgpt_cli.sim.goals import goal_points
         key = (goal.split, goal.index)
         if key not in self._goal_eps:
-            self._goal_eps[key] = self.perceive(inputs.goal_points(goal, self.recipe.sim))["eps"]
+            self._goal_eps[key] = self.perceive(goal_points(goal, self.recipe.sim))["eps"]
         return self._goal_eps[key]
 
     # ------------------------------------------------------------ one round (rl/rounds.py)
@@ -244,15 +261,36 @@ class Finetuner:
                 stats |= train_world_model(self.world_model, self.wm_optimizer, self.graph_episodes,
                                            ft.softgpt_updates, ft.softgpt_batch_size, self.wm_rng,
                                            self.recipe.pretrain)
-        if self.world_model is not None and ep.contacts:
-            self.graph_episodes.append(graph_episode(ep.frames, ep.poses, ep.contacts, self.tool))
+        graphs = graph_episode(ep.frames, ep.poses, ep.contacts, self.tool) if ep.contacts else None
+        wm_row = self.world_model_error(graphs) if graphs is not None else {}
+        if self.world_model is not None and graphs is not None:
+            self.graph_episodes.append(graphs)
         self.wall += collect_time + time.perf_counter() - t0
         row = {"episode": ep.index, "task": self.task, "variant": self.variant.name, "seed": self.seed,
                "goal": f"{ep.goal.split}/{ep.goal.index}", "return": ep.ret,
                **{m: float(ep.info.get(m, float("nan"))) for m in METRICS},
                "steps": len(ep.contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
                "updates": agent.n_updates, "wall_time": round(self.wall, 3)}
-        return row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
+        return row | wm_row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
+
+    def world_model_error(self, graphs: dict) -> dict:
+        """The world model's open-loop latent error on this real episode before it trains on it, at 1
+        step and at the thinking horizon, with persistence's (sums over its contact steps, so that
+        episodes add up): the model the variant thinks with, or the pre-trained one (sac, s)."""
+        import torch
+
+        from softgpt_cli.worldmodel.graph import ShiftedDataset
+        from softgpt_cli.worldmodel.metrics import rollout_totals
+        model = self.world_model if self.world_model is not None else self.pretrained
+        H = self.recipe.finetune.think_horizon
+        with torch.no_grad():
+            totals = rollout_totals(model, ShiftedDataset([graphs], model.config.window, self.device), H)
+        out = {}
+        for h, n in totals["counts"].items():
+            out[f"wm/{h}step_frames"] = n
+            for who in ("model", "persistence"):
+                out[f"wm/{h}step_{who}_sum"] = round(totals["sums"].get(f"latent/{h}step_{who}", 0.0), 8)
+        return out
 
     # ------------------------------------------------------------ state
     def checkpoint(self) -> dict:
@@ -262,7 +300,8 @@ class Finetuner:
             wm = {"model_config": self.encoder_record["model_config"], "model": self.world_model.state_dict(),
                   "optimizer": self.wm_optimizer.state_dict(), "rng": self.wm_rng.bit_generator.state,
                   "episodes": self.graph_episodes}
-        return {"kind": CHECKPOINT_KIND, "format_version": CHECKPOINT_VERSION, "task": self.task, "variant": self.variant.name,
+        return {"kind": CHECKPOINT_KIND, "format_version": CHECKPOINT_VERSION, "task": self.task,
+                "variant": self.variant.name,
                 "seed": self.seed, "settings": self.settings, "recipe": self.recipe.to_dict(),
                 "episodes_done": len(self.rows), "log_rows": list(self.rows), "log_len": len(self.rows),
                 "wall_time": self.wall, "paths": self.paths, "hashes": self.hashes,
@@ -287,8 +326,10 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
              envs: int = 1) -> Path:
     """Train (or continue) the goal-oriented policy of ``variant`` on ``task``; returns ``output``.
 
+    ``model_path``: the pre-trained SoftGPT (None or "shipped": the one in models/).
+
     Episodes are (start, goal) pairs of the training goals of ``goals`` (a goal bank file;
-    default: the task's file in datasets/targets), which must match ``recipe.sim``. ``envs``
+    default: the task's file in datasets/goals), which must match ``recipe.sim``. ``envs``
     scenes run each round's episodes in parallel; the result does not depend on it.
     """
     from softgpt_cli.sim.vec import check_envs
@@ -296,28 +337,32 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
     variant = variant or recipe.finetune.variant
     get_variant(variant)
     check_envs(envs)
-    output, model_path = Path(output), Path(model_path)
+    from softgpt_cli.worldmodel.shipped import world_model_path
+    output, model_path = Path(output), world_model_path(model_path)
     n_episodes = recipe.finetune.episodes if episodes is None else episodes
     if n_episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {n_episodes}")
     from softgpt_cli.common import torch_threads
-    from softgpt_cli.finetune import inputs
-    goals = inputs.goals_path(task, goals)
-    with torch_threads(recipe.finetune.torch_threads):
+    from softgpt_cli.sim.goals import bank_or_default
+    goals = bank_or_default(task, goals)
+    with torch_threads(recipe.finetune.threads):
         return _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes,
                          overwrite, goals, envs)
 
 
 def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, device, n_episodes, overwrite, goals,
               envs):
-    from softgpt_cli.finetune import inputs
     from softgpt_cli.finetune.prior import ActionPrior
     from softgpt_cli.rl.rounds import round_end
+    from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.goals import read_bank
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device, goals)
     bank = read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before Taichi starts
     prior = ActionPrior(task, recipe.sim, recipe.finetune.residual)  # as does a program longer than T
-    inputs.init(device, recipe.sim)  # after the model files: a wrong file is refused before Taichi starts
+    from softgpt_cli.worldmodel.shipped import check_sim
+    check_sim(models.ckpt, recipe.sim, model_path)  # every input is good: warn of other physics, once
+    # after the model files: a wrong file is refused before Taichi starts
+    init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
     settings = settings_of(task, variant, recipe, seed, models.hashes)
     log_file = log_path_for(output)
     ck = None

@@ -19,6 +19,18 @@ class RunConfig:
     """Table 1 cells to explore as 'tool/shape' (empty: every cell)."""
     explore_samples: int = 0
     """Contact samples per cell (0: use explore.episodes; -1: Table 1's counts x explore.scale)."""
+    data: bool = True
+    """Run the data stages (explore, skeletonise, pretrain); false: a study that only finetunes and
+    evaluates, thinking with run.world_model."""
+    parts: str = ""
+    """A folder (e.g. docs/results/cpu-study/parts) that keeps each finished part's small results
+    (TASK/VARIANT/seedS/: learning log, evaluation, timings; TASK/references/seedS/), to commit: a
+    part found there made with the same settings is not run again, and the report is built from
+    them all (beside the folder). "": none, everything stays in the run folder."""
+    world_model: str = ""
+    """The SoftGPT the finetune stages think with: "" the one this run pre-trains, "shipped" the one
+    in models/ (with its own skeleton model), or a path to a checkpoint. The run's own explore,
+    skeletonise and pretrain stages run either way."""
     envs: int = 0
-    """Scenes simulated in parallel by explore, make-targets, finetune and evaluate (--envs; 0: the
+    """Scenes simulated in parallel by explore, make-goals, finetune and evaluate (--envs; 0: the
     number of cores). The results do not depend on it, so it is not part of any stage's key."""

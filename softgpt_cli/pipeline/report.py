@@ -39,7 +39,9 @@ def _skeleton_quality(graphs: Path) -> str:
     return "\n".join(f"- {k}: {v:.5f}" if isinstance(v, float) else f"- {k}: {v}" for k, v in q.items())
 
 
-def _world_model(model: Path) -> str:
+def _world_model(model: Path, think: Path | None = None) -> str:
+    """The run's own model's test-split metrics; with another model that finetune thinks with
+    (run.world_model), both models' held-out figures side by side first."""
     mpath = model.with_suffix(".metrics.json")
     if not mpath.exists():
         return "(no metrics file)"
@@ -47,6 +49,35 @@ def _world_model(model: Path) -> str:
     flat = _flatten(m)
     lines = ["| metric | value |", "|---|---|"] + [f"| {k} | {v:.5g} |" if isinstance(v, float) else f"| {k} | {v} |"
                                                  for k, v in flat.items()]
+    own = "\n".join(lines)
+    if think is None or Path(think) == Path(model):
+        return own
+    return f"{_side_by_side(m, think)}\n\nThis run's own model, every figure of its test split:\n\n{own}"
+
+
+def _side_by_side(own: dict | None, think: Path) -> str:
+    """Held-out gains of the run's model (None: the run has none) and of the model finetune thinks
+    with, one column each."""
+    from softgpt_cli.evaluate.world_model import KEYS
+    columns = [] if own is None else \
+        [(f"this run's model (its test split, {own.get('split/test_episodes', '?')} episodes)", own)]
+    meta = Path(think).with_suffix(".json")
+    ev = json.loads(meta.read_text()).get("evaluation", {}) if meta.exists() else {}
+    if not ev:
+        tm = Path(think).with_suffix(".metrics.json")
+        ev = {"test": json.loads(tm.read_text())} if tm.exists() else {}
+    for name, label in (("test", "its test split"), ("fresh", "fresh data it never saw")):
+        if name in ev:
+            rep = ev[name]
+            figures = rep.get("overall", rep)
+            n = rep.get("episodes", rep.get("split/test_episodes", "?"))
+            columns.append((f"{Path(think).name}, which finetune thinks with ({label}, {n} episodes)", figures))
+    lines = ["| gain over persistence | " + " | ".join(c for c, _ in columns) + " |",
+             "|---" * (len(columns) + 1) + "|"]
+    for k in KEYS:
+        cells = [str(f.get(k)) if k.startswith("frames") or f.get(k) is None else f"{100 * f[k]:+.1f}%"
+                 for _, f in columns]
+        lines.append(f"| {k} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -60,22 +91,86 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def _final_metrics(results: dict) -> str:
-    lines = ["| task | policy | seeds | IoU | norm. inc. IoU | SDF loss | density loss |", "|---|---|---|---|---|---|---|"]
+def _final_metrics(results: dict, references: dict | None = None) -> str:
+    """Mean over seeds of each policy's and each reference's test-episode means, per task."""
+    lines = ["| task | policy | seeds | IoU | norm. inc. IoU | SDF loss | density loss |",
+             "|---|---|---|---|---|---|---|"]
     by: dict = {}
     refs: dict = {}
     for (task, variant, seed), summ in results.items():
         for name, res in summ["results"].items():
             if name == "policy":
                 by.setdefault((task, cv.LABELS.get(variant, variant)), []).append(res["mean"])
-            else:
-                refs[(task, name)] = res["mean"]
+            else:  # a policy evaluated with the references beside it
+                refs.setdefault((task, name), []).append(res["mean"])
+    for (task, seed), summ in (references or {}).items():
+        for name, res in summ["results"].items():
+            refs.setdefault((task, name), []).append(res["mean"])
     import numpy as np
-    rows = list(by.items()) + [((t, f"{n} (reference)"), [m]) for (t, n), m in refs.items()]
+    rows = list(by.items()) + [((t, f"{n} (reference)"), ms) for (t, n), ms in refs.items()]
     for (task, name), ms in rows:
         vals = [f"{np.mean([m[k] for m in ms]):.4f}" for k in ("iou", "norm_inc_iou", "sdf_loss", "density_loss")]
         lines.append(f"| {task} | {name} | {len(ms)} | " + " | ".join(vals) + " |")
     return "\n".join(lines)
+
+
+NOTHING_EVALUATED = "(none: this recipe's run.tasks is empty, so nothing was evaluated)"
+
+
+def _no_data(think: Path | None) -> str:
+    return f"(none: this recipe has no data stages of its own, run.data = false; its finetunes think with " \
+           f"`{think}`, whose model card holds its data)"
+
+
+def _shipped_figures(think: Path | None) -> str:
+    """The held-out figures a shipped model's JSON records (worldmodel/shipped.py), one column per split."""
+    if think is None:
+        return "(no world model)"
+    return _side_by_side(None, think)
+
+
+def _world_model_on_policy(logs_dir: Path) -> str:
+    """Per task and variant: the latent gain over persistence of the world model the variant thinks
+    with (sac, s: the pre-trained one) on the policy's own real episodes, each measured before the
+    model trained on it (finetune's wm/* log columns), summed over episodes and seeds."""
+    sums: dict = {}
+    for log in sorted(Path(logs_dir).rglob("*.log.jsonl")):
+        for row in cv.read_log(log):
+            key = (row.get("task"), row.get("variant"))
+            for k, v in row.items():
+                if k.startswith("wm/"):
+                    sums.setdefault(key, {}).setdefault(k, 0.0)
+                    sums[key][k] += v
+    if not sums:
+        return "(no finetune log records it)"
+    horizons = sorted({int(k.split("/")[1].split("step")[0]) for d in sums.values() for k in d})
+    head = "| task | variant | " + " | ".join(f"latent gain, {h} step{'s' * (h > 1)} (frames)" for h in horizons)
+    lines = [head + " |", "|---|---|" + "---|" * len(horizons)]
+    for (task, variant), d in sorted(sums.items()):
+        cells = []
+        for h in horizons:
+            m, p, n = d.get(f"wm/{h}step_model_sum"), d.get(f"wm/{h}step_persistence_sum"), d.get(f"wm/{h}step_frames")
+            cells.append(f"{100 * (1 - m / p):+.1f}% ({int(n)})" if p else "n/a")
+        lines.append(f"| {task} | {cv.LABELS.get(variant, variant)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _timing(pipe) -> list[str]:
+    """Seconds per stage of this run; with run.parts, per committed part (as its part.json recorded)."""
+    stages = pipe.manifest["stages"]
+    rows = ["| stage | seconds (of the attempt that finished it: time before a stop or kill is not counted) |",
+            "|---|---|"] + [f"| {k} | {v['seconds']:.1f} |" for k, v in stages.items()]
+    rows.append(f"| **total** | **{sum(v['seconds'] for v in stages.values()):.1f}** |")
+    parts = pipe.recipe.run.parts
+    if not parts:
+        return rows
+    rows += ["", "Per part (as committed: machine, load after the part, date):", "",
+             "| part | seconds | machine | load after | date |", "|---|---|---|---|---|"]
+    for f in sorted(Path(parts).glob("*/*/seed*/part.json")):
+        m = json.loads(f.read_text())
+        rows.append(f"| {m['task']}/{m['part']}/seed{m['seed']} | {sum(m['stage_seconds'].values()):.0f} | "
+                    f"{m['machine']} | {m['load_after']} | {m['date']} |")
+    return rows
 
 
 def _verdict(table: dict) -> str:
@@ -102,8 +197,10 @@ def _verdict(table: dict) -> str:
     return "\n".join(out) or "- (needs both the sac and full variants)"
 
 
-def write_report(path: Path, pipe, data: Path, graphs: Path, model: Path, results: dict) -> Path:
-    """Assemble report.md and its figures from the run's files."""
+def write_report(path: Path, pipe, data: Path | None, graphs: Path | None, model: Path | None, results: dict,
+                 think: Path | None = None, references: dict | None = None) -> Path:
+    """Assemble report.md and its figures from the run's files (data, graphs, model None: a run
+    without its own data stages, run.data = false); with run.parts, from the parts there."""
     d = path.parent
     figs = d / "figures"
     figs.mkdir(exist_ok=True)
@@ -111,7 +208,7 @@ def write_report(path: Path, pipe, data: Path, graphs: Path, model: Path, result
     thr = r.evaluate.threshold
     table = {}
     if r.run.tasks:
-        curves = cv.collect([d / "finetune"])
+        curves = cv.collect([Path(r.run.parts) if r.run.parts else d / "finetune"])
         cv.plot(curves, figs / "learning_curves.png", thr)
         table = cv.episodes_to_threshold(curves, thr)
         learning = f"""![learning curves](figures/learning_curves.png)
@@ -125,14 +222,13 @@ Did SoftGPT-full need fewer real episodes than SAC?
         learning = "(none: this recipe's run.tasks is empty, so nothing was finetuned)"
     snaps = []
     for (task, variant, seed), summ in results.items():
+        if r.run.parts:  # the committed copy (write_part), where the run's own is gone
+            summ = {**summ, "snapshots": str(Path(r.run.parts) / task / variant / f"seed{seed}" / "snapshots.png")}
         if summ.get("snapshots") and Path(summ["snapshots"]).exists():
             dst = figs / f"snapshots_{task}_{variant}_seed{seed}.png"
             shutil.copyfile(summ["snapshots"], dst)
             snaps.append(dst)
-    stages = pipe.manifest["stages"]
-    timing = ["| stage | seconds (of the attempt that finished it: time before a stop or kill is not counted) |",
-              "|---|---|"] + [f"| {k} | {v['seconds']:.1f} |" for k, v in stages.items()]
-    timing.append(f"| **total** | **{sum(v['seconds'] for v in stages.values()):.1f}** |")
+    timing = _timing(pipe)
     text = f"""# SoftGPT run report: recipe `{r.name}`
 
 softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platform.machine()},
@@ -141,23 +237,27 @@ softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platfor
 
 ## 1. Exploration dataset (Table 1 layout)
 
-{_table1(data)}
+{_table1(data) if data else _no_data(think)}
 
 ## 2. Skeleton quality (validation episodes, dough units)
 
-{_skeleton_quality(graphs)}
+{_skeleton_quality(graphs) if graphs else _no_data(think)}
 
 ## 3. World model against persistence (held-out episodes, contact frames)
 
-{_world_model(model)}
+{_world_model(model, think) if model else _shipped_figures(think)}
 
 ## 4. Learning curves
 
 {learning}
 
+World model on the policy's own contact frames (a positive gain: better than persistence):
+
+{_world_model_on_policy(Path(r.run.parts) if r.run.parts else d / "finetune") if r.run.tasks else ""}
+
 ## 5. Final metrics (test seeds disjoint from training; mean over test episodes and seeds)
 
-{_final_metrics(results) if results else "(none: this recipe's run.tasks is empty, so nothing was evaluated)"}
+{_final_metrics(results, references) if results else NOTHING_EVALUATED}
 
 {chr(10).join(f'![{p.stem}](figures/{p.name})' for p in snaps)}
 

@@ -10,7 +10,8 @@ Layout of RUN_DIR::
     run.json                       stage keys, outputs and timings
     data/interaction.h5            explore
     data/graphs.h5, graphs.skel.pt skeletonise (+ the visual model)
-    models/softgpt.pt              pretrain (+ softgpt.metrics.json)
+    models/softgpt.pt              pretrain (+ softgpt.metrics.json); finetune thinks with it, or
+                                   with run.world_model (the shipped one in models/, or a path)
     goals/TASK.h5                  the task's goal bank at the recipe's sim settings (+ .png)
     finetune/TASK/VARIANT/seedS/   policy.pt + policy.log.jsonl
     results/TASK/...               evaluate (per policy) + learning curves
@@ -29,12 +30,18 @@ from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.common import Console, log
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
-from softgpt_cli.world import TABLE1, cells, check_pair, get_task
+from softgpt_cli.world import cells, check_pair, get_task
 
 
 class Pipeline:
-    def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str):
+    def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str, only: tuple[str, ...] = ()):
         self.recipe, self.dir, self.seed, self.device = recipe, run_dir, seed, device
+        self.only = tuple(only)
+        for spec in self.only:
+            _check_only(spec, recipe.run)
+        if not recipe.run.data and not recipe.run.world_model:
+            raise UserError("run.data = false runs no pretrain, so run.world_model must name the model to think "
+                            "with (\"shipped\" or a path)")
         from softgpt_cli.seeds import check_seed
         check_seed(seed)
         for s in recipe.run.seeds:
@@ -78,7 +85,7 @@ class Pipeline:
 
     def n_stages(self) -> int:
         r = self.recipe.run
-        return 3 + 2 * len(r.tasks) * len(r.variants) * len(r.seeds)
+        return 3 * r.data + len(r.tasks) * len(r.seeds) * (2 + 2 * len(r.variants))
 
     # ------------------------------------------------------------ the stages
     def run(self) -> Path:
@@ -86,7 +93,36 @@ class Pipeline:
         data, graphs = d / "data" / "interaction.h5", d / "data" / "graphs.h5"
         skel = graphs.with_suffix(".skel.pt")
         model = d / "models" / "softgpt.pt"
+        if r.run.data:
+            self.data_stages(data, graphs, skel, model)
+        think, think_skel = self.world_model(model, skel)
+        results, references = {}, {}
+        for task in r.run.tasks:
+            for s in r.run.seeds:
+                jobs = [(task, v, s) for v in r.run.variants if self.chosen(task, v, s)]
+                if not jobs and not self.chosen(task, None, s):
+                    continue
+                bank = self.bank_stage(task, s)
+                references[(task, s)] = self.part(task, "references", s, think, lambda: self.reference_stage(
+                    task, s, bank))
+                for _, v, _ in jobs:
+                    results[(task, v, s)] = self.part(task, v, s, think, lambda v=v: self.policy_stages(
+                        task, v, s, bank, think, think_skel))
+        if self.only:
+            log(f"ran the parts chosen by --only ({', '.join(self.only)}); the report needs them all")
+            return self.manifest_path
+        from softgpt_cli.pipeline.report import write_report
+        where = Path(r.run.parts).parent if r.run.parts else d
+        report = where / "report.md"
+        t0 = time.perf_counter()
+        write_report(report, self, data if r.run.data else None, graphs if r.run.data else None,
+                     model if r.run.data else None, results, think, references)
+        log(f"report: {report} ({time.perf_counter() - t0:.1f} s)")
+        return report
 
+    def data_stages(self, data: Path, graphs: Path, skel: Path, model: Path) -> None:
+        """explore -> skeletonise -> pretrain: the run's own data and world model."""
+        r = self.recipe
         from softgpt_cli.explore.run import explore
         jobs = self.jobs
         self.stage("explore", {"recipe": r.section_hash("sim", "explore"), "jobs": [j.__dict__ for j in jobs],
@@ -101,53 +137,128 @@ class Pipeline:
         self.stage("pretrain", {"recipe": r.section_hash("pretrain"), "seed": self.seed}, [graphs], [model],
                    lambda: pretrain([graphs], model, r, self.seed, self.device))
 
+    def bank_stage(self, task: str, seed: int) -> Path:
+        """The goal bank of ``task`` for finetune seed ``seed`` (its own goals, from that seed)."""
         from softgpt_cli.sim.banks import make_bank
-        banks = {}
-        for task in r.run.tasks:
-            banks[task] = d / "goals" / f"{task}.h5"
-            self.stage(f"goals/{task}", {"recipe": r.section_hash("sim", "goals"), "seed": self.seed}, [],
-                       [banks[task]], lambda t=task: make_bank(banks[t], t, r, self.seed, self.device,
-                                                               envs=self.envs))
+        bank = self.dir / "goals" / task / f"seed{seed}.h5"
+        self.stage(f"goals/{task}/seed{seed}", {"recipe": self.recipe.section_hash("sim", "goals"), "seed": seed},
+                   [], [bank], lambda: make_bank(bank, task, self.recipe, seed, self.device, envs=self.envs))
+        return bank
 
-        from softgpt_cli.finetune.run import finetune
-        policies = []
-        for task in r.run.tasks:
-            for variant in r.run.variants:
-                for s in r.run.seeds:
-                    out = d / "finetune" / task / variant / f"seed{s}" / "policy.pt"
-                    policies.append((task, variant, s, out))
-                    self.stage(f"finetune/{task}/{variant}/seed{s}",
-                               {"recipe": r.section_hash("sim", "finetune"), "variant": variant},
-                               [model, skel, banks[task]], [out],
-                               lambda t=task, v=variant, s=s, o=out: finetune(
-                                   t, v, model, skel, o, r, s, self.device, goals=banks[t], envs=self.envs))
-
+    def reference_stage(self, task: str, seed: int, bank: Path) -> Path:
+        """The oracle, default program and random actions on the seed's test goals (once per task and seed)."""
         from softgpt_cli.evaluate.run import evaluate
-        results = {}
-        for task, variant, s, pol in policies:
-            out = d / "results" / task / f"{variant}_seed{s}"
-            first = (variant, s) == (r.run.variants[0], r.run.seeds[0])
-            self.stage(f"evaluate/{task}/{variant}/seed{s}", {"recipe": r.section_hash("sim", "evaluate"),
-                                                              "references": first},
-                       [pol, banks[task]], [out / f"{task}.json"],
-                       lambda t=task, p=pol, o=out, f=first: evaluate(t, p, o, r, self.seed, self.device,
-                                                                      references=f, goals=banks[t],
-                                                                      envs=self.envs))
-            results[(task, variant, s)] = json.loads((out / f"{task}.json").read_text())
+        out = self.dir / "results" / task / f"references_seed{seed}"
+        self.stage(f"evaluate/{task}/references/seed{seed}", {"recipe": self.recipe.section_hash("sim", "evaluate")},
+                   [bank], [out / f"{task}.json"],
+                   lambda: evaluate(task, None, out, self.recipe, seed, self.device, references=True, goals=bank,
+                                    envs=self.envs))
+        return out
 
-        from softgpt_cli.pipeline.report import write_report
-        report = d / "report.md"
+    def policy_stages(self, task: str, variant: str, seed: int, bank: Path, think: Path, think_skel: Path) -> Path:
+        """finetune then evaluate one (task, variant, seed); returns the folder of its evaluation."""
+        from softgpt_cli.evaluate.run import evaluate
+        from softgpt_cli.finetune.run import finetune
+        r = self.recipe
+        pol = self.dir / "finetune" / task / variant / f"seed{seed}" / "policy.pt"
+        self.stage(f"finetune/{task}/{variant}/seed{seed}", {"recipe": r.section_hash("sim", "finetune"),
+                                                             "variant": variant},
+                   [think, think_skel, bank], [pol],
+                   lambda: finetune(task, variant, think, think_skel, pol, r, seed, self.device, goals=bank,
+                                    envs=self.envs))
+        out = self.dir / "results" / task / f"{variant}_seed{seed}"
+        self.stage(f"evaluate/{task}/{variant}/seed{seed}", {"recipe": r.section_hash("sim", "evaluate"),
+                                                            "references": False},
+                   [pol, bank], [out / f"{task}.json"],
+                   lambda: evaluate(task, pol, out, r, seed, self.device, references=False, goals=bank,
+                                    envs=self.envs))
+        return out
+
+    # ------------------------------------------------------------ parts (run.parts, --only)
+    def chosen(self, task: str, variant: str | None, seed: int) -> bool:
+        """Whether --only asks for this part (no --only: every part). ``variant`` None: any of the task's."""
+        if not self.only:
+            return True
+        for spec in self.only:
+            t, v, sd = (spec.split("/") + [None, None])[:3]
+            if t == task and (v is None or variant is None or v == variant) and (sd is None or sd == f"{seed}"):
+                return True
+        return False
+
+    def part_key(self, task: str, name: str, seed: int, think: Path) -> str:
+        """What a committed part must have been made with to stand for this run's: the recipe's sections
+        that shape it, the part, and the world model it thought with (not file hashes of made files,
+        which differ from machine to machine in float rounding)."""
+        from softgpt_cli import seeds
+        blob = json.dumps({"recipe": self.recipe.section_hash("sim", "goals", "finetune", "evaluate"),
+                           "task": task, "part": name, "seed": seed, "seeds": seeds.VERSION,
+                           "world_model": fmt.file_sha256(think) if think.is_file() else None}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    def part(self, task: str, name: str, seed: int, think: Path, run: Callable[[], Path]) -> dict:
+        """The evaluation summary of one part (a policy variant, or "references"): read from run.parts
+        when a part made with the same key is there (committed by an earlier session), else run and,
+        with run.parts, copy its small results there (log, evaluation, timings)."""
+        r = self.recipe
+        key = self.part_key(task, name, seed, think)
+        folder = Path(r.run.parts) / task / name / f"seed{seed}" if r.run.parts else None
+        if folder is not None and (folder / "part.json").is_file():
+            done = json.loads((folder / "part.json").read_text())
+            if done.get("key") == key:
+                log(f"[dim]{task}/{name}/seed{seed}: committed part in {folder}, not run again[/dim]")
+                return json.loads((folder / "evaluation.json").read_text())
         t0 = time.perf_counter()
-        write_report(report, self, data, graphs, model, results)
-        log(f"report: {report} ({time.perf_counter() - t0:.1f} s)")
-        return report
+        out = run()
+        summary = json.loads((out / f"{task}.json").read_text())
+        if folder is not None:
+            self.write_part(folder, task, name, seed, key, out, summary, time.perf_counter() - t0)
+        return summary
+
+    def write_part(self, folder: Path, task: str, name: str, seed: int, key: str, out: Path, summary: dict,
+                   seconds: float) -> None:
+        """A finished part's small results: evaluation.json, the learning log, part.json (key, timings)."""
+        import os
+        import platform
+        import shutil
+
+        from softgpt_cli import __version__
+        folder.mkdir(parents=True, exist_ok=True)
+        stages = {k: round(v["seconds"], 1) for k, v in self.manifest["stages"].items()
+                  if k.endswith(f"/{task}/{name}/seed{seed}") or k == f"goals/{task}/seed{seed}"}
+        log_file = self.dir / "finetune" / task / name / f"seed{seed}" / "policy.log.jsonl"
+        if log_file.is_file():
+            shutil.copyfile(log_file, folder / "policy.log.jsonl")
+        snapshots = out / f"{task}_snapshots.png"
+        if snapshots.is_file():
+            shutil.copyfile(snapshots, folder / "snapshots.png")
+        atomic_write(folder / "evaluation.json", json.dumps(summary, indent=1))
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+        atomic_write(folder / "part.json", json.dumps({
+            "key": key, "task": task, "part": name, "seed": seed, "recipe": self.recipe.name,
+            "stage_seconds": stages, "seconds_this_attempt": round(seconds, 1),
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.processor() or platform.system()}",
+            "load_after": None if load is None else round(load, 2), "date": time.strftime("%Y-%m-%d"),
+            "softgpt_version": __version__, "git_commit": fmt.git_commit()}, indent=1))
+
+    def world_model(self, own: Path, own_skeleton: Path) -> tuple[Path, Path]:
+        """(SoftGPT, skeleton model) the finetune stages think with (``run.world_model``)."""
+        if not self.recipe.run.world_model:
+            return own, own_skeleton
+        from softgpt_cli.finetune.run import resolve_skeleton
+        from softgpt_cli.worldmodel.model import load_softgpt
+        from softgpt_cli.worldmodel.shipped import world_model_path
+        path = world_model_path(self.recipe.run.world_model)
+        if not path.is_file():
+            raise UserError(f"run.world_model {str(path)!r} does not exist; give \"shipped\", \"\" (the run's own "
+                            f"pretrain) or the path of a SoftGPT checkpoint")
+        return path, resolve_skeleton(path, load_softgpt(path)[1], None)
 
     def explore_jobs(self):
-        from softgpt_cli.explore.run import Job
+        from softgpt_cli.explore.run import Job, table1_jobs
         r = self.recipe
         chosen = [_cell(c) for c in r.run.cells] if r.run.cells else cells()
         if r.run.explore_samples < 0:  # Table 1's counts x explore.scale
-            return [Job(t, s, max(1, round(TABLE1[(t, s)] * r.explore.scale)), 0) for t, s in chosen]
+            return table1_jobs(r.explore.scale, chosen)
         return [Job(t, s, r.run.explore_samples, r.explore.episodes) for t, s in chosen]
 
 
@@ -158,3 +269,17 @@ def _cell(text: str) -> tuple[str, str]:
         raise UserError(f"run.cells entry {text!r} is not 'tool/shape', e.g. 'knife/ball'")
     check_pair(*parts)
     return parts[0], parts[1]
+
+
+def _check_only(spec: str, run) -> None:
+    """A --only entry TASK[/VARIANT[/SEED]] that names a part of the recipe, or one UserError."""
+    parts = spec.split("/")
+    if not 1 <= len(parts) <= 3 or not all(parts):
+        raise UserError(f"--only {spec!r} is not TASK[/VARIANT[/SEED]], e.g. rolling/full/0")
+    if parts[0] not in run.tasks:
+        raise UserError(f"--only {spec!r}: {parts[0]!r} is not one of this recipe's run.tasks ({', '.join(run.tasks)})")
+    if len(parts) > 1 and parts[1] not in (*run.variants, "references"):
+        raise UserError(f"--only {spec!r}: {parts[1]!r} is not one of run.variants ({', '.join(run.variants)}) "
+                        f"or references")
+    if len(parts) > 2 and parts[2] not in {str(s) for s in run.seeds}:
+        raise UserError(f"--only {spec!r}: seed {parts[2]} is not one of run.seeds ({run.seeds})")

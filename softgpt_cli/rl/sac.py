@@ -116,8 +116,8 @@ class SAC:
         self.qf2_target.load_state_dict(self.qf2.state_dict())
         for m in (self.qf1, self.qf2, self.qf1_target, self.qf2_target):
             m.to(self.device)
-        # foreach: one multi-tensor kernel per Adam phase instead of one per parameter (about 15% of
-        # an update on this CPU; PyTorch only picks it by itself for CUDA tensors)
+        # foreach: one multi-tensor kernel per Adam phase instead of one per parameter (PyTorch only
+        # picks it by itself for CUDA tensors)
         self.q_optimizer = torch.optim.Adam([*self.qf1.parameters(), *self.qf2.parameters()], lr=lr, foreach=True)
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=lr, foreach=True)
         # Adam moves log alpha by about lr per update, so a run of a few hundred updates ends

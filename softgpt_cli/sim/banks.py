@@ -1,6 +1,6 @@
-"""Making goal banks (``softgpt make-targets``): each goal is a program episode on a scene.
+"""Making goal banks (``softgpt make-goals``): each goal is a program episode on a scene.
 
-A goal (sim/goals.py) is the final state of the task's program (``targets.program``) with
+A goal (sim/goals.py) is the final state of the task's program (``programs.program``) with
 parameters drawn at random, run from a randomised start. The goals are independent
 episodes, so B scenes make them B at a time (sim/vec.py); each goal draws its start from its
 goal seed and its parameters from its own generator, so a bank does not depend on B.
@@ -18,7 +18,7 @@ import numpy as np
 from softgpt_cli import seeds, world
 from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import GoalConfig, SimConfig
-from softgpt_cli.sim.goals import Goal, bank_settings, goal_seed, sim_settings, task_sim
+from softgpt_cli.sim.goals import Goal, bank_path, bank_settings, goal_seed, sim_settings, task_sim
 from softgpt_cli.sim.vec import Episode, Scenes, check_envs
 
 
@@ -29,7 +29,7 @@ class GoalAttempt(Episode):
     reads = ("particles", "pose")
 
     def __init__(self, task: str, sim_cfg, split: str, seed: int, index: int, rng: np.random.Generator):
-        from softgpt_cli.sim.targets import ScriptedPolicy, draw_params
+        from softgpt_cli.sim.programs import ScriptedPolicy, draw_params
 
         super().__init__(goal_seed(split, seed, index))
         self.split, self.index, self.grid = split, index, sim_cfg.grid
@@ -139,19 +139,18 @@ class BankRecipe:
 
 
 def default_bank(task: str, sim_cfg, device: str = "cpu") -> Path:
-    """The bank an env uses when none is given: datasets/targets/TASK.h5 if it was made at these sim
+    """The bank an env uses when none is given: datasets/goals/TASK.h5 if it was made at these sim
     settings, else one made for them on first use (the default goal counts, bank seed 0) and cached
     under ``$SOFTGPT_CACHE`` (default ~/.cache/softgpt) by a hash of the settings."""
     import hashlib
 
     from softgpt_cli.console import log
-    from softgpt_cli.sim.target_files import target_path
 
     name = world.get_task(task).name
     recipe = BankRecipe(sim_cfg)
     key = hashlib.sha256(json.dumps(bank_settings(name, recipe, 0), sort_keys=True).encode()).hexdigest()[:12]
     cached = _cache_dir() / f"{name}-{key}.h5"
-    for path in (target_path(name), cached):
+    for path in (bank_path(name), cached):
         if path.exists() and _made_for(path, name, sim_cfg):
             return path
     cached.parent.mkdir(parents=True, exist_ok=True)
@@ -165,7 +164,7 @@ def _made_for(path: Path, task: str, sim_cfg) -> bool:
     attributes only: the goals are read once, by the env)."""
     from softgpt_cli import dataformat as fmt
     try:
-        with fmt.Dataset(path, "target") as ds:
+        with fmt.Dataset(path, "goals") as ds:
             attrs = ds.f.attrs
             return (attrs.get("task") == task and bool(attrs.get("complete"))
                     and ds.settings().get("sim") == sim_settings(task, sim_cfg))

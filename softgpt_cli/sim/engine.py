@@ -240,10 +240,6 @@ class MPMSimulator:
         """The tool pose: position (3) + quaternion wxyz (4) [+ gap (1)]."""
         return self._pose.copy()
 
-    def tool_velocity(self) -> np.ndarray:
-        """Generalized tool velocity: linear (3), angular (3) [, gap rate (1)]."""
-        return self._vel.copy()
-
     def take_contact(self) -> bool:
         """Whether a node holding at least one particle's mass lay inside the tool since the last
         call (then cleared). The threshold keeps the stencil's fringe, up to 1.5 cells beyond the

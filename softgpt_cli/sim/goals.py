@@ -1,16 +1,17 @@
 """Goal banks: per task, goals made at the run's own sim settings, and the env that samples them.
 
-A goal is the final state of the task's program (``targets.program``) with parameters
-drawn at random in ``targets.PARAM_RANGES``, run from an initial shape of the
+A goal is the final state of the task's program (``programs.program``) with parameters
+drawn at random in ``programs.PARAM_RANGES``, run from an initial shape of the
 training distribution (the env's randomised reset). It keeps its initial state, its
 program parameters and actions, and the bank keeps the sim settings that made it,
 so an episode can start from the goal's own start (the oracle reaches it by
 construction) and a bank made with other settings is refused.
 
 Training and test goals come from disjoint seeds (:func:`goal_seed`). The bank file
-is a ``target`` file (datasets/FORMAT.md, 1.1) written and read by
+is a ``goals`` file (datasets/FORMAT.md, 1.2) written and read by
 ``softgpt_cli.dataformat``. Making a bank (resumable, B goals at a time on parallel
-scenes) is ``sim/banks.py``.
+scenes) is ``sim/banks.py``. Bank files live in ``datasets/goals/TASK.h5`` by default
+(``$SOFTGPT_GOALS`` moves the folder); ``softgpt make-goals`` makes them.
 """
 from __future__ import annotations
 
@@ -26,6 +27,34 @@ from softgpt_cli.console import warn
 from softgpt_cli.errors import UserError
 
 SPLITS = ("train", "test")
+
+
+def goals_dir() -> Path:
+    """Where goal banks live: ``$SOFTGPT_GOALS``, else datasets/goals beside the package."""
+    import os
+    env = os.environ.get("SOFTGPT_GOALS")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "datasets" / "goals"
+
+
+def bank_path(task: str, directory: Path | None = None) -> Path:
+    """The task's goal bank file in ``directory`` (default :func:`goals_dir`)."""
+    return (directory or goals_dir()) / f"{world.get_task(task).name}.h5"
+
+
+def bank_or_default(task: str, goals: Path | None) -> Path:
+    """The goal bank given, else the task's default file (:func:`bank_path`)."""
+    return Path(goals) if goals is not None else bank_path(task)
+
+
+GOAL_SURFACE_SEED = 0
+"""Seed of the surface resampling of a goal (E(g) is encoded once per goal)."""
+
+
+def goal_points(goal, sim_cfg) -> np.ndarray:
+    """Surface cloud (P, 3) of a goal's state, resampled like an observation."""
+    from softgpt_cli.sim.surface import surface_points
+    return surface_points(goal.particles, sim_cfg.surface_points, sim_cfg.alpha,
+                          np.random.default_rng(GOAL_SURFACE_SEED))
 UNCHECKED = ("deterministic", "threads", "surface_points", "alpha", "tracked_surface", "randomize")
 """Sim fields that do not change the physics of a goal's program (not compared between bank and env)."""
 
@@ -52,7 +81,7 @@ class Goal:
     index: int
     seed: int
     params: dict
-    """The program parameters that made it (targets.program)."""
+    """The program parameters that made it (programs.program)."""
     initial_particles: np.ndarray
     initial_pose: np.ndarray
     particles: np.ndarray
@@ -94,11 +123,11 @@ class GoalBank:
             where = f"{str(self.path)!r}" if self.path else "the goal bank"
             raise UserError(f"{where} was made with other sim settings than this run's ({'; '.join(diff[:4])}"
                             f"{'; ...' if len(diff) > 4 else ''}); make one for these settings with "
-                            f"softgpt make-targets --task {self.task} and the same recipe/--set options")
+                            f"softgpt make-goals --task {self.task} and the same recipe/--set options")
 
 
 def bank_settings(task: str, recipe, seed: int) -> dict:
-    from softgpt_cli.sim.targets import PROGRAM_VERSION
+    from softgpt_cli.sim.programs import PROGRAM_VERSION
     return {"seeds": seeds.VERSION, "task": world.get_task(task).name, "sim": sim_settings(task, recipe.sim),
             "train": recipe.goals.train, "test": recipe.goals.test, "seed": seed,
             "program_version": PROGRAM_VERSION}
@@ -111,13 +140,13 @@ def read_bank(path: Path, task: str, sim_cfg=None) -> GoalBank:
 
     path = Path(path)
     if not path.exists():
-        raise UserError(f"goal file {str(path)!r} does not exist; make it with: softgpt make-targets --task {task} "
+        raise UserError(f"goal file {str(path)!r} does not exist; make it with: softgpt make-goals --task {task} "
                         f"(with the run's recipe)")
     d = fmt.read_bank_record(path)
     if d["task"] != world.get_task(task).name:
         raise UserError(f"{str(path)!r} holds goals of {d['task']!r}, not {task!r}")
     if not d["complete"]:
-        raise UserError(f"{str(path)!r} is an unfinished goal bank; rerun softgpt make-targets --task {task}")
+        raise UserError(f"{str(path)!r} is an unfinished goal bank; rerun softgpt make-goals --task {task}")
     grid = d["settings"]["sim"].get("grid", 64)
     goals = [Goal(grid=grid, **g) for g in d["goals"]]
     bank = GoalBank(d["task"], d["settings"], goals, path)
@@ -140,12 +169,11 @@ class GoalEnv(gymnasium.Env):
     def __init__(self, task: str, sim_cfg, bank: GoalBank | Path | str | None = None, device: str = "cpu",
                  split: str = "train", **kw):
         from softgpt_cli.sim.env import DoughEnv
-        from softgpt_cli.sim.target_files import target_path
 
         t = world.get_task(task)
         cfg = task_sim(task, sim_cfg)
         if not isinstance(bank, GoalBank):
-            bank = read_bank(Path(bank) if bank is not None else target_path(t.name), t.name)
+            bank = read_bank(Path(bank) if bank is not None else bank_path(t.name), t.name)
         bank.check_sim(cfg)
         self.task, self.bank, self.split = t.name, bank, split
         self.goals = bank.split(split)
@@ -195,14 +223,9 @@ class GoalEnv(gymnasium.Env):
 
 def make_task_env(task: str, sim=None, device: str = "cpu", goals=None, split: str = "train", **kw) -> GoalEnv:
     """The environment of one of the paper's tasks: its yield stress, episodes drawn from a goal bank
-    (``goals``: a GoalBank or its file, default datasets/targets/TASK.h5). The gymnasium ids
+    (``goals``: a GoalBank or its file, default datasets/goals/TASK.h5). The gymnasium ids
     ``softgpt/{Rolling,Cutting,Gathering,Shaping}-v0`` make it through ``sim.banks.make_id_env``,
     which finds or makes a bank for the env's settings when none is given."""
     from softgpt_cli.sim.config import SimConfig
     return GoalEnv(task, SimConfig() if sim is None else sim, goals, device, split, **kw)
 
-
-def load_target(task: str, path: Path | None = None):
-    """The first training goal's :class:`~softgpt_cli.sim.metrics.Target` of the task's goal bank."""
-    from softgpt_cli.sim.target_files import target_path
-    return read_bank(path or target_path(task), task).split("train")[0].target

@@ -16,7 +16,7 @@ Units: the unit cube, seconds, PlasticineLab's density 1 and particle volume (dx
 """
 import taichi as ti
 
-from softgpt_cli.sim.ti_math import KINDS, bspline, qmat, qmul, sdf_normal, svd_warm  # noqa: F401 (KINDS: for engine.py)
+from softgpt_cli.sim.ti_math import KINDS, bspline, qmat, qmul, sdf_normal, svd_warm  # noqa: F401 (KINDS: engine.py)
 
 BOUND = 3
 """Wall thickness in cells: nodes closer to a face than this have no outward velocity."""
@@ -172,7 +172,8 @@ def grid_update(grid_v: ti.template(), grid_m: ti.template(), box: ti.template()
             for k in ti.static(range(len(kinds))):
                 vel = collide(kinds[k], sizes[k], k, pos, vel, prim_c, prim_q, prim_v, prim_w, contact,
                               prm.tool_friction, m >= prm.p_mass)
-            if I[1] <= BOUND and vel[1] < 0:  # floor (the nodes up to the particles' lowest height): Coulomb, sticky from 10 on
+            # floor (the nodes up to the particles' lowest height): Coulomb, sticky from 10 on
+            if I[1] <= BOUND and vel[1] < 0:
                 vt = ti.Vector([vel[0], 0.0, vel[2]])
                 lt = vt.norm()
                 if prm.floor_friction >= 10 or lt + prm.floor_friction * vel[1] <= 0:

@@ -19,6 +19,8 @@ from typing import Callable
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
+METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
+"""What the env reports against the goal each step (its info), finetune logs and evaluate scores."""
 LOSS_WEIGHTS = {"density": 10.0, "sdf": 10.0, "contact": 1.0}
 """PlasticineLab's weights of the loss terms."""
 OCCUPIED_FRACTION = 0.25

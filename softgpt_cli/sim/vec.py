@@ -232,7 +232,8 @@ class Scenes:
         wanted = [None if ep is None else ep.reads + (ep.start_reads if start else ()) for ep in slots]
         names = sorted({r for w in wanted if w is not None for r in w})
         values = {name: self.vec.call(name) for name in names}
-        copy = lambda v: v.copy() if isinstance(v, np.ndarray) else v  # noqa: E731 (in-process scenes return their own arrays)
+        # in-process scenes return their own arrays
+        copy = lambda v: v.copy() if isinstance(v, np.ndarray) else v  # noqa: E731
         return [{name: copy(values[name][i]) for name in w} if w is not None else {}
                 for i, w in enumerate(wanted)]
 

@@ -21,7 +21,7 @@ from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.skeleton.graph import links
 from softgpt_cli.skeleton.losses import quality
 from softgpt_cli.skeleton.train import (
-    checkpoint_dict, fit, load_checkpoint, model_from_checkpoint, save_checkpoint)
+    checkpoint_dict, fit, model_from_checkpoint, read_checkpoint, save_checkpoint)
 
 MIN_POINTS = 32
 """Fewest cloud points a model can be trained on (its encoder samples P/4, then P/8)."""
@@ -90,12 +90,14 @@ def run_job(job: Job) -> dict:
         try:
             model_path = job.model if job.model is not None else _trained_model(
                 job, ds, train_refs or refs, input_sha, writer.work_dir)
-            model = model_from_checkpoint(load_checkpoint(model_path, job.device), job.device)
+            model = model_from_checkpoint(read_checkpoint(model_path, job.device), job.device)
             if model.config.n_skeleton != job.cfg.n_skeleton:
                 raise UserError(f"{str(model_path)!r} makes {model.config.n_skeleton} skeletal points "
                                 f"but the recipe asks for skeleton.n_skeleton={job.cfg.n_skeleton}")
             _check_points(ds, refs, model)
             writer.attrs["parents"] = json.dumps(fmt.parent_record([job.input, model_path]))
+            # the physics the clouds came from, for the world model trained on these graphs
+            writer.attrs["sim"] = json.dumps(ds.recipe().get("sim"), sort_keys=True)
             _write_graphs(ds, refs, model, writer, job)
             if not valid_refs:
                 warn("the input has no validation episodes; skeleton quality is measured on all episodes")
@@ -120,7 +122,7 @@ def _trained_model(job: Job, ds, refs, input_sha: str, work_dir: Path) -> Path:
     expected = {"skeleton": asdict(job.cfg), "seed": job.seed, "n_frames": len(points), **run_info}
     if job.save_model.exists() and not job.overwrite:
         try:
-            ck = load_checkpoint(job.save_model)
+            ck = read_checkpoint(job.save_model)
         except UserError:
             ck = None
         if ck is None or ck["run_config"] != expected or ck["epoch"] != ck["epochs_total"]:
@@ -142,7 +144,7 @@ def _trained_model(job: Job, ds, refs, input_sha: str, work_dir: Path) -> Path:
 
         ckpt = work_dir / "skeleton-train.pt"
         if ckpt.exists():
-            bar.update(task, completed=load_checkpoint(ckpt)["epoch"])
+            bar.update(task, completed=read_checkpoint(ckpt)["epoch"])
         trainer, history = fit(points, job.cfg, job.seed, job.device, ckpt, run_info, on_epoch)
     save_checkpoint(job.save_model, checkpoint_dict(trainer, total, expected, history))
     log(f"saved the skeleton model to {job.save_model}")

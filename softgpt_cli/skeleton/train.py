@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from softgpt_cli import __version__
-from softgpt_cli.checkpoint import load_checkpoint as _load
+from softgpt_cli.checkpoint import load_checkpoint
 from softgpt_cli.checkpoint import rng_state, save_checkpoint, set_rng_state
 from softgpt_cli.errors import UserError
 from softgpt_cli.skeleton.config import SkeletonConfig
@@ -81,7 +81,7 @@ def fit(points: np.ndarray, cfg: SkeletonConfig, seed: int = 0, device: str = "c
     run = {"skeleton": asdict(cfg), "seed": seed, "n_frames": n, **(run_info or {})}
     start, history = 0, []
     if checkpoint is not None and checkpoint.exists():
-        ck = load_checkpoint(checkpoint, device)
+        ck = read_checkpoint(checkpoint, device)
         if ck["run_config"] == run:
             trainer.model.load_state_dict(ck["model"])
             trainer.opt.load_state_dict(ck["optimizer"])
@@ -120,9 +120,9 @@ def checkpoint_dict(trainer: SkeletonTrainer, epoch: int, run_config: dict, hist
     }
 
 
-def load_checkpoint(path: str | Path, device: str = "cpu") -> dict:
-    """The checkpoint dict at ``path``; a missing or foreign file is a UserError."""
-    return _load(path, "SoftGPT skeleton model checkpoint", kind=CHECKPOINT_KIND, device=device)
+def read_checkpoint(path: str | Path, device: str = "cpu") -> dict:
+    """The skeleton model's checkpoint dict at ``path`` (checkpoint.load_checkpoint, its kind checked)."""
+    return load_checkpoint(path, "SoftGPT skeleton model checkpoint", kind=CHECKPOINT_KIND, device=device)
 
 
 def model_from_checkpoint(ck: dict, device: str = "cpu") -> Point2Skeleton:
@@ -137,4 +137,16 @@ def load_skeleton_model(path: str | Path, device: str = "cpu") -> Point2Skeleton
 
     Use ``model.skeletonise(points)`` with (B, P, 3) clouds in the dough's units.
     """
-    return model_from_checkpoint(load_checkpoint(path, device), device)
+    return model_from_checkpoint(read_checkpoint(path, device), device)
+
+
+def skeleton_record(model: Point2Skeleton) -> dict:
+    """What rebuilds a Point2Skeleton without its file (a policy carries it): config and weights."""
+    return {"config": model.config.to_dict(), "state": {k: v.cpu() for k, v in model.state_dict().items()}}
+
+
+def skeleton_from_record(record: dict, device="cpu") -> Point2Skeleton:
+    """The model :func:`skeleton_record` describes, in eval mode."""
+    model = Point2Skeleton(SkeletonModelConfig.from_dict(record["config"]))
+    model.load_state_dict(record["state"])
+    return model.to(device).eval()

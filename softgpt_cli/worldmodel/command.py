@@ -84,3 +84,36 @@ def pretrain(inputs, args):
                 dist.destroy_process_group()
     if rank == 0:
         click.echo(f"wrote {args.output} and {train.metrics_path(args.output)}")
+
+
+@click.command("export-model")
+@click.argument("model", type=click.Path(path_type=Path))
+@click.option("--skeleton-model", "skeleton_path", type=click.Path(path_type=Path),
+              help="The Point2Skeleton its graphs were made with [default: the one its graph files record].")
+@click.option("--fresh", multiple=True, type=click.Path(path_type=Path),
+              help="Interaction or graph file explored with another --seed, to measure generalisation on "
+                   "(repeatable) [default: none].")
+@stage_options(default_output="models", output_help="Output folder: softgpt.safetensors/.json, "
+               "skeleton.safetensors/.json and README.md (the model card).")
+def export_model(model, skeleton_path, fresh, args):
+    """Ship a finished softgpt pretrain checkpoint as the project's world model.
+
+    Writes the SoftGPT and its skeleton model as safetensors + JSON (no optimiser
+    state, no pickle), measures the written files on the model's test split and on
+    each --fresh file, and writes the model card README.md from those figures, e.g.
+
+    \b
+      softgpt export-model runs/data/models/softgpt.pt --fresh runs/fresh/interaction.h5 -o models
+    """
+    for p in (model, *fresh):
+        if not Path(p).is_file():
+            raise UserError(f"{str(p)!r} does not exist")
+    from softgpt_cli.worldmodel.shipped import export
+
+    meta = export(model, args.output, args.recipe(), skeleton_path, tuple(fresh), args.seed, args.device)
+    if not args.quiet:
+        from softgpt_cli.evaluate.world_model import print_table
+        for name, rep in (("test split", meta["evaluation"]["test"]), *(("fresh", r) for r in
+                                                                        meta["evaluation"].get("fresh_all", []))):
+            print_table(rep)
+    click.echo(f"wrote {args.output}/softgpt.safetensors, skeleton.safetensors (+ .json) and README.md")

@@ -66,7 +66,8 @@ class PretrainConfig:
     RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
         "steps": "[1, inf)", "batch_size": "[1, inf)", "lr": "(0, 1]", "weight_decay": "[0, 1]",
         "warmup": "[0, inf)", "grad_clip": "(0, inf)", "valid_every": "[1, inf)", "aux_weight": "[0, inf)",
-        "node_weight": "[0, inf)", "rollout_horizon": "[1, 10000]", "valid_fraction": "(0, 1)", "test_fraction": "(0, 1)",
+        "node_weight": "[0, inf)", "rollout_horizon": "[1, 10000]", "valid_fraction": "(0, 1)",
+        "test_fraction": "(0, 1)",
         "checkpoint_every": "[1, inf)", "eval_episodes": "[1, inf)",
         "threads": "[0, 1024]",
     }

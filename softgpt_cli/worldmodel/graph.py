@@ -57,14 +57,6 @@ def propagation(link: torch.Tensor) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------- manipulator nodes
-def tool_tables(device=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per tool id (TOOL_INDEX order): manipulator node count and whether the pose has a gap."""
-    tools = sorted(TOOLS.values(), key=lambda t: TOOL_INDEX[t.name])
-    n_nodes = torch.tensor([t.n_nodes for t in tools], device=device)
-    has_gap = torch.tensor([t.has_gap for t in tools], device=device)
-    return n_nodes, has_gap
-
-
 def manipulator_nodes(pose: torch.Tensor, tool_id: torch.Tensor, pos_mean: torch.Tensor,
                       pos_std: torch.Tensor, n_tools: int | None = None,
                       slots: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,7 +1,8 @@
 """SoftGPT: heterogeneous graph encoder + bare GPT-2 over the shifted graph sequence (paper II-A).
 
 Reads top-down in the order of the architecture: graph layers -> transformer
-block -> config -> the world model and its verbs -> checkpoint save/load.
+block -> the world model and its verbs -> the key/value :class:`Memory` that
+thinking reuses -> checkpoint load. Its config is worldmodel/config.py.
 
 The latent state (eps = E(s), what the policy acts on) is the K object node
 embeddings of size ``hidden`` (the paper's "embedding object features" that enter

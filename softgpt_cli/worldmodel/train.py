@@ -24,7 +24,7 @@ from softgpt_cli.errors import UserError
 from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features
 from softgpt_cli.worldmodel.metrics import format_metrics, rollout_metrics, validation_loss
 from softgpt_cli.checkpoint import atomic_write, load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from softgpt_cli.worldmodel.model import CHECKPOINT_KIND, SoftGPT, SoftGPTConfig, model_record
+from softgpt_cli.worldmodel.model import CHECKPOINT_KIND, SoftGPT, model_record
 
 
 # ---------------------------------------------------------------- the pieces finetune reuses
@@ -99,7 +99,8 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
                     keys[name].append(f"{path.name}:{ref.key}")
         hashes.append({"path": str(path), "sha256": fmt.file_sha256(path)})
     if not splits["train"] or not splits["test"]:
-        raise UserError(f"pretrain needs training and test episodes (and validation episodes for early stopping); {', '.join(map(str, paths))} "
+        raise UserError(f"pretrain needs training and test episodes (and validation episodes for early stopping); "
+                        f"{', '.join(map(str, paths))} "
                         f"gave {', '.join(f'{len(v)} {k}' for k, v in splits.items())} (record more episodes)")
     K = {e["skeleton"].shape[1] for v in splits.values() for e in v}
     if len(K) > 1:
@@ -177,125 +178,166 @@ def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, devic
     """Train (or resume) SoftGPT on graph files; write the checkpoint and its metrics file.
 
     ``stop_after`` ends the loop after that many steps without a final save, as a
-    kill would (tests use it). Returns the final metrics (empty when stopped).
+    kill would (tests use it). Returns the final metrics (empty when stopped). Torch runs
+    on ``pretrain.threads`` threads meanwhile, and on its own setting again after.
     """
-    cfg = recipe.pretrain
-    rank, world, dev = dist_setup(device)
-    if cfg.threads > 0:
-        torch.set_num_threads(cfg.threads)
-    if cfg.batch_size % world:
-        raise UserError(f"pretrain.batch_size {cfg.batch_size} must be divisible by the {world} processes")
-    train_eps, valid_eps, test_eps, info = load_graph_episodes(graph_paths, cfg.valid_fraction, cfg.test_fraction,
-                                                               cfg.eval_episodes)
-    # what the trained weights depend on: a rerun must match it to resume (threads and
-    # checkpoint spacing are how the run executes, not what it computes)
-    settings = {k: v for k, v in asdict(cfg).items() if k not in ("threads", "checkpoint_every")}
-    run_config = {"pretrain": settings, "seed": seed, "dataset_hashes": [h["sha256"] for h in info["dataset_hashes"]]}
-    window = cfg.model.window
-    train = ShiftedDataset(train_eps, window, dev)
-    valid = ShiftedDataset(valid_eps, window, dev) if valid_eps else None
-    if valid is None and rank == 0:
-        warn(f"no validation episodes ({len(train_eps) + len(test_eps)} episodes in all): no early stopping, "
-             f"the last step's weights are kept; record more episodes")
-    test = ShiftedDataset(test_eps, window, dev)
+    from softgpt_cli.common import torch_threads
+    with torch_threads(recipe.pretrain.threads):
+        return Pretraining(graph_paths, output, recipe, seed, device).train(overwrite, stop_after)
 
-    torch.manual_seed(seed)
-    model = SoftGPT(replace(cfg.model, n_object_nodes=info["n_object_nodes"]))
-    model.set_feature_stats(feature_stats(train_eps))
-    model.to(dev)
-    optimizer = make_optimizer(model, cfg.lr, cfg.weight_decay)
-    scheduler = make_scheduler(optimizer, cfg.warmup, cfg.steps)
-    gen = torch.Generator().manual_seed(seed)
-    step, history = 0, []
-    best = {"state": None, "step": None, "score": math.inf}  # the kept weights (keep_best)
-    if output.exists() and not overwrite:
-        ckpt = _load_resumable(output)
-        if ckpt.get("run_config") != run_config:
-            diff = "; ".join(fmt.settings_diff(ckpt.get("run_config") or {}, run_config)[:6])
-            raise UserError(f"{str(output)!r} was trained with other settings or data ({diff}); rerun with "
+
+class Pretraining:
+    """One pretrain run: its data splits, model, optimiser and schedule, and the kept best weights."""
+
+    def __init__(self, graph_paths: list[Path], output: Path, recipe, seed: int, device: str):
+        cfg = self.cfg = recipe.pretrain
+        self.output, self.recipe, self.seed = Path(output), recipe, seed
+        self.rank, self.world, self.dev = dist_setup(device)
+        if cfg.threads > 0:  # also over the share of the cores dist_setup gives a CPU rank
+            torch.set_num_threads(cfg.threads)
+        if cfg.batch_size % self.world:
+            raise UserError(f"pretrain.batch_size {cfg.batch_size} must be divisible by the {self.world} processes")
+        self.train_eps, self.valid_eps, self.test_eps, self.info = load_graph_episodes(
+            graph_paths, cfg.valid_fraction, cfg.test_fraction, cfg.eval_episodes)
+        from softgpt_cli.worldmodel.shipped import graphs_sim
+        self.sim = graphs_sim(graph_paths)  # recorded: finetune warns when a run's physics differ
+        # what the trained weights depend on: a rerun must match it to resume (threads and
+        # checkpoint spacing are how the run executes, not what it computes)
+        settings = {k: v for k, v in asdict(cfg).items() if k not in ("threads", "checkpoint_every")}
+        self.run_config = {"pretrain": settings, "seed": seed,
+                           "dataset_hashes": [h["sha256"] for h in self.info["dataset_hashes"]]}
+        window, dev = cfg.model.window, self.dev
+        self.train_set = ShiftedDataset(self.train_eps, window, dev)
+        self.valid_set = ShiftedDataset(self.valid_eps, window, dev) if self.valid_eps else None
+        self.test_set = ShiftedDataset(self.test_eps, window, dev)
+        torch.manual_seed(seed)
+        self.model = SoftGPT(replace(cfg.model, n_object_nodes=self.info["n_object_nodes"]))
+        self.model.set_feature_stats(feature_stats(self.train_eps))
+        self.model.to(dev)
+        self.optimizer = make_optimizer(self.model, cfg.lr, cfg.weight_decay)
+        self.scheduler = make_scheduler(self.optimizer, cfg.warmup, cfg.steps)
+        self.gen = torch.Generator().manual_seed(seed)
+        self.step, self.history = 0, []
+        self.best = {"state": None, "step": None, "score": math.inf}  # the kept weights (keep_best)
+
+    # ------------------------------------------------------------ resume and save
+    def resume(self) -> dict | None:
+        """Continue the checkpoint at the output; returns its metrics when it is already complete."""
+        ckpt = _load_resumable(self.output)
+        if ckpt.get("run_config") != self.run_config:
+            diff = "; ".join(fmt.settings_diff(ckpt.get("run_config") or {}, self.run_config)[:6])
+            raise UserError(f"{str(self.output)!r} was trained with other settings or data ({diff}); rerun with "
                             f"the same recipe, seed and inputs to resume, or pass --overwrite")
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        scheduler.load_state_dict(ckpt["scheduler"])
-        set_rng_state(ckpt["rng"], gen)
-        step, history = ckpt["step"], ckpt["history"]
-        best = {"state": ckpt.get("best_state"), "step": ckpt.get("best_step"),
-                "score": ckpt.get("best_score", math.inf)}
-        if ckpt.get("complete"):
-            if rank == 0:
-                write_metrics(output, step, ckpt["metrics"])
-                log(f"{output} is already complete ({step} of {cfg.steps} steps trained); metrics:")
-                for line in format_metrics(ckpt["metrics"]):
-                    log("  " + line)
-            return ckpt["metrics"]
-        if rank == 0:
-            log(f"resuming {output} at step {step}/{cfg.steps}")
-    if rank == 0:
-        log(f"SoftGPT {sum(p.numel() for p in model.parameters()):,} parameters; {train.n_graphs} training "
-            f"graphs in {len(train_eps)} episodes ({len(train)} windows of {train.window}), "
-            f"{len(valid_eps)} validation and {len(test_eps)} test episodes; {world} process(es) on {dev}")
-    net = model
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel
-        net = DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
-    per_rank = cfg.batch_size // world
+        self.model.load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.scheduler.load_state_dict(ckpt["scheduler"])
+        set_rng_state(ckpt["rng"], self.gen)
+        self.step, self.history = ckpt["step"], ckpt["history"]
+        self.best = {"state": ckpt.get("best_state"), "step": ckpt.get("best_step"),
+                     "score": ckpt.get("best_score", math.inf)}
+        return ckpt["metrics"] if ckpt.get("complete") else None
 
-    def checkpoint(complete=False, metrics=None):
-        save_checkpoint(output, {
-            **model_record(model), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-            "step": step, "rng": rng_state(gen), "run_config": run_config, "recipe": recipe.to_json(),
-            "dataset_hashes": info["dataset_hashes"], "valid_episodes": info["valid_episodes"],
-            "test_episodes": info["test_episodes"], "evaluated_episodes": info["evaluated_episodes"], "history": history, "metrics": metrics or {}, "complete": complete, "world_size": world,
-            "best_state": best["state"], "best_step": best["step"], "best_score": best["score"],
-            "softgpt_version": __version__,
+    def save(self, complete: bool = False, metrics: dict | None = None) -> None:
+        info, best = self.info, self.best
+        save_checkpoint(self.output, {
+            **model_record(self.model), "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(), "step": self.step, "rng": rng_state(self.gen),
+            "run_config": self.run_config, "recipe": self.recipe.to_json(), "dataset_hashes": info["dataset_hashes"],
+            "valid_episodes": info["valid_episodes"], "test_episodes": info["test_episodes"],
+            "evaluated_episodes": info["evaluated_episodes"], "history": self.history, "metrics": metrics or {},
+            "complete": complete, "world_size": self.world, "best_state": best["state"], "best_step": best["step"],
+            "best_score": best["score"], "softgpt_version": __version__, "sim": self.sim,
         })
 
-    with Console.progress() as bar:
-        task = bar.add_task("pretrain", total=cfg.steps, completed=step, visible=rank == 0)
-        while step < cfg.steps:
-            idx = torch.randint(len(train), (cfg.batch_size,), generator=gen)  # the global batch
-            shard = idx.view(world, per_rank)[rank].to(dev)  # (B / world,)
-            logs = train_step(net, train.batch(shard), optimizer, scheduler, cfg.grad_clip,
-                              cfg.aux_weight, cfg.node_weight)
-            step += 1
-            bar.advance(task)
-            Console.progress_note(step, cfg.steps, "steps")
-            if rank == 0 and valid is not None and (step % cfg.valid_every == 0 or step == cfg.steps):
-                logs.update(validation_loss(model, valid, cfg.batch_size, cfg.aux_weight, cfg.node_weight))
-                score = _selection_score(model, valid)
-                logs["valid/latent_1step_vs_persistence"] = score
-                if cfg.keep_best and score < best["score"]:
-                    best = {"state": {k: v.detach().clone() for k, v in model.state_dict().items()},
-                            "step": step, "score": score}
-                history.append({"step": step, **logs})
-                log(f"step {step}: train {logs['losses/total']:.4f} (latent {logs['losses/latent']:.4f}, "
-                    f"recon {logs['losses/recon']:.4f})  valid {logs['valid/total']:.4f}  1-step latent "
-                    f"{score:.3f} x persistence  lr {logs['charts/lr']:.2e}")
-            if stop_after is not None and step >= stop_after:
-                return {}
-            if rank == 0 and step % cfg.checkpoint_every == 0 and step < cfg.steps:
-                checkpoint()
-    if rank != 0:
-        return {}
-    if cfg.keep_best and best["state"] is not None:
-        model.load_state_dict(best["state"])
-        log(f"keeping the weights of step {best['step']} (validation 1-step latent error "
-            f"{best['score']:.3f} x persistence)")
-    # the reported figures are the test split's, which neither training nor the choice of step saw
-    metrics = {"split": "test", **rollout_metrics(model, test, cfg.rollout_horizon),
-               **split_sizes(train=train_eps, valid=valid_eps, test=test_eps),
-               **{f"split/{k}_held_out_episodes": len(info[f"{k}_episodes"]) for k in ("valid", "test")}}
-    metrics["best_step"] = best["step"] if cfg.keep_best and valid is not None else step
-    if valid is not None:
-        metrics["valid/latent_1step_vs_persistence"] = best["score"] if cfg.keep_best else _selection_score(model, valid)
-    checkpoint(complete=True, metrics=metrics)
-    write_metrics(output, step, metrics)
-    log(f"test split rollouts ({len(test_eps)} episodes, {metrics['frames/1step']} 1-step contact frames):")
-    for line in format_metrics(metrics):
-        log("  " + line)
-    if metrics["frames/1step"] == 0:
-        warn("no test step has tool-dough contact, so the rollout metrics are empty")
-    for h in sorted({1, metrics["horizon"]}):
-        if metrics.get(f"skeleton/{h}step_gain", 1.0) <= 0 or metrics.get(f"latent/{h}step_gain", 1.0) <= 0:
-            warn(f"SoftGPT does not beat persistence at {h} step(s); train longer or on more data")
-    return metrics
+    # ------------------------------------------------------------ the steps
+    def train(self, overwrite: bool, stop_after: int | None) -> dict:
+        cfg, rank = self.cfg, self.rank
+        if self.valid_set is None and rank == 0:
+            warn(f"no validation episodes ({len(self.train_eps) + len(self.test_eps)} episodes in all): no early "
+                 f"stopping, the last step's weights are kept; record more episodes")
+        if self.output.exists() and not overwrite:
+            done = self.resume()
+            if done is not None:
+                if rank == 0:
+                    write_metrics(self.output, self.step, done)
+                    log(f"{self.output} is already complete ({self.step} of {cfg.steps} steps trained); metrics:")
+                    for line in format_metrics(done):
+                        log("  " + line)
+                return done
+            if rank == 0:
+                log(f"resuming {self.output} at step {self.step}/{cfg.steps}")
+        if rank == 0:
+            log(f"SoftGPT {sum(p.numel() for p in self.model.parameters()):,} parameters; "
+                f"{self.train_set.n_graphs} training graphs in {len(self.train_eps)} episodes ({len(self.train_set)} "
+                f"windows of {self.train_set.window}), {len(self.valid_eps)} validation and {len(self.test_eps)} "
+                f"test episodes; {self.world} process(es) on {self.dev}")
+        net = self.model
+        if self.world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+            net = DistributedDataParallel(self.model, device_ids=[self.dev.index] if self.dev.type == "cuda" else None)
+        with Console.progress() as bar:
+            task = bar.add_task("pretrain", total=cfg.steps, completed=self.step, visible=rank == 0)
+            while self.step < cfg.steps:
+                logs = self.train_step(net)
+                bar.advance(task)
+                Console.progress_note(self.step, cfg.steps, "steps")
+                if rank == 0 and self.valid_set is not None and (self.step % cfg.valid_every == 0
+                                                                 or self.step == cfg.steps):
+                    self.validate(logs)
+                if stop_after is not None and self.step >= stop_after:
+                    return {}
+                if rank == 0 and self.step % cfg.checkpoint_every == 0 and self.step < cfg.steps:
+                    self.save()
+        return self.finish() if rank == 0 else {}
+
+    def train_step(self, net) -> dict:
+        """One optimiser step on this rank's share of the global batch (one generator on every rank)."""
+        cfg = self.cfg
+        idx = torch.randint(len(self.train_set), (cfg.batch_size,), generator=self.gen)
+        shard = idx.view(self.world, cfg.batch_size // self.world)[self.rank].to(self.dev)  # (B / world,)
+        logs = train_step(net, self.train_set.batch(shard), self.optimizer, self.scheduler, cfg.grad_clip,
+                          cfg.aux_weight, cfg.node_weight)
+        self.step += 1
+        return logs
+
+    def validate(self, logs: dict) -> None:
+        """Validation loss and the selection score; keep the weights when they are the best yet."""
+        cfg, model, valid = self.cfg, self.model, self.valid_set
+        logs.update(validation_loss(model, valid, cfg.batch_size, cfg.aux_weight, cfg.node_weight))
+        score = _selection_score(model, valid)
+        logs["valid/latent_1step_vs_persistence"] = score
+        if cfg.keep_best and score < self.best["score"]:
+            self.best = {"state": {k: v.detach().clone() for k, v in model.state_dict().items()},
+                         "step": self.step, "score": score}
+        self.history.append({"step": self.step, **logs})
+        log(f"step {self.step}: train {logs['losses/total']:.4f} (latent {logs['losses/latent']:.4f}, "
+            f"recon {logs['losses/recon']:.4f})  valid {logs['valid/total']:.4f}  1-step latent "
+            f"{score:.3f} x persistence  lr {logs['charts/lr']:.2e}")
+
+    def finish(self) -> dict:
+        """Keep the best weights, measure them on the test split, save the complete checkpoint."""
+        cfg, best, info = self.cfg, self.best, self.info
+        if cfg.keep_best and best["state"] is not None:
+            self.model.load_state_dict(best["state"])
+            log(f"keeping the weights of step {best['step']} (validation 1-step latent error "
+                f"{best['score']:.3f} x persistence)")
+        # the reported figures are the test split's, which neither training nor the choice of step saw
+        metrics = {"split": "test", **rollout_metrics(self.model, self.test_set, cfg.rollout_horizon),
+                   **split_sizes(train=self.train_eps, valid=self.valid_eps, test=self.test_eps),
+                   **{f"split/{k}_held_out_episodes": len(info[f"{k}_episodes"]) for k in ("valid", "test")}}
+        has_valid = self.valid_set is not None
+        metrics["best_step"] = best["step"] if cfg.keep_best and has_valid else self.step
+        if has_valid:
+            metrics["valid/latent_1step_vs_persistence"] = best["score"] if cfg.keep_best else \
+                _selection_score(self.model, self.valid_set)
+        self.save(complete=True, metrics=metrics)
+        write_metrics(self.output, self.step, metrics)
+        log(f"test split rollouts ({len(self.test_eps)} episodes, {metrics['frames/1step']} 1-step contact frames):")
+        for line in format_metrics(metrics):
+            log("  " + line)
+        if metrics["frames/1step"] == 0:
+            warn("no test step has tool-dough contact, so the rollout metrics are empty")
+        for h in sorted({1, metrics["horizon"]}):
+            if metrics.get(f"skeleton/{h}step_gain", 1.0) <= 0 or metrics.get(f"latent/{h}step_gain", 1.0) <= 0:
+                warn(f"SoftGPT does not beat persistence at {h} step(s); train longer or on more data")
+        return metrics

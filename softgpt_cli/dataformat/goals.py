@@ -1,4 +1,5 @@
-"""Task goal banks (kind ``target``, format 1.1): per goal its start, program parameters and final state."""
+"""Task goal banks (kind ``goals``, format 1.2; ``target`` in 1.1 files): per goal its start, program
+parameters and final state."""
 from __future__ import annotations
 
 import json
@@ -16,11 +17,11 @@ GOAL_FIELDS = ("initial_particles", "initial_pose", "particles")
 
 def write_bank(path: str | Path, task: str, settings: dict, goals: list[dict], recipe_json: str, seed: int,
                complete: bool) -> Path:
-    """A task's goal bank (a ``target`` file, format 1.1): one group per goal under train/ or test/."""
+    """A task's goal bank (a ``goals`` file): one group per goal under train/ or test/."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with _atomic_h5(path) as f:
-        for k, v in provenance("target", recipe_json, seed, [], settings).items():
+        for k, v in provenance("goals", recipe_json, seed, [], settings).items():
             f.attrs[k] = v
         f.attrs["task"] = task
         f.attrs["complete"] = bool(complete)
@@ -35,10 +36,10 @@ def write_bank(path: str | Path, task: str, settings: dict, goals: list[dict], r
 
 def read_bank_record(path: str | Path) -> dict:
     """{task, settings, complete, goals: [{split, index, seed, params, initial_particles, ...}]}."""
-    with Dataset(path, "target") as ds:
+    with Dataset(path, "goals") as ds:
         if "mass" in ds.f and "train" not in ds.f:
             raise UserError(f"{str(path)!r} is a single-target file (format {ds.version}) without a goal bank; "
-                            f"remake it with softgpt make-targets --task {ds.f.attrs.get('task', 'TASK')}")
+                            f"remake it with softgpt make-goals --task {ds.f.attrs.get('task', 'TASK')}")
         goals = []
         for split in ("train", "test"):
             for name, g in sorted(ds.f[split].items()) if split in ds.f else []:
@@ -52,9 +53,9 @@ def read_bank_record(path: str | Path) -> dict:
                 "complete": bool(ds.f.attrs.get("complete", False)), "goals": goals}
 
 
-def _validate_target(ds: Dataset) -> list[str]:
+def validate_goals(ds: Dataset) -> list[str]:
     if "train" not in ds.f:
-        return ["no train goals (a single-target file of format 1.0? remake it with softgpt make-targets)"]
+        return ["no train goals (a single-target file of format 1.0? remake it with softgpt make-goals)"]
     problems = []
     names = [f"{sp}/{g}/{k}" for sp in ("train", "test") if sp in ds.f for g in ds.f[sp] for k in GOAL_FIELDS]
     for name in names:

@@ -1,26 +1,20 @@
-"""Task programs: scripted open-loop tool programs with parameters, and where goal files live.
+"""Task programs: scripted open-loop tool programs with parameters.
 
 A goal is reachable by construction: it is the final state of the task's program,
 with parameters drawn in PARAM_RANGES, run from an initial shape of the training
 distribution (:mod:`softgpt_cli.sim.goals` makes and reads the goal banks). A
 program doubles as a reference policy (:func:`scripted_policy`): with the goal's own
 parameters it is the oracle, with DEFAULT_PARAMS the task's default program.
-
-Goal files live in ``datasets/targets/{task}.h5`` by default (``SOFTGPT_TARGETS``
-moves the folder); ``softgpt make-targets`` makes them.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 
 from softgpt_cli import world
 from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import SimConfig
-from softgpt_cli.sim.target_files import target_path, targets_dir  # noqa: F401 (their home)
 
 PROGRAM_VERSION = 2
 """Bump when a program changes, so old goal files are known to be stale (2: programs with parameters)."""

@@ -1,0 +1,169 @@
+"""``models/README.md``: the model card of the shipped SoftGPT, written from measured files only.
+
+Every figure in the card comes from ``softgpt.json`` (what pretrain recorded, and the held-out
+evaluations ``softgpt export-model`` ran on the shipped files) and from the data files
+themselves; nothing is typed by hand, so remaking the models remakes the card.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+TARGETS = {"latent/1step_gain": 0.25, "latent/4step_gain": 0.45, "skeleton/1step_gain": 0.20}
+"""Gains over persistence the shipped model is meant to reach on fresh data (issue #29)."""
+REMAKE = "bash scripts/make-models.sh"
+"""The one command that remakes models/ (data run, fresh data, export)."""
+COLUMNS = (("frames/1step", "contact steps"), ("latent/1step_gain", "latent 1-step"),
+           ("latent/4step_gain", "latent 4-step"), ("skeleton/1step_gain", "skeleton 1-step"),
+           ("skeleton/4step_gain", "skeleton 4-step"))
+
+
+def _gain(v) -> str:
+    return "n/a" if v is None else f"{100 * v:+.1f}%"
+
+
+def figures_table(report: dict) -> str:
+    """A world_model.json report (evaluate/world_model.py) as a markdown table, cells then overall."""
+    head = "| tool/shape | " + " | ".join(h for _, h in COLUMNS) + " |"
+    lines = [head, "|---" * (len(COLUMNS) + 1) + "|"]
+    rows = [*report["cells"].items(), ("**overall**", report["overall"])]
+    for name, m in rows:
+        lines.append(f"| {name} | " + " | ".join(str(m[k]) if k.startswith("frames") else _gain(m[k])
+                                                 for k, _ in COLUMNS) + " |")
+    return "\n".join(lines)
+
+
+def target_lines(report: dict) -> list[str]:
+    """One line per target of TARGETS: met, or missed by how much (overall and weakest cell)."""
+    out = []
+    for key, want in TARGETS.items():
+        got = report["overall"].get(key)
+        cells = {c: m.get(key) for c, m in report["cells"].items() if m.get(key) is not None}
+        weakest = min(cells, key=cells.get) if cells else None
+        verdict = "met" if got is not None and got >= want else \
+            f"**missed** by {100 * (want - got):.1f} points" if got is not None else "not measured"
+        line = f"- {key} >= {100 * want:.0f}%: {_gain(got)}, {verdict}"
+        if weakest is not None:
+            line += f"; weakest cell {weakest} {_gain(cells[weakest])}"
+        out.append(line)
+    return out
+
+
+def _files_table(out_dir: Path, names: list[str], params: dict) -> str:
+    from softgpt_cli import dataformat as fmt
+    lines = ["| file | parameters | size | sha256 |", "|---|---|---|---|"]
+    for name in names:
+        p = out_dir / name
+        n = params.get(name)
+        lines.append(f"| `{name}` | {'' if n is None else f'{n:,}'} | {p.stat().st_size / 1e6:.2f} MB | "
+                     f"`{fmt.file_sha256(p)}` |")
+    return "\n".join(lines)
+
+
+def _composition_table(comp: dict) -> str:
+    from softgpt_cli.world import TABLE1
+    total = sum(c["contact"] for c in comp.values()) or 1
+    lines = ["| tool | shape | Table 1 contact samples | episodes | steps | contact samples | share |",
+             "|---|---|---|---|---|---|---|"]
+    for (tool, shape), paper in TABLE1.items():
+        c = comp.get((tool, shape), {"episodes": 0, "steps": 0, "contact": 0})
+        lines.append(f"| {tool} | {shape} | {paper:,} | {c['episodes']:,} | {c['steps']:,} | {c['contact']:,} | "
+                     f"{100 * c['contact'] / total:.1f}% |")
+    lines.append(f"| **all** | | {sum(TABLE1.values()):,} | {sum(c['episodes'] for c in comp.values()):,} | "
+                 f"{sum(c['steps'] for c in comp.values()):,} | {total:,} | 100% |")
+    return "\n".join(lines)
+
+
+def write_card(out_dir: Path, meta: dict, composition: dict, params: dict) -> Path:
+    """Write ``out_dir/README.md`` from the shipped model's JSON (``meta``, with its "evaluation")."""
+    from softgpt_cli.checkpoint import atomic_write
+    from softgpt_cli.config import recipe_from_dict
+    import json
+
+    recipe = json.loads(meta["recipe"]) if isinstance(meta.get("recipe"), str) else meta.get("recipe", {})
+    r = recipe_from_dict(recipe)
+    ev = meta.get("evaluation", {})
+    m = meta.get("metrics", {})
+    sim = meta.get("sim") or {}
+    sim_keys = ("preset", "grid", "n_particles", "E", "nu", "yield_stress", "gravity", "floor_friction",
+                "tool_friction", "action_time", "lqt_points", "surface_points", "tracked_surface", "alpha")
+    contact = sum(c["contact"] for c in composition.values())
+    fresh = ev.get("fresh")
+    test = ev.get("test")
+    window = meta["model_config"].get("window")
+    text = f"""# The shipped SoftGPT (model card)
+
+The pre-trained world model every `softgpt finetune` and the quick recipe think with unless they
+are given another (`--model`, `run.world_model`). Two pairs of files: the SoftGPT (heterogeneous
+graph encoder + GPT-2, paper II-A) and the Point2Skeleton visual model whose 30-point skeletons it
+was trained on; finetune takes both together. Weights are safetensors, settings JSON: loading
+them runs no code. No optimiser state. This card is written by `softgpt export-model` from the
+files themselves.
+
+{_files_table(out_dir, ["softgpt.safetensors", "softgpt.json", "skeleton.safetensors", "skeleton.json"], params)}
+
+## How it was made
+
+- Recipe `{r.name}` (`recipes/{r.name}.toml`), seed {meta.get('run_config', {}).get('seed', '?')}, softgpt
+  {meta.get('softgpt_version', '?')}, git commit `{(meta.get('data', {}).get('git_commit') or '?')[:12]}`.
+- Data volume: explore.scale = {r.explore.scale} of the paper's Table 1, {contact:,} contact samples
+  (Table 1: 57,366). {_volume_note(r.explore.scale)}
+- Pre-trained {m.get('best_step', '?')} of {r.pretrain.steps:,} steps kept (best validation step; validation
+  1-step latent error {m.get('valid/latent_1step_vs_persistence', float('nan')):.3f} x persistence),
+  window {window} steps, {params.get('softgpt.safetensors', 0):,} parameters.
+- Sim settings of the data (finetune and evaluate warn in one line when a run's differ):
+  {', '.join(f'{k}={sim[k]}' for k in sim_keys if k in sim) or 'not recorded'}.
+
+## Data: Table 1 composition
+
+{_composition_table(composition)}
+
+Splits by episode (the graph file's seeded split): {m.get('split/train_episodes', '?')} training,
+{m.get('split/valid_episodes', '?')} validation (early stopping) and {m.get('split/test_episodes', '?')}
+test episodes; the test episodes were never trained on nor used to choose the step.
+
+## Held-out figures
+
+Gain over persistence ("nothing changes"): the share of persistence's error the model removes,
+open loop from every contact step, 1 and 4 steps ahead, in latent space (the encoder's node
+latents) and skeleton space (decoded 30-point skeletons against the next frames').
+
+### Test split of its own data ({'n/a' if not test else f"{test['episodes']} episodes"})
+
+{figures_table(test) if test else '(not measured)'}
+
+### Fresh data it never saw ({'n/a' if not fresh else f"{fresh['episodes']} episodes"})
+
+{_fresh_text(fresh) if fresh else '(not measured: export with --fresh DATA)'}
+
+## Remake
+
+    {REMAKE}
+
+runs the data recipe, explores the fresh data with another seed, and exports both models with
+this card (`softgpt export-model runs/data/models/softgpt.pt --fresh runs/fresh/interaction.h5 -o models`).
+
+## Not valid for
+
+- other physics or camera: the sim settings above are the model's world (grid, particles,
+  material, friction, action time, surface cloud); a run that changes them gets a warning, and
+  the figures above do not carry over;
+- tools or shapes outside Table 1's eight cells, and more than one tool at a time;
+- skeletons from another visual model (latents and skeletons must come from `skeleton.safetensors`);
+- open-loop rollouts much longer than its {window}-step window, where nothing here was measured;
+- real dough: it has only seen MLS-MPM dough.
+"""
+    return atomic_write(Path(out_dir) / "README.md", text)
+
+
+def _volume_note(scale: float) -> str:
+    if scale >= 1:
+        return ""
+    return ("Not the full volume (scale 1.0): a data run takes about an hour per 0.35 on this 2-core "
+            "machine, and the full one did not fit one working session.")
+
+
+def _fresh_text(fresh: dict) -> str:
+    src = fresh.get("data_recipe_seed")
+    return (f"From `{Path(fresh['data']).name}` (sha256 `{fresh['data_sha256'][:12]}`), explored anew with seed "
+            f"{src if src is not None else '?'}, which no episode of the training data used.\n\n"
+            f"{figures_table(fresh)}\n\nTargets on fresh data:\n\n" + "\n".join(target_lines(fresh)))

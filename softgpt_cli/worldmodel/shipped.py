@@ -1,0 +1,201 @@
+"""The world model that ships in ``models/``: where it lies, what it was made for, how it is made.
+
+``models/`` holds two pairs of files written by :func:`export` (``softgpt export-model``):
+``softgpt.safetensors`` + ``softgpt.json`` (the pre-trained SoftGPT) and ``skeleton.safetensors``
++ ``skeleton.json`` (the Point2Skeleton its graphs came from: skeletons and latents must come from
+the same visual model). Weights are safetensors and the rest is JSON, so loading them runs no code;
+no optimiser state is shipped. ``softgpt.json`` also records the sim settings of the data (a run
+with other physics gets one warning line, :func:`check_sim`), the name and sha256 of its skeleton
+model, and the held-out figures that ``models/README.md`` (the card, ``worldmodel/card.py``) shows.
+
+``softgpt finetune`` without ``--model`` and a recipe's ``run.world_model = "shipped"`` use it.
+``$SOFTGPT_MODELS`` points elsewhere (a folder with the same files).
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from softgpt_cli.errors import UserError
+
+SHIPPED = "shipped"
+"""The name that stands for the shipped model wherever a model path is asked for."""
+SOFTGPT_FILE, SKELETON_FILE = "softgpt.safetensors", "skeleton.safetensors"
+UNCHECKED = ("preset", "deterministic", "threads", "horizon")
+"""Sim fields that do not change what one step does to the dough or what the camera sees
+(a label, how the run executes, how many steps an episode has): not compared with the model's."""
+
+
+def models_dir() -> Path:
+    """The folder of the shipped models: ``$SOFTGPT_MODELS``, else ``models/`` beside the package."""
+    env = os.environ.get("SOFTGPT_MODELS")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "models"
+
+
+def shipped_model() -> Path:
+    """The shipped SoftGPT's weights file, or one UserError when it is not there."""
+    path = models_dir() / SOFTGPT_FILE
+    if not path.is_file():
+        raise UserError(f"the shipped SoftGPT {str(path)!r} is missing; give a model of your own (softgpt pretrain "
+                        f"writes one) or remake it with bash scripts/make-models.sh")
+    return path
+
+
+def world_model_path(value) -> Path:
+    """A model path as given (``--model``, ``run.world_model``): None, "" or "shipped" -> the shipped one."""
+    if value is None or str(value) in ("", SHIPPED):
+        return shipped_model()
+    return Path(value)
+
+
+# ---------------------------------------------------------------- sim settings
+def data_sim(path: Path) -> dict | None:
+    """The sim settings an interaction or graph file's clouds were simulated with, or None if unknown.
+
+    An interaction file records them in its recipe; a graph file in its own ``sim`` attribute
+    (skeletonise copies it) or, for files made before, through the interaction file it lists
+    among its parents when that file is still there.
+    """
+    from softgpt_cli import dataformat as fmt
+    try:
+        with fmt.open_dataset(path, ("interaction", "graph")) as ds:
+            if "sim" in ds.attrs:
+                return json.loads(ds.attrs["sim"])
+            if ds.kind == "interaction":
+                return ds.recipe().get("sim")
+            parents = json.loads(ds.attrs.get("parents", "[]"))
+    except UserError:
+        return None
+    for p in parents:
+        if str(p["path"]).endswith(".h5") and Path(p["path"]).is_file():
+            return data_sim(Path(p["path"]))
+    return None
+
+
+def graphs_sim(paths) -> dict | None:
+    """The one sim setting of several data files, or None when one is unknown or two differ."""
+    found = [data_sim(Path(p)) for p in paths]
+    if not found or any(f is None for f in found) or any(f != found[0] for f in found[1:]):
+        return None
+    return found[0]
+
+
+def sim_fields() -> set[str]:
+    """The SimConfig fields a recipe sets (not the derived ones)."""
+    from dataclasses import fields
+
+    from softgpt_cli.sim.config import SimConfig
+    return {f.name for f in fields(SimConfig) if f.init}
+
+
+def sim_differences(model_sim: dict, sim_cfg) -> list[str]:
+    """'key model -> run' for each compared sim field where the run's settings differ from the model's."""
+    from dataclasses import asdict
+    run = asdict(sim_cfg)
+    out = []
+    for key in sorted(sim_fields() - set(UNCHECKED)):
+        if key in model_sim and model_sim[key] != run[key]:
+            out.append(f"{key} {model_sim[key]} -> {run[key]}")
+    return out
+
+
+def check_sim(ckpt: dict, sim_cfg, model_path) -> bool:
+    """Warn in one line when ``sim_cfg`` differs from the sim settings ``ckpt`` was trained on;
+    returns whether they agree (True too when the model does not record them)."""
+    model_sim = ckpt.get("sim")
+    if not model_sim:
+        return True
+    diff = sim_differences(model_sim, sim_cfg)
+    if diff:
+        from softgpt_cli.console import warn
+        warn(f"this run's sim settings differ from those {Path(model_path).name} was trained on "
+             f"({'; '.join(diff[:4])}{'; ...' if len(diff) > 4 else ''}): its predictions may not hold")
+    return not diff
+
+
+# ---------------------------------------------------------------- export
+def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None = None, fresh: tuple = (),
+           seed: int = 0, device: str = "cpu") -> dict:
+    """Ship a finished pretrain checkpoint: write it and its skeleton model into ``out_dir`` as
+    the two pairs, measure the shipped files on the model's own test split and on ``fresh`` data
+    files (explored with another seed), record those figures in softgpt.json and write the card.
+    Returns softgpt.json's content. Every input is checked before anything is written."""
+    import json
+
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.checkpoint import atomic_write, read_weights, write_weights
+    from softgpt_cli.evaluate.world_model import evaluate_world_model
+    from softgpt_cli.finetune.run import resolve_skeleton
+    from softgpt_cli.skeleton.train import read_checkpoint as read_skeleton_checkpoint
+    from softgpt_cli.worldmodel.card import write_card
+    from softgpt_cli.worldmodel.model import load_softgpt
+
+    model, ckpt = load_softgpt(model_path)
+    if not ckpt.get("complete", True):
+        raise UserError(f"{str(model_path)!r} is a pretrain run that has not finished; finish it first "
+                        f"(rerun the same softgpt pretrain)")
+    graphs = [Path(d["path"] if isinstance(d, dict) else d) for d in ckpt.get("dataset_hashes", [])]
+    missing = [str(g) for g in graphs if not g.is_file()]
+    if not graphs or missing:
+        raise UserError(f"the graph files {str(model_path)!r} was trained on are needed to measure it on its test "
+                        f"split and to count its data; not found: {', '.join(missing) or 'none recorded'}")
+    trained = _explore_seeds(graphs)
+    for f in fresh:
+        if _explore_seeds([Path(f)]) & trained:
+            raise UserError(f"{str(f)!r} was explored with a seed of the training data ({sorted(trained)}); fresh "
+                            f"data must come from another --seed")
+        theirs, ours = data_sim(Path(f)), ckpt.get("sim") or graphs_sim(graphs)
+        if theirs and ours and theirs != ours:
+            from softgpt_cli.sim.config import SimConfig
+            diff = sim_differences(ours, SimConfig(**{k: v for k, v in theirs.items() if k in sim_fields()}))
+            if diff:
+                raise UserError(f"{str(f)!r} was simulated with other sim settings than the training data "
+                                f"({'; '.join(diff[:4])}); fresh data must share the model's physics")
+    skel_path = resolve_skeleton(Path(model_path), ckpt, skeleton_path)
+    skel = read_skeleton_checkpoint(skel_path)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"-o {str(out_dir)!r} is a file; the output is a folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    skel_out, _ = write_weights({**skel, "source": fmt.parent_record([skel_path])[0]}, out_dir / SKELETON_FILE)
+    with fmt.open_dataset(graphs[0], "graph") as ds:
+        data = {"graphs": fmt.parent_record(graphs), "git_commit": ds.attrs.get("git_commit"),
+                "composition": {f"{t}/{s}": c for (t, s), c in ds.composition().items()}}
+    meta = {**ckpt, "sim": ckpt.get("sim") or graphs_sim(graphs), "data": data,
+            "skeleton_model": skel_out.name, "skeleton_model_sha256": fmt.file_sha256(skel_out),
+            "source": fmt.parent_record([model_path])[0]}
+    model_out, json_out = write_weights(meta, out_dir / SOFTGPT_FILE)
+
+    # measured on the shipped files, as a user loads them
+    evaluation = {"test": evaluate_world_model(model_out, graphs[0], None, recipe, seed, device, split="test")}
+    for f in fresh:
+        rep = evaluate_world_model(model_out, Path(f), None, recipe, seed, device)
+        rep["data_recipe_seed"] = sorted(_explore_seeds([Path(f)]))
+        evaluation.setdefault("fresh", rep)  # the card shows the first; all are kept
+        evaluation.setdefault("fresh_all", []).append(rep)
+    shipped = read_weights(model_out)
+    meta_out = {k: v for k, v in json.loads(json_out.read_text()).items()}
+    meta_out["evaluation"] = evaluation
+    atomic_write(json_out, json.dumps(meta_out, indent=1, sort_keys=True) + "\n")
+    params = {SOFTGPT_FILE: sum(v.numel() for v in shipped["model"].values()),
+              SKELETON_FILE: sum(v.numel() for v in read_weights(skel_out)["model"].values())}
+    comp = {tuple(k.split("/")): v for k, v in data["composition"].items()}
+    write_card(out_dir, meta_out, comp, params)
+    return meta_out
+
+
+def _explore_seeds(paths) -> set:
+    """The explore seeds of data files (an interaction file's, or a graph file's parents')."""
+    from softgpt_cli import dataformat as fmt
+    out = set()
+    for p in paths:
+        with fmt.open_dataset(p, ("interaction", "graph")) as ds:
+            if ds.kind == "interaction":
+                out.add(int(ds.attrs.get("seed", -1)))
+                continue
+            parents = json.loads(ds.attrs.get("parents", "[]"))
+        h5 = [Path(q["path"]) for q in parents if str(q["path"]).endswith(".h5") and Path(q["path"]).is_file()]
+        out |= _explore_seeds(h5)
+    return out

@@ -1,0 +1,146 @@
+"""The shipped world model: models/ loads without pickle and matches its card, export-model makes
+such a folder from a pretrain checkpoint, a run with other physics is warned, and the quick recipe
+thinks with the shipped model."""
+from __future__ import annotations
+
+import json
+import re
+import struct
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from softgpt_cli import dataformat as fmt
+from softgpt_cli.cli import cli
+from softgpt_cli.evaluate.world_model import KEYS
+from tests.helpers import write_interaction
+
+ROOT = Path(__file__).resolve().parents[1]
+MICRO = ["pretrain.model.hidden=16", "pretrain.model.layers=1", "pretrain.model.heads=2", "pretrain.model.window=6",
+         "pretrain.batch_size=8", "pretrain.warmup=5", "pretrain.valid_every=10", "pretrain.checkpoint_every=10",
+         "pretrain.threads=1", "pretrain.steps=20"]
+CELLS = (("rolling-pin", "ball"), ("knife", "cuboid"))
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+def safetensors_header(path: Path) -> dict:
+    """The JSON header of a safetensors file (8-byte little-endian length, then JSON): no pickle opcode."""
+    raw = path.read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    return json.loads(raw[8:8 + n])
+
+
+def card_hashes(card: Path) -> dict[str, str]:
+    return dict(re.findall(r"\| `([\w.]+)` \|[^|]*\|[^|]*\| `([0-9a-f]{64})` \|", card.read_text()))
+
+
+# ---------------------------------------------------------------- export-model
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """(softgpt.pt trained 20 steps on a graph file made from an interaction file of seed 0, skel.pt)."""
+    from softgpt_cli.checkpoint import save_checkpoint
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.skeleton.config import SkeletonConfig
+    from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict
+    from softgpt_cli.worldmodel.synthetic import episode
+    from softgpt_cli.worldmodel.train import pretrain
+
+    d = tmp_path_factory.mktemp("shipped")
+    cfg = SkeletonConfig()
+    skel = save_checkpoint(d / "skel.pt", checkpoint_dict(SkeletonTrainer(build_model(64, cfg, 0), cfg), 0, {}, []))
+    sim = {"preset": "cpu", "grid": 32, "n_particles": 1500}
+    source = d / "interaction.h5"
+    write_interaction(source, seed=0)
+    graphs = d / "graphs.h5"
+    w = fmt.DatasetWriter(graphs, "graph", "{}", 0, fmt.parent_record([source, skel]), {"synthetic": 1})
+    w.attrs["sim"] = json.dumps(sim)
+    for c, (tool, shape) in enumerate(CELLS):
+        for e in range(4):
+            w.write_episode(tool, shape, episode(tool, shape, T=8, K=30, seed=100 * c + e), {"seed": e})
+    w.finalize()
+    pretrain([graphs], d / "softgpt.pt", load_recipe(None, MICRO), seed=0)
+    return d / "softgpt.pt", skel, sim
+
+
+def test_export_writes_safetensors_pairs_figures_and_a_card(trained, tmp_path):
+    from softgpt_cli.finetune.run import resolve_skeleton
+    from softgpt_cli.worldmodel.model import load_softgpt
+
+    model, skel, sim = trained
+    fresh = tmp_path / "fresh.h5"
+    write_interaction(fresh, cells=CELLS, episodes=2, T=4, seed=1)
+    out = tmp_path / "models"
+    res = run("export-model", model, "--fresh", fresh, "-o", out, "--quiet")
+    assert res.exit_code == 0, res.output
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["README.md", "skeleton.json", "skeleton.safetensors", "softgpt.json", "softgpt.safetensors"]
+    for name in ("softgpt.safetensors", "skeleton.safetensors"):
+        assert safetensors_header(out / name)
+    assert card_hashes(out / "README.md") == {n: fmt.file_sha256(out / n) for n in names if n != "README.md"}
+    shipped, ckpt = load_softgpt(out / "softgpt.safetensors")
+    original, _ = load_softgpt(model)
+    for k, v in original.state_dict().items():
+        assert (shipped.state_dict()[k] == v).all(), k
+    assert resolve_skeleton(out / "softgpt.safetensors", ckpt, None) == out / "skeleton.safetensors"
+    assert ckpt["sim"] == sim and ckpt["source"]["sha256"] == fmt.file_sha256(model)
+    ev = ckpt["evaluation"]
+    assert ev["test"]["split"] == "test" and ev["test"]["episodes"] == len(ckpt["test_episodes"])
+    assert set(ev["test"]["overall"]) == set(KEYS) and set(ev["test"]["cells"]) <= {f"{t}/{s}" for t, s in CELLS}
+    assert ev["fresh"]["data_sha256"] == fmt.file_sha256(fresh) and ev["fresh"]["data_recipe_seed"] == [1]
+    assert set(ev["fresh"]["cells"]) == {f"{t}/{s}" for t, s in CELLS}
+    card = (out / "README.md").read_text()
+    assert "Fresh data it never saw" in card and "rolling-pin/ball" in card and "scripts/make-models.sh" in card
+
+
+def test_export_refuses_fresh_data_of_the_training_seed_and_writes_nothing(trained, tmp_path):
+    model, _, _ = trained
+    same = tmp_path / "same.h5"
+    write_interaction(same, seed=0)
+    out = tmp_path / "models"
+    res = run("export-model", model, "--fresh", same, "-o", out)
+    assert res.exit_code == 2 and "another --seed" in res.stderr and res.stderr.count("\n") == 1, res.output
+    assert not out.exists()
+
+
+# ---------------------------------------------------------------- sim settings
+def test_a_run_with_other_physics_gets_one_warning_line(trained, capsys):
+    from softgpt_cli.finetune.run import Models
+    from softgpt_cli.sim.config import SimConfig
+    from softgpt_cli.worldmodel.shipped import check_sim
+
+    model, skel, _ = trained
+    sim = SimConfig()
+    from dataclasses import asdict
+    ckpt = {"sim": asdict(sim)}
+    assert check_sim(ckpt, replace(sim, threads=1, horizon=20), model)  # how it runs, not what it computes
+    assert capsys.readouterr().err == ""
+    assert not check_sim(ckpt, replace(sim, E=1e4, tool_friction=0.5), model)
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("warning:") and "E 5000.0 -> 10000.0" in err, err
+    check_sim(Models(model, skel, "cpu").ckpt, replace(sim, grid=48), model)  # pretrain recorded its data's sim
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "grid 32 -> 48" in err, err
+
+
+def test_the_report_shows_both_models_held_out_figures(tmp_path):
+    from softgpt_cli.pipeline.report import _world_model
+
+    own = {"split": "test", "split/test_episodes": 7, "frames/1step": 40, "latent/1step_gain": 0.01,
+           "latent/4step_gain": -0.05, "skeleton/1step_gain": -0.08, "skeleton/4step_gain": -0.1}
+    (tmp_path / "softgpt.metrics.json").write_text(json.dumps(own))
+    figures = {"frames/1step": 900, "latent/1step_gain": 0.3, "latent/4step_gain": 0.55,
+               "skeleton/1step_gain": 0.24, "skeleton/4step_gain": 0.3}
+    (tmp_path / "shipped.json").write_text(json.dumps({"evaluation": {
+        "test": {"episodes": 700, "overall": figures}, "fresh": {"episodes": 200, "overall": figures}}}))
+    text = _world_model(tmp_path / "softgpt.pt", tmp_path / "shipped.safetensors")
+    head = text.splitlines()[0]
+    assert "this run's model (its test split, 7 episodes)" in head
+    assert "shipped.safetensors, which finetune thinks with (its test split, 700 episodes)" in head
+    assert "fresh data it never saw, 200 episodes" in head
+    assert "| latent/1step_gain | +1.0% | +30.0% | +30.0% |" in text
+    assert _world_model(tmp_path / "softgpt.pt").startswith("| metric | value |")  # thinking with its own
