@@ -171,7 +171,7 @@ def test_load_policy_refuses_other_files(finetune_models):
 def test_default_skeleton_model_is_the_one_the_graph_file_records(finetune_models, tmp_path):
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.errors import UserError
-    from softgpt_cli.finetune.run import resolve_skeleton
+    from softgpt_cli.worldmodel.model import resolve_skeleton
     from softgpt_cli.worldmodel.synthetic import episode
 
     model, skel, _ = finetune_models

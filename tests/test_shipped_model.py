@@ -68,7 +68,7 @@ def trained(tmp_path_factory):
 
 
 def test_export_writes_safetensors_pairs_figures_and_a_card(trained, tmp_path):
-    from softgpt_cli.finetune.run import resolve_skeleton
+    from softgpt_cli.worldmodel.model import resolve_skeleton
     from softgpt_cli.worldmodel.model import load_softgpt
 
     model, skel, sim = trained

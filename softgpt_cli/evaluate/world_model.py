@@ -83,7 +83,7 @@ def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path | None
 
 def _skeleton_model(model_path: Path, ckpt: dict, skeleton_path: Path | None, model, device: str):
     """(path, Point2Skeleton) of the visual model that turns the clouds into the model's graphs."""
-    from softgpt_cli.finetune.run import resolve_skeleton
+    from softgpt_cli.worldmodel.model import resolve_skeleton
     from softgpt_cli.skeleton.train import load_skeleton_model
 
     path = resolve_skeleton(Path(model_path), ckpt, skeleton_path)

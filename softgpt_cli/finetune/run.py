@@ -60,48 +60,6 @@ def settings_of(task: str, variant: str, recipe: Recipe, seed: int, hashes: dict
             "recipe": Recipe(sim=recipe.sim, finetune=ft).section_hash("sim", "finetune")}
 
 
-def resolve_skeleton(model_path: Path, model_ckpt: dict, skeleton_path: Path | None) -> Path:
-    """The visual model: the one given, else the one the SoftGPT's graph files were made with.
-
-    Each graph file records its skeleton model among its parents (skeletonise); a
-    graph file that has moved is looked for beside the SoftGPT checkpoint, and a
-    model file beside its graph file (GRAPHS.skel.pt, skeletonise's default).
-    """
-    if skeleton_path is not None:
-        if not Path(skeleton_path).is_file():
-            raise UserError(f"skeleton model {str(skeleton_path)!r} does not exist")
-        return Path(skeleton_path)
-    if model_ckpt.get("skeleton_model"):  # a shipped model names its own, beside it (worldmodel/shipped.py)
-        path = Path(model_path).parent / model_ckpt["skeleton_model"]
-        if not path.is_file():
-            raise UserError(f"{str(model_path)!r} was shipped with the skeleton model {path.name}, which is not "
-                            f"beside it; put it back or pass --skeleton-model PATH")
-        want = model_ckpt.get("skeleton_model_sha256")
-        if want and fmt.file_sha256(path) != want:
-            raise UserError(f"{str(path)!r} is not the skeleton model {Path(model_path).name} was trained with "
-                            f"(its sha256 differs from the one recorded); restore it or pass --skeleton-model")
-        return path
-    candidates: list[Path] = []
-    for d in model_ckpt.get("dataset_hashes", []):
-        g = Path(d["path"] if isinstance(d, dict) else d)
-        g = g if g.is_file() else model_path.parent / g.name
-        if g.is_file():
-            try:
-                with fmt.open_dataset(g, "graph") as ds:
-                    candidates += [Path(p["path"]) for p in json.loads(ds.attrs.get("parents", "[]"))
-                                   if str(p["path"]).endswith(".pt")]
-            except UserError:
-                pass
-        candidates.append(g.with_name(g.stem + ".skel.pt"))
-    for c in candidates:
-        for cand in (c, model_path.parent / c.name):
-            if cand.is_file():
-                return cand
-    raise UserError(f"no skeleton model found for {str(model_path)!r} (none recorded by its graph files or "
-                    f"beside them); pass --skeleton-model PATH, the GRAPHS.skel.pt that softgpt skeletonise "
-                    f"writes beside its output")
-
-
 def _append_row(path: Path, row: dict) -> None:
     with open(path, "a") as f:
         f.write(json.dumps(row) + "\n")
@@ -117,7 +75,7 @@ class Models:
     """The pre-trained SoftGPT (loaded) and the skeleton model file, with both files' hashes."""
 
     def __init__(self, model_path: Path, skeleton_path: Path | None, device: str, goals_path: Path | None = None):
-        from softgpt_cli.worldmodel.model import load_softgpt
+        from softgpt_cli.worldmodel.model import load_softgpt, resolve_skeleton
         self.model_path, self.goals_path = model_path, goals_path
         self.encoder, self.ckpt = load_softgpt(model_path, device)
         self.skeleton_path = resolve_skeleton(model_path, self.ckpt, skeleton_path)

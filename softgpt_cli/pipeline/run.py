@@ -244,7 +244,7 @@ class Pipeline:
         """(SoftGPT, skeleton model) the finetune stages think with (``run.world_model``)."""
         if not self.recipe.run.world_model:
             return own, own_skeleton
-        from softgpt_cli.finetune.run import resolve_skeleton
+        from softgpt_cli.worldmodel.model import resolve_skeleton
         from softgpt_cli.worldmodel.model import load_softgpt
         from softgpt_cli.worldmodel.shipped import world_model_path
         path = world_model_path(self.recipe.run.world_model)

@@ -441,6 +441,52 @@ def load_softgpt(path: str | Path, device="cpu") -> tuple[SoftGPT, dict]:
     return model.eval(), ckpt
 
 
+def resolve_skeleton(model_path: Path, model_ckpt: dict, skeleton_path: Path | None) -> Path:
+    """The visual model: the one given, else the one the SoftGPT's graph files were made with.
+
+    Each graph file records its skeleton model among its parents (skeletonise); a
+    graph file that has moved is looked for beside the SoftGPT checkpoint, and a
+    model file beside its graph file (GRAPHS.skel.pt, skeletonise's default).
+    """
+    import json
+
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.errors import UserError
+    if skeleton_path is not None:
+        if not Path(skeleton_path).is_file():
+            raise UserError(f"skeleton model {str(skeleton_path)!r} does not exist")
+        return Path(skeleton_path)
+    if model_ckpt.get("skeleton_model"):  # a shipped model names its own, beside it (worldmodel/shipped.py)
+        path = Path(model_path).parent / model_ckpt["skeleton_model"]
+        if not path.is_file():
+            raise UserError(f"{str(model_path)!r} was shipped with the skeleton model {path.name}, which is not "
+                            f"beside it; put it back or pass --skeleton-model PATH")
+        want = model_ckpt.get("skeleton_model_sha256")
+        if want and fmt.file_sha256(path) != want:
+            raise UserError(f"{str(path)!r} is not the skeleton model {Path(model_path).name} was trained with "
+                            f"(its sha256 differs from the one recorded); restore it or pass --skeleton-model")
+        return path
+    candidates: list[Path] = []
+    for d in model_ckpt.get("dataset_hashes", []):
+        g = Path(d["path"] if isinstance(d, dict) else d)
+        g = g if g.is_file() else model_path.parent / g.name
+        if g.is_file():
+            try:
+                with fmt.open_dataset(g, "graph") as ds:
+                    candidates += [Path(p["path"]) for p in json.loads(ds.attrs.get("parents", "[]"))
+                                   if str(p["path"]).endswith(".pt")]
+            except UserError:
+                pass
+        candidates.append(g.with_name(g.stem + ".skel.pt"))
+    for c in candidates:
+        for cand in (c, model_path.parent / c.name):
+            if cand.is_file():
+                return cand
+    raise UserError(f"no skeleton model found for {str(model_path)!r} (none recorded by its graph files or "
+                    f"beside them); pass --skeleton-model PATH, the GRAPHS.skel.pt that softgpt skeletonise "
+                    f"writes beside its output")
+
+
 def model_record(model: SoftGPT) -> dict:
     """The model part of a checkpoint dict."""
     return {"kind": CHECKPOINT_KIND, "model_config": asdict(model.config), "model": model.state_dict()}

@@ -126,7 +126,7 @@ def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None =
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.checkpoint import atomic_write, read_weights, write_weights
     from softgpt_cli.evaluate.world_model import evaluate_world_model
-    from softgpt_cli.finetune.run import resolve_skeleton
+    from softgpt_cli.worldmodel.model import resolve_skeleton
     from softgpt_cli.skeleton.train import read_checkpoint as read_skeleton_checkpoint
     from softgpt_cli.worldmodel.card import write_card
     from softgpt_cli.worldmodel.model import load_softgpt
