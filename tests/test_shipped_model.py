@@ -39,6 +39,38 @@ def card_hashes(card: Path) -> dict[str, str]:
     return dict(re.findall(r"\| `([\w.]+)` \|[^|]*\|[^|]*\| `([0-9a-f]{64})` \|", card.read_text()))
 
 
+# ---------------------------------------------------------------- the files in the repository
+def test_shipped_files_load_without_pickle_and_match_the_card():
+    from softgpt_cli.checkpoint import read_weights
+    from softgpt_cli.worldmodel.model import resolve_skeleton
+    from softgpt_cli.skeleton.train import load_skeleton_model
+    from softgpt_cli.worldmodel.model import load_softgpt
+    from softgpt_cli.worldmodel.shipped import models_dir, shipped_model
+
+    d = models_dir()
+    assert d == ROOT / "models" and shipped_model() == d / "softgpt.safetensors"
+    hashes = card_hashes(d / "README.md")
+    for name in ("softgpt.safetensors", "softgpt.json", "skeleton.safetensors", "skeleton.json"):
+        assert hashes[name] == fmt.file_sha256(d / name), name
+    for name in ("softgpt.safetensors", "skeleton.safetensors"):
+        header = safetensors_header(d / name)
+        assert header and all(v["dtype"] == "F32" for k, v in header.items() if k != "__metadata__")
+        meta = read_weights(d / name)
+        assert not {"optimizer", "scheduler", "rng", "best_state"} & set(meta)
+    model, ckpt = load_softgpt(d / "softgpt.safetensors")
+    skel = resolve_skeleton(d / "softgpt.safetensors", ckpt, None)
+    assert skel == d / "skeleton.safetensors"
+    assert load_skeleton_model(skel).config.n_skeleton == model.config.n_object_nodes == 30
+    assert ckpt["sim"]["grid"] == 32 and ckpt["sim"]["n_particles"] == 1500
+    assert sum(v.numel() * 4 for v in ckpt["model"].values()) < 20e6  # a few MB
+    test = ckpt["evaluation"]["test"]
+    assert test["split"] == "test" and test["overall"]["latent/1step_gain"] > 0  # it beats persistence
+    assert set(test["overall"]) == set(KEYS)
+    fresh = ckpt["evaluation"]["fresh"]
+    counted = [c for c, m in fresh["cells"].items() if m["frames/1step"] >= 200]
+    assert len(counted) >= 4, fresh["cells"]
+
+
 # ---------------------------------------------------------------- export-model
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
@@ -125,6 +157,24 @@ def test_a_run_with_other_physics_gets_one_warning_line(trained, capsys):
     check_sim(Models(model, skel, "cpu").ckpt, replace(sim, grid=48), model)  # pretrain recorded its data's sim
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "grid 32 -> 48" in err, err
+
+
+# ---------------------------------------------------------------- the quick recipe
+def test_the_quick_recipe_thinks_with_the_shipped_model(tmp_path):
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.pipeline.run import Pipeline
+    from softgpt_cli.worldmodel.model import load_softgpt
+    from softgpt_cli.worldmodel.shipped import sim_differences
+
+    recipe = load_recipe(ROOT / "recipes" / "quick.toml", [])
+    assert recipe.run.world_model == "shipped"
+    pipe = Pipeline(recipe, tmp_path / "run", 0, "cpu")
+    think, skel = pipe.world_model(tmp_path / "own.pt", tmp_path / "own.skel.pt")
+    assert think == ROOT / "models" / "softgpt.safetensors" and skel == ROOT / "models" / "skeleton.safetensors"
+    assert sim_differences(load_softgpt(think)[1]["sim"], recipe.sim) == []  # no warning in the main job
+    own = load_recipe(ROOT / "recipes" / "quick.toml", ["run.world_model="])
+    assert Pipeline(own, tmp_path / "run2", 0, "cpu").world_model(tmp_path / "a.pt", tmp_path / "b") == \
+        (tmp_path / "a.pt", tmp_path / "b")
 
 
 def test_the_report_shows_both_models_held_out_figures(tmp_path):

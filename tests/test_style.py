@@ -29,3 +29,6 @@ def test_the_front_page_and_package_readmes_stay_short():
     pages = [ROOT / "README.md", *sorted((ROOT / "softgpt_cli").glob("*/README.md"))]
     long = {str(p.relative_to(ROOT)): len(p.read_text()) for p in pages if len(p.read_text()) > 8000}
     assert not long, long
+    links = re.findall(r"\]\(([^)#]+)\)", (ROOT / "README.md").read_text())
+    missing = [link for link in links if "://" not in link and not (ROOT / link).exists()]
+    assert not missing, missing

@@ -251,6 +251,8 @@ class Pipeline:
         if not path.is_file():
             raise UserError(f"run.world_model {str(path)!r} does not exist; give \"shipped\", \"\" (the run's own "
                             f"pretrain) or the path of a SoftGPT checkpoint")
+        if self.recipe.run.data:
+            log(f"finetune thinks with {path} (run.world_model), not with the model this run pre-trained")
         return path, resolve_skeleton(path, load_softgpt(path)[1], None)
 
     def explore_jobs(self):

@@ -118,8 +118,9 @@ files themselves.
 {_composition_table(composition)}
 
 Splits by episode (the graph file's seeded split): {m.get('split/train_episodes', '?')} training,
-{m.get('split/valid_episodes', '?')} validation (early stopping) and {m.get('split/test_episodes', '?')}
-test episodes; the test episodes were never trained on nor used to choose the step.
+{m.get('split/valid_held_out_episodes', '?')} validation (early stopping) and
+{m.get('split/test_held_out_episodes', '?')} test episodes; the test episodes were never trained on
+nor used to choose the step.
 
 ## Held-out figures
 
@@ -159,11 +160,12 @@ def _volume_note(scale: float) -> str:
     if scale >= 1:
         return ""
     return ("Not the full volume (scale 1.0): a data run takes about an hour per 0.35 on this 2-core "
-            "machine, and the full one did not fit one working session.")
+            "machine, and the full one did not fit one working session; what the extra volume would buy "
+            "is not measured.")
 
 
 def _fresh_text(fresh: dict) -> str:
-    src = fresh.get("data_recipe_seed")
-    return (f"From `{Path(fresh['data']).name}` (sha256 `{fresh['data_sha256'][:12]}`), explored anew with seed "
-            f"{src if src is not None else '?'}, which no episode of the training data used.\n\n"
+    src = ", ".join(str(s) for s in fresh.get("data_recipe_seed") or []) or "?"
+    return (f"From `{Path(fresh['data']).name}` (sha256 `{fresh['data_sha256'][:12]}`), explored by explorers "
+            f"started anew with seed {src}, which no episode of the training data used.\n\n"
             f"{figures_table(fresh)}\n\nTargets on fresh data:\n\n" + "\n".join(target_lines(fresh)))
