@@ -121,7 +121,9 @@ def test_parts_are_kept_and_a_fresh_run_folder_runs_only_the_missing_ones(run_di
     assert res.returncode == 0, res.stderr
     sac = parts / "rolling" / "sac" / "seed0"
     assert sorted(p.name for p in sac.iterdir()) == ["evaluation.json", "part.json", "policy.log.jsonl",
-                                                     "snapshots.png"]
+                                                     "snapshots.jpg"]
+    jpeg = (sac / "snapshots.jpg").read_bytes()
+    assert jpeg[:2] == b"\xff\xd8" and len(jpeg) < 100_000  # a committed part stays small
     assert (parts / "rolling" / "references" / "seed0" / "evaluation.json").is_file()
     assert not (parts / "rolling" / "full").exists() and not (tmp_path / "study" / "report.md").exists()
     assert "stage explore" not in res.stderr  # run.data = false: no data stages

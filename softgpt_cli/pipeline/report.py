@@ -168,7 +168,8 @@ def _timing(pipe) -> list[str]:
              "| part | seconds | machine | load after | date |", "|---|---|---|---|---|"]
     for f in sorted(Path(parts).glob("*/*/seed*/part.json")):
         m = json.loads(f.read_text())
-        rows.append(f"| {m['task']}/{m['part']}/seed{m['seed']} | {sum(m['stage_seconds'].values()):.0f} | "
+        own = {k: v for k, v in m["stage_seconds"].items() if m["part"] == "references" or not k.startswith("goals/")}
+        rows.append(f"| {m['task']}/{m['part']}/seed{m['seed']} | {sum(own.values()):.0f} | "
                     f"{m['machine']} | {m['load_after']} | {m['date']} |")
     return rows
 
@@ -221,11 +222,19 @@ Did SoftGPT-full need fewer real episodes than SAC?
     else:
         learning = "(none: this recipe's run.tasks is empty, so nothing was finetuned)"
     snaps = []
-    for (task, variant, seed), summ in results.items():
-        if r.run.parts:  # the committed copy (write_part), where the run's own is gone
-            summ = {**summ, "snapshots": str(Path(r.run.parts) / task / variant / f"seed{seed}" / "snapshots.png")}
+    from softgpt_cli.pipeline.run import SNAPSHOTS
+    shown = results
+    if r.run.parts:  # a study: each task's best policy (Fig. 4), from its committed copy (write_part)
+        best: dict = {}
+        for key, summ in results.items():
+            score = summ["results"]["policy"]["mean"]["norm_inc_iou"]
+            if key[0] not in best or score > best[key[0]][0]:
+                best[key[0]] = (score, key)
+        shown = {key: {**results[key], "snapshots": str(Path(r.run.parts) / key[0] / key[1] / f"seed{key[2]}"
+                                                         / SNAPSHOTS)} for _, key in best.values()}
+    for (task, variant, seed), summ in shown.items():
         if summ.get("snapshots") and Path(summ["snapshots"]).exists():
-            dst = figs / f"snapshots_{task}_{variant}_seed{seed}.png"
+            dst = figs / f"snapshots_{task}_{variant}_seed{seed}{Path(summ['snapshots']).suffix}"
             shutil.copyfile(summ["snapshots"], dst)
             snaps.append(dst)
     timing = _timing(pipe)

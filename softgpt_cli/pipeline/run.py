@@ -12,10 +12,14 @@ Layout of RUN_DIR::
     data/graphs.h5, graphs.skel.pt skeletonise (+ the visual model)
     models/softgpt.pt              pretrain (+ softgpt.metrics.json); finetune thinks with it, or
                                    with run.world_model (the shipped one in models/, or a path)
-    goals/TASK.h5                  the task's goal bank at the recipe's sim settings (+ .png)
+    goals/TASK/seedS.h5            the goal bank of finetune seed S at the recipe's sim settings (+ .png)
     finetune/TASK/VARIANT/seedS/   policy.pt + policy.log.jsonl
-    results/TASK/...               evaluate (per policy) + learning curves
-    report.md, figures/            the report
+    results/TASK/references_seedS/ the oracle, default program and random on seed S's test goals
+    results/TASK/VARIANT_seedS/    evaluate (per policy)
+    report.md, figures/            the report (beside run.parts when that is set)
+
+run.parts keeps each finished part's small results to commit (a study that spans sessions:
+``Pipeline.part``), and ``--only`` runs some parts only.
 """
 from __future__ import annotations
 
@@ -224,13 +228,14 @@ class Pipeline:
         from softgpt_cli import __version__
         folder.mkdir(parents=True, exist_ok=True)
         stages = {k: round(v["seconds"], 1) for k, v in self.manifest["stages"].items()
-                  if k.endswith(f"/{task}/{name}/seed{seed}") or k == f"goals/{task}/seed{seed}"}
+                  if k.endswith(f"/{task}/{name}/seed{seed}")
+                  or (name == "references" and k == f"goals/{task}/seed{seed}")}  # the bank: once per seed
         log_file = self.dir / "finetune" / task / name / f"seed{seed}" / "policy.log.jsonl"
         if log_file.is_file():
             shutil.copyfile(log_file, folder / "policy.log.jsonl")
         snapshots = out / f"{task}_snapshots.png"
-        if snapshots.is_file():
-            shutil.copyfile(snapshots, folder / "snapshots.png")
+        if snapshots.is_file() and name != "references":
+            small_snapshots(snapshots, folder / SNAPSHOTS)
         atomic_write(folder / "evaluation.json", json.dumps(summary, indent=1))
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
         atomic_write(folder / "part.json", json.dumps({
@@ -271,6 +276,21 @@ def _cell(text: str) -> tuple[str, str]:
         raise UserError(f"run.cells entry {text!r} is not 'tool/shape', e.g. 'knife/ball'")
     check_pair(*parts)
     return parts[0], parts[1]
+
+
+SNAPSHOTS = "snapshots.jpg"
+"""A part's picture of its first test episode: a small JPEG, so that a committed part stays KB-sized."""
+
+
+def small_snapshots(src: Path, dst: Path, width: int = 900) -> Path:
+    """``src`` (evaluate's snapshots PNG) at most ``width`` pixels wide as a JPEG at ``dst``."""
+    from PIL import Image
+    with Image.open(src) as im:
+        im = im.convert("RGB")
+        if im.width > width:
+            im = im.resize((width, round(im.height * width / im.width)), Image.LANCZOS)
+        atomic_write(dst, lambda tmp: im.save(tmp, "JPEG", quality=80, optimize=True))
+    return dst
 
 
 def _check_only(spec: str, run) -> None:
