@@ -14,6 +14,21 @@ from softgpt_cli.evaluate import curves as cv
 from softgpt_cli.world import SHAPES, TABLE1, TOOLS
 
 
+SNAPSHOTS = "snapshots.jpg"
+"""A part's picture of its first test episode: a small JPEG, so that a committed part stays KB-sized."""
+
+
+def small_snapshots(src: Path, dst: Path, width: int = 900) -> Path:
+    """``src`` (evaluate's snapshots PNG) at most ``width`` pixels wide as a JPEG at ``dst``."""
+    from PIL import Image
+    with Image.open(src) as im:
+        im = im.convert("RGB")
+        if im.width > width:
+            im = im.resize((width, round(im.height * width / im.width)), Image.LANCZOS)
+        atomic_write(dst, lambda tmp: im.save(tmp, "JPEG", quality=80, optimize=True))
+    return dst
+
+
 def _table1(data: Path) -> str:
     with fmt.open_dataset(data, "interaction") as ds:
         comp = ds.composition()
@@ -222,7 +237,6 @@ Did SoftGPT-full need fewer real episodes than SAC?
     else:
         learning = "(none: this recipe's run.tasks is empty, so nothing was finetuned)"
     snaps = []
-    from softgpt_cli.pipeline.run import SNAPSHOTS
     shown = results
     if r.run.parts:  # a study: each task's best policy (Fig. 4), from its committed copy (write_part)
         best: dict = {}

@@ -235,6 +235,7 @@ class Pipeline:
             shutil.copyfile(log_file, folder / "policy.log.jsonl")
         snapshots = out / f"{task}_snapshots.png"
         if snapshots.is_file() and name != "references":
+            from softgpt_cli.pipeline.report import SNAPSHOTS, small_snapshots
             small_snapshots(snapshots, folder / SNAPSHOTS)
         atomic_write(folder / "evaluation.json", json.dumps(summary, indent=1))
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
@@ -276,21 +277,6 @@ def _cell(text: str) -> tuple[str, str]:
         raise UserError(f"run.cells entry {text!r} is not 'tool/shape', e.g. 'knife/ball'")
     check_pair(*parts)
     return parts[0], parts[1]
-
-
-SNAPSHOTS = "snapshots.jpg"
-"""A part's picture of its first test episode: a small JPEG, so that a committed part stays KB-sized."""
-
-
-def small_snapshots(src: Path, dst: Path, width: int = 900) -> Path:
-    """``src`` (evaluate's snapshots PNG) at most ``width`` pixels wide as a JPEG at ``dst``."""
-    from PIL import Image
-    with Image.open(src) as im:
-        im = im.convert("RGB")
-        if im.width > width:
-            im = im.resize((width, round(im.height * width / im.width)), Image.LANCZOS)
-        atomic_write(dst, lambda tmp: im.save(tmp, "JPEG", quality=80, optimize=True))
-    return dst
 
 
 def _check_only(spec: str, run) -> None:
