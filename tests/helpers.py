@@ -83,3 +83,17 @@ FINETUNE_TINY = (
 def read_log(path) -> list[dict]:
     """The rows of a finetune learning log."""
     return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+
+
+def write_graphs(path, parents, cells, episodes: int = 4, T: int = 8, attrs: dict | None = None):
+    """A finished graph file of synthetic episodes (worldmodel/synthetic.py) with ``parents`` recorded,
+    as skeletonise writes one (its skeleton model among them); ``attrs`` added at the root."""
+    from softgpt_cli.worldmodel.synthetic import episode
+    w = fmt.DatasetWriter(path, "graph", "{}", 0, fmt.parent_record(parents), {"synthetic": 1})
+    for k, v in (attrs or {}).items():
+        w.attrs[k] = v
+    for c, (tool, shape) in enumerate(cells):
+        for e in range(episodes):
+            w.write_episode(tool, shape, episode(tool, shape, T=T, K=30, seed=100 * c + e), {"seed": e})
+    w.finalize()
+    return path

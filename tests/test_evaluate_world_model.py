@@ -7,7 +7,7 @@ from click.testing import CliRunner
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.cli import cli
 from softgpt_cli.evaluate.world_model import KEYS
-from tests.helpers import write_interaction
+from tests.helpers import write_graphs, write_interaction
 
 CELLS = (("rolling-pin", "ball"), ("knife", "cuboid"))
 MICRO = ["pretrain.model.hidden=16", "pretrain.model.layers=1", "pretrain.model.heads=2", "pretrain.model.window=6",
@@ -26,18 +26,12 @@ def files(tmp_path_factory):
     from softgpt_cli.config import load_recipe
     from softgpt_cli.skeleton.config import SkeletonConfig
     from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict
-    from softgpt_cli.worldmodel.synthetic import episode
     from softgpt_cli.worldmodel.train import pretrain
 
     d = tmp_path_factory.mktemp("world_model")
     cfg = SkeletonConfig()  # 30 skeletal points, as the graphs below
     skel = save_checkpoint(d / "skel.pt", checkpoint_dict(SkeletonTrainer(build_model(64, cfg, 0), cfg), 0, {}, []))
-    graphs = d / "graphs.h5"  # what skeletonise writes: its skeleton model among the parents
-    w = fmt.DatasetWriter(graphs, "graph", "{}", 0, fmt.parent_record([skel]), {"synthetic": 1})
-    for c, (tool, shape) in enumerate(CELLS):
-        for e in range(4):
-            w.write_episode(tool, shape, episode(tool, shape, T=8, K=30, seed=100 * c + e), {"seed": e})
-    w.finalize()
+    graphs = write_graphs(d / "graphs.h5", [skel], CELLS)  # what skeletonise writes: its skeleton model a parent
     pretrain([graphs], d / "softgpt.pt", load_recipe(None, MICRO), seed=0)
     return d / "softgpt.pt", graphs, skel
 

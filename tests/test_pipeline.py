@@ -137,6 +137,12 @@ def test_parts_are_kept_and_a_fresh_run_folder_runs_only_the_missing_ones(run_di
     report = (tmp_path / "study" / "report.md").read_text()
     assert "SoftGPT-full" in report and "SAC" in report and "oracle (reference)" in report
     assert "rolling/sac/seed0" in report  # its time, as committed
+    (tmp_path / "study" / "report.md").unlink()
+    res = softgpt("run", str(TINY), "-o", str(tmp_path / "c"), *sets, "--report")  # from the parts alone
+    assert res.returncode == 0 and "stage " not in res.stderr, res.stderr
+    assert (tmp_path / "study" / "report.md").read_text().count("SoftGPT-full") >= 2
+    res = softgpt("run", str(TINY), "-o", str(tmp_path / "d"), "--report")
+    assert res.returncode == 2 and "keeps no parts" in res.stderr and res.stderr.count("\n") == 1
 
 
 @pytest.mark.parametrize("only, message", [("baking", "not one of this recipe's run.tasks"),

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from softgpt_cli.rl.sac import SAC
 from softgpt_cli.finetune.config import FinetuneConfig

@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.cli import cli
 from softgpt_cli.evaluate.world_model import KEYS
-from tests.helpers import write_interaction
+from tests.helpers import write_graphs, write_interaction
 
 ROOT = Path(__file__).resolve().parents[1]
 MICRO = ["pretrain.model.hidden=16", "pretrain.model.layers=1", "pretrain.model.heads=2", "pretrain.model.window=6",
@@ -79,7 +79,6 @@ def trained(tmp_path_factory):
     from softgpt_cli.config import load_recipe
     from softgpt_cli.skeleton.config import SkeletonConfig
     from softgpt_cli.skeleton.train import SkeletonTrainer, build_model, checkpoint_dict
-    from softgpt_cli.worldmodel.synthetic import episode
     from softgpt_cli.worldmodel.train import pretrain
 
     d = tmp_path_factory.mktemp("shipped")
@@ -88,13 +87,7 @@ def trained(tmp_path_factory):
     sim = {"preset": "cpu", "grid": 32, "n_particles": 1500}
     source = d / "interaction.h5"
     write_interaction(source, seed=0)
-    graphs = d / "graphs.h5"
-    w = fmt.DatasetWriter(graphs, "graph", "{}", 0, fmt.parent_record([source, skel]), {"synthetic": 1})
-    w.attrs["sim"] = json.dumps(sim)
-    for c, (tool, shape) in enumerate(CELLS):
-        for e in range(4):
-            w.write_episode(tool, shape, episode(tool, shape, T=8, K=30, seed=100 * c + e), {"seed": e})
-    w.finalize()
+    graphs = write_graphs(d / "graphs.h5", [source, skel], CELLS, attrs={"sim": json.dumps(sim)})
     pretrain([graphs], d / "softgpt.pt", load_recipe(None, MICRO), seed=0)
     return d / "softgpt.pt", skel, sim
 

@@ -14,8 +14,10 @@ from softgpt_cli.errors import UserError
 @click.option("--only", multiple=True, metavar="TASK[/VARIANT[/SEED]]",
               help="Run only these parts of the recipe's finetune and evaluate stages (repeatable); the "
                    "report waits for a run without --only [default: every part].")
+@click.option("--report", "report_only", is_flag=True,
+              help="Run nothing: write the report from the parts committed in run.parts [default: off].")
 @stage_options(output_help="Run folder [default: runs/RECIPE_NAME].", recipe_option=False, resume_option=False)
-def run(recipe_path, only, args):
+def run(recipe_path, only, report_only, args):
     """Explore -> skeletonise -> pretrain -> finetune -> evaluate -> report.md.
 
     Each stage is skipped when its output exists and was made from the same inputs
@@ -28,5 +30,6 @@ def run(recipe_path, only, args):
     recipe = load_recipe(recipe_path, args.sets)
     from softgpt_cli.pipeline.run import Pipeline
 
-    report = Pipeline(recipe, args.output or Path("runs") / recipe.name, args.seed, args.device, only).run()
+    run_dir = args.output or Path("runs") / recipe.name
+    report = Pipeline(recipe, run_dir, args.seed, args.device, only, report_only).run()
     click.echo(f"wrote {report}")

@@ -133,6 +133,10 @@ NOTHING_EVALUATED = "(none: this recipe's run.tasks is empty, so nothing was eva
 
 
 def _no_data(think: Path | None) -> str:
+    try:
+        think = Path(think).resolve().relative_to(Path.cwd())
+    except (TypeError, ValueError):
+        pass
     return f"(none: this recipe has no data stages of its own, run.data = false; its finetunes think with " \
            f"`{think}`, whose model card holds its data)"
 
@@ -173,9 +177,11 @@ def _world_model_on_policy(logs_dir: Path) -> str:
 def _timing(pipe) -> list[str]:
     """Seconds per stage of this run; with run.parts, per committed part (as its part.json recorded)."""
     stages = pipe.manifest["stages"]
-    rows = ["| stage | seconds (of the attempt that finished it: time before a stop or kill is not counted) |",
-            "|---|---|"] + [f"| {k} | {v['seconds']:.1f} |" for k, v in stages.items()]
-    rows.append(f"| **total** | **{sum(v['seconds'] for v in stages.values()):.1f}** |")
+    rows = []
+    if stages:  # none when the report is built from committed parts only (--report)
+        rows = ["| stage | seconds (of the attempt that finished it: time before a stop or kill is not counted) |",
+                "|---|---|"] + [f"| {k} | {v['seconds']:.1f} |" for k, v in stages.items()]
+        rows.append(f"| **total** | **{sum(v['seconds'] for v in stages.values()):.1f}** |")
     parts = pipe.recipe.run.parts
     if not parts:
         return rows

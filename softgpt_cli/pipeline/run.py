@@ -38,9 +38,14 @@ from softgpt_cli.world import cells, check_pair, get_task
 
 
 class Pipeline:
-    def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str, only: tuple[str, ...] = ()):
+    def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str, only: tuple[str, ...] = (),
+                 report_only: bool = False):
         self.recipe, self.dir, self.seed, self.device = recipe, run_dir, seed, device
-        self.only = tuple(only)
+        self.only, self.report_only = tuple(only), report_only
+        if report_only and not recipe.run.parts:
+            raise UserError("--report builds the report from run.parts; this recipe keeps no parts (run.parts = \"\")")
+        if report_only and only:
+            raise UserError("--report builds the report from every committed part; give it without --only")
         for spec in self.only:
             _check_only(spec, recipe.run)
         if not recipe.run.data and not recipe.run.world_model:
@@ -97,7 +102,7 @@ class Pipeline:
         data, graphs = d / "data" / "interaction.h5", d / "data" / "graphs.h5"
         skel = graphs.with_suffix(".skel.pt")
         model = d / "models" / "softgpt.pt"
-        if r.run.data:
+        if r.run.data and not self.report_only:
             self.data_stages(data, graphs, skel, model)
         think, think_skel = self.world_model(model, skel)
         results, references = {}, {}
@@ -106,12 +111,19 @@ class Pipeline:
                 jobs = [(task, v, s) for v in r.run.variants if self.chosen(task, v, s)]
                 if not jobs and not self.chosen(task, None, s):
                     continue
+                if self.report_only:  # only what is committed: nothing runs
+                    references[(task, s)] = self.part(task, "references", s, think, None)
+                    for _, v, _ in jobs:
+                        results[(task, v, s)] = self.part(task, v, s, think, None)
+                    continue
                 bank = self.bank_stage(task, s)
                 references[(task, s)] = self.part(task, "references", s, think, lambda: self.reference_stage(
                     task, s, bank))
                 for _, v, _ in jobs:
                     results[(task, v, s)] = self.part(task, v, s, think, lambda v=v: self.policy_stages(
                         task, v, s, bank, think, think_skel))
+        results = {k: v for k, v in results.items() if v is not None}
+        references = {k: v for k, v in references.items() if v is not None}
         if self.only:
             log(f"ran the parts chosen by --only ({', '.join(self.only)}); the report needs them all")
             return self.manifest_path
@@ -119,8 +131,9 @@ class Pipeline:
         where = Path(r.run.parts).parent if r.run.parts else d
         report = where / "report.md"
         t0 = time.perf_counter()
-        write_report(report, self, data if r.run.data else None, graphs if r.run.data else None,
-                     model if r.run.data else None, results, think, references)
+        own = r.run.data and not self.report_only
+        write_report(report, self, data if own else None, graphs if own else None, model if own else None,
+                     results, think, references)
         log(f"report: {report} ({time.perf_counter() - t0:.1f} s)")
         return report
 
@@ -199,10 +212,11 @@ class Pipeline:
                            "world_model": fmt.file_sha256(think) if think.is_file() else None}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
 
-    def part(self, task: str, name: str, seed: int, think: Path, run: Callable[[], Path]) -> dict:
+    def part(self, task: str, name: str, seed: int, think: Path, run: Callable[[], Path] | None) -> dict | None:
         """The evaluation summary of one part (a policy variant, or "references"): read from run.parts
         when a part made with the same key is there (committed by an earlier session), else run and,
-        with run.parts, copy its small results there (log, evaluation, timings)."""
+        with run.parts, copy its small results there (log, evaluation, timings). ``run`` None
+        (--report): None for a part not committed."""
         r = self.recipe
         key = self.part_key(task, name, seed, think)
         folder = Path(r.run.parts) / task / name / f"seed{seed}" if r.run.parts else None
@@ -211,6 +225,8 @@ class Pipeline:
             if done.get("key") == key:
                 log(f"[dim]{task}/{name}/seed{seed}: committed part in {folder}, not run again[/dim]")
                 return json.loads((folder / "evaluation.json").read_text())
+        if run is None:
+            return None
         t0 = time.perf_counter()
         out = run()
         summary = json.loads((out / f"{task}.json").read_text())
