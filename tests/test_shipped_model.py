@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import re
 import struct
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import pytest
@@ -140,14 +140,13 @@ def test_a_run_with_other_physics_gets_one_warning_line(trained, capsys):
 
     model, skel, _ = trained
     sim = SimConfig()
-    from dataclasses import asdict
-    ckpt = {"sim": asdict(sim)}
-    assert check_sim(ckpt, replace(sim, threads=1, horizon=20), model)  # how it runs, not what it computes
+    trained_on = asdict(sim)
+    assert check_sim(trained_on, replace(sim, threads=1, horizon=20), model)  # how it runs, not what it computes
     assert capsys.readouterr().err == ""
-    assert not check_sim(ckpt, replace(sim, E=1e4, tool_friction=0.5), model)
+    assert not check_sim(trained_on, replace(sim, E=1e4, tool_friction=0.5), model)
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith("warning:") and "E 5000.0 -> 10000.0" in err, err
-    check_sim(Models(model, skel, "cpu").ckpt, replace(sim, grid=48), model)  # pretrain recorded its data's sim
+    check_sim(Models(model, skel, "cpu").ckpt["sim"], replace(sim, grid=48), model)  # pretrain recorded it
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "grid 32 -> 48" in err, err
 
@@ -164,7 +163,7 @@ def test_the_quick_recipe_thinks_with_the_shipped_model(tmp_path):
     pipe = Pipeline(recipe, tmp_path / "run", 0, "cpu")
     think, skel = pipe.world_model(tmp_path / "own.pt", tmp_path / "own.skel.pt")
     assert think == ROOT / "models" / "softgpt.safetensors" and skel == ROOT / "models" / "skeleton.safetensors"
-    assert sim_differences(load_softgpt(think)[1]["sim"], recipe.sim) == []  # no warning in the main job
+    assert sim_differences(load_softgpt(think)[1]["sim"], asdict(recipe.sim)) == []  # no warning in the main job
     own = load_recipe(ROOT / "recipes" / "quick.toml", ["run.world_model="])
     assert Pipeline(own, tmp_path / "run2", 0, "cpu").world_model(tmp_path / "a.pt", tmp_path / "b") == \
         (tmp_path / "a.pt", tmp_path / "b")

@@ -143,7 +143,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
         raise UserError(f"{str(bank.path)!r} holds no test goals")
     if policy_path is not None:  # every input is good: warn of other physics than the world model's, once
         from softgpt_cli.worldmodel.shipped import check_sim
-        check_sim({"sim": policy.model_sim}, sim_cfg, policy.model_path)
+        check_sim(policy.model_sim, sim_cfg, policy.model_path)
     from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.render import render_sequence
     init_taichi(device, sim_cfg.deterministic, sim_cfg.threads)

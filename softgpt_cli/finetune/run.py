@@ -318,7 +318,7 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
     bank = read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before Taichi starts
     prior = ActionPrior(task, recipe.sim, recipe.finetune.residual)  # as does a program longer than T
     from softgpt_cli.worldmodel.shipped import check_sim
-    check_sim(models.ckpt, recipe.sim, model_path)  # every input is good: warn of other physics, once
+    check_sim(models.ckpt.get("sim"), recipe.sim, model_path)  # all inputs are good: warn of other physics
     # after the model files: a wrong file is refused before Taichi starts
     init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
     settings = settings_of(task, variant, recipe, seed, models.hashes)

@@ -105,6 +105,7 @@ class Pipeline:
         if r.run.data and not self.report_only:
             self.data_stages(data, graphs, skel, model)
         think, think_skel = self.world_model(model, skel)
+        self.think_sha = fmt.file_sha256(think) if think.is_file() else None  # in every part's key
         results, references = {}, {}
         for task in r.run.tasks:
             for s in r.run.seeds:
@@ -112,15 +113,15 @@ class Pipeline:
                 if not jobs and not self.chosen(task, None, s):
                     continue
                 if self.report_only:  # only what is committed: nothing runs
-                    references[(task, s)] = self.part(task, "references", s, think, None)
+                    references[(task, s)] = self.part(task, "references", s, None)
                     for _, v, _ in jobs:
-                        results[(task, v, s)] = self.part(task, v, s, think, None)
+                        results[(task, v, s)] = self.part(task, v, s, None)
                     continue
                 bank = self.bank_stage(task, s)
-                references[(task, s)] = self.part(task, "references", s, think, lambda: self.reference_stage(
+                references[(task, s)] = self.part(task, "references", s, lambda: self.reference_stage(
                     task, s, bank))
                 for _, v, _ in jobs:
-                    results[(task, v, s)] = self.part(task, v, s, think, lambda v=v: self.policy_stages(
+                    results[(task, v, s)] = self.part(task, v, s, lambda v=v: self.policy_stages(
                         task, v, s, bank, think, think_skel))
         results = {k: v for k, v in results.items() if v is not None}
         references = {k: v for k, v in references.items() if v is not None}
@@ -202,23 +203,23 @@ class Pipeline:
                 return True
         return False
 
-    def part_key(self, task: str, name: str, seed: int, think: Path) -> str:
+    def part_key(self, task: str, name: str, seed: int) -> str:
         """What a committed part must have been made with to stand for this run's: the recipe's sections
         that shape it, the part, and the world model it thought with (not file hashes of made files,
         which differ from machine to machine in float rounding)."""
         from softgpt_cli import seeds
         blob = json.dumps({"recipe": self.recipe.section_hash("sim", "goals", "finetune", "evaluate"),
                            "task": task, "part": name, "seed": seed, "seeds": seeds.VERSION,
-                           "world_model": fmt.file_sha256(think) if think.is_file() else None}, sort_keys=True)
+                           "world_model": self.think_sha}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
 
-    def part(self, task: str, name: str, seed: int, think: Path, run: Callable[[], Path] | None) -> dict | None:
+    def part(self, task: str, name: str, seed: int, run: Callable[[], Path] | None) -> dict | None:
         """The evaluation summary of one part (a policy variant, or "references"): read from run.parts
         when a part made with the same key is there (committed by an earlier session), else run and,
         with run.parts, copy its small results there (log, evaluation, timings). ``run`` None
         (--report): None for a part not committed."""
         r = self.recipe
-        key = self.part_key(task, name, seed, think)
+        key = self.part_key(task, name, seed)
         folder = Path(r.run.parts) / task / name / f"seed{seed}" if r.run.parts else None
         if folder is not None and (folder / "part.json").is_file():
             done = json.loads((folder / "part.json").read_text())

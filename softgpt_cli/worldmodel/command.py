@@ -90,9 +90,9 @@ def pretrain(inputs, args):
 @click.argument("model", type=click.Path(path_type=Path))
 @click.option("--skeleton-model", "skeleton_path", type=click.Path(path_type=Path),
               help="The Point2Skeleton its graphs were made with [default: the one its graph files record].")
-@click.option("--fresh", multiple=True, type=click.Path(path_type=Path),
+@click.option("--fresh", type=click.Path(path_type=Path),
               help="Interaction or graph file explored with another --seed, to measure generalisation on "
-                   "(repeatable) [default: none].")
+                   "[default: none].")
 @stage_options(default_output="models", output_help="Output folder: softgpt.safetensors/.json, "
                "skeleton.safetensors/.json and README.md (the model card).")
 def export_model(model, skeleton_path, fresh, args):
@@ -105,15 +105,14 @@ def export_model(model, skeleton_path, fresh, args):
     \b
       softgpt export-model runs/data/models/softgpt.pt --fresh runs/fresh/interaction.h5 -o models
     """
-    for p in (model, *fresh):
-        if not Path(p).is_file():
+    for p in (model, fresh):
+        if p is not None and not Path(p).is_file():
             raise UserError(f"{str(p)!r} does not exist")
     from softgpt_cli.worldmodel.shipped import export
 
-    meta = export(model, args.output, args.recipe(), skeleton_path, tuple(fresh), args.seed, args.device)
+    meta = export(model, args.output, args.recipe(), skeleton_path, fresh, args.seed, args.device)
     if not args.quiet:
         from softgpt_cli.evaluate.world_model import print_table
-        for name, rep in (("test split", meta["evaluation"]["test"]), *(("fresh", r) for r in
-                                                                        meta["evaluation"].get("fresh_all", []))):
+        for rep in meta["evaluation"].values():  # the test split, then the fresh data
             print_table(rep)
     click.echo(f"wrote {args.output}/softgpt.safetensors, skeleton.safetensors (+ .json) and README.md")

@@ -49,27 +49,31 @@ def world_model_path(value) -> Path:
     return Path(value)
 
 
-# ---------------------------------------------------------------- sim settings
-def data_sim(path: Path) -> dict | None:
-    """The sim settings an interaction or graph file's clouds were simulated with, or None if unknown.
+# ---------------------------------------------------------------- sim settings and lineage
+def interaction_sources(path: Path) -> list[Path]:
+    """The interaction files a data file came from: itself, or (a graph file) those among its
+    parents that are still there."""
+    from softgpt_cli import dataformat as fmt
+    with fmt.open_dataset(path, ("interaction", "graph")) as ds:
+        if ds.kind == "interaction":
+            return [Path(path)]
+        parents = json.loads(ds.attrs.get("parents", "[]"))
+    return [Path(p["path"]) for p in parents if str(p["path"]).endswith(".h5") and Path(p["path"]).is_file()]
 
-    An interaction file records them in its recipe; a graph file in its own ``sim`` attribute
-    (skeletonise copies it) or, for files made before, through the interaction file it lists
-    among its parents when that file is still there.
-    """
+
+def data_sim(path: Path) -> dict | None:
+    """The sim settings an interaction or graph file's clouds were simulated with, or None if unknown:
+    a graph file's own ``sim`` attribute (skeletonise copies it), else its interaction file's recipe."""
     from softgpt_cli import dataformat as fmt
     try:
         with fmt.open_dataset(path, ("interaction", "graph")) as ds:
             if "sim" in ds.attrs:
                 return json.loads(ds.attrs["sim"])
-            if ds.kind == "interaction":
+        for source in interaction_sources(path):
+            with fmt.open_dataset(source, "interaction") as ds:
                 return ds.recipe().get("sim")
-            parents = json.loads(ds.attrs.get("parents", "[]"))
     except UserError:
-        return None
-    for p in parents:
-        if str(p["path"]).endswith(".h5") and Path(p["path"]).is_file():
-            return data_sim(Path(p["path"]))
+        pass
     return None
 
 
@@ -81,32 +85,21 @@ def graphs_sim(paths) -> dict | None:
     return found[0]
 
 
-def sim_fields() -> set[str]:
-    """The SimConfig fields a recipe sets (not the derived ones)."""
+def sim_differences(model_sim: dict, run_sim: dict) -> list[str]:
+    """'key model -> run' for each compared field (a recipe's sim keys less UNCHECKED) that differs."""
     from dataclasses import fields
 
     from softgpt_cli.sim.config import SimConfig
-    return {f.name for f in fields(SimConfig) if f.init}
+    keys = {f.name for f in fields(SimConfig) if f.init} - set(UNCHECKED)
+    return [f"{k} {model_sim[k]} -> {run_sim[k]}" for k in sorted(keys)
+            if k in model_sim and k in run_sim and model_sim[k] != run_sim[k]]
 
 
-def sim_differences(model_sim: dict, sim_cfg) -> list[str]:
-    """'key model -> run' for each compared sim field where the run's settings differ from the model's."""
+def check_sim(model_sim: dict | None, sim_cfg, model_path) -> bool:
+    """Warn in one line when ``sim_cfg`` differs from ``model_sim``, the sim settings a model was
+    trained on; returns whether they agree (True too when the model does not record them)."""
     from dataclasses import asdict
-    run = asdict(sim_cfg)
-    out = []
-    for key in sorted(sim_fields() - set(UNCHECKED)):
-        if key in model_sim and model_sim[key] != run[key]:
-            out.append(f"{key} {model_sim[key]} -> {run[key]}")
-    return out
-
-
-def check_sim(ckpt: dict, sim_cfg, model_path) -> bool:
-    """Warn in one line when ``sim_cfg`` differs from the sim settings ``ckpt`` was trained on;
-    returns whether they agree (True too when the model does not record them)."""
-    model_sim = ckpt.get("sim")
-    if not model_sim:
-        return True
-    diff = sim_differences(model_sim, sim_cfg)
+    diff = sim_differences(model_sim, asdict(sim_cfg)) if model_sim else []
     if diff:
         from softgpt_cli.console import warn
         warn(f"this run's sim settings differ from those {Path(model_path).name} was trained on "
@@ -115,23 +108,20 @@ def check_sim(ckpt: dict, sim_cfg, model_path) -> bool:
 
 
 # ---------------------------------------------------------------- export
-def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None = None, fresh: tuple = (),
+def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None = None, fresh: Path | None = None,
            seed: int = 0, device: str = "cpu") -> dict:
     """Ship a finished pretrain checkpoint: write it and its skeleton model into ``out_dir`` as
-    the two pairs, measure the shipped files on the model's own test split and on ``fresh`` data
-    files (explored with another seed), record those figures in softgpt.json and write the card.
-    Returns softgpt.json's content. Every input is checked before anything is written."""
-    import json
-
+    the two pairs, measure the shipped files on the model's own test split and on the ``fresh``
+    data file (explored with another seed), record those figures in softgpt.json and write the
+    card. Returns softgpt.json's content. Every input is checked before anything is written."""
     from softgpt_cli import dataformat as fmt
-    from softgpt_cli.checkpoint import atomic_write, read_weights, write_weights
+    from softgpt_cli.checkpoint import atomic_write, write_weights
     from softgpt_cli.evaluate.world_model import evaluate_world_model
-    from softgpt_cli.worldmodel.model import resolve_skeleton
     from softgpt_cli.skeleton.train import read_checkpoint as read_skeleton_checkpoint
     from softgpt_cli.worldmodel.card import write_card
-    from softgpt_cli.worldmodel.model import load_softgpt
+    from softgpt_cli.worldmodel.model import load_softgpt, resolve_skeleton
 
-    model, ckpt = load_softgpt(model_path)
+    _, ckpt = load_softgpt(model_path)
     if not ckpt.get("complete", True):
         raise UserError(f"{str(model_path)!r} is a pretrain run that has not finished; finish it first "
                         f"(rerun the same softgpt pretrain)")
@@ -140,18 +130,19 @@ def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None =
     if not graphs or missing:
         raise UserError(f"the graph files {str(model_path)!r} was trained on are needed to measure it on its test "
                         f"split and to count its data; not found: {', '.join(missing) or 'none recorded'}")
-    trained = _explore_seeds(graphs)
-    for f in fresh:
-        if _explore_seeds([Path(f)]) & trained:
-            raise UserError(f"{str(f)!r} was explored with a seed of the training data ({sorted(trained)}); fresh "
-                            f"data must come from another --seed")
-        theirs, ours = data_sim(Path(f)), ckpt.get("sim") or graphs_sim(graphs)
-        if theirs and ours and theirs != ours:
-            from softgpt_cli.sim.config import SimConfig
-            diff = sim_differences(ours, SimConfig(**{k: v for k, v in theirs.items() if k in sim_fields()}))
-            if diff:
-                raise UserError(f"{str(f)!r} was simulated with other sim settings than the training data "
-                                f"({'; '.join(diff[:4])}); fresh data must share the model's physics")
+    sim = ckpt.get("sim") or graphs_sim(graphs)
+    fresh_seeds: list[int] = []
+    if fresh is not None:
+        trained = _explore_seeds(graphs)
+        fresh_seeds = sorted(_explore_seeds([Path(fresh)]))
+        if set(fresh_seeds) & trained:
+            raise UserError(f"{str(fresh)!r} was explored with a seed of the training data ({sorted(trained)}); "
+                            f"fresh data must come from another --seed")
+        theirs = data_sim(Path(fresh))
+        diff = sim_differences(sim, theirs) if sim and theirs else []
+        if diff:
+            raise UserError(f"{str(fresh)!r} was simulated with other sim settings than the training data "
+                            f"({'; '.join(diff[:4])}); fresh data must share the model's physics")
     skel_path = resolve_skeleton(Path(model_path), ckpt, skeleton_path)
     skel = read_skeleton_checkpoint(skel_path)
     out_dir = Path(out_dir)
@@ -161,41 +152,32 @@ def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None =
 
     skel_out, _ = write_weights({**skel, "source": fmt.parent_record([skel_path])[0]}, out_dir / SKELETON_FILE)
     with fmt.open_dataset(graphs[0], "graph") as ds:
+        composition = ds.composition()
         data = {"graphs": fmt.parent_record(graphs), "git_commit": ds.attrs.get("git_commit"),
-                "composition": {f"{t}/{s}": c for (t, s), c in ds.composition().items()}}
-    meta = {**ckpt, "sim": ckpt.get("sim") or graphs_sim(graphs), "data": data,
-            "skeleton_model": skel_out.name, "skeleton_model_sha256": fmt.file_sha256(skel_out),
-            "source": fmt.parent_record([model_path])[0]}
+                "composition": {f"{t}/{s}": c for (t, s), c in composition.items()}}
+    meta = {**ckpt, "sim": sim, "data": data, "skeleton_model": skel_out.name,
+            "skeleton_model_sha256": fmt.file_sha256(skel_out), "source": fmt.parent_record([model_path])[0]}
     model_out, json_out = write_weights(meta, out_dir / SOFTGPT_FILE)
 
-    # measured on the shipped files, as a user loads them
+    # measured on the shipped files, as a user loads them; then recorded beside the weights
     evaluation = {"test": evaluate_world_model(model_out, graphs[0], None, recipe, seed, device, split="test")}
-    for f in fresh:
-        rep = evaluate_world_model(model_out, Path(f), None, recipe, seed, device)
-        rep["data_recipe_seed"] = sorted(_explore_seeds([Path(f)]))
-        evaluation.setdefault("fresh", rep)  # the card shows the first; all are kept
-        evaluation.setdefault("fresh_all", []).append(rep)
-    shipped = read_weights(model_out)
-    meta_out = {k: v for k, v in json.loads(json_out.read_text()).items()}
-    meta_out["evaluation"] = evaluation
+    if fresh is not None:
+        evaluation["fresh"] = {**evaluate_world_model(model_out, Path(fresh), None, recipe, seed, device),
+                               "data_recipe_seed": fresh_seeds}
+    meta_out = {**json.loads(json_out.read_text()), "evaluation": evaluation}
     atomic_write(json_out, json.dumps(meta_out, indent=1, sort_keys=True) + "\n")
-    params = {SOFTGPT_FILE: sum(v.numel() for v in shipped["model"].values()),
-              SKELETON_FILE: sum(v.numel() for v in read_weights(skel_out)["model"].values())}
-    comp = {tuple(k.split("/")): v for k, v in data["composition"].items()}
-    write_card(out_dir, meta_out, comp, params)
+    params = {SOFTGPT_FILE: sum(v.numel() for v in ckpt["model"].values()),
+              SKELETON_FILE: sum(v.numel() for v in skel["model"].values())}
+    write_card(out_dir, meta_out, composition, params)
     return meta_out
 
 
 def _explore_seeds(paths) -> set:
-    """The explore seeds of data files (an interaction file's, or a graph file's parents')."""
+    """The explore seeds of data files (an interaction file's own, a graph file's sources')."""
     from softgpt_cli import dataformat as fmt
     out = set()
     for p in paths:
-        with fmt.open_dataset(p, ("interaction", "graph")) as ds:
-            if ds.kind == "interaction":
+        for source in interaction_sources(Path(p)):
+            with fmt.open_dataset(source, "interaction") as ds:
                 out.add(int(ds.attrs.get("seed", -1)))
-                continue
-            parents = json.loads(ds.attrs.get("parents", "[]"))
-        h5 = [Path(q["path"]) for q in parents if str(q["path"]).endswith(".h5") and Path(q["path"]).is_file()]
-        out |= _explore_seeds(h5)
     return out
