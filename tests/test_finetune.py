@@ -55,6 +55,11 @@ def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, finetun
     for r in contact:
         assert r["wm/1step_model_sum"] >= 0 and r["wm/1step_persistence_sum"] >= 0
         assert r["wm/1step_frames"] <= r["steps"] and "wm/2step_frames" in r  # think_horizon 2
+    # the imagined against the real H-step returns, for the variants that value imagined steps (item 4)
+    for r in contact:
+        assert ("think/starts" in r) == VARIANTS[variant].reward_model
+        if VARIANTS[variant].reward_model:
+            assert r["think/starts"] == r["steps"] - 2 + 1 and r["think/abs_gap_sum"] >= 0
 
     policy = load_policy(out)
     assert (policy.task, policy.variant, policy.episodes) == ("rolling", variant, 2)

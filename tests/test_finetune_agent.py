@@ -340,3 +340,39 @@ def test_thinking_with_the_transformer_cache_gives_the_rollouts_and_values_of_th
             assert whole is None or cached.kv is not None
             prefix = dyn.prefix(cached, t)
             assert (prefix is None) == (t == 0) and (t == 0 or torch.equal(prefix.tokens, cached.tokens[:, :t]))
+
+
+def test_return_gap_compares_imagined_with_real_returns_step_by_step():
+    """Issue #28 item 4: an untrained SoftGPT imagines no change (its last layer is zero), so the
+    imagined return from s_t is sum_k gamma^(k-1) 2 eta(eps_t), against the real
+    sum_k gamma^(k-1) (r_{t+k-1} + eta(eps_{t+k})); with eta the mean latent both are known exactly."""
+    import types
+
+    from softgpt_cli.finetune.latent import return_gap
+    from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
+
+    rng = np.random.default_rng(0)
+    T, K, H, gamma = 5, 6, 2, 0.9
+    ep = {"skeleton": rng.random((T + 1, K, 3), dtype=np.float32),
+          "radius": rng.random((T + 1, K), dtype=np.float32) * 0.05,
+          "link": rng.integers(0, K, (T + 1, K)), "pose": rng.random((T + 1, 8), dtype=np.float32),
+          "contact": np.ones(T, bool), "tool": np.int64(0)}
+    torch.manual_seed(0)
+    model = SoftGPT(SoftGPTConfig(hidden=16, layers=1, heads=2, window=4, n_object_nodes=K)).train()
+    agent = types.SimpleNamespace(gamma=gamma, eta=lambda eps, goal: eps.mean(-1) + goal.mean(-1))
+    goal, rewards = rng.random(K * 16, dtype=np.float32), rng.random(T).tolist()
+    gap = return_gap(model, agent, ep, rewards, goal, H)
+    assert model.training  # its mode is restored
+    with torch.no_grad():
+        eta = (model.state_embedding(torch.as_tensor(ep["skeleton"]), torch.as_tensor(ep["radius"]),
+                                     torch.as_tensor(ep["link"])).mean(-1) + goal.mean()).double().numpy()
+    disc = gamma ** np.arange(H)
+    starts = range(T - H + 1)
+    real = [disc @ (np.array(rewards[t:t + H]) + eta[t + 1:t + H + 1]) for t in starts]
+    imagined = [disc @ (2 * np.full(H, eta[t])) for t in starts]
+    assert gap["think/starts"] == T - H + 1
+    np.testing.assert_allclose(gap["think/real_sum"], sum(real), rtol=1e-4)
+    np.testing.assert_allclose(gap["think/imagined_sum"], sum(imagined), rtol=1e-4)
+    np.testing.assert_allclose(gap["think/abs_gap_sum"], sum(abs(i - r) for i, r in zip(imagined, real)), rtol=1e-4)
+    modelled = sum(disc @ (2 * eta[t + 1:t + H + 1]) for t in starts)
+    np.testing.assert_allclose(gap["think/reward_model_sum"], modelled, rtol=1e-4)

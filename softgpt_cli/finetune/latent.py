@@ -127,6 +127,45 @@ def train_world_model(model, optimizer, episodes: list[dict], steps: int, batch_
     return logs
 
 
+def return_gap(model, agent, graphs: dict, rewards: list[float], goal_eps: np.ndarray, horizon: int) -> dict:
+    """Imagined against real H-step returns on one finished real episode (sums over its starts).
+
+    From each real state s_t with t + H <= T the world model rolls out open loop on the real tool
+    poses (worldmodel.metrics.OpenLoop, the model in eval mode as in the wm/* columns). Real:
+    sum_k gamma^(k-1) (r_{t+k-1} + eta(eps_{t+k})), what the real steps earn in the critic's target;
+    imagined: sum_k gamma^(k-1) 2 eta(eps~_{t+k}), what thinking credits the same steps
+    (ThinkingSAC.values); reward_model: the imagined formula on the real latents. So
+    |imagined - reward_model| is the dynamics' share of the gap and |reward_model - real| the
+    reward model's own.
+    """
+    from softgpt_cli.worldmodel.graph import ShiftedDataset
+    from softgpt_cli.worldmodel.metrics import OpenLoop
+    was_training = model.training
+    model.eval()
+    dev = next(model.parameters()).device
+    with torch.no_grad():
+        rollouts = OpenLoop(model, ShiftedDataset([graphs], model.config.window, dev), horizon)
+        H, T = rollouts.H, len(rewards)
+        goal = torch.as_tensor(goal_eps, device=dev)
+        eta_real = agent.eta(rollouts.z[0, 1:].flatten(-2), goal.expand(T, -1))  # (T,): eta(eps_{t+1})
+        eta_pred = torch.zeros(T, H, device=dev)  # eta(eps~_{t+h}) of the rollout from s_t
+        for t, h, pred in rollouts:
+            if t + H <= T:
+                eta_pred[t, h - 1] = agent.eta(pred[0].flatten(-2), goal)
+    disc = agent.gamma ** np.arange(H)
+    r = np.asarray(rewards, np.float64)
+    e_real, e_pred = eta_real.double().cpu().numpy(), eta_pred.double().cpu().numpy()
+    sums = dict.fromkeys(("real", "imagined", "reward_model", "abs_gap", "abs_reward_gap"), 0.0)
+    for t in range(T - H + 1):
+        real = float(disc @ (r[t:t + H] + e_real[t:t + H]))
+        imagined, modelled = float(disc @ (2 * e_pred[t])), float(disc @ (2 * e_real[t:t + H]))
+        for k, v in (("real", real), ("imagined", imagined), ("reward_model", modelled),
+                     ("abs_gap", abs(imagined - real)), ("abs_reward_gap", abs(modelled - real))):
+            sums[k] += v
+    model.train(was_training)
+    return {"think/starts": max(0, T - H + 1), **{f"think/{k}_sum": round(v, 6) for k, v in sums.items()}}
+
+
 def pose_fn(scenes):
     """The scenes' action -> next-pose mapping as a batched torch function (every scene's is the same)."""
     tool, scale = scenes.call("tool")[0], scenes.call("scale")[0]

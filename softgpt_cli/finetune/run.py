@@ -221,6 +221,10 @@ class Finetuner:
                                            self.recipe.pretrain)
         graphs = graph_episode(ep.frames, ep.poses, ep.contacts, self.tool) if ep.contacts else None
         wm_row = self.world_model_error(graphs) if graphs is not None else {}
+        if graphs is not None and agent.reward_model is not None:  # the variants that value imagined steps
+            from softgpt_cli.finetune.latent import return_gap
+            wm_row |= return_gap(self.world_model if self.world_model is not None else self.pretrained, agent,
+                                 graphs, [s[2] for s in ep.steps], ep.goal_eps, ft.think_horizon)
         if self.world_model is not None and graphs is not None:
             self.graph_episodes.append(graphs)
         self.wall += collect_time + time.perf_counter() - t0

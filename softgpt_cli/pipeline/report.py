@@ -151,25 +151,32 @@ def _shipped_figures(think: Path | None) -> str:
 def _world_model_on_policy(logs_dir: Path) -> str:
     """Per task and variant: the latent gain over persistence of the world model the variant thinks
     with (sac, s: the pre-trained one) on the policy's own real episodes, each measured before the
-    model trained on it (finetune's wm/* log columns), summed over episodes and seeds."""
+    model trained on it (finetune's wm/* log columns), summed over episodes and seeds; and for the
+    variants with a reward model, how far the H-step return thinking credits (open loop on the real
+    poses) is from the real one (think/* columns, finetune.latent.return_gap)."""
     sums: dict = {}
     for log in sorted(Path(logs_dir).rglob("*.log.jsonl")):
         for row in cv.read_log(log):
             key = (row.get("task"), row.get("variant"))
             for k, v in row.items():
-                if k.startswith("wm/"):
+                if k.startswith(("wm/", "think/")):
                     sums.setdefault(key, {}).setdefault(k, 0.0)
                     sums[key][k] += v
     if not sums:
         return "(no finetune log records it)"
-    horizons = sorted({int(k.split("/")[1].split("step")[0]) for d in sums.values() for k in d})
+    horizons = sorted({int(k.split("/")[1].split("step")[0]) for d in sums.values() for k in d if k.startswith("wm/")})
     head = "| task | variant | " + " | ".join(f"latent gain, {h} step{'s' * (h > 1)} (frames)" for h in horizons)
-    lines = [head + " |", "|---|---|" + "---|" * len(horizons)]
+    head += " | H-step return: real, imagined, mean abs gap (reward model's share) (starts)"
+    lines = [head + " |", "|---|---|" + "---|" * (len(horizons) + 1)]
     for (task, variant), d in sorted(sums.items()):
         cells = []
         for h in horizons:
             m, p, n = d.get(f"wm/{h}step_model_sum"), d.get(f"wm/{h}step_persistence_sum"), d.get(f"wm/{h}step_frames")
             cells.append(f"{100 * (1 - m / p):+.1f}% ({int(n)})" if p else "n/a")
+        n = d.get("think/starts", 0)
+        mean = {k: d.get(f"think/{k}_sum", 0.0) / max(n, 1) for k in ("real", "imagined", "abs_gap", "abs_reward_gap")}
+        cells.append(f"{mean['real']:.3f}, {mean['imagined']:.3f}, {mean['abs_gap']:.3f} ({mean['abs_reward_gap']:.3f})"
+                     f" ({int(n)})" if n else "not logged")
         lines.append(f"| {task} | {cv.LABELS.get(variant, variant)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -280,7 +287,10 @@ softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platfor
 
 {learning}
 
-World model on the policy's own contact frames (a positive gain: better than persistence):
+World model on the policy's own contact frames (a positive gain: better than persistence), and the
+H-step return thinking credits from each real state (open loop on the real tool poses: 2 eta on the
+imagined latents) against the real one (r + eta on the real latents), mean per start; the reward
+model's share is the gap with the real latents in place of the imagined ones:
 
 {_world_model_on_policy(Path(r.run.parts) if r.run.parts else d / "finetune") if r.run.tasks else ""}
 

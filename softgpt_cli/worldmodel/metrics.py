@@ -36,21 +36,46 @@ def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
     return summarise([rollout_totals(model, data, horizon)])
 
 
+class OpenLoop:
+    """The open-loop rollouts of a set of episodes (what thinking does, on real tool poses).
+
+    ``z`` (E, T+1, K, H) holds the real latents; iterating yields ``(t, h, eps~_{t+h})`` (E, K, H)
+    for every start t and h = 1..H with t + h within the padded episodes, in order of t then h.
+    Callers run it under ``torch.no_grad()`` with the model in the mode they want (``eval``)."""
+
+    def __init__(self, model: SoftGPT, data: ShiftedDataset, horizon: int):
+        self.model, self.data = model, data
+        self.H = max(1, min(horizon, model.config.window))
+        self.z = model.encode_objects(data.skeleton, data.radius, data.link)  # (E, T+1, K, H): the latents
+        self.g_real, self.obj_real = model.encode_scene(self.z[:, :-1], data.link[:, :-1], data.pose[:, 1:],
+                                                        data.tool.unsqueeze(1))  # (E, T, H), (E, T, K, H)
+
+    def __iter__(self):
+        model, link, pose, tool, z = self.model, self.data.link, self.data.pose, self.data.tool, self.z
+        W, H, T1 = model.config.window, self.H, z.shape[1]
+        for t in range(T1 - 1):
+            c0 = max(0, t + H - W)
+            seq = self.g_real[:, c0:t + 1]  # (E, t+1-c0, H): the real history up to G(p_{t+1}, s_t)
+            pred = model.step(z[:, t], self.obj_real[:, t], model.transformer(seq)[:, -1])  # (E, K, H): eps~_{t+1}
+            for h in range(1, H + 1):
+                if t + h > T1 - 1:
+                    break
+                if h > 1:  # think: the prediction re-enters between the two graph layers
+                    pred, seq = model.imagine(pred, link[:, t], pose[:, t + h], tool, seq)
+                yield t, h, pred
+
+
 @torch.no_grad()
 def rollout_totals(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
     """Summed errors and counts of the contact rollouts of ``data``:
     {"horizon": H, "sums": {key: float}, "counts": {h: rollouts}} (see ``summarise``)."""
     was_training = model.training
     model.eval()
-    W = model.config.window
-    H = max(1, min(horizon, W))
-    skel, rad, link, pose = data.skeleton, data.radius, data.link, data.pose  # (E, T+1, ...)
-    lengths, contact, tool = data.lengths, data.contact, data.tool  # (E,), (E, T), (E,)
-    E, T1 = skel.shape[:2]
+    rollouts = OpenLoop(model, data, horizon)
+    H, z = rollouts.H, rollouts.z
+    skel, rad = data.skeleton, data.radius  # (E, T+1, ...)
+    lengths, contact = data.lengths, data.contact  # (E,), (E, T)
     truth = _nodes(skel, rad)  # (E, T+1, K, 4)
-    z = model.encode_objects(skel, rad, link)  # (E, T+1, K, H): the latents
-    g_real, obj_real = model.encode_scene(z[:, :-1], link[:, :-1], pose[:, 1:],
-                                          tool.unsqueeze(1))  # (E, T, H), (E, T, K, H)
     decoded = _nodes(*model.decode(z))  # (E, T+1, K, 4)
     recon = chamfer(decoded, truth)  # (E, T+1)
     sums: dict[str, float] = {}
@@ -59,27 +84,19 @@ def rollout_totals(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
     def add(key, values, keep):
         sums[key] = sums.get(key, 0.0) + float((values * keep).sum())
 
-    for t in range(T1 - 1):
-        c0 = max(0, t + H - W)
-        seq = g_real[:, c0:t + 1]  # (E, t+1-c0, H): the real history up to G(p_{t+1}, s_t)
-        pred = model.step(z[:, t], obj_real[:, t], model.transformer(seq)[:, -1])  # (E, K, H): eps~_{t+1}
-        for h in range(1, H + 1):
-            if t + h > T1 - 1:
-                break
-            if h > 1:  # think: the prediction re-enters between the two graph layers
-                pred, seq = model.imagine(pred, link[:, t], pose[:, t + h], tool, seq)
-            if h not in counts:
-                continue
-            keep = ((t + h <= lengths) & (contact[:, t:t + h].sum(1) > 0)).float()  # (E,)
-            counts[h] += int(keep.sum())
-            true_z, true_nodes = z[:, t + h], truth[:, t + h]
-            add(f"latent/{h}step_model", ((pred - true_z) ** 2).mean((-1, -2)), keep)
-            add(f"latent/{h}step_persistence", ((z[:, t] - true_z) ** 2).mean((-1, -2)), keep)
-            predicted = model.decode_prediction(pred, z[:, t], skel[:, t], rad[:, t])  # from the last real s_t
-            add(f"skeleton/{h}step_model", chamfer(_nodes(*predicted), true_nodes), keep)
-            add(f"skeleton/{h}step_persistence", chamfer(truth[:, t], true_nodes), keep)
-            add(f"skeleton/{h}step_persistence_decoded", chamfer(decoded[:, t], true_nodes), keep)
-            add(f"skeleton/{h}step_recon_floor", recon[:, t + h], keep)
+    for t, h, pred in rollouts:
+        if h not in counts:
+            continue
+        keep = ((t + h <= lengths) & (contact[:, t:t + h].sum(1) > 0)).float()  # (E,)
+        counts[h] += int(keep.sum())
+        true_z, true_nodes = z[:, t + h], truth[:, t + h]
+        add(f"latent/{h}step_model", ((pred - true_z) ** 2).mean((-1, -2)), keep)
+        add(f"latent/{h}step_persistence", ((z[:, t] - true_z) ** 2).mean((-1, -2)), keep)
+        predicted = model.decode_prediction(pred, z[:, t], skel[:, t], rad[:, t])  # from the last real s_t
+        add(f"skeleton/{h}step_model", chamfer(_nodes(*predicted), true_nodes), keep)
+        add(f"skeleton/{h}step_persistence", chamfer(truth[:, t], true_nodes), keep)
+        add(f"skeleton/{h}step_persistence_decoded", chamfer(decoded[:, t], true_nodes), keep)
+        add(f"skeleton/{h}step_recon_floor", recon[:, t + h], keep)
     model.train(was_training)
     return {"horizon": H, "sums": sums, "counts": counts}
 
