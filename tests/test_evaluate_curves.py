@@ -58,3 +58,37 @@ def test_compare_cli_writes_plot_and_table(tmp_path):
 def test_compare_without_logs_is_a_clear_error(tmp_path):
     res = CliRunner().invoke(cli, ["evaluate", "--compare", str(tmp_path), "-o", str(tmp_path / "o")])
     assert res.exit_code == 2 and "no finetune learning logs" in res.output
+
+
+def test_warm_up_episodes_before_the_first_update_do_not_count(tmp_path):
+    """Episodes acted before any gradient update (random around the program) can score high by luck;
+    a curve starts at the first episode after an update, so they cannot cross the threshold."""
+    d = tmp_path / "rolling" / "sac" / "seed0"
+    d.mkdir(parents=True)
+    rows = [{"episode": e, "task": "rolling", "variant": "sac", "seed": 0, "updates": 0 if e < 2 else 8 * e,
+             "norm_inc_iou": 1.0 if e < 3 else 0.1} for e in range(30)]
+    (d / "policy.log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    (curve,) = cv.collect([tmp_path])
+    # episode index 2 is the first with updates at its end; index 3 (number 4) the first acted after them
+    assert curve.episodes[0] == 4 and curve.values.max() == 0.1
+    row = cv.episodes_to_threshold([curve], 0.5)["rolling"]["sac"]
+    assert row["episodes"] is None and row["auc"] == pytest.approx(0.1)
+
+
+def test_the_paper_table_checks_each_claim_on_the_measured_tasks(tmp_path):
+    from softgpt_cli.pipeline.report import paper_against_here
+
+    write_logs(tmp_path, episodes=100)
+    curves = cv.collect([tmp_path])
+    table = cv.episodes_to_threshold(curves, 0.6, window=1)
+    score = {"sac": 0.4, "s": 0.45, "sr": 0.5, "full": 0.7}
+    results = {("rolling", v, s): {"results": {"policy": {"mean": {"norm_inc_iou": score[v] + 0.01 * s}}}}
+               for v in score for s in (0, 1, 2)}
+    text = paper_against_here(curves, table, results, ("rolling", "cutting"))
+    faster, higher = text.splitlines()[3], text.splitlines()[4]
+    # full's 1 - exp(-0.1 e) reaches 0.6 at episode 10, SAC's (0.05) at 19, s's and sr's at 14 and 12:
+    # not twice as fast as any of them, so the claim does not hold on this task
+    assert "rolling 19/14/12/10, area x1.12" in faster
+    assert "| no (0 of 1 tasks) so far (1 of 2 tasks measured) |" in faster
+    assert "rolling 0.71 +- 0.01 (3 seeds) vs SoftGPT-sr 0.51 +- 0.01 (3 seeds)" in higher
+    assert "pending (1 of 2 tasks)" in text.splitlines()[-1]

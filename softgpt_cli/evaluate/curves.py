@@ -3,8 +3,15 @@
 Reads finetune learning logs (one JSON row per episode), groups them by task
 and variant, and draws the normalized incremental IoU against real episodes
 (mean and a min-max band over seeds). The table gives the real episodes each
-variant needs before its seed-mean curve first reaches a threshold, and the
-ratio to ``sac``.
+variant needs before its seed-mean curve first reaches a threshold, the ratio to
+``sac``, and the area under the curve (the mean value over the episodes, the
+sample-efficiency figure that does not hinge on one crossing).
+
+A curve starts at its first episode acted after a gradient update: the warm-up
+episodes before ``learning_starts`` act at random around the residual policy's program
+and say nothing about learning. An episode's value varies by about +-0.3 from goal to
+goal, so the curve is a centred mean of ``WINDOW`` episodes; the report shows how the
+crossing moves with the window.
 """
 from __future__ import annotations
 
@@ -19,6 +26,8 @@ from softgpt_cli.errors import UserError
 VARIANTS = ("sac", "s", "sr", "full")
 LABELS = {"sac": "SAC", "s": "SoftGPT-s", "sr": "SoftGPT-sr", "full": "SoftGPT-full"}
 METRIC = "norm_inc_iou"
+WINDOW = 20
+"""Episodes in a learning curve's centred moving mean (the table's and the plot's)."""
 
 
 @dataclass(frozen=True)
@@ -26,8 +35,8 @@ class Curve:
     task: str
     variant: str
     seed: int
-    episodes: np.ndarray
-    values: np.ndarray
+    episodes: np.ndarray  # (E,) 1-based real episode numbers, from the first learning one
+    values: np.ndarray  # (E,) METRIC per episode
     path: str
 
 
@@ -71,20 +80,30 @@ def collect(paths: list[Path]) -> list[Curve]:
         if not rows:
             continue
         task, variant, seed = _meta_for(lp, rows)
+        rows = rows[_first_learning(rows):]
         curves.append(Curve(task, variant, seed, np.array([r["episode"] + 1 for r in rows]),
                             np.array([r[METRIC] for r in rows], float), str(lp)))
     return curves
 
 
+def _first_learning(rows: list[dict]) -> int:
+    """Index of the first row acted after a gradient update (0 for logs without update counts)."""
+    if "updates" not in rows[0]:
+        return 0
+    return next((i for i in range(1, len(rows)) if rows[i - 1]["updates"] > 0), 0)
+
+
 def smooth(v: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average (the first points average what exists so far)."""
+    """Centred moving average over ``window`` episodes (fewer at the ends): unlike a trailing one it
+    does not lag a rising curve, which would add the same delay to every variant's crossing and
+    pull their ratio towards 1."""
     c = np.cumsum(np.insert(v, 0, 0.0))
-    idx = np.arange(1, len(v) + 1)
-    lo = np.maximum(0, idx - window)
-    return (c[idx] - c[lo]) / (idx - lo)
+    idx = np.arange(len(v))
+    lo, hi = np.maximum(0, idx - window // 2), np.minimum(len(v), idx + window - window // 2)
+    return (c[hi] - c[lo]) / (hi - lo)
 
 
-def group(curves: list[Curve], task: str, variant: str, window: int):
+def group(curves: list[Curve], task: str, variant: str, window: int = WINDOW):
     """Seed-aligned (episodes, mean, min, max) of one task and variant, or None."""
     cs = [c for c in curves if c.task == task and c.variant == variant]
     if not cs:
@@ -94,8 +113,9 @@ def group(curves: list[Curve], task: str, variant: str, window: int):
     return cs[0].episodes[:n], vals.mean(0), vals.min(0), vals.max(0), len(cs)
 
 
-def episodes_to_threshold(curves: list[Curve], threshold: float, window: int = 5) -> dict:
-    """{task: {variant: {"episodes": first episode reaching it or None, "ratio_to_sac", "seeds", "final"}}}."""
+def episodes_to_threshold(curves: list[Curve], threshold: float, window: int = WINDOW) -> dict:
+    """{task: {variant: {"episodes": first episode reaching it or None, "ratio_to_sac", "seeds", "final",
+    "auc", "auc_seeds" (each seed's), "auc_ratio_to_sac", "window"}}}."""
     table: dict = {}
     for task in sorted({c.task for c in curves}):
         row = {}
@@ -105,16 +125,20 @@ def episodes_to_threshold(curves: list[Curve], threshold: float, window: int = 5
                 continue
             ep, mean, _, _, n_seeds = g
             hit = np.nonzero(mean >= threshold)[0]
+            n = len(ep)
+            aucs = [float(c.values[:n].mean()) for c in curves if c.task == task and c.variant == v]
             row[v] = {"episodes": int(ep[hit[0]]) if len(hit) else None, "seeds": n_seeds,
-                      "final": float(mean[-1]), "max_episodes": int(ep[-1])}
-        base = row.get("sac", {}).get("episodes")
+                      "final": float(mean[-1]), "max_episodes": int(ep[-1]), "window": window,
+                      "auc": float(np.mean(aucs)), "auc_seeds": [round(a, 4) for a in aucs]}
+        base, base_auc = row.get("sac", {}).get("episodes"), row.get("sac", {}).get("auc")
         for v, r in row.items():
             r["ratio_to_sac"] = (r["episodes"] / base) if (base and r["episodes"]) else None
+            r["auc_ratio_to_sac"] = r["auc"] / base_auc if base_auc else None
         table[task] = row
     return table
 
 
-def plot(curves: list[Curve], path: Path, threshold: float, window: int = 5) -> Path:
+def plot(curves: list[Curve], path: Path, threshold: float, window: int = WINDOW) -> Path:
     """One panel per task: mean and min-max band over seeds of each variant."""
     import matplotlib
     matplotlib.use("Agg")
@@ -144,11 +168,14 @@ def plot(curves: list[Curve], path: Path, threshold: float, window: int = 5) -> 
 
 
 def table_markdown(table: dict, threshold: float) -> str:
-    lines = [f"| task | variant | seeds | episodes to reach {threshold} | ratio to SAC | final (smoothed) |",
-             "|---|---|---|---|---|---|"]
+    lines = [f"| task | variant | seeds | episodes to reach {threshold} | ratio to SAC | final (smoothed) "
+             f"| area under the curve (per seed) | ratio to SAC |", "|---|---|---|---|---|---|---|---|"]
     for task, row in table.items():
         for v, r in row.items():
             ep = r["episodes"] if r["episodes"] is not None else f"not within {r['max_episodes']}"
             ratio = f"{r['ratio_to_sac']:.2f}" if r["ratio_to_sac"] is not None else "-"
-            lines.append(f"| {task} | {LABELS[v]} | {r['seeds']} | {ep} | {ratio} | {r['final']:.3f} |")
+            auc_ratio = f"{r['auc_ratio_to_sac']:.2f}" if r.get("auc_ratio_to_sac") is not None else "-"
+            per_seed = ", ".join(f"{a:.2f}" for a in r.get("auc_seeds", []))
+            lines.append(f"| {task} | {LABELS[v]} | {r['seeds']} | {ep} | {ratio} | {r['final']:.3f} "
+                         f"| {r.get('auc', float('nan')):.3f} ({per_seed}) | {auc_ratio} |")
     return "\n".join(lines)

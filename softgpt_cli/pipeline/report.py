@@ -226,6 +226,91 @@ def _verdict(table: dict) -> str:
     return "\n".join(out) or "- (needs both the sac and full variants)"
 
 
+PAPER_CLAIMS = ("SoftGPT-full is stable after 50-100 real episodes",
+                "it learns about 2x faster than SAC, SoftGPT-s and SoftGPT-sr",
+                "its final reward is higher on all four tasks",
+                "its largest gains are on rolling and cutting")
+"""The paper's four claims about Fig. 3 (section III), in its words."""
+
+
+def _test_scores(results: dict) -> dict:
+    """{(task, variant): [each seed's mean test norm. inc. IoU]}."""
+    out: dict = {}
+    for (task, variant, _), summ in sorted(results.items()):
+        out.setdefault((task, variant), []).append(summ["results"]["policy"]["mean"]["norm_inc_iou"])
+    return out
+
+
+def _spread(v: list[float]) -> str:
+    import numpy as np
+    return f"{np.mean(v):.2f} +- {np.std(v):.2f} ({len(v)} seeds)"
+
+
+def paper_against_here(curves: list, table: dict, results: dict, tasks: tuple[str, ...]) -> str:
+    """The paper's four claims beside what the committed parts measured (the README copies it)."""
+    import numpy as np
+    test = _test_scores(results)
+    done = [t for t in tasks if all((t, v) in test for v in cv.VARIANTS)]
+    rows = ["| the paper | measured here | holds? |", "|---|---|---|"]
+    # 1. stable: the seed-mean centred mean stays within 0.1 of its final value from episode 50 on
+    cells, ok = [], []
+    for task in done:
+        ep, mean = cv.group(curves, task, "full")[:2]
+        late = mean[ep >= 50]
+        if len(late):
+            ok.append(bool(np.abs(late - mean[-1]).max() <= 0.1))
+            cells.append(f"{task} {late.min():.2f}-{late.max():.2f}")
+    rows.append(f"| {PAPER_CLAIMS[0]} | full's curve from episode 50 on (stable: within 0.1 of its end): "
+                f"{', '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} |")
+    # 2. 2x faster: episodes to half the oracle at most half of each other variant's
+    cells, ok = [], []
+    for task in done:
+        r = table[task]
+        eps = {v: r[v]["episodes"] for v in cv.VARIANTS}
+        ok.append(eps["full"] is not None and all(eps[v] is None or 2 * eps["full"] <= eps[v]
+                                                  for v in ("sac", "s", "sr")))
+        cells.append(f"{task} " + "/".join(str(eps[v]) if eps[v] is not None else f">{r[v]['max_episodes']}"
+                                           for v in cv.VARIANTS) + f", area x{r['full']['auc_ratio_to_sac']:.2f}")
+    rows.append(f"| {PAPER_CLAIMS[1]} | episodes to half the oracle, SAC/s/sr/full, and full's area under the "
+                f"curve over SAC's: {'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} |")
+    # 3. final test score above every other variant's
+    cells, ok = [], []
+    for task in done:
+        other = max(("sac", "s", "sr"), key=lambda v: np.mean(test[(task, v)]))
+        ok.append(bool(np.mean(test[(task, "full")]) > np.mean(test[(task, other)])))
+        cells.append(f"{task} {_spread(test[(task, 'full')])} vs {cv.LABELS[other]} {_spread(test[(task, other)])}")
+    rows.append(f"| {PAPER_CLAIMS[2]} | test score of full against the best other variant: "
+                f"{'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} |")
+    # 4. the largest gains over SAC on rolling and cutting
+    gains = {t: float(np.mean(test[(t, "full")]) - np.mean(test[(t, "sac")])) for t in done}
+    top = sorted(gains, key=gains.get, reverse=True)[:2]
+    verdict = ("yes" if set(top) == {"rolling", "cutting"} else "no") if len(done) == len(tasks) == 4 else \
+        f"pending ({len(done)} of {len(tasks)} tasks)"
+    rows.append(f"| {PAPER_CLAIMS[3]} | test gain of full over SAC: "
+                f"{', '.join(f'{t} {g:+.2f}' for t, g in gains.items()) or 'pending'} | {verdict} |")
+    return "\n".join(rows)
+
+
+def _holds(ok: list[bool], n_tasks: int) -> str:
+    if not ok:
+        return "pending"
+    word = "yes" if all(ok) else f"no ({sum(ok)} of {len(ok)} tasks)"
+    return word if len(ok) == n_tasks else f"{word} so far ({len(ok)} of {n_tasks} tasks measured)"
+
+
+def _window_sensitivity(curves: list, thr: float) -> str:
+    """Where full's and SAC's curves first reach the threshold, for three centred windows."""
+    lines = []
+    for task in sorted({c.task for c in curves}):
+        cells = []
+        for w in (5, 10, cv.WINDOW):
+            r = cv.episodes_to_threshold([c for c in curves if c.task == task], thr, w)[task]
+            cells.append(f"window {w}: " + ", ".join(f"{cv.LABELS[v]} {r[v]['episodes']}"
+                                                      for v in ("sac", "full") if v in r))
+        lines.append(f"- {task}: " + "; ".join(cells) + " (None: not reached)")
+    return "\n".join(lines)
+
+
 def write_report(path: Path, pipe, data: Path | None, graphs: Path | None, model: Path | None, results: dict,
                  think: Path | None = None, references: dict | None = None) -> Path:
     """Assemble report.md and its figures from the run's files (data, graphs, model None: a run
@@ -246,7 +331,11 @@ def write_report(path: Path, pipe, data: Path | None, graphs: Path | None, model
 
 Did SoftGPT-full need fewer real episodes than SAC?
 
-{_verdict(table)}"""
+{_verdict(table)}
+
+How the crossing moves with the centred window (the table uses {cv.WINDOW}):
+
+{_window_sensitivity(curves, thr)}"""
     else:
         learning = "(none: this recipe's run.tasks is empty, so nothing was finetuned)"
     snaps = []
@@ -295,6 +384,12 @@ model's share is the gap with the real latents in place of the imagined ones:
 {_world_model_on_policy(Path(r.run.parts) if r.run.parts else d / "finetune") if r.run.tasks else ""}
 
 ## 5. Final metrics (test seeds disjoint from training; mean over test episodes and seeds)
+
+The paper against here (the README's table; test scores: normalized incremental IoU on the 16 test goals
+of each seed, never trained on; curves: training episodes after the warm-up, centred mean of
+{cv.WINDOW}):
+
+{paper_against_here(curves, table, results, r.run.tasks) if r.run.tasks and results else NOTHING_EVALUATED}
 
 {_final_metrics(results, references) if results else NOTHING_EVALUATED}
 
