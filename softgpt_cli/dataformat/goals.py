@@ -17,11 +17,13 @@ GOAL_FIELDS = ("initial_particles", "initial_pose", "particles")
 
 def write_bank(path: str | Path, task: str, settings: dict, goals: list[dict], recipe_json: str, seed: int,
                complete: bool) -> Path:
-    """A task's goal bank (a ``goals`` file): one group per goal under train/ or test/."""
+    """A task's goal bank (a ``goals`` file): one group per goal under train/ or test/; the shape files
+    of imported goals (their ``source``) are its parents."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    parents = [{"path": g["source"]["path"], "sha256": g["source"]["sha256"]} for g in goals if g.get("source")]
     with _atomic_h5(path) as f:
-        for k, v in provenance("goals", recipe_json, seed, [], settings).items():
+        for k, v in provenance("goals", recipe_json, seed, parents, settings).items():
             f.attrs[k] = v
         f.attrs["task"] = task
         f.attrs["complete"] = bool(complete)
@@ -29,13 +31,15 @@ def write_bank(path: str | Path, task: str, settings: dict, goals: list[dict], r
             grp = f.create_group(f"{g['split']}/goal_{g['index']:06d}")
             grp.attrs["seed"] = int(g["seed"])
             grp.attrs["params"] = json.dumps(g["params"], sort_keys=True)
+            if g.get("source"):
+                grp.attrs["source"] = json.dumps(g["source"], sort_keys=True)
             for name in GOAL_FIELDS:
                 grp.create_dataset(name, data=np.asarray(g[name], np.float32), **COMPRESSION)
     return path
 
 
 def read_bank_record(path: str | Path) -> dict:
-    """{task, settings, complete, goals: [{split, index, seed, params, initial_particles, ...}]}."""
+    """{task, settings, complete, goals: [{split, index, seed, params, source, initial_particles, ...}]}."""
     with Dataset(path, "goals") as ds:
         if "mass" in ds.f and "train" not in ds.f:
             raise UserError(f"{str(path)!r} is a single-target file (format {ds.version}) without a goal bank; "
@@ -47,8 +51,9 @@ def read_bank_record(path: str | Path) -> dict:
                     arrays = {k: g[k][()] for k in GOAL_FIELDS}
                 except (OSError, KeyError) as e:
                     raise UserError(f"{str(path)!r}: goal {split}/{name} is corrupt or incomplete ({e})") from None
+                source = json.loads(g.attrs["source"]) if "source" in g.attrs else None
                 goals.append({"split": split, "index": int(name.split("_")[1]), "seed": int(g.attrs["seed"]),
-                              "params": json.loads(g.attrs["params"]), **arrays})
+                              "params": json.loads(g.attrs["params"]), "source": source, **arrays})
         return {"task": str(ds.f.attrs["task"]), "settings": ds.settings(),
                 "complete": bool(ds.f.attrs.get("complete", False)), "goals": goals}
 

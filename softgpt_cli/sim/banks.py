@@ -20,6 +20,7 @@ from softgpt_cli.errors import UserError
 from softgpt_cli.sim.config import GoalConfig, SimConfig
 from softgpt_cli.sim.goals import Goal, bank_path, bank_settings, goal_seed, sim_settings, task_sim
 from softgpt_cli.sim.vec import Episode, Scenes, check_envs
+from softgpt_cli.tools.base import FLOOR_BOUND
 
 
 class GoalAttempt(Episode):
@@ -177,3 +178,80 @@ def _cache_dir() -> Path:
     env = os.environ.get("SOFTGPT_CACHE")
     base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "softgpt"
     return base / "goals"
+
+
+# ---------------------------------------------------------------- imported goals (make-goals --from)
+def import_goals(path: Path, task: str, recipe, files: list[Path], align: bool = False, seed: int = 0,
+                 device: str = "cpu", picture: bool = True) -> list[Goal]:
+    """Add the shapes in ``files`` (sim/shape_files.py) to the task's bank at ``path`` as test goals.
+
+    Each imported goal takes the next test index and that index's goal seed, so it starts from a
+    randomised start like a program's test goal; its shape gets the start's volume and is put on
+    the floor at the start's centre. Every file is read, filled and fitted before anything is
+    written (a bad one leaves the bank as it was); the bank is then made or finished if it is not,
+    and rewritten once, atomically, with the new goals added. A file already imported the same way
+    (same sha256 and ``align``) is not added twice. Returns the goals added."""
+    from gymnasium.utils import seeding
+
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.sim.shape_files import check_fit, fill, normalise, read_solid
+    from softgpt_cli.sim.shapes import start_shape
+
+    t = world.get_task(task)
+    path = Path(path)
+    settings = bank_settings(t.name, recipe, seed)
+    old = _bank_for_import(path, settings)
+    cfg = task_sim(t.name, recipe.sim)
+    tool = world.make_tool(t.tool, floor_y=FLOOR_BOUND / cfg.grid)
+    have = {(g["source"]["sha256"], g["source"]["normalisation"]["align"]) for g in old if g.get("source")}
+    index = max([recipe.goals.test - 1] + [g["index"] for g in old if g["split"] == "test"]) + 1
+    made = []
+    for f in files:
+        digest = fmt.file_sha256(f) if Path(f).is_file() else ""
+        solid = read_solid(Path(f))
+        if (digest, align) in have:
+            continue
+        s = goal_seed("test", seed, index)
+        start, volume = start_shape(t.shape, cfg.n_particles, seeding.np_random(s)[0], cfg.randomize, tool.floor_y)
+        lo, hi = start.min(0), start.max(0)
+        points, source_volume = fill(solid, cfg.n_particles, seeds.child(s, "import"), str(f))
+        particles, norm = normalise(points, source_volume, volume, ((lo[0] + hi[0]) / 2, (lo[2] + hi[2]) / 2),
+                                    tool.floor_y, align)
+        check_fit(particles, tool, str(f))
+        source = {"file": Path(f).name, "path": str(f), "sha256": digest, "kind": solid.kind, "fill": solid.fill,
+                  "normalisation": norm}
+        made.append(Goal("test", index, s, {}, start, np.zeros(0, np.float32), particles, cfg.grid, source))
+        have.add((digest, align))
+        index += 1
+    if not made:
+        return []
+    make_bank(path, t.name, recipe, seed, device, picture=picture)  # made or finished first (nothing if done)
+    goals = [Goal(grid=cfg.grid, **g) for g in fmt.read_bank_record(path)["goals"]]
+    from softgpt_cli.sim.env import DoughEnv
+    env = DoughEnv(t.tool, t.shape, cfg, target="initial", device=device)
+    try:
+        for g in made:  # the start as the env settles it, and the tool's pose there: what a GoalEnv starts from
+            env.reset(seed=g.seed, options={"start_seed": g.seed})
+            g.initial_particles, g.initial_pose = env.particles(), env.pose().astype(np.float32)
+    finally:
+        env.close()
+    fmt.write_bank(path, t.name, settings, [g.record() for g in goals + made], recipe.to_json(), seed, complete=True)
+    if picture:
+        from softgpt_cli.sim.render import render_sequence
+        render_sequence([(g.particles, None) for g in made[:5]], None, path.with_name(f"{path.stem}_imported.png"),
+                        [f"{g.split}/{g.index}: {g.source['file']}" for g in made[:5]])
+    return made
+
+
+def _bank_for_import(path: Path, settings: dict) -> list[dict]:
+    """The goals of the bank at ``path`` that imports add to ([] when there is none yet); a bank made at
+    other settings is refused (make-goals alone would make it anew, dropping its imported goals)."""
+    from softgpt_cli import dataformat as fmt
+    if not path.exists():
+        return []
+    old = fmt.read_bank_record(path)
+    if old["settings"] != settings:
+        diff = sorted(k for k in set(settings) | set(old["settings"]) if settings.get(k) != old["settings"].get(k))
+        raise UserError(f"{str(path)!r} was made with other settings ({', '.join(diff)}); import with the recipe "
+                        f"and --seed it was made with, or into another folder with -o")
+    return old["goals"]

@@ -13,12 +13,17 @@ from softgpt_cli.world import TASKS
 
 
 @click.command("make-goals")
-@click.option("--task", type=click.Choice(["all", *TASKS]), default="all", show_default=True,
+@click.option("--task", default="all", show_default=True, metavar="|".join(["all", *TASKS]),
               help="Which task's goal bank to make.")
+@click.option("--from", "files", multiple=True, type=click.Path(path_type=Path),
+              help="Add the shape in this file (mesh: .ply .obj .stl; point cloud: .ply .pcd .xyz) to the "
+                   "task's bank as a test goal (repeatable; needs one --task) [default: none].")
+@click.option("--align", is_flag=True, help="With --from: turn each shape's principal axes onto the world's "
+              "(longest along x, shortest up) instead of keeping the file's orientation (y up).")
 @envs_option
 @stage_options(output_help="Folder of the goal files [default: datasets/goals, or $SOFTGPT_GOALS].",
                resume_option=False, seed_help="Bank seed: the goals' start shapes and program parameters.")
-def make_goals(task: str, envs: int, args):
+def make_goals(task: str, files: tuple, align: bool, envs: int, args):
     """Make the goal bank of each task at the recipe's sim settings.
 
     Each goal is the final state of the task's program with parameters drawn at
@@ -27,6 +32,13 @@ def make_goals(task: str, envs: int, args):
     disjoint seeds. Writes TASK.h5 (each goal's start, parameters and final state,
     and the sim settings) and TASK.png (the first goal's program). A rerun with the
     same settings continues an unfinished bank.
+
+    With --from FILE: the shape in FILE becomes a test goal of the task's bank (made
+    first if need be): filled with particles, scaled to the dough's volume and put on
+    the floor at the start's centre (docs/shapes.md), e.g.
+
+    \b
+      softgpt make-goals --task rolling --from datasets/shapes/star.obj
     """
     import time
 
@@ -34,10 +46,27 @@ def make_goals(task: str, envs: int, args):
     from softgpt_cli.sim.banks import make_bank
     from softgpt_cli.sim.goals import bank_path
 
+    from softgpt_cli.world import get_task
+
+    if task != "all":
+        get_task(task)  # an unknown task: one line naming the valid ones
+    if align and not files:
+        raise UserError("--align goes with --from FILE")
+    if files and task == "all":
+        raise UserError("--from adds shapes to one task's bank: give --task (rolling, cutting, gathering, shaping)")
     recipe = args.recipe()
     out_dir = args.output
     if out_dir is not None and Path(out_dir).is_file():
         raise UserError(f"-o {str(out_dir)!r} is a file; goal banks go in a folder")
+    if files:
+        from softgpt_cli.sim.banks import import_goals
+        path = bank_path(task, out_dir and Path(out_dir))
+        made = import_goals(path, task, recipe, list(files), align, args.seed, args.device)
+        if not args.quiet:
+            click.echo(f"{path}: " + ("; ".join(f"test goal {g.index} from {g.source['file']} ({g.source['kind']}, "
+                                                f"scaled x{g.source['normalisation']['scale']:.3g})" for g in made)
+                                      if made else "these shapes are in the bank already"))
+        return
     for name in (TASKS if task == "all" else [task]):
         t0 = time.perf_counter()
         path = make_bank(bank_path(name, out_dir and Path(out_dir)), name, recipe, args.seed, args.device, envs=envs)

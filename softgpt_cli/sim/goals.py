@@ -85,8 +85,11 @@ class Goal:
     initial_particles: np.ndarray
     initial_pose: np.ndarray
     particles: np.ndarray
-    """The goal state: final particles of the program."""
+    """The goal state: final particles of the program (an imported goal: its shape as particles)."""
     grid: int = 64
+    source: dict | None = None
+    """An imported goal's origin (banks.import_goals): file name, sha256, how it was filled and normalised;
+    None for a program's goal. An imported goal has no program (``params`` is empty), hence no oracle."""
     _target: object = None
 
     @property
@@ -97,9 +100,18 @@ class Goal:
             self._target = Target.from_particles(self.particles, self.grid, f"{self.split} goal {self.index}")
         return self._target
 
+    @property
+    def imported(self) -> bool:
+        return self.source is not None
+
+    @property
+    def label(self) -> str:
+        """``split/index``, with the file name of an imported goal."""
+        return f"{self.split}/{self.index}" + (f" ({self.source['file']})" if self.imported else "")
+
     def record(self) -> dict:
         return {k: getattr(self, k) for k in ("split", "index", "seed", "params", "initial_particles",
-                                               "initial_pose", "particles")}
+                                               "initial_pose", "particles", "source")}
 
 
 @dataclass

@@ -43,8 +43,8 @@ def _split(n: int, volumes: np.ndarray) -> np.ndarray:
     return counts
 
 
-def _pieces(n: int, rng: np.random.Generator, randomize: bool, floor_y: float) -> np.ndarray:
-    """Small balls scattered around the centre without overlapping (for gathering)."""
+def _pieces(n: int, rng: np.random.Generator, randomize: bool, floor_y: float) -> tuple[np.ndarray, float]:
+    """Small balls scattered around the centre without overlapping (for gathering), and their volume."""
     if not randomize:
         radii = np.full(PIECES, PIECE_RADIUS)
         xs = 0.5 + np.array([-0.15, -0.05, 0.05, 0.15])
@@ -62,12 +62,19 @@ def _pieces(n: int, rng: np.random.Generator, randomize: bool, floor_y: float) -
             centres = np.vstack([centres, c])
     counts = _split(n, radii ** 3)
     centres[:, 1] += floor_y - FLOOR_Y
-    return np.concatenate([_ball(m, rng, c, r) for m, c, r in zip(counts, centres, radii)])
+    volume = float(4 / 3 * np.pi * (radii ** 3).sum())
+    return np.concatenate([_ball(m, rng, c, r) for m, c, r in zip(counts, centres, radii)]), volume
 
 
 def make_shape(shape: str, n: int, rng: np.random.Generator, randomize: bool,
                floor_y: float = FLOOR_Y) -> np.ndarray:
     """``n`` particles (n,3) float32 of an initial shape resting on the floor at ``floor_y``."""
+    return start_shape(shape, n, rng, randomize, floor_y)[0]
+
+
+def start_shape(shape: str, n: int, rng: np.random.Generator, randomize: bool,
+                floor_y: float = FLOOR_Y) -> tuple[np.ndarray, float]:
+    """:func:`make_shape`'s particles and the volume of the solid they fill (imported goals take it)."""
     if shape not in world.SHAPES:
         raise UserError(f"unknown shape {shape!r}; valid shapes: {', '.join(world.SHAPES)}")
     jitter = (lambda a: rng.uniform(-a, a)) if randomize else (lambda a: 0.0)
@@ -75,6 +82,7 @@ def make_shape(shape: str, n: int, rng: np.random.Generator, randomize: bool,
     if shape == "ball":
         r = BALL_RADIUS * scale(0.8, 1.2)
         x = _ball(n, rng, [0.5 + jitter(0.05), floor_y + r, 0.5 + jitter(0.05)], r)
+        volume = 4 / 3 * np.pi * r ** 3
     elif shape == "two-balls":
         r = TWO_BALLS_RADIUS * scale(0.85, 1.15)
         half = 0.5 * TWO_BALLS_SEPARATION * scale(0.85, 1.15)
@@ -82,12 +90,14 @@ def make_shape(shape: str, n: int, rng: np.random.Generator, randomize: bool,
         counts = _split(n, np.ones(2))
         x = np.concatenate([_ball(counts[0], rng, [cx - half, floor_y + r, cz], r),
                             _ball(counts[1], rng, [cx + half, floor_y + r, cz], r)])
+        volume = 2 * 4 / 3 * np.pi * r ** 3
     elif shape == "cuboid":
         size = np.asarray(CUBOID_SIZE) * [scale(0.8, 1.2), scale(0.8, 1.2), scale(0.8, 1.2)]
         lo = np.array([0.5 - size[0] / 2 + jitter(0.05), floor_y, 0.5 - size[2] / 2 + jitter(0.05)])
         x = _box(n, rng, lo, size)
+        volume = float(np.prod(size))
     else:
-        x = _pieces(n, rng, randomize, floor_y)
+        x, volume = _pieces(n, rng, randomize, floor_y)
     if shape != "random":  # lowest particle on the floor (sampling leaves a ball's bottom cap empty)
         x[:, 1] -= x[:, 1].min() - floor_y
-    return x.astype(np.float32)
+    return x.astype(np.float32), float(volume)
