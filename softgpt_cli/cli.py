@@ -82,7 +82,7 @@ def cli(verbose):
 # ---------------------------------------------------------------- dataset
 @cli.group()
 def dataset():
-    """Inspect, check and combine SoftGPT data files."""
+    """Inspect, check, combine and watch SoftGPT data files."""
 
 
 def _composition_table(comp: dict, kind: str):
@@ -224,6 +224,19 @@ def dataset_merge(inputs, output):
         raise UserError(f"{str(output)!r} exists; choose another output or remove it first")
     fmt.merge(list(inputs), output)
     click.echo(f"merged {len(inputs)} files into {output}")
+
+
+@dataset.command("show")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--episode", default="0", show_default=True, metavar="K|TOOL/SHAPE/episode_NNNNNN",
+              help="Which episode: its number in the file, or its key.")
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path), help="The video (.mp4, or .gif).")
+def dataset_show(file, episode, output):
+    """Render one recorded episode of FILE as a video: an interaction file's clouds and tool, or a
+    graph file's skeletal spheres over the clouds of the episode it came from."""
+    from softgpt_cli.sim.render import show_episode
+
+    click.echo(f"wrote {show_episode(file, episode, output)}")
 
 
 @cli.command("recipe")

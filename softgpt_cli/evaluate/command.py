@@ -20,6 +20,11 @@ from softgpt_cli.errors import UserError
               "[default: recipe evaluate.episodes].")
 @click.option("--goals", "goals", type=click.Path(path_type=Path),
               help="Goal bank whose test goals to use [default: the policy's, else datasets/goals/TASK.h5].")
+@click.option("--imported", is_flag=True, help="Evaluate on the bank's imported test goals (make-goals --from) "
+              "instead of the programs' (no oracle: they have no program).")
+@click.option("--video", type=int, is_flag=False, flag_value=1, default=0, metavar="[N]",
+              help="Write an MP4 of each of the first N test episodes (N = 1 when not given; a GIF where no "
+                   "ffmpeg is available) into OUTPUT/TASK_videos/ [default: 0, none].")
 @click.option("--compare", "compare", multiple=True, type=click.Path(path_type=Path),
               help="Instead: draw learning curves from finetune logs in these runs/ folders (repeatable) "
                    "[default: none].")
@@ -34,13 +39,18 @@ from softgpt_cli.errors import UserError
 @click.option("--skeleton-model", "skeleton_model", type=click.Path(path_type=Path),
               help="With --world-model and an interaction file: the skeleton model that turns its clouds "
                    "into graphs [default: the one the SoftGPT's graph files record].")
-@stage_options(default_output="results", output_help="Output folder: TASK.json, TASK.h5 and TASK_snapshots.png, "
-               "with --compare learning_curves.png and .md, with --world-model world_model.json.")
+@stage_options(default_output="results", output_help="Output folder: TASK.json, TASK.h5, TASK_snapshots.png and "
+               "TASK_goals.png, with --compare learning_curves.png and .md, with --world-model world_model.json.")
 @envs_option
-def evaluate(data, task, policy_path, episodes, goals, compare, threshold, world_model, split, skeleton_model, envs,
-             args):
+def evaluate(data, task, policy_path, episodes, goals, imported, video, compare, threshold, world_model, split,
+             skeleton_model, envs, args):
     """Run a policy on the test goals, beside the oracle (each goal's own program), the
-    task's default program and uniform random actions.
+    task's default program and uniform random actions. TASK_goals.png shows each goal's
+    target beside what the policy reached; --video N films the first N episodes. With
+    --imported, the goals are the shapes make-goals --from added (no oracle), e.g.
+
+    \b
+      softgpt evaluate --task rolling --policy policy.pt --imported --video 2 -o results/
 
     With --world-model MODEL DATA (no --task): measure a SoftGPT model against
     persistence ("nothing changes") on every contact step of DATA, a graph file from
@@ -56,12 +66,17 @@ def evaluate(data, task, policy_path, episodes, goals, compare, threshold, world
     recipe = args.recipe()
     if world_model is not None or data is not None:
         return _world_model(world_model, data, skeleton_model, split, args, recipe, task=task, policy=policy_path,
-                            episodes=episodes, goals=goals, compare=compare, threshold=threshold)
+                            episodes=episodes, goals=goals, compare=compare, threshold=threshold,
+                            imported=imported or None, video=video or None)
     if skeleton_model is not None or split is not None:
         raise UserError(f"{'--skeleton-model' if skeleton_model is not None else '--split'} goes with "
                         f"--world-model MODEL DATA")
     if episodes is not None and episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
+    if video < 0:
+        raise UserError(f"--video must be at least 0, got {video}")
+    if compare and (imported or video):
+        raise UserError(f"{'--imported' if imported else '--video'} belongs to a policy evaluation, not to --compare")
     if compare:
         from softgpt_cli.evaluate import curves
         thr = threshold if threshold is not None else recipe.evaluate.threshold
@@ -90,10 +105,13 @@ def evaluate(data, task, policy_path, episodes, goals, compare, threshold, world
     elif not policy_path.is_file():
         raise UserError(f"policy file {str(policy_path)!r} does not exist")
     summary = run_eval(task, policy_path, args.output, recipe, args.seed, args.device, episodes, goals=goals,
-                       envs=envs)
+                       envs=envs, imported=imported, video=video)
     if not args.quiet:
         print_table(summary)
-    click.echo(f"wrote {args.output / (task + '.json')}, {args.output / (task + '.h5')} and {summary['snapshots']}")
+    click.echo(f"wrote {args.output / (task + '.json')}, {args.output / (task + '.h5')}, {summary['snapshots']} "
+               f"and {summary['goals_picture']}")
+    for path in summary["videos"]:
+        click.echo(f"wrote {path}")
 
 
 def _world_model(model, data, skeleton_model, split, args, recipe, **others) -> None:

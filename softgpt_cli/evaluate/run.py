@@ -8,8 +8,13 @@ test, conditioned on E(g), and three references on the same episodes:
 * ``default``: the task's default program, not adapted to the goal;
 * ``random``: uniform random actions (the floor).
 
+By default the test goals are the programs' ones; ``imported`` takes the bank's imported goals
+(``make-goals --from``) instead. An imported goal has no program, so it has no oracle: the
+summary names the reference as absent (``absent``) instead of giving it a number.
+
 Results go to ``{task}.json`` (summary) and ``{task}.h5`` (kind ``evaluation``,
-per-step metrics), plus ``{task}_snapshots.png``.
+per-step metrics), plus ``{task}_snapshots.png``, ``{task}_goals.png`` (target and achieved
+shape side by side) and, with ``video`` N, ``{task}_videos/episode_NNN.mp4`` for the first N.
 """
 from __future__ import annotations
 
@@ -31,6 +36,8 @@ from softgpt_cli.sim.vec import Episode
 from softgpt_cli.world import get_task, get_tool
 
 SNAPSHOT_FRAMES = 5
+SIDE_BY_SIDE = 4
+"""Goals shown target beside achieved in TASK_goals.png (the first distinct ones)."""
 ORACLE_MIN = 0.9
 """The oracle must reach this normalized incremental IoU on average, or the goals are not reproducible."""
 
@@ -41,9 +48,9 @@ Actor = Callable[[dict, int], np.ndarray]
 class TestEpisode(Episode):
     """One test episode from its goal's own start: per-step metrics (T+1), rewards (T), frames."""
 
-    def __init__(self, name: str, act: Actor, seed: int, goal, keep_frames: bool):
+    def __init__(self, name: str, act: Actor, seed: int, goal, keep_frames: bool, episode: int = 0):
         super().__init__(seed, {"goal": goal})
-        self.name, self.policy = name, act
+        self.name, self.policy, self.goal, self.episode = name, act, goal, episode
         self.reads = ("particles",) if keep_frames else ()
 
     def start(self, obs, info, extra) -> None:
@@ -65,7 +72,7 @@ class TestEpisode(Episode):
     def result(self) -> dict:
         out = {m: np.array([row[m] for row in self.rows], np.float32) for m in METRICS}
         out["reward"] = np.array(self.rewards, np.float32)
-        out["frames"] = self.frames
+        out.update(frames=self.frames, seed=self.seed, goal=self.goal, episode=self.episode, name=self.name)
         return out
 
 
@@ -95,22 +102,26 @@ def reference_policies(action_dim: int, task: str, sim_cfg, seed: int) -> dict[s
 
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
              device: str, episodes: int | None = None, references: bool = True, goals: Path | None = None,
-             envs: int = 1) -> dict:
+             envs: int = 1, imported: bool = False, video: int = 0) -> dict:
     """Evaluate ``policy_path`` (and the references) on ``task``'s test goals; returns the summary.
 
     ``goals``: the goal bank (default: the one the policy was trained with, else the task's
     file in datasets/goals); its sim settings must be the policy's (or the recipe's).
     ``envs`` scenes run the (independent) test episodes in parallel; the results do not depend on it.
+    ``imported``: the bank's imported test goals instead of the programs'; ``video``: an MP4 of each
+    of the first ``video`` episodes of the policy (without one: of each reference).
     The policy acts on ``finetune.threads`` torch threads, as it was trained: float rounding
     depends on the thread count, so the results do not depend on what ran before in the process.
     """
     from softgpt_cli.common import torch_threads
 
     with torch_threads(recipe.finetune.threads):
-        return _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs)
+        return _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs,
+                         imported, video)
 
 
-def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs) -> dict:
+def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs, imported,
+              video) -> dict:
     from softgpt_cli.sim.vec import check_envs
     from softgpt_cli.sim.goals import bank_or_default, goal_points
     from softgpt_cli.sim.vec import Scenes
@@ -138,9 +149,10 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
         parents = [policy_path]
         meta = {"variant": policy.variant, "residual": policy.prior.scale}  # the action prior it acts through
     bank = read_bank(bank_or_default(task, goals), task, sim_cfg)  # refuses a bank of other sim settings
-    bank_goals = bank.split("test")
+    bank_goals = [g for g in bank.split("test") if g.imported == imported]
     if not bank_goals:
-        raise UserError(f"{str(bank.path)!r} holds no test goals")
+        raise UserError(f"{str(bank.path)!r} holds no {'imported ' if imported else ''}test goals"
+                        + (f"; add one with softgpt make-goals --task {task} --from FILE" if imported else ""))
     if policy_path is not None:  # every input is good: warn of other physics than the world model's, once
         from softgpt_cli.worldmodel.shipped import check_sim
         check_sim(policy.model_sim, sim_cfg, policy.model_path)
@@ -152,9 +164,15 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     if references or not policies:
         policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed))
     out_dir.mkdir(parents=True, exist_ok=True)
-    # every (policy, test episode) is independent: one list, run B at a time
-    runs = [TestEpisode(name, make(g, s), s, g, keep_frames=(i == 0))
-            for name, make in policies.items() for i, (s, g) in enumerate(zip(episode_seeds, test_goals))]
+    watched = ["policy"] if "policy" in policies else list(policies)  # the episodes filmed and shown
+    # every (policy, test episode) is independent: one list, run B at a time; no oracle for an imported goal
+    runs = []
+    for name, make in policies.items():
+        eps = [(i, s, g) for i, (s, g) in enumerate(zip(episode_seeds, test_goals))
+               if not (name == "oracle" and g.imported)]
+        for j, (i, s, g) in enumerate(eps):
+            keep = j == 0 or (name in watched and i < max(video, SIDE_BY_SIDE))
+            runs.append(TestEpisode(name, make(g, s), s, g, keep, episode=i))
     t0 = time.perf_counter()
     with Scenes(task, min(envs, len(runs)), sim_cfg, device, goals=bank.path, split="test") as scenes, \
             Console.progress() as progress:  # step-level, over every policy's test episodes
@@ -163,19 +181,30 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
         scenes.run(runs, lambda ep: progress.advance(bar))
         progress.update(bar, completed=len(runs) * sim_cfg.horizon)  # episodes may end early
     all_eps = {name: [ep.result() for ep in runs if ep.name == name] for name in policies}
+    all_eps = {name: eps for name, eps in all_eps.items() if eps}
     results = {name: summarise(eps) for name, eps in all_eps.items()}
+    for name, eps in all_eps.items():
+        results[name]["goals"] = [e["goal"].label for e in eps]
+    absent = {"oracle": "imported goals carry no program, so there is no oracle to compare with"} \
+        if imported and "oracle" in policies else {}
+    watched = [name for name in watched if name in all_eps]
     if "oracle" in results and results["oracle"]["mean"]["norm_inc_iou"] < ORACLE_MIN:
         warn(f"{task}: the oracle (each goal's own program) reaches only "
              f"{results['oracle']['mean']['norm_inc_iou']:.3f} normalized incremental IoU (< {ORACLE_MIN}); "
              f"the goals are not reproducible at these settings (sim.deterministic=true makes them so)")
     summary = {"task": task, "policy": str(policy_path) if policy_path else None, **meta,
                "parents": fmt.parent_record(parents), "seeds": episode_seeds, "episodes": n,
-               "goals": [f"{g.split}/{g.index}" for g in test_goals],
-               "results": results, "seconds": round(time.perf_counter() - t0, 2)}
+               "goals": [g.label for g in test_goals],
+               "results": results, "absent": absent, "seconds": round(time.perf_counter() - t0, 2)}
     frames_by_policy = {k: v[0]["frames"] for k, v in all_eps.items()}
     snapshots = out_dir / f"{task}_snapshots.png"
-    _snapshots(render_sequence, frames_by_policy, get_task(task).tool, snapshots, task)
+    tool = get_task(task).tool
+    _snapshots(render_sequence, frames_by_policy, tool, snapshots, task)
     summary["snapshots"] = str(snapshots)
+    shown = [e for name in watched[:1] for e in all_eps[name] if e["frames"]]
+    summary["goals_picture"] = str(_side_by_side(shown, tool, out_dir / f"{task}_goals.png", watched[0]))
+    filmed = [e for name in watched for e in all_eps[name] if e["episode"] < video]
+    summary["videos"] = [str(p) for p in _videos(filmed, tool, out_dir / f"{task}_videos", len(watched) > 1)]
     _write_results(out_dir, task, summary, all_eps, recipe, seed, parents)  # the JSON last: it marks done
     return summary
 
@@ -186,11 +215,40 @@ def _write_results(out_dir, task, summary, all_eps, recipe, seed, parents) -> No
     w = fmt.DatasetWriter(h5, "evaluation", recipe.to_json(), seed, fmt.parent_record(parents),
                           {"task": task, "seeds": summary["seeds"]}, overwrite=True)
     for name, eps in all_eps.items():
-        for s, e in zip(summary["seeds"], eps):
-            w.write_episode(task, name, {k: e[k] for k in (*METRICS, "reward")}, {"seed": s})
+        for e in eps:
+            w.write_episode(task, name, {k: e[k] for k in (*METRICS, "reward")}, {"seed": e["seed"]})
     w.finalize()
     js = out_dir / f"{task}.json"
     atomic_write(js, json.dumps(summary, indent=1))
+
+
+def _side_by_side(episodes: list[dict], tool: str, path: Path, name: str) -> Path:
+    """Per distinct goal (the first SIDE_BY_SIDE), its target beside the state ``name`` reached."""
+    from softgpt_cli.sim.render import render_grid
+
+    rows, titles, seen = [], [], set()
+    for e in episodes:
+        goal = e["goal"]
+        if goal.label in seen or len(rows) == SIDE_BY_SIDE:
+            continue
+        seen.add(goal.label)
+        rows.append([(goal.particles, None), e["frames"][-1]])
+        titles.append([f"target {goal.label}", f"{name}: IoU {e['iou'][-1]:.2f}, norm. inc. {e['norm_inc_iou'][-1]:.2f}"])
+    return render_grid(rows, tool, path, titles)
+
+
+def _videos(episodes: list[dict], tool: str, folder: Path, name_of: bool) -> list[Path]:
+    """An MP4 (or GIF) per episode: the dough, the tool, and the goal as a grey ghost."""
+    from softgpt_cli.sim.render import render_frames, write_video
+
+    out = []
+    for e in episodes:
+        label = e["goal"].label
+        images = render_frames(e["frames"], tool, ghost=e["goal"].particles,
+                               titles=[f"{label} t={t}" for t in range(len(e["frames"]))])
+        stem = f"{e['name']}_" if name_of else ""
+        out.append(write_video(images, folder / f"{stem}episode_{e['episode']:03d}.mp4"))
+    return out
 
 
 def _snapshots(render_sequence, frames_by_policy: dict, tool: str, path: Path, task: str) -> None:
@@ -224,7 +282,13 @@ def print_table(summary: dict) -> None:
         table.add_column(m, justify="right")
     for name, res in summary["results"].items():
         table.add_row(name, *[f"{res['mean'][m]:.3f} ± {res['std'][m]:.3f}" for m in (*METRICS, "return")])
+    for name, why in summary.get("absent", {}).items():
+        if name not in summary["results"]:
+            table.add_row(name, f"absent: {why}", *[""] * len(METRICS))
     table_console().print(table)
+    for name, why in summary.get("absent", {}).items():
+        if name in summary["results"]:
+            table_console().print(f"{name}: {why}")
 
 
 def newest_policy(task: str, root: Path = Path("runs")) -> Path | None:

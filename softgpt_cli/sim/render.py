@@ -1,4 +1,8 @@
-"""Headless pictures of dough states (matplotlib Agg): one state, or a row of snapshots."""
+"""Headless pictures and videos of dough states (matplotlib Agg): one state, a grid of snapshots, or
+an episode as an MP4 (imageio's ffmpeg, the binary imageio-ffmpeg ships; a GIF where there is none).
+
+A frame shows the dough (particles or a surface cloud, coloured by height), the tool at its pose,
+and optionally the goal as a grey ghost and skeletal spheres (a graph file's nodes)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,6 +15,12 @@ from softgpt_cli.world import make_tool
 
 MAX_DRAWN = 4000
 """Particles drawn per panel (an even subsample above this keeps files small)."""
+PANEL_INCHES, DPI = 3.2, 100
+"""One panel is 320 x 320 pixels (a multiple of 16: what video encoders want)."""
+FPS = 4
+"""Video frames per second: one frame per agent action (the envs' render_fps)."""
+SPHERE_POINTS = 48
+"""Points drawn on each skeletal sphere."""
 
 
 def _tool_points(tool_name: str, pose) -> np.ndarray:
@@ -20,12 +30,30 @@ def _tool_points(tool_name: str, pose) -> np.ndarray:
     return np.concatenate(pts)
 
 
-def _draw(ax, particles, tool_name, pose, title):
-    x = np.asarray(particles)
-    if len(x) > MAX_DRAWN:
-        x = x[:: int(np.ceil(len(x) / MAX_DRAWN))]
+def _thin(x) -> np.ndarray:
+    x = np.asarray(x)
+    return x[:: int(np.ceil(len(x) / MAX_DRAWN))] if len(x) > MAX_DRAWN else x
+
+
+def sphere_points(centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """SPHERE_POINTS points on each sphere (K,3), (K,): a Fibonacci lattice, (K * SPHERE_POINTS, 3)."""
+    i = np.arange(SPHERE_POINTS) + 0.5
+    phi, z = np.pi * (1 + 5 ** 0.5) * i, 1 - 2 * i / SPHERE_POINTS
+    unit = np.stack([np.sqrt(1 - z ** 2) * np.cos(phi), z, np.sqrt(1 - z ** 2) * np.sin(phi)], 1)
+    return (centres[:, None, :] + radii[:, None, None] * unit[None]).reshape(-1, 3)
+
+
+def _draw(ax, particles, tool_name, pose, title, ghost=None, spheres=None):
     # World y is up; matplotlib's 3-D z is up, so plot (x, z, y).
-    ax.scatter(x[:, 0], x[:, 2], x[:, 1], s=1.0, c=x[:, 1], cmap="copper", vmin=0.0, vmax=0.35, linewidths=0)
+    if ghost is not None:
+        g = _thin(ghost)
+        ax.scatter(g[:, 0], g[:, 2], g[:, 1], s=2.0, c="0.6", alpha=0.15, linewidths=0)
+    if particles is not None:
+        x = _thin(particles)
+        ax.scatter(x[:, 0], x[:, 2], x[:, 1], s=1.0, c=x[:, 1], cmap="copper", vmin=0.0, vmax=0.35, linewidths=0)
+    if spheres is not None:
+        sp = sphere_points(*spheres)
+        ax.scatter(sp[:, 0], sp[:, 2], sp[:, 1], s=1.0, c="tab:green", alpha=0.35, linewidths=0)
     if tool_name is not None and pose is not None:
         t = _tool_points(tool_name, pose)
         ax.scatter(t[:, 0], t[:, 2], t[:, 1], s=1.5, c="tab:blue", alpha=0.5, linewidths=0)
@@ -49,16 +77,18 @@ def render_state(particles: np.ndarray, tool_name: str | None, pose, path, title
 
 def render_sequence(frames: list, tool_name: str | None, path, titles: list | None = None) -> Path:
     """Write one PNG with a row of snapshots, one per (particles, pose) frame."""
-    import matplotlib
+    return render_grid([frames], tool_name, path, [titles] if titles else None)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    n = len(frames)
-    fig = plt.figure(figsize=(3.2 * n, 3.2), dpi=100)
-    for i, (particles, pose) in enumerate(frames):
-        ax = fig.add_subplot(1, n, i + 1, projection="3d")
-        _draw(ax, particles, tool_name, pose, titles[i] if titles else None)
+def render_grid(rows: list[list], tool_name: str | None, path, titles: list[list] | None = None) -> Path:
+    """Write one PNG with a grid of snapshots: rows of (particles, pose) frames."""
+    plt = _pyplot()
+    n, m = max(len(r) for r in rows), len(rows)
+    fig = plt.figure(figsize=(PANEL_INCHES * n, PANEL_INCHES * m), dpi=DPI)
+    for j, frames in enumerate(rows):
+        for i, (particles, pose) in enumerate(frames):
+            ax = fig.add_subplot(m, n, j * n + i + 1, projection="3d")
+            _draw(ax, particles, tool_name, pose, titles[j][i] if titles else None)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -69,14 +99,114 @@ def render_sequence(frames: list, tool_name: str | None, path, titles: list | No
 
 def render_array(particles: np.ndarray, tool_name: str | None, pose) -> np.ndarray:
     """The same picture as an RGB array (H, W, 3) uint8, for gymnasium's rgb_array mode."""
+    return render_frames([(particles, pose)], tool_name)[0]
+
+
+def render_frames(frames: list, tool_name: str | None, ghost: np.ndarray | None = None, titles: list | None = None,
+                  spheres: list | None = None) -> list[np.ndarray]:
+    """One RGB array (320, 320, 3) uint8 per (particles, pose) frame, the goal ``ghost`` (N,3) behind
+    each, and per frame optionally skeletal ``spheres`` (centres (K,3), radii (K,)): a video's frames."""
+    plt = _pyplot()
+    fig = plt.figure(figsize=(PANEL_INCHES, PANEL_INCHES), dpi=DPI)
+    out = []
+    for i, (particles, pose) in enumerate(frames):
+        fig.clear()
+        _draw(fig.add_subplot(1, 1, 1, projection="3d"), particles, tool_name, pose, titles[i] if titles else None,
+              ghost, spheres[i] if spheres else None)
+        fig.canvas.draw()
+        out.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+    plt.close(fig)
+    return out
+
+
+def write_video(images: list[np.ndarray], path, fps: int = FPS) -> Path:
+    """Write ``images`` (RGB uint8) as an H.264 MP4 at ``path``; as a GIF when ``path`` ends in .gif or
+    where no ffmpeg is available (then ``path`` with .gif). Returns the file written."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".gif" or not _has_ffmpeg():
+        path = path.with_suffix(".gif")
+        imageio.mimsave(path, images, duration=1000 / fps, loop=0)
+        return path
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)  # ffmpeg picks the container by the suffix
+    with imageio.get_writer(tmp, fps=fps, codec="libx264", quality=7, macro_block_size=16,
+                            ffmpeg_log_level="error") as w:
+        for im in images:
+            w.append_data(im)
+    tmp.replace(path)
+    return path
+
+
+def _has_ffmpeg() -> bool:
+    try:
+        import imageio_ffmpeg
+        imageio_ffmpeg.get_ffmpeg_exe()
+        return True
+    except (ImportError, RuntimeError):
+        return False
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    return plt
 
-    fig = plt.figure(figsize=(3.2, 3.2), dpi=100)
-    _draw(fig.add_subplot(1, 1, 1, projection="3d"), particles, tool_name, pose, None)
-    fig.canvas.draw()
-    img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    plt.close(fig)
-    return img
+
+# ---------------------------------------------------------------- recorded episodes (softgpt dataset show)
+def show_episode(path, episode: str, out) -> Path:
+    """A video of one recorded episode of an interaction file (its clouds and tool) or a graph file (its
+    skeletal spheres, over the clouds of the interaction episode it came from when that file is still
+    there). ``episode``: its number K in the file's order, or its key tool/shape/episode_NNNNNN."""
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.errors import UserError
+
+    if not str(out).lower().endswith((".mp4", ".gif")):
+        raise UserError(f"-o {str(out)!r}: a video is written as .mp4 (or .gif)")
+    with fmt.open_dataset(path, ("interaction", "graph")) as ds:
+        refs = ds.episodes()
+        ref = _episode_ref(refs, episode, path)
+        fields = ("points", "tool_pose") if ds.kind == "interaction" else ("skeleton", "radius", "tool_pose")
+        data = ds.read(ref, fields)
+        source = ds.episode_attrs(ref).get("source", ref.key)
+        kind = ds.kind
+    spheres, clouds = None, data.get("points")
+    if kind == "graph":
+        spheres = list(zip(data["skeleton"], data["radius"]))
+        clouds = _source_clouds(path, source, len(spheres))
+    frames = [(None if clouds is None else clouds[t], data["tool_pose"][t]) for t in range(len(data["tool_pose"]))]
+    titles = [f"{ref.key} t={t}" for t in range(len(frames))]
+    return write_video(render_frames(frames, ref.tool, titles=titles, spheres=spheres), out)
+
+
+def _episode_ref(refs: list, episode: str, path):
+    from softgpt_cli.errors import UserError
+
+    if str(episode).isdigit():
+        k = int(episode)
+        if k >= len(refs):
+            raise UserError(f"{str(path)!r} has {len(refs)} episodes (0-{len(refs) - 1}); no episode {k}")
+        return refs[k]
+    for r in refs:
+        if r.key == episode:
+            return r
+    raise UserError(f"{str(path)!r} has no episode {episode!r}; give its number or tool/shape/episode_NNNNNN")
+
+
+def _source_clouds(path, key: str, frames: int) -> np.ndarray | None:
+    """The clouds of interaction episode ``key`` in a graph file's interaction parents, if one is there."""
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.errors import UserError
+    from softgpt_cli.worldmodel.shipped import interaction_sources
+
+    for source in interaction_sources(Path(path)):
+        try:
+            with fmt.open_dataset(source, "interaction") as ds:
+                if key in ds.f and len(ds.f[key]["points"]) == frames:
+                    return ds.f[key]["points"][()]
+        except UserError:
+            continue
+    return None
