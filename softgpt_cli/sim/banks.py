@@ -188,9 +188,11 @@ def import_goals(path: Path, task: str, recipe, files: list[Path], align: bool =
     Each imported goal takes the next test index and that index's goal seed, so it starts from a
     randomised start like a program's test goal; its shape gets the start's volume and is put on
     the floor at the start's centre. Every file is read, filled and fitted before anything is
-    written (a bad one leaves the bank as it was); the bank is then made or finished if it is not,
-    and rewritten once, atomically, with the new goals added. A file already imported the same way
-    (same sha256 and ``align``) is not added twice. Returns the goals added."""
+    written (a bad one leaves the bank as it was); a bank that is not there yet (or unfinished)
+    is then made (finished) first, and the bank is rewritten once, atomically, with the new goals
+    added. A finished bank at this run's sim settings takes imports whatever its goal counts and
+    seed. A file already imported the same way (same sha256 and ``align``) is not added twice.
+    Returns the goals added."""
     from gymnasium.utils import seeding
 
     from softgpt_cli import dataformat as fmt
@@ -200,11 +202,15 @@ def import_goals(path: Path, task: str, recipe, files: list[Path], align: bool =
     t = world.get_task(task)
     path = Path(path)
     settings = bank_settings(t.name, recipe, seed)
-    old = _bank_for_import(path, settings)
+    record = _bank_for_import(path, settings)
+    finished = record is not None and record["complete"]
+    if finished:  # a finished bank keeps its own settings and seed
+        settings, seed = record["settings"], record["settings"].get("seed", seed)
+    old = record["goals"] if record is not None else []
     cfg = task_sim(t.name, recipe.sim)
     tool = world.make_tool(t.tool, floor_y=FLOOR_BOUND / cfg.grid)
     have = {(g["source"]["sha256"], g["source"]["normalisation"]["align"]) for g in old if g.get("source")}
-    index = max([recipe.goals.test - 1] + [g["index"] for g in old if g["split"] == "test"]) + 1
+    index = max([-1 if finished else recipe.goals.test - 1] + [g["index"] for g in old if g["split"] == "test"]) + 1
     made = []
     for f in files:
         digest = fmt.file_sha256(f) if Path(f).is_file() else ""
@@ -225,7 +231,8 @@ def import_goals(path: Path, task: str, recipe, files: list[Path], align: bool =
         index += 1
     if not made:
         return []
-    make_bank(path, t.name, recipe, seed, device, picture=picture)  # made or finished first (nothing if done)
+    if not finished:
+        make_bank(path, t.name, recipe, seed, device, picture=picture)  # made or finished first
     goals = [Goal(grid=cfg.grid, **g) for g in fmt.read_bank_record(path)["goals"]]
     from softgpt_cli.sim.env import DoughEnv
     env = DoughEnv(t.tool, t.shape, cfg, target="initial", device=device)
@@ -243,15 +250,18 @@ def import_goals(path: Path, task: str, recipe, files: list[Path], align: bool =
     return made
 
 
-def _bank_for_import(path: Path, settings: dict) -> list[dict]:
-    """The goals of the bank at ``path`` that imports add to ([] when there is none yet); a bank made at
-    other settings is refused (make-goals alone would make it anew, dropping its imported goals)."""
+def _bank_for_import(path: Path, settings: dict) -> dict | None:
+    """The bank at ``path`` that imports add to (None when there is none yet). Refused: a bank at other
+    sim settings, and an unfinished one of other settings (make-goals would make it anew, dropping
+    what it holds)."""
     from softgpt_cli import dataformat as fmt
     if not path.exists():
-        return []
+        return None
     old = fmt.read_bank_record(path)
-    if old["settings"] != settings:
-        diff = sorted(k for k in set(settings) | set(old["settings"]) if settings.get(k) != old["settings"].get(k))
+    have = old["settings"]
+    keys = ["sim"] if old["complete"] else sorted(set(settings) | set(have))
+    diff = [k for k in keys if settings.get(k) != have.get(k)]
+    if diff:
         raise UserError(f"{str(path)!r} was made with other settings ({', '.join(diff)}); import with the recipe "
-                        f"and --seed it was made with, or into another folder with -o")
-    return old["goals"]
+                        f"{'' if old['complete'] else 'and --seed '}it was made with, or into another folder with -o")
+    return old

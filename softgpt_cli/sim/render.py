@@ -47,7 +47,7 @@ def _draw(ax, particles, tool_name, pose, title, ghost=None, spheres=None):
     # World y is up; matplotlib's 3-D z is up, so plot (x, z, y).
     if ghost is not None:
         g = _thin(ghost)
-        ax.scatter(g[:, 0], g[:, 2], g[:, 1], s=2.0, c="0.6", alpha=0.15, linewidths=0)
+        ax.scatter(g[:, 0], g[:, 2], g[:, 1], s=4.0, c="0.45", alpha=0.2, linewidths=0)
     if particles is not None:
         x = _thin(particles)
         ax.scatter(x[:, 0], x[:, 2], x[:, 1], s=1.0, c=x[:, 1], cmap="copper", vmin=0.0, vmax=0.35, linewidths=0)
