@@ -15,7 +15,6 @@ import pytest
 from click.testing import CliRunner
 
 from softgpt_cli.cli import cli
-from softgpt_cli.errors import UserError
 
 N, GRID, FLOOR = 1500, 32, 3 / 32
 SETS = ("sim.n_particles=300", "sim.lqt_points=2", "sim.surface_points=64", "sim.horizon=8",
@@ -23,7 +22,8 @@ SETS = ("sim.n_particles=300", "sim.lqt_points=2", "sim.surface_points=64", "sim
 
 
 def write_obj(path: Path, V, F) -> Path:
-    path.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in V) + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
+    path.write_text("".join(f"v {a} {b} {c}\n" for a, b, c in V)
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
     return path
 
 

@@ -223,7 +223,8 @@ def _write_results(out_dir, task, summary, all_eps, recipe, seed, parents) -> No
 
 
 def _side_by_side(episodes: list[dict], tool: str, path: Path, name: str) -> Path:
-    """Per distinct goal (the first SIDE_BY_SIDE), its target beside the state ``name`` reached."""
+    """Per distinct goal (the first SIDE_BY_SIDE), its target beside the state ``name`` reached, and both
+    seen from above."""
     from softgpt_cli.sim.render import render_grid
 
     rows, titles, seen = [], [], set()
@@ -232,8 +233,10 @@ def _side_by_side(episodes: list[dict], tool: str, path: Path, name: str) -> Pat
         if goal.label in seen or len(rows) == SIDE_BY_SIDE:
             continue
         seen.add(goal.label)
-        rows.append([(goal.particles, None), e["frames"][-1]])
-        titles.append([f"target {goal.label}", f"{name}: IoU {e['iou'][-1]:.2f}, norm. inc. {e['norm_inc_iou'][-1]:.2f}"])
+        final = e["frames"][-1][0]
+        rows.append([(goal.particles, None), e["frames"][-1], (final, None, goal.particles, True)])
+        reached = f"{name}: IoU {e['iou'][-1]:.2f}, norm. inc. {e['norm_inc_iou'][-1]:.2f}"
+        titles.append([f"target {goal.label}", reached, "from above (grey: the target)"])
     return render_grid(rows, tool, path, titles)
 
 
@@ -282,13 +285,12 @@ def print_table(summary: dict) -> None:
         table.add_column(m, justify="right")
     for name, res in summary["results"].items():
         table.add_row(name, *[f"{res['mean'][m]:.3f} ± {res['std'][m]:.3f}" for m in (*METRICS, "return")])
-    for name, why in summary.get("absent", {}).items():
-        if name not in summary["results"]:
-            table.add_row(name, f"absent: {why}", *[""] * len(METRICS))
+    absent = summary.get("absent", {})
+    for name in absent:
+        table.add_row(name, "absent", *[""] * len(METRICS))
     table_console().print(table)
-    for name, why in summary.get("absent", {}).items():
-        if name in summary["results"]:
-            table_console().print(f"{name}: {why}")
+    for name, why in absent.items():
+        table_console().print(f"{name}: absent: {why}")
 
 
 def newest_policy(task: str, root: Path = Path("runs")) -> Path | None:

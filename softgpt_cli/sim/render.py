@@ -43,11 +43,11 @@ def sphere_points(centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
     return (centres[:, None, :] + radii[:, None, None] * unit[None]).reshape(-1, 3)
 
 
-def _draw(ax, particles, tool_name, pose, title, ghost=None, spheres=None):
+def _draw(ax, particles, tool_name, pose, title, ghost=None, spheres=None, top=False):
     # World y is up; matplotlib's 3-D z is up, so plot (x, z, y).
     if ghost is not None:
         g = _thin(ghost)
-        ax.scatter(g[:, 0], g[:, 2], g[:, 1], s=4.0, c="0.45", alpha=0.2, linewidths=0)
+        ax.scatter(g[:, 0], g[:, 2], g[:, 1], s=4.0, c="0.4", alpha=0.35 if top else 0.2, linewidths=0)
     if particles is not None:
         x = _thin(particles)
         ax.scatter(x[:, 0], x[:, 2], x[:, 1], s=1.0, c=x[:, 1], cmap="copper", vmin=0.0, vmax=0.35, linewidths=0)
@@ -61,11 +61,13 @@ def _draw(ax, particles, tool_name, pose, title, ghost=None, spheres=None):
     ax.set_ylim(0.15, 0.85)
     ax.set_zlim(0.0, 0.5)
     ax.set_box_aspect((1, 1, 0.5 / 0.7))
-    ax.view_init(elev=25, azim=-60)
+    ax.view_init(elev=90, azim=-90) if top else ax.view_init(elev=25, azim=-60)
     ax.set_xlabel("x")
     ax.set_ylabel("z")
-    ax.set_zlabel("y")
+    ax.set_zlabel("" if top else "y")
     ax.tick_params(labelsize=6)
+    if top:
+        ax.set_zticks([])
     if title:
         ax.set_title(title, fontsize=9)
 
@@ -81,14 +83,16 @@ def render_sequence(frames: list, tool_name: str | None, path, titles: list | No
 
 
 def render_grid(rows: list[list], tool_name: str | None, path, titles: list[list] | None = None) -> Path:
-    """Write one PNG with a grid of snapshots: rows of (particles, pose) frames."""
+    """Write one PNG with a grid of snapshots: rows of (particles, pose) frames, or (particles, pose,
+    ghost, top) ones: a ghost (N,3) behind the dough, seen from above when ``top``."""
     plt = _pyplot()
     n, m = max(len(r) for r in rows), len(rows)
     fig = plt.figure(figsize=(PANEL_INCHES * n, PANEL_INCHES * m), dpi=DPI)
     for j, frames in enumerate(rows):
-        for i, (particles, pose) in enumerate(frames):
+        for i, (particles, pose, *more) in enumerate(frames):
+            ghost, top = (*more, None, False)[:2] if more else (None, False)
             ax = fig.add_subplot(m, n, j * n + i + 1, projection="3d")
-            _draw(ax, particles, tool_name, pose, titles[j][i] if titles else None)
+            _draw(ax, particles, tool_name, pose, titles[j][i] if titles else None, ghost, top=top)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
