@@ -90,11 +90,14 @@ def test_obj_solids_fill_to_their_volume_and_shape(shape, inside, volume, tol, b
     assert np.abs(m - ma).sum() / ma.sum() < 1.25 * noise
 
 
-def test_a_point_cloud_sampled_from_a_sphere_imports_to_a_sphere(tmp_path):
+@pytest.mark.parametrize("suffix", [".xyz", ".pcd", ".ply"])
+def test_a_point_cloud_sampled_from_a_sphere_imports_to_a_sphere(suffix, tmp_path):
+    import open3d as o3d
     d = np.random.default_rng(0).normal(size=(2000, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    np.savetxt(tmp_path / "ball.xyz", 0.5 * d + [2, 3, 4])
-    solid, x, record = imported(tmp_path / "ball.xyz")
+    path = tmp_path / f"ball{suffix}"
+    o3d.io.write_point_cloud(str(path), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(0.5 * d + [2, 3, 4])))
+    solid, x, record = imported(path)
     assert solid.kind == "point cloud" and "Poisson" in solid.fill
     assert abs(record["source_volume"] / (4 / 3 * np.pi * 0.5 ** 3) - 1) < 0.02
     r = np.cbrt(3 * 0.004 / (4 * np.pi))
@@ -103,6 +106,16 @@ def test_a_point_cloud_sampled_from_a_sphere_imports_to_a_sphere(tmp_path):
     dist = np.linalg.norm(x - centre, axis=1)
     assert dist.max() < 1.03 * r  # a ball of the dough's volume...
     assert abs((dist ** 3).mean() / r ** 3 - 0.5) < 0.03  # ...filled uniformly (E[(d/r)^3] = 1/2)
+
+
+@pytest.mark.parametrize("suffix", [".stl", ".ply"])
+def test_stl_and_ply_meshes_read_as_the_obj_does(suffix, tmp_path):
+    import open3d as o3d
+    mesh = o3d.io.read_triangle_mesh(str(write_obj(tmp_path / "cube.obj", *cube())))
+    mesh.compute_triangle_normals()  # STL stores them
+    o3d.io.write_triangle_mesh(str(tmp_path / f"cube{suffix}"), mesh)
+    solid, x, record = imported(tmp_path / f"cube{suffix}")
+    assert solid.kind == "mesh" and abs(record["source_volume"] - 1) < 0.01
 
 
 def test_align_lays_the_longest_axis_along_x_and_the_shortest_up(tmp_path):
@@ -251,3 +264,14 @@ def test_dataset_show_films_a_recorded_episode(kind, tmp_path):
     assert frames.shape == (T + 1, 320, 320, 3)
     one_error(run("dataset", "show", data, "--episode", "7", "-o", tmp_path / "x" / "ep.mp4"), tmp_path / "x",
               "no episode 7")
+
+
+def test_a_gif_is_written_where_no_ffmpeg_is_found(tmp_path, monkeypatch):
+    import imageio.v3 as iio
+    from softgpt_cli.sim import render
+
+    monkeypatch.setattr(render, "_has_ffmpeg", lambda: False)
+    images = [np.full((320, 320, 3), 40 * i, np.uint8) for i in range(3)]
+    out = render.write_video(images, tmp_path / "ep.mp4")
+    assert out == tmp_path / "ep.gif" and not (tmp_path / "ep.mp4").exists()
+    assert iio.imread(out).shape[:3] == (3, 320, 320)
