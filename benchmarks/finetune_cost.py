@@ -53,8 +53,11 @@ def update_ms(variant: str, model_path: Path, recipe, n: int) -> float:
                           tm.pose_fn(tm.action_scale(recipe.sim.move_scale, recipe.sim.rotate_scale,
                                                      recipe.sim.gap_scale)))
     F, K = encoder.latent_dim, encoder.config.n_object_nodes
+    from softgpt_cli.finetune.prior import ActionPrior
+    # as finetune builds it: the recipe's policy input (pooled by default) and the residual prior
     agent = ThinkingSAC(F, 7, 3, K, variant, ft.hidden, ft.lr, ft.gamma, ft.tau, 4096, ft.think_horizon, ft.lam,
-                        dyn if VARIANTS[variant].thinking else None, horizon=recipe.sim.horizon)
+                        dyn if VARIANTS[variant].thinking else None, horizon=recipe.sim.horizon,
+                        pooled=ft.policy_input == "pooled", prior=ActionPrior("rolling", recipe.sim, ft.residual))
     rng = np.random.default_rng(0)
     O = obs_dim_of(F, 7)
     for i in range(1024):
