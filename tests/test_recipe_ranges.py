@@ -85,3 +85,30 @@ def test_recipe_command_lists_every_key_with_range_and_meaning():
                                                      if " = " in line and not line.startswith("      "))
     bad = CliRunner().invoke(cli, ["recipe", "--set", "sim.horizon=0"])
     assert bad.exit_code == 2 and "valid range [1, 100000]" in bad.stderr
+
+
+def test_every_recipe_field_is_in_the_hashed_set_or_registered_as_added():
+    """A new recipe field must not silently change every settings hash (and so invalidate every committed
+    study part): it goes into config.ADDED_FIELDS with the value it was added at."""
+    import json
+    from pathlib import Path
+
+    from softgpt_cli.config import ADDED_FIELDS, Recipe, field_names
+    fixed = set(json.loads((Path(__file__).parent / "data" / "recipe_fields.json").read_text()))
+    new = {n for n in field_names(Recipe().to_dict()) if "." in n} - fixed
+    assert new <= set(ADDED_FIELDS), f"register these in config.ADDED_FIELDS: {sorted(new - set(ADDED_FIELDS))}"
+
+
+def test_an_added_field_at_its_added_value_leaves_the_hash_as_it_was(monkeypatch):
+    import hashlib
+    import json
+
+    from softgpt_cli import config
+    from softgpt_cli.config import Recipe, load_recipe
+    recipe = Recipe()
+    d = recipe.to_dict()["finetune"]
+    without = {k: v for k, v in d.items() if k != "lam"}  # what the code before the field hashed
+    before = hashlib.sha256(json.dumps({"finetune": without}, sort_keys=True).encode()).hexdigest()[:16]
+    monkeypatch.setitem(config.ADDED_FIELDS, "finetune.lam", d["lam"])
+    assert recipe.section_hash("finetune") == before
+    assert load_recipe(None, ["finetune.lam=0.25"]).section_hash("finetune") != before  # set otherwise: hashed
