@@ -376,3 +376,20 @@ def test_return_gap_compares_imagined_with_real_returns_step_by_step():
     np.testing.assert_allclose(gap["think/abs_gap_sum"], sum(abs(i - r) for i, r in zip(imagined, real)), rtol=1e-4)
     modelled = sum(disc @ (2 * eta[t + 1:t + H + 1]) for t in starts)
     np.testing.assert_allclose(gap["think/reward_model_sum"], modelled, rtol=1e-4)
+
+
+@pytest.mark.parametrize("think_dropout", [True, False])
+def test_think_dropout_false_thinks_with_the_world_model_in_eval_mode(think_dropout):
+    """finetune.think_dropout (issue #28's lever): false runs every update's rollouts with the world
+    model in eval mode (no dropout masks) and leaves it in train mode for its own training after."""
+    agent = make_agent("full")
+    agent.think_dropout = think_dropout
+    fill(agent)
+    model = agent.dynamics
+    model.train()
+    modes = []
+    think = agent.think
+    agent.think = lambda *a, **k: modes.append(model.training) or think(*a, **k)
+    agent.update(16)
+    assert modes and all(m == think_dropout for m in modes)
+    assert model.training

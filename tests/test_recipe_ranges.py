@@ -107,7 +107,8 @@ def test_an_added_field_at_its_added_value_leaves_the_hash_as_it_was(monkeypatch
     from softgpt_cli.config import Recipe, load_recipe
     recipe = Recipe()
     d = recipe.to_dict()["finetune"]
-    without = {k: v for k, v in d.items() if k != "lam"}  # what the code before the field hashed
+    # what the code before the field hashed (the fields added since at their added values left out too)
+    without = {k: v for k, v in d.items() if k != "lam" and config.ADDED_FIELDS.get(f"finetune.{k}", d) != v}
     before = hashlib.sha256(json.dumps({"finetune": without}, sort_keys=True).encode()).hexdigest()[:16]
     monkeypatch.setitem(config.ADDED_FIELDS, "finetune.lam", d["lam"])
     assert recipe.section_hash("finetune") == before

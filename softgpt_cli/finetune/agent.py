@@ -174,7 +174,7 @@ class ThinkingSAC(SAC):
                  buffer_size: int = 100_000, think_horizon: int = 3, lam: float = 0.5,
                  dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu",
                  horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None,
-                 pooled: bool = False, prior=None):
+                 pooled: bool = False, prior=None, think_dropout: bool = True):
         self.variant = VARIANTS[variant]
         if self.variant.thinking and dynamics is None:
             raise ValueError(f"variant {variant!r} thinks and needs a world model")
@@ -193,6 +193,7 @@ class ThinkingSAC(SAC):
             self.r_optimizer = torch.optim.Adam(self.reward_model.parameters(), lr=lr)
         self.imagined_steps = 0
         self.prior = prior  # finetune/prior.py: the policy's action -> the env's (None: the same)
+        self.think_dropout = think_dropout  # False: the world model thinks in eval mode (no dropout)
 
     # ------------------------------------------------------------ observation layout
     def split(self, obs: torch.Tensor):
@@ -316,7 +317,24 @@ class ThinkingSAC(SAC):
             batch = self.buffer.sample(batch_size, self.rng)
         batch = {k: v.to(self.device) for k, v in batch.items()}
         batch["link"], batch["next_link"] = batch["link"].long(), batch["next_link"].long()
-        history = None
+        with self._thinking_mode():
+            return self._update(batch, idx if thinking else None)
+
+    @contextlib.contextmanager
+    def _thinking_mode(self):
+        """The world model in eval mode for this update unless ``think_dropout`` (then as it is)."""
+        model = self.dynamics
+        if model is None or self.think_dropout or not model.training:
+            yield
+            return
+        model.eval()
+        try:
+            yield
+        finally:
+            model.train()
+
+    def _update(self, batch, idx) -> dict[str, float]:
+        thinking, history = idx is not None, None
         if thinking:
             t = int(self.buffer.step[idx[0]])
             with frozen(self.dynamics):

@@ -60,6 +60,11 @@ class FinetuneConfig(SACConfig):
     clip(program_t + s a, -1, 1) (finetune/prior.py; residual policy learning, beyond the paper).
     0: the paper's policy, whose action goes to the env as it is (recipes/paper.toml). 0.25 was
     the best of 0, 0.25 and 0.5 in benchmarks/learning_check.py (docs/results/learning_check.md)."""
+    think_dropout: bool = True
+    """Whether the world model thinks in train mode, drawing its dropout masks on every imagined
+    step (as the cpu-study ran; the shipped model was trained with dropout 0.1), or in eval mode
+    (false: deterministic predictions, what the wm/* and think/* log columns measure). Issue #28
+    item 5's lever (recipes/cpu-study-lever.toml)."""
     threads: int = 1
     """CPU threads for torch while finetuning (0: torch's default); its networks are small,
     and more threads than free cores slow every update many times over."""

@@ -171,7 +171,8 @@ class Finetuner:
                                  variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
                                  ft.lam, dynamics, seed=seed, device=device, horizon=recipe.sim.horizon,
                                  alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim,
-                                 pooled=ft.policy_input == "pooled", prior=self.prior)
+                                 pooled=ft.policy_input == "pooled", prior=self.prior,
+                                 think_dropout=ft.think_dropout)
         self.acting = Acting(ft.round_episodes)
         # the variants that do not think are ~10x cheaper per update: give them more of them
         self.updates_per_interval = ft.updates_per_interval if self.variant.thinking \
