@@ -27,7 +27,7 @@ from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.worldmodel.config import PretrainConfig
 
 
-ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True}
+ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.videos": 0}
 """Recipe fields added after the hashed field set was fixed (tests/data/recipe_fields.json lists the
 fields there were then), each as "section.field" with the value it was added at. At that value a
 field is left out of :meth:`Recipe.section_hash`, so adding a knob changes no stage's settings and

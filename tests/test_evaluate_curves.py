@@ -92,3 +92,16 @@ def test_the_paper_table_checks_each_claim_on_the_measured_tasks(tmp_path):
     assert "| no (0 of 1 tasks) so far (1 of 2 tasks measured) |" in faster
     assert "rolling 0.71 +- 0.01 (3 seeds) vs SoftGPT-sr 0.51 +- 0.01 (3 seeds)" in higher
     assert "pending (1 of 2 tasks)" in text.splitlines()[-1]
+
+
+def test_the_run_report_links_the_videos_that_exist(tmp_path):
+    from softgpt_cli.pipeline.report import _videos
+
+    (tmp_path / "results").mkdir()
+    made = tmp_path / "results" / "episode_000.mp4"
+    made.write_bytes(b"\x00")
+    results = {("rolling", "full", 0): {"videos": [str(made), str(tmp_path / "gone.mp4")]},
+               ("rolling", "sac", 0): {}}
+    text = _videos(results, tmp_path)
+    assert "[rolling/full/seed0 episode_000](results/episode_000.mp4)" in text and "gone" not in text
+    assert _videos({("rolling", "sac", 0): {}}, tmp_path) == ""

@@ -311,6 +311,14 @@ def _window_sensitivity(curves: list, thr: float) -> str:
     return "\n".join(lines)
 
 
+def _videos(results: dict, d: Path) -> str:
+    """Links to the evaluations' episode videos (evaluate.videos) that exist beside this report's run."""
+    links = [f"[{task}/{variant}/seed{seed} {Path(v).stem}]({os.path.relpath(v, d)})"
+             for (task, variant, seed), summ in sorted(results.items()) for v in summ.get("videos") or []
+             if Path(v).is_file()]
+    return "Videos (dough, tool, the goal as a ghost): " + ", ".join(links) if links else ""
+
+
 def write_report(path: Path, pipe, data: Path | None, graphs: Path | None, model: Path | None, results: dict,
                  think: Path | None = None, references: dict | None = None) -> Path:
     """Assemble report.md and its figures from the run's files (data, graphs, model None: a run
@@ -394,6 +402,8 @@ of each seed, never trained on; curves: training episodes after the warm-up, cen
 {_final_metrics(results, references) if results else NOTHING_EVALUATED}
 
 {chr(10).join(f'![{p.stem}](figures/{p.name})' for p in snaps)}
+
+{_videos(results, d)}
 
 ## 6. Time per stage
 

@@ -189,7 +189,7 @@ class Pipeline:
                                                             "references": False},
                    [pol, bank], [out / f"{task}.json"],
                    lambda: evaluate(task, pol, out, r, seed, self.device, references=False, goals=bank,
-                                    envs=self.envs))
+                                    envs=self.envs, video=r.evaluate.videos))
         return out
 
     # ------------------------------------------------------------ parts (run.parts, --only)
