@@ -237,3 +237,14 @@ def test_the_writers_running_count_matches_the_files_across_a_resume(tmp_path):
     w.finalize()
     with fmt.open_dataset(path) as ds:
         assert ds.composition() == kept
+
+
+def test_settings_diff_names_the_changed_recipe_key_once_and_not_fields_added_at_their_value():
+    from softgpt_cli.config import Recipe, load_recipe
+    from softgpt_cli.dataformat.writer import settings_diff
+
+    old_recipe = Recipe().to_dict()
+    del old_recipe["finetune"]["think_dropout"]  # a file written before the field existed
+    new = load_recipe(None, ["finetune.lam=0.25"])
+    lines = settings_diff({"a": "0" * 16, "b": "1" * 16}, {"a": "2" * 16, "b": "3" * 16}, old_recipe, new.to_dict())
+    assert lines == ["finetune.lam: 0.5 in the file, 0.25 now"]

@@ -249,17 +249,20 @@ def settings_diff(old: dict, new: dict, old_recipe: str | dict | None = None,
     """'key: OLD in the file, NEW now' for each setting that differs. A hashed setting (such as
     a recipe section's sha256) is explained by the recipe keys that differ, when both recipes
     (JSON or dicts) are known (the recipe's name is a label, never a setting)."""
+    from softgpt_cli.config import ADDED_FIELDS  # a field added later is, where a file lacks it, at its added value
     fo, fn = _flat(old), _flat(new)
-    out = []
+    out: list[str] = []
     for k in sorted(set(fo) | set(fn)):
         if fo.get(k) == fn.get(k):
             continue
         hashed = isinstance(fn.get(k), str) and len(fn[k]) >= 16 and all(c in "0123456789abcdef" for c in fn[k])
         if hashed and old_recipe and new_recipe:
             ro, rn = (_flat(json.loads(r) if isinstance(r, str) else r) for r in (old_recipe, new_recipe))
-            keys = [r for r in sorted(set(ro) | set(rn)) if r != "name" and ro.get(r) != rn.get(r)]
+            keys = [r for r in sorted(set(ro) | set(rn)) if r != "name"
+                    and ro.get(r, ADDED_FIELDS.get(r, "-")) != rn.get(r, ADDED_FIELDS.get(r, "-"))]
             if keys:
-                out += [f"{r}: {_short(ro.get(r, '-'))} in the file, {_short(rn.get(r, '-'))} now" for r in keys]
+                lines = [f"{r}: {_short(ro.get(r, '-'))} in the file, {_short(rn.get(r, '-'))} now" for r in keys]
+                out += [line for line in lines if line not in out]  # several hashes share recipe keys
                 continue
         out.append(f"{k}: {_short(fo.get(k, '-'))} in the file, {_short(fn.get(k, '-'))} now")
     return out
