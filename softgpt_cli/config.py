@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from softgpt_cli.errors import UserError
+from softgpt_cli.recipe_keys import hashed_section
 from softgpt_cli.evaluate.config import EvaluateConfig
 from softgpt_cli.explore.config import ExploreConfig
 from softgpt_cli.finetune.config import FinetuneConfig
@@ -25,35 +26,6 @@ from softgpt_cli.pipeline.config import RunConfig
 from softgpt_cli.sim.config import GoalConfig, SimConfig
 from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.worldmodel.config import PretrainConfig
-
-
-ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.videos": 0}
-"""Recipe fields added after the hashed field set was fixed (tests/data/recipe_fields.json lists the
-fields there were then), each as "section.field" with the value it was added at. At that value a
-field is left out of :meth:`Recipe.section_hash`, so adding a knob changes no stage's settings and
-no committed study part's key (issue #28's parts span sessions); at any other value it enters the
-hash. tests/test_recipe_ranges.py checks that every field is in one list or the other."""
-
-
-def _hashed(d: dict, prefix: str) -> dict:
-    """A section's values as the hash sees them: ADDED_FIELDS at their added value left out."""
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}.{k}"
-        if isinstance(v, dict):
-            out[k] = _hashed(v, key)
-        elif key not in ADDED_FIELDS or v != ADDED_FIELDS[key]:
-            out[k] = v
-    return out
-
-
-def field_names(d: dict, prefix: str = "") -> list[str]:
-    """Every leaf of a recipe dict as "section.field[.sub]"."""
-    out = []
-    for k, v in d.items():
-        key = f"{prefix}.{k}" if prefix else k
-        out += field_names(v, key) if isinstance(v, dict) else [key]
-    return out
 
 
 @dataclass(frozen=True)
@@ -78,7 +50,7 @@ class Recipe:
     def section_hash(self, *sections: str) -> str:
         """sha256 of the named sections: what a stage's output depends on."""
         d = self.to_dict()
-        blob = json.dumps({s: _hashed(d[s], s) if isinstance(d[s], dict) else d[s] for s in sections},
+        blob = json.dumps({s: hashed_section(d[s], s) if isinstance(d[s], dict) else d[s] for s in sections},
                           sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

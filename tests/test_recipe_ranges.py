@@ -89,27 +89,28 @@ def test_recipe_command_lists_every_key_with_range_and_meaning():
 
 def test_every_recipe_field_is_in_the_hashed_set_or_registered_as_added():
     """A new recipe field must not silently change every settings hash (and so invalidate every committed
-    study part): it goes into config.ADDED_FIELDS with the value it was added at."""
+    study part): it goes into recipe_keys.ADDED_FIELDS with the value it was added at."""
     import json
     from pathlib import Path
 
-    from softgpt_cli.config import ADDED_FIELDS, Recipe, field_names
+    from softgpt_cli.config import Recipe
+    from softgpt_cli.recipe_keys import ADDED_FIELDS, field_names
     fixed = set(json.loads((Path(__file__).parent / "data" / "recipe_fields.json").read_text()))
     new = {n for n in field_names(Recipe().to_dict()) if "." in n} - fixed
-    assert new <= set(ADDED_FIELDS), f"register these in config.ADDED_FIELDS: {sorted(new - set(ADDED_FIELDS))}"
+    assert new <= set(ADDED_FIELDS), f"register these in recipe_keys.ADDED_FIELDS: {sorted(new - set(ADDED_FIELDS))}"
 
 
 def test_an_added_field_at_its_added_value_leaves_the_hash_as_it_was(monkeypatch):
     import hashlib
     import json
 
-    from softgpt_cli import config
+    from softgpt_cli import recipe_keys
     from softgpt_cli.config import Recipe, load_recipe
     recipe = Recipe()
     d = recipe.to_dict()["finetune"]
     # what the code before the field hashed (the fields added since at their added values left out too)
-    without = {k: v for k, v in d.items() if k != "lam" and config.ADDED_FIELDS.get(f"finetune.{k}", d) != v}
+    without = {k: v for k, v in d.items() if k != "lam" and recipe_keys.ADDED_FIELDS.get(f"finetune.{k}", d) != v}
     before = hashlib.sha256(json.dumps({"finetune": without}, sort_keys=True).encode()).hexdigest()[:16]
-    monkeypatch.setitem(config.ADDED_FIELDS, "finetune.lam", d["lam"])
+    monkeypatch.setitem(recipe_keys.ADDED_FIELDS, "finetune.lam", d["lam"])
     assert recipe.section_hash("finetune") == before
     assert load_recipe(None, ["finetune.lam=0.25"]).section_hash("finetune") != before  # set otherwise: hashed

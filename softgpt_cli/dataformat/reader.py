@@ -159,3 +159,13 @@ class Dataset:
 
 def open_dataset(path, kind=None) -> Dataset:
     return Dataset(path, kind)
+
+
+def interaction_sources(path: Path) -> list[Path]:
+    """The interaction files a data file came from: itself, or (a graph file) those among its
+    parents that are still there."""
+    with open_dataset(path, ("interaction", "graph")) as ds:
+        if ds.kind == "interaction":
+            return [Path(path)]
+        parents = json.loads(ds.attrs.get("parents", "[]"))
+    return [Path(p["path"]) for p in parents if str(p["path"]).endswith(".h5") and Path(p["path"]).is_file()]

@@ -249,7 +249,7 @@ def settings_diff(old: dict, new: dict, old_recipe: str | dict | None = None,
     """'key: OLD in the file, NEW now' for each setting that differs. A hashed setting (such as
     a recipe section's sha256) is explained by the recipe keys that differ, when both recipes
     (JSON or dicts) are known (the recipe's name is a label, never a setting)."""
-    from softgpt_cli.config import ADDED_FIELDS  # a field added later is, where a file lacks it, at its added value
+    from softgpt_cli.recipe_keys import ADDED_FIELDS  # where a file lacks a field added later: its added value
     fo, fn = _flat(old), _flat(new)
     out: list[str] = []
     for k in sorted(set(fo) | set(fn)):

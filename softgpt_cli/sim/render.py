@@ -204,9 +204,8 @@ def _source_clouds(path, key: str, frames: int) -> np.ndarray | None:
     """The clouds of interaction episode ``key`` in a graph file's interaction parents, if one is there."""
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.errors import UserError
-    from softgpt_cli.worldmodel.shipped import interaction_sources
 
-    for source in interaction_sources(Path(path)):
+    for source in fmt.interaction_sources(Path(path)):
         try:
             with fmt.open_dataset(source, "interaction") as ds:
                 if key in ds.f and len(ds.f[key]["points"]) == frames:

@@ -50,17 +50,6 @@ def world_model_path(value) -> Path:
 
 
 # ---------------------------------------------------------------- sim settings and lineage
-def interaction_sources(path: Path) -> list[Path]:
-    """The interaction files a data file came from: itself, or (a graph file) those among its
-    parents that are still there."""
-    from softgpt_cli import dataformat as fmt
-    with fmt.open_dataset(path, ("interaction", "graph")) as ds:
-        if ds.kind == "interaction":
-            return [Path(path)]
-        parents = json.loads(ds.attrs.get("parents", "[]"))
-    return [Path(p["path"]) for p in parents if str(p["path"]).endswith(".h5") and Path(p["path"]).is_file()]
-
-
 def data_sim(path: Path) -> dict | None:
     """The sim settings an interaction or graph file's clouds were simulated with, or None if unknown:
     a graph file's own ``sim`` attribute (skeletonise copies it), else its interaction file's recipe."""
@@ -69,7 +58,7 @@ def data_sim(path: Path) -> dict | None:
         with fmt.open_dataset(path, ("interaction", "graph")) as ds:
             if "sim" in ds.attrs:
                 return json.loads(ds.attrs["sim"])
-        for source in interaction_sources(path):
+        for source in fmt.interaction_sources(path):
             with fmt.open_dataset(source, "interaction") as ds:
                 return ds.recipe().get("sim")
     except UserError:
@@ -177,7 +166,7 @@ def _explore_seeds(paths) -> set:
     from softgpt_cli import dataformat as fmt
     out = set()
     for p in paths:
-        for source in interaction_sources(Path(p)):
+        for source in fmt.interaction_sources(Path(p)):
             with fmt.open_dataset(source, "interaction") as ds:
                 out.add(int(ds.attrs.get("seed", -1)))
     return out

@@ -1,0 +1,31 @@
+"""Which recipe fields the settings hashes cover (``Recipe.section_hash``): a dependency-free home,
+so that the dataset module can explain a hash without importing the recipe and its stages."""
+from __future__ import annotations
+
+ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.videos": 0}
+"""Recipe fields added after the hashed field set was fixed (tests/data/recipe_fields.json lists the
+fields there were then), each as "section.field" with the value it was added at. At that value a
+field is left out of :meth:`Recipe.section_hash`, so adding a knob changes no stage's settings and
+no committed study part's key (issue #28's parts span sessions); at any other value it enters the
+hash. tests/test_recipe_ranges.py checks that every field is in one list or the other."""
+
+
+def hashed_section(d: dict, prefix: str) -> dict:
+    """A section's values as the hash sees them: ADDED_FIELDS at their added value left out."""
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}"
+        if isinstance(v, dict):
+            out[k] = hashed_section(v, key)
+        elif key not in ADDED_FIELDS or v != ADDED_FIELDS[key]:
+            out[k] = v
+    return out
+
+
+def field_names(d: dict, prefix: str = "") -> list[str]:
+    """Every leaf of a recipe dict as "section.field[.sub]"."""
+    out = []
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else k
+        out += field_names(v, key) if isinstance(v, dict) else [key]
+    return out
