@@ -105,3 +105,17 @@ def test_the_run_report_links_the_videos_that_exist(tmp_path):
     text = _videos(results, tmp_path)
     assert "[rolling/full/seed0 episode_000](results/episode_000.mp4)" in text and "gone" not in text
     assert _videos({("rolling", "sac", 0): {}}, tmp_path) == ""
+
+
+def test_stays_above_from_is_after_the_last_dip(tmp_path):
+    d = tmp_path / "rolling" / "sac" / "seed0"
+    d.mkdir(parents=True)
+    values = [0.1] * 5 + [0.9] * 5 + [0.1] * 5 + [0.9] * 10  # above, dips, then above to the end
+    rows = [{"episode": e, "task": "rolling", "variant": "sac", "seed": 0, "norm_inc_iou": v}
+            for e, v in enumerate(values)]
+    (d / "policy.log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    row = cv.episodes_to_threshold(cv.collect([tmp_path]), 0.5, window=1)["rolling"]["sac"]
+    assert row["episodes"] == 6 and row["stays_from"] == 16
+    rows[-1]["norm_inc_iou"] = 0.0  # ends below: it never stays above
+    (d / "policy.log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
+    assert cv.episodes_to_threshold(cv.collect([tmp_path]), 0.5, window=1)["rolling"]["sac"]["stays_from"] is None

@@ -114,8 +114,9 @@ def group(curves: list[Curve], task: str, variant: str, window: int = WINDOW):
 
 
 def episodes_to_threshold(curves: list[Curve], threshold: float, window: int = WINDOW) -> dict:
-    """{task: {variant: {"episodes": first episode reaching it or None, "ratio_to_sac", "seeds", "final",
-    "auc", "auc_seeds" (each seed's), "auc_ratio_to_sac", "window"}}}."""
+    """{task: {variant: {"episodes": first episode reaching it or None, "stays_from": the episode from which
+    it stays at or above it to the end (None: it ends below), "ratio_to_sac", "seeds", "final", "auc",
+    "auc_seeds" (each seed's), "auc_ratio_to_sac", "window"}}}."""
     table: dict = {}
     for task in sorted({c.task for c in curves}):
         row = {}
@@ -125,9 +126,14 @@ def episodes_to_threshold(curves: list[Curve], threshold: float, window: int = W
                 continue
             ep, mean, _, _, n_seeds = g
             hit = np.nonzero(mean >= threshold)[0]
+            below = np.nonzero(mean < threshold)[0]  # it stays above from the episode after the last of these
+            if len(below) and below[-1] == len(mean) - 1:
+                stays = None
+            else:
+                stays = int(ep[below[-1] + 1] if len(below) else ep[0])
             n = len(ep)
             aucs = [float(c.values[:n].mean()) for c in curves if c.task == task and c.variant == v]
-            row[v] = {"episodes": int(ep[hit[0]]) if len(hit) else None, "seeds": n_seeds,
+            row[v] = {"episodes": int(ep[hit[0]]) if len(hit) else None, "stays_from": stays, "seeds": n_seeds,
                       "final": float(mean[-1]), "max_episodes": int(ep[-1]), "window": window,
                       "auc": float(np.mean(aucs)), "auc_seeds": [round(a, 4) for a in aucs]}
         base, base_auc = row.get("sac", {}).get("episodes"), row.get("sac", {}).get("auc")
@@ -168,14 +174,16 @@ def plot(curves: list[Curve], path: Path, threshold: float, window: int = WINDOW
 
 
 def table_markdown(table: dict, threshold: float) -> str:
-    lines = [f"| task | variant | seeds | episodes to reach {threshold} | ratio to SAC | final (smoothed) "
-             f"| area under the curve (per seed) | ratio to SAC |", "|---|---|---|---|---|---|---|---|"]
+    lines = [f"| task | variant | seeds | episodes to reach {threshold} | ratio to SAC | stays above from "
+             f"| final (smoothed) | area under the curve (per seed) | ratio to SAC |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for task, row in table.items():
         for v, r in row.items():
             ep = r["episodes"] if r["episodes"] is not None else f"not within {r['max_episodes']}"
             ratio = f"{r['ratio_to_sac']:.2f}" if r["ratio_to_sac"] is not None else "-"
             auc_ratio = f"{r['auc_ratio_to_sac']:.2f}" if r.get("auc_ratio_to_sac") is not None else "-"
             per_seed = ", ".join(f"{a:.2f}" for a in r.get("auc_seeds", []))
-            lines.append(f"| {task} | {LABELS[v]} | {r['seeds']} | {ep} | {ratio} | {r['final']:.3f} "
+            stays = r.get("stays_from") if r.get("stays_from") is not None else "-"
+            lines.append(f"| {task} | {LABELS[v]} | {r['seeds']} | {ep} | {ratio} | {stays} | {r['final']:.3f} "
                          f"| {r.get('auc', float('nan')):.3f} ({per_seed}) | {auc_ratio} |")
     return "\n".join(lines)
