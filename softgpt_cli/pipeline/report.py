@@ -194,11 +194,18 @@ def _timing(pipe) -> list[str]:
         return rows
     rows += ["", "Per part (as committed: machine, load after the part, date):", "",
              "| part | seconds | machine | load after | date |", "|---|---|---|---|---|"]
+    per_part: dict = {}
     for f in sorted(Path(parts).glob("*/*/seed*/part.json")):
         m = json.loads(f.read_text())
         own = {k: v for k, v in m["stage_seconds"].items() if m["part"] == "references" or not k.startswith("goals/")}
+        per_part.setdefault(m["part"], []).append(sum(own.values()))
         rows.append(f"| {m['task']}/{m['part']}/seed{m['seed']} | {sum(own.values()):.0f} | "
                     f"{m['machine']} | {m['load_after']} | {m['date']} |")
+    if per_part:
+        rows += ["", "Per variant (median over its parts; a part resumed from an earlier attempt counts only "
+                 "the attempt that finished it): " + ", ".join(
+                     f"{cv.LABELS.get(k, k)} {sorted(v)[len(v) // 2]:.0f} s ({len(v)} parts)"
+                     for k, v in sorted(per_part.items()))]
     return rows
 
 
