@@ -80,11 +80,11 @@ def test_the_paper_table_checks_each_claim_on_the_measured_tasks(tmp_path):
 
     write_logs(tmp_path, episodes=100)
     curves = cv.collect([tmp_path])
-    table = cv.episodes_to_threshold(curves, 0.6, window=1)
     score = {"sac": 0.4, "s": 0.45, "sr": 0.5, "full": 0.7}
     results = {("rolling", v, s): {"results": {"policy": {"mean": {"norm_inc_iou": score[v] + 0.01 * s}}}}
                for v in score for s in (0, 1, 2)}
-    text = paper_against_here(curves, table, results, ("rolling", "cutting"))
+    results[("cutting", "sac", 0)] = results[("rolling", "sac", 0)]  # one variant of cutting: not measured yet
+    text = paper_against_here(curves, results, ("rolling", "cutting"), 0.6, window=1)
     faster, higher = text.splitlines()[3], text.splitlines()[4]
     # full's 1 - exp(-0.1 e) reaches 0.6 at episode 10, SAC's (0.05) at 19, s's and sr's at 14 and 12:
     # not twice as fast as any of them, so the claim does not hold on this task

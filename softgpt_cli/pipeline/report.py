@@ -253,16 +253,23 @@ def _spread(v: list[float]) -> str:
     return f"{np.mean(v):.2f} +- {np.std(v):.2f} ({len(v)} seeds)"
 
 
-def paper_against_here(curves: list, table: dict, results: dict, tasks: tuple[str, ...]) -> str:
-    """The paper's four claims beside what the committed parts measured (the README copies it)."""
+def paper_against_here(curves: list, results: dict, tasks: tuple[str, ...], threshold: float,
+                       window: int = cv.WINDOW) -> str:
+    """The paper's four claims beside what the committed parts measured (the README copies it): per
+    task, on the seeds every variant has finished, so the variants compare on the same goals."""
     import numpy as np
+    seeds = {t: set.intersection(*[{s for (t2, v2, s) in results if (t2, v2) == (t, v)} for v in cv.VARIANTS])
+             for t in tasks}
+    results = {k: r for k, r in results.items() if k[2] in seeds[k[0]]}
+    curves = [c for c in curves if c.task in seeds and c.seed in seeds[c.task]]
+    table = cv.episodes_to_threshold(curves, threshold, window) if curves else {}
     test = _test_scores(results)
-    done = [t for t in tasks if all((t, v) in test for v in cv.VARIANTS)]
+    done = [t for t in tasks if seeds[t]]
     rows = ["| the paper | measured here | holds? |", "|---|---|---|"]
     # 1. stable: the seed-mean centred mean stays within 0.1 of its final value from episode 50 on
     cells, ok = [], []
     for task in done:
-        ep, mean = cv.group(curves, task, "full")[:2]
+        ep, mean = cv.group(curves, task, "full", window)[:2]
         late = mean[ep >= 50]
         if len(late):
             ok.append(bool(np.abs(late - mean[-1]).max() <= 0.1))
@@ -368,6 +375,9 @@ How the crossing moves with the centred window (the table uses {cv.WINDOW}):
             dst = figs / f"snapshots_{task}_{variant}_seed{seed}{Path(summ['snapshots']).suffix}"
             shutil.copyfile(summ["snapshots"], dst)
             snaps.append(dst)
+    for old in figs.glob("snapshots_*"):  # an earlier report's best policy that is no longer shown
+        if old not in snaps:
+            old.unlink()
     timing = _timing(pipe)
     text = f"""# SoftGPT run report: recipe `{r.name}`
 
@@ -400,11 +410,11 @@ model's share is the gap with the real latents in place of the imagined ones:
 
 ## 5. Final metrics (test seeds disjoint from training; mean over test episodes and seeds)
 
-The paper against here (the README's table; test scores: normalized incremental IoU on the 16 test goals
-of each seed, never trained on; curves: training episodes after the warm-up, centred mean of
-{cv.WINDOW}):
+The paper against here (the README's table), on the seeds all four variants have finished. Test
+scores: normalized incremental IoU on the 16 test goals of each seed, never trained on; curves:
+training episodes after the warm-up, centred mean of {cv.WINDOW}:
 
-{paper_against_here(curves, table, results, r.run.tasks) if r.run.tasks and results else NOTHING_EVALUATED}
+{paper_against_here(curves, results, r.run.tasks, thr) if r.run.tasks and results else NOTHING_EVALUATED}
 
 {_final_metrics(results, references) if results else NOTHING_EVALUATED}
 
