@@ -349,6 +349,8 @@ def test_return_gap_compares_imagined_with_real_returns_step_by_step():
     import types
 
     from softgpt_cli.finetune.latent import return_gap
+    from softgpt_cli.worldmodel.graph import ShiftedDataset
+    from softgpt_cli.worldmodel.metrics import OpenLoop
     from softgpt_cli.worldmodel.model import SoftGPT, SoftGPTConfig
 
     rng = np.random.default_rng(0)
@@ -361,8 +363,10 @@ def test_return_gap_compares_imagined_with_real_returns_step_by_step():
     model = SoftGPT(SoftGPTConfig(hidden=16, layers=1, heads=2, window=4, n_object_nodes=K)).train()
     agent = types.SimpleNamespace(gamma=gamma, eta=lambda eps, goal: eps.mean(-1) + goal.mean(-1))
     goal, rewards = rng.random(K * 16, dtype=np.float32), rng.random(T).tolist()
-    gap = return_gap(model, agent, ep, rewards, goal, H)
-    assert model.training  # its mode is restored
+    rollouts = OpenLoop(model, ShiftedDataset([ep], model.config.window), H, keep=True)
+    gap = return_gap(rollouts, agent, rewards, goal)
+    assert model.training  # the rollouts ran in eval mode and restored its mode
+    assert gap == return_gap(rollouts, agent, rewards, goal)  # a second pass replays the kept rollouts
     with torch.no_grad():
         eta = (model.state_embedding(torch.as_tensor(ep["skeleton"]), torch.as_tensor(ep["radius"]),
                                      torch.as_tensor(ep["link"])).mean(-1) + goal.mean()).double().numpy()

@@ -28,6 +28,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from softgpt_cli.common import evaluating
 from softgpt_cli.rl.sac import SAC, ReplayBuffer, mlp
 from softgpt_cli.finetune.variants import VARIANTS
 
@@ -317,21 +318,9 @@ class ThinkingSAC(SAC):
             batch = self.buffer.sample(batch_size, self.rng)
         batch = {k: v.to(self.device) for k, v in batch.items()}
         batch["link"], batch["next_link"] = batch["link"].long(), batch["next_link"].long()
-        with self._thinking_mode():
+        deterministic = self.dynamics is not None and not self.think_dropout  # think without dropout masks
+        with evaluating(self.dynamics) if deterministic else contextlib.nullcontext():
             return self._update(batch, idx if thinking else None)
-
-    @contextlib.contextmanager
-    def _thinking_mode(self):
-        """The world model in eval mode for this update unless ``think_dropout`` (then as it is)."""
-        model = self.dynamics
-        if model is None or self.think_dropout or not model.training:
-            yield
-            return
-        model.eval()
-        try:
-            yield
-        finally:
-            model.train()
 
     def _update(self, batch, idx) -> dict[str, float]:
         thinking, history = idx is not None, None

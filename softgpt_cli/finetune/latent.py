@@ -127,28 +127,22 @@ def train_world_model(model, optimizer, episodes: list[dict], steps: int, batch_
     return logs
 
 
-def return_gap(model, agent, graphs: dict, rewards: list[float], goal_eps: np.ndarray, horizon: int) -> dict:
+def return_gap(rollouts, agent, rewards: list[float], goal_eps: np.ndarray) -> dict:
     """Imagined against real H-step returns on one finished real episode (sums over its starts).
 
-    From each real state s_t with t + H <= T the world model rolls out open loop on the real tool
-    poses (worldmodel.metrics.OpenLoop, the model in eval mode as in the wm/* columns). Real:
-    sum_k gamma^(k-1) (r_{t+k-1} + eta(eps_{t+k})), what the real steps earn in the critic's target;
-    imagined: sum_k gamma^(k-1) 2 eta(eps~_{t+k}), what thinking credits the same steps
-    (ThinkingSAC.values); reward_model: the imagined formula on the real latents. So
+    ``rollouts``: the episode's open-loop rollouts from each real state on the real tool poses
+    (worldmodel.metrics.OpenLoop, eval mode, as the wm/* columns measure). From each s_t with
+    t + H <= T: real sum_k gamma^(k-1) (r_{t+k-1} + eta(eps_{t+k})), what the real steps earn in
+    the critic's target; imagined sum_k gamma^(k-1) 2 eta(eps~_{t+k}), what thinking credits the
+    same steps (ThinkingSAC.values); reward_model: the imagined formula on the real latents. So
     |imagined - reward_model| is the dynamics' share of the gap and |reward_model - real| the
     reward model's own.
     """
-    from softgpt_cli.worldmodel.graph import ShiftedDataset
-    from softgpt_cli.worldmodel.metrics import OpenLoop
-    was_training = model.training
-    model.eval()
-    dev = next(model.parameters()).device
+    H, T, z = rollouts.H, len(rewards), rollouts.z
     with torch.no_grad():
-        rollouts = OpenLoop(model, ShiftedDataset([graphs], model.config.window, dev), horizon)
-        H, T = rollouts.H, len(rewards)
-        goal = torch.as_tensor(goal_eps, device=dev)
-        eta_real = agent.eta(rollouts.z[0, 1:].flatten(-2), goal.expand(T, -1))  # (T,): eta(eps_{t+1})
-        eta_pred = torch.zeros(T, H, device=dev)  # eta(eps~_{t+h}) of the rollout from s_t
+        goal = torch.as_tensor(goal_eps, device=z.device)
+        eta_real = agent.eta(z[0, 1:T + 1].flatten(-2), goal.expand(T, -1))  # (T,): eta(eps_{t+1})
+        eta_pred = torch.zeros(T, H, device=z.device)  # eta(eps~_{t+h}) of the rollout from s_t
         for t, h, pred in rollouts:
             if t + H <= T:
                 eta_pred[t, h - 1] = agent.eta(pred[0].flatten(-2), goal)
@@ -162,7 +156,6 @@ def return_gap(model, agent, graphs: dict, rewards: list[float], goal_eps: np.nd
         for k, v in (("real", real), ("imagined", imagined), ("reward_model", modelled),
                      ("abs_gap", abs(imagined - real)), ("abs_reward_gap", abs(modelled - real))):
             sums[k] += v
-    model.train(was_training)
     return {"think/starts": max(0, T - H + 1), **{f"think/{k}_sum": round(v, 6) for k, v in sums.items()}}
 
 

@@ -221,11 +221,7 @@ class Finetuner:
                                            ft.softgpt_updates, ft.softgpt_batch_size, self.wm_rng,
                                            self.recipe.pretrain)
         graphs = graph_episode(ep.frames, ep.poses, ep.contacts, self.tool) if ep.contacts else None
-        wm_row = self.world_model_error(graphs) if graphs is not None else {}
-        if graphs is not None and agent.reward_model is not None:  # the variants that value imagined steps
-            from softgpt_cli.finetune.latent import return_gap
-            wm_row |= return_gap(self.world_model if self.world_model is not None else self.pretrained, agent,
-                                 graphs, [s[2] for s in ep.steps], ep.goal_eps, ft.think_horizon)
+        wm_row = self.world_model_error(graphs, ep) if graphs is not None else {}
         if self.world_model is not None and graphs is not None:
             self.graph_episodes.append(graphs)
         self.wall += collect_time + time.perf_counter() - t0
@@ -236,19 +232,21 @@ class Finetuner:
                "updates": agent.n_updates, "wall_time": round(self.wall, 3)}
         return row | wm_row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
 
-    def world_model_error(self, graphs: dict) -> dict:
+    def world_model_error(self, graphs: dict, ep: RealEpisode) -> dict:
         """The world model's open-loop latent error on this real episode before it trains on it, at 1
         step and at the thinking horizon, with persistence's (sums over its contact steps, so that
-        episodes add up): the model the variant thinks with, or the pre-trained one (sac, s)."""
-        import torch
-
+        episodes add up): the model the variant thinks with, or the pre-trained one (sac, s). For the
+        variants with a reward model, also the imagined against the real returns (latent.return_gap),
+        from the same rollouts."""
+        from softgpt_cli.finetune.latent import return_gap
         from softgpt_cli.worldmodel.graph import ShiftedDataset
-        from softgpt_cli.worldmodel.metrics import rollout_totals
+        from softgpt_cli.worldmodel.metrics import OpenLoop, rollout_totals
         model = self.world_model if self.world_model is not None else self.pretrained
-        H = self.recipe.finetune.think_horizon
-        with torch.no_grad():
-            totals = rollout_totals(model, ShiftedDataset([graphs], model.config.window, self.device), H)
-        out = {}
+        H, gap = self.recipe.finetune.think_horizon, self.agent.reward_model is not None
+        data = ShiftedDataset([graphs], model.config.window, self.device)
+        rollouts = OpenLoop(model, data, H, keep=gap)
+        totals = rollout_totals(model, data, H, rollouts)
+        out = return_gap(rollouts, self.agent, [s[2] for s in ep.steps], ep.goal_eps) if gap else {}
         for h, n in totals["counts"].items():
             out[f"wm/{h}step_frames"] = n
             for who in ("model", "persistence"):

@@ -214,9 +214,9 @@ def import_goals(path: Path, task: str, recipe, files: list[Path], align: bool =
     made = []
     for f in files:
         digest = fmt.file_sha256(f) if Path(f).is_file() else ""
-        solid = read_solid(Path(f))
-        if (digest, align) in have:
+        if (digest, align) in have:  # imported already (a missing file has no digest: read_solid says so)
             continue
+        solid = read_solid(Path(f))
         s = goal_seed("test", seed, index)
         start, volume = start_shape(t.shape, cfg.n_particles, seeding.np_random(s)[0], cfg.randomize, tool.floor_y)
         lo, hi = start.min(0), start.max(0)

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import torch
 
-from softgpt_cli.common import evenly_spaced
+from softgpt_cli.common import evaluating, evenly_spaced
 from softgpt_cli.worldmodel.graph import ShiftedDataset
 from softgpt_cli.worldmodel.model import SoftGPT, chamfer
 
@@ -37,41 +37,52 @@ def rollout_metrics(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
 
 
 class OpenLoop:
-    """The open-loop rollouts of a set of episodes (what thinking does, on real tool poses).
+    """The open-loop rollouts of a set of episodes (what thinking does, on real tool poses), with the
+    model in eval mode and no gradients.
 
     ``z`` (E, T+1, K, H) holds the real latents; iterating yields ``(t, h, eps~_{t+h})`` (E, K, H)
     for every start t and h = 1..H with t + h within the padded episodes, in order of t then h.
-    Callers run it under ``torch.no_grad()`` with the model in the mode they want (``eval``)."""
+    With ``keep`` the first pass keeps them and later passes replay them, so that several measures
+    of one episode (finetune's wm/* and think/* columns) share one rollout; without it a pass
+    holds one step at a time (a large evaluation)."""
 
-    def __init__(self, model: SoftGPT, data: ShiftedDataset, horizon: int):
-        self.model, self.data = model, data
+    def __init__(self, model: SoftGPT, data: ShiftedDataset, horizon: int, keep: bool = False):
+        self.model, self.data, self.keep, self._kept = model, data, keep, None
         self.H = max(1, min(horizon, model.config.window))
-        self.z = model.encode_objects(data.skeleton, data.radius, data.link)  # (E, T+1, K, H): the latents
-        self.g_real, self.obj_real = model.encode_scene(self.z[:, :-1], data.link[:, :-1], data.pose[:, 1:],
-                                                        data.tool.unsqueeze(1))  # (E, T, H), (E, T, K, H)
+        with evaluating(model), torch.no_grad():
+            self.z = model.encode_objects(data.skeleton, data.radius, data.link)  # (E, T+1, K, H): the latents
+            self.g_real, self.obj_real = model.encode_scene(self.z[:, :-1], data.link[:, :-1], data.pose[:, 1:],
+                                                            data.tool.unsqueeze(1))  # (E, T, H), (E, T, K, H)
 
     def __iter__(self):
+        if self._kept is not None:
+            yield from self._kept
+            return
+        kept = []
         model, link, pose, tool, z = self.model, self.data.link, self.data.pose, self.data.tool, self.z
         W, H, T1 = model.config.window, self.H, z.shape[1]
-        for t in range(T1 - 1):
-            c0 = max(0, t + H - W)
-            seq = self.g_real[:, c0:t + 1]  # (E, t+1-c0, H): the real history up to G(p_{t+1}, s_t)
-            pred = model.step(z[:, t], self.obj_real[:, t], model.transformer(seq)[:, -1])  # (E, K, H): eps~_{t+1}
-            for h in range(1, H + 1):
-                if t + h > T1 - 1:
-                    break
-                if h > 1:  # think: the prediction re-enters between the two graph layers
-                    pred, seq = model.imagine(pred, link[:, t], pose[:, t + h], tool, seq)
-                yield t, h, pred
+        with evaluating(model), torch.no_grad():
+            for t in range(T1 - 1):
+                c0 = max(0, t + H - W)
+                seq = self.g_real[:, c0:t + 1]  # (E, t+1-c0, H): the real history up to G(p_{t+1}, s_t)
+                pred = model.step(z[:, t], self.obj_real[:, t], model.transformer(seq)[:, -1])  # eps~_{t+1}
+                for h in range(1, H + 1):
+                    if t + h > T1 - 1:
+                        break
+                    if h > 1:  # think: the prediction re-enters between the two graph layers
+                        pred, seq = model.imagine(pred, link[:, t], pose[:, t + h], tool, seq)
+                    if self.keep:
+                        kept.append((t, h, pred))
+                    yield t, h, pred
+        if self.keep:  # a whole pass, kept for the next
+            self._kept = kept
 
 
 @torch.no_grad()
-def rollout_totals(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
-    """Summed errors and counts of the contact rollouts of ``data``:
-    {"horizon": H, "sums": {key: float}, "counts": {h: rollouts}} (see ``summarise``)."""
-    was_training = model.training
-    model.eval()
-    rollouts = OpenLoop(model, data, horizon)
+def rollout_totals(model: SoftGPT, data: ShiftedDataset, horizon: int, rollouts: OpenLoop | None = None) -> dict:
+    """Summed errors and counts of the contact rollouts of ``data`` (``rollouts``: its OpenLoop, when the
+    caller has one): {"horizon": H, "sums": {key: float}, "counts": {h: rollouts}} (see ``summarise``)."""
+    rollouts = rollouts or OpenLoop(model, data, horizon)
     H, z = rollouts.H, rollouts.z
     skel, rad = data.skeleton, data.radius  # (E, T+1, ...)
     lengths, contact = data.lengths, data.contact  # (E,), (E, T)
@@ -97,7 +108,6 @@ def rollout_totals(model: SoftGPT, data: ShiftedDataset, horizon: int) -> dict:
         add(f"skeleton/{h}step_persistence", chamfer(truth[:, t], true_nodes), keep)
         add(f"skeleton/{h}step_persistence_decoded", chamfer(decoded[:, t], true_nodes), keep)
         add(f"skeleton/{h}step_recon_floor", recon[:, t + h], keep)
-    model.train(was_training)
     return {"horizon": H, "sums": sums, "counts": counts}
 
 
@@ -131,16 +141,14 @@ def summarise(totals: list[dict]) -> dict:
 def validation_loss(model, data: ShiftedDataset, batch_size: int, aux_weight: float = 1.0,
                     node_weight: float = 1.0, max_windows: int = 1024) -> dict[str, float]:
     """World-model loss over (up to max_windows, evenly spaced) held-out windows."""
-    was_training = model.training
-    model.eval()
     n = len(data)
     idx = torch.tensor(evenly_spaced(n, max_windows), dtype=torch.long)
     totals: dict[str, float] = {}
-    for chunk in idx.split(batch_size):
-        _, logs = model(data.batch(chunk.to(data.index.device)), aux_weight=aux_weight, node_weight=node_weight)
-        for k, v in logs.items():
-            totals[k] = totals.get(k, 0.0) + float(v) * len(chunk)
-    model.train(was_training)
+    with evaluating(model):
+        for chunk in idx.split(batch_size):
+            _, logs = model(data.batch(chunk.to(data.index.device)), aux_weight=aux_weight, node_weight=node_weight)
+            for k, v in logs.items():
+                totals[k] = totals.get(k, 0.0) + float(v) * len(chunk)
     return {k.replace("losses/", "valid/"): v / len(idx) for k, v in totals.items() if k.startswith("losses/")}
 
 
