@@ -2,7 +2,8 @@
 so that the dataset module can explain a hash without importing the recipe and its stages."""
 from __future__ import annotations
 
-ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.videos": 0}
+ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.videos": 0,
+                                     "finetune.think_gate": False}
 """Recipe fields added after the hashed field set was fixed (tests/data/recipe_fields.json lists the
 fields there were then), each as "section.field" with the value it was added at. At that value a
 field is left out of :meth:`Recipe.section_hash`, so adding a knob changes no stage's settings and

@@ -261,3 +261,42 @@ def test_a_residual_policy_acts_on_the_default_program_in_training_and_in_evalua
     old.set_goal(goal_points(env.goal, old.sim))
     np.testing.assert_array_equal(old.act(obs, 0), old.actor.act(
         policy_obs(old.perceive(obs["points"])["eps"], old.goal, obs["pose"], 0, T), deterministic=True))
+
+
+def _wm_row(frames, model1, pers1, model2, pers2):
+    return {"wm/1step_frames": frames, "wm/1step_model_sum": model1, "wm/1step_persistence_sum": pers1,
+            "wm/2step_frames": frames, "wm/2step_model_sum": model2, "wm/2step_persistence_sum": pers2}
+
+
+def test_the_think_gate_looks_ahead_as_far_as_the_model_beat_persistence_on_recent_episodes():
+    from softgpt_cli.finetune.run import GATE_EPISODES, gated_horizon
+    assert gated_horizon([], 2) == 2  # nothing measured yet: the pre-trained model is trusted
+    assert gated_horizon([_wm_row(0, 0, 0, 0, 0)], 2) == 2  # an episode without contact steps says nothing
+    assert gated_horizon([_wm_row(4, 1.0, 2.0, 3.0, 4.0)], 2) == 2
+    assert gated_horizon([_wm_row(4, 1.0, 2.0, 5.0, 4.0)], 2) == 1  # better at 1 step only
+    assert gated_horizon([_wm_row(4, 3.0, 2.0, 5.0, 4.0)], 2) == 0  # worse at both: no thinking
+    # sums over the last GATE_EPISODES: one bad episode among good ones does not close the gate,
+    # and episodes before the window no longer count
+    good, bad = _wm_row(4, 1.0, 2.0, 3.0, 4.0), _wm_row(4, 2.5, 2.0, 6.0, 4.0)
+    assert gated_horizon([good] * 3 + [bad], 2) == 2
+    assert gated_horizon([good] * 20 + [bad] * GATE_EPISODES, 2) == 0
+
+
+def test_a_gated_run_logs_its_horizon_and_thinks_only_that_far(finetune_models, tmp_path, monkeypatch):
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.run import finetune, gated_horizon
+
+    model, skel, targets = finetune_models
+    monkeypatch.setenv("SOFTGPT_GOALS", str(targets))
+    recipe = load_recipe(None, TINY + ("finetune.think_gate=true",))
+    finetune("rolling", "full", model, skel, tmp_path / "policy.pt", recipe, seed=0, episodes=4)
+    rows = read_log(tmp_path / "policy.log.jsonl")
+    assert [r["think/horizon"] for r in rows] == [gated_horizon(rows[:i], 2) for i in range(len(rows))]
+    before = 0
+    for r in rows:  # an episode's updates imagine think/horizon steps per rollout, none when it is 0
+        grew = r["imagined_steps"] - before
+        assert (grew == 0) == (r["think/horizon"] == 0 or r["updates"] == 0), r
+        before = r["imagined_steps"]
+    plain = load_recipe(None, TINY)
+    finetune("rolling", "full", model, skel, tmp_path / "plain.pt", plain, seed=0, episodes=1)
+    assert "think/horizon" not in read_log(tmp_path / "plain.log.jsonl")[0]  # the gate is off by default

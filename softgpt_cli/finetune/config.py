@@ -65,6 +65,12 @@ class FinetuneConfig(SACConfig):
     step (as the cpu-study ran; the shipped model was trained with dropout 0.1), or in eval mode
     (false: deterministic predictions, what the wm/* and think/* log columns measure). Issue #28
     item 5's lever (recipes/cpu-study-lever.toml)."""
+    think_gate: bool = False
+    """Whether thinking looks ahead only as far as the world model has beaten persistence on the
+    policy's own real episodes (the wm/* columns of the last ``GATE_EPISODES`` = 10 that touched
+    the dough, measured before the model trained on each): think_horizon steps where it beat
+    persistence at think_horizon steps, 1 where only at 1 step, none where at neither (Q~ = Q).
+    False: always think_horizon steps. Issue #28 item 5's second lever (recipes/cpu-study-gate.toml)."""
     threads: int = 1
     """CPU threads for torch while finetuning (0: torch's default); its networks are small,
     and more threads than free cores slow every update many times over."""

@@ -60,6 +60,26 @@ def settings_of(task: str, variant: str, recipe: Recipe, seed: int, hashes: dict
             "recipe": Recipe(sim=recipe.sim, finetune=ft).section_hash("sim", "finetune")}
 
 
+GATE_EPISODES = 10
+"""finetune.think_gate: the last real episodes with contact steps whose world-model error sets the horizon."""
+
+
+def gated_horizon(rows: list[dict], H: int) -> int:
+    """finetune.think_gate's horizon before the next episode's updates: H where the world model's
+    H-step latent error summed over the last GATE_EPISODES logged episodes with contact steps (their
+    wm/* columns) is below persistence's, else 1 where its 1-step error is, else 0; H while none
+    is logged. Read from the log rows alone, so a resumed run gates as the uninterrupted one."""
+    recent = [r for r in rows if r.get("wm/1step_frames")][-GATE_EPISODES:]
+    if not recent:
+        return H
+    for h in (H, 1):
+        model = sum(r.get(f"wm/{h}step_model_sum", 0.0) for r in recent)
+        persistence = sum(r.get(f"wm/{h}step_persistence_sum", 0.0) for r in recent)
+        if any(r.get(f"wm/{h}step_frames") for r in recent) and model < persistence:
+            return h
+    return 0
+
+
 def _append_row(path: Path, row: dict) -> None:
     with open(path, "a") as f:
         f.write(json.dumps(row) + "\n")
@@ -201,7 +221,12 @@ class Finetuner:
                     for i in range(start, stop)]
         self.scenes.run(episodes, on_step)
         share = (time.perf_counter() - t0) / len(episodes)  # the scenes ran together: an equal share each
-        return [self.replay(ep, share) for ep in episodes]
+        rows: list[dict] = []
+        for ep in episodes:
+            if ft.think_gate and self.variant.thinking:
+                self.agent.H = gated_horizon(self.rows + rows, ft.think_horizon)
+            rows.append(self.replay(ep, share))
+        return rows
 
     def replay(self, ep: RealEpisode, collect_time: float) -> dict:
         """Episode ``ep``'s steps into the buffer, each followed by the updates the schedule gives
@@ -230,6 +255,8 @@ class Finetuner:
                **{m: float(ep.info.get(m, float("nan"))) for m in METRICS},
                "steps": len(ep.contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
                "updates": agent.n_updates, "wall_time": round(self.wall, 3)}
+        if ft.think_gate and self.variant.thinking:
+            row["think/horizon"] = agent.H
         return row | wm_row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
 
     def world_model_error(self, graphs: dict, ep: RealEpisode) -> dict:
