@@ -143,6 +143,26 @@ def test_parts_are_kept_and_a_fresh_run_folder_runs_only_the_missing_ones(run_di
     assert (tmp_path / "study" / "report.md").read_text().count("SoftGPT-full") >= 2
     res = softgpt("run", str(TINY), "-o", str(tmp_path / "d"), "--report")
     assert res.returncode == 2 and "keeps no parts" in res.stderr and res.stderr.count("\n") == 1
+    # a lever (issue #28 item 5): the same study with one finetune setting changed, in its own parts,
+    # which the study's report sets beside its own on the same seeds
+    lever, lever_parts = tmp_path / "lever.toml", tmp_path / "lever" / "parts"
+    lever.write_text(TINY.read_text().replace('name = "tiny"', 'name = "tiny-gate"')
+                     .replace("[finetune]\n", "[finetune]\nthink_gate = true\n")
+                     .replace("[run]\n", f'[run]\nparts = "{lever_parts}"\ndata = false\n'
+                                         f'world_model = "{d / "models" / "softgpt.pt"}"\n'))
+    res = softgpt("run", str(lever), "-o", str(tmp_path / "e"), "--only", "rolling/full")
+    assert res.returncode == 0, res.stderr
+    res = softgpt("run", str(TINY), "-o", str(tmp_path / "f"), *sets, "--set", f"run.levers={lever}", "--report")
+    assert res.returncode == 0, res.stderr
+    report = (tmp_path / "study" / "report.md").read_text()
+    levers = report[report.index("Levers on the thinking"):]
+    assert "finetune.think_gate = true" in levers and str(lever_parts) in levers
+    row = next(line for line in levers.splitlines() if line.startswith("| rolling | SoftGPT-full | 0 |"))
+    study = json.loads((parts / "rolling" / "full" / "seed0" / "evaluation.json").read_text())
+    gated = json.loads((lever_parts / "rolling" / "full" / "seed0" / "evaluation.json").read_text())
+    score = [x["results"]["policy"]["mean"]["norm_inc_iou"] for x in (study, gated)]
+    assert f"{score[0]:.3f}, {score[1]:.3f}" in row
+    assert row.rstrip(" |").split("| ")[-1] != "-"  # the gate's horizons, counted over its episodes
 
 
 @pytest.mark.parametrize("only, message", [("baking", "not one of this recipe's run.tasks"),

@@ -31,6 +31,10 @@ class RunConfig:
     """The SoftGPT the finetune stages think with: "" the one this run pre-trains, "shipped" the one
     in models/ (with its own skeleton model), or a path to a checkpoint. The run's own explore,
     skeletonise and pretrain stages run either way."""
+    levers: tuple[str, ...] = ()
+    """Recipes of levers on this study's thinking (issue #28 item 5: the same study with one
+    finetune setting changed, e.g. recipes/cpu-study-gate.toml) whose committed run.parts the
+    report sets beside this recipe's, one to one on the same task, variant and seeds."""
     envs: int = 0
     """Scenes simulated in parallel by explore, make-goals, finetune and evaluate (--envs; 0: the
     number of cores). The results do not depend on it, so it is not part of any stage's key."""

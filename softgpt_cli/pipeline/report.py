@@ -181,6 +181,59 @@ def _world_model_on_policy(logs_dir: Path) -> str:
     return "\n".join(lines)
 
 
+def _levers(levers: tuple[str, ...], recipe, curves: list, results: dict) -> str:
+    """Issue #28 item 5: each lever recipe's committed parts beside this recipe's on the same task,
+    variant and seeds: what the lever changed, the test score per seed, the episodes to the
+    threshold and the area under the curve; with finetune.think_gate, how far thinking looked."""
+    import dataclasses
+
+    import numpy as np
+
+    from softgpt_cli.config import load_recipe
+    thr = recipe.evaluate.threshold
+    out = []
+    for path in levers:
+        lever = load_recipe(path)
+        changed = ", ".join(f"finetune.{f.name} = {json.dumps(getattr(lever.finetune, f.name))}"
+                            for f in dataclasses.fields(lever.finetune)
+                            if getattr(lever.finetune, f.name) != getattr(recipe.finetune, f.name)) or "nothing"
+        parts = Path(lever.run.parts)
+        theirs = {(m["task"], m["part"], m["seed"]): json.loads((f.parent / "evaluation.json").read_text())
+                  for f in sorted(parts.glob("*/*/seed*/part.json"))
+                  for m in [json.loads(f.read_text())] if m["part"] != "references"}
+        lever_curves = cv.collect([parts]) if theirs else []
+        out += [f"`{path}` ({changed}), parts in `{parts}`:", ""]
+        if not theirs:
+            out += ["(no part committed yet)", ""]
+            continue
+        out += ["| task | variant | seeds | test score: study, lever (per seed) | episodes to "
+                f"{thr:g}: study, lever | area under the curve: study, lever | thinking horizon (episodes) |",
+                "|---|---|---|---|---|---|---|"]
+        for task, variant in sorted({(t, v) for t, v, _ in theirs}):
+            seeds = sorted(s for t, v, s in theirs if (t, v) == (task, variant) and (t, v, s) in results)
+            if not seeds:
+                continue
+            score = {who: [res[(task, variant, s)]["results"]["policy"]["mean"]["norm_inc_iou"] for s in seeds]
+                     for who, res in (("study", results), ("lever", theirs))}
+            row = {}
+            for who, cs in (("study", curves), ("lever", lever_curves)):
+                mine = [c for c in cs if c.task == task and c.variant == variant and c.seed in seeds]
+                row[who] = cv.episodes_to_threshold(mine, thr)[task][variant] if len(mine) == len(seeds) else None
+            eps = ", ".join(str(r["episodes"]) if r and r["episodes"] is not None else
+                            (f">{r['max_episodes']}" if r else "n/a") for r in row.values())
+            auc = ", ".join(f"{r['auc']:.3f}" if r else "n/a" for r in row.values())
+            horizons = [h for log in sorted(parts.glob(f"{task}/{variant}/seed*/policy.log.jsonl"))
+                        if int(log.parent.name[4:]) in seeds for r in cv.read_log(log)
+                        if (h := r.get("think/horizon")) is not None]
+            seen = ", ".join(f"{h}: {horizons.count(h)}" for h in sorted(set(horizons), reverse=True)) or "-"
+            per_seed = ", ".join(f"{a:.3f}/{b:.3f}" for a, b in zip(score["study"], score["lever"]))
+            out.append(f"| {task} | {cv.LABELS.get(variant, variant)} | {', '.join(map(str, seeds))} | "
+                       f"{np.mean(score['study']):.3f}, {np.mean(score['lever']):.3f} ({per_seed}) | {eps} | "
+                       f"{auc} | {seen} |")
+        out.append("")
+    return "\n".join(out).rstrip()
+
+
 def _timing(pipe) -> list[str]:
     """Seconds per stage of this run; with run.parts, per committed part (as its part.json recorded)."""
     stages = pipe.manifest["stages"]
@@ -232,6 +285,11 @@ def _verdict(table: dict) -> str:
                        f"SAC {sac['final']:.3f}).")
     return "\n".join(out) or "- (needs both the sac and full variants)"
 
+
+LEVERS_HEAD = """Levers on the thinking (issue #28 item 5): the same parts with one finetune setting changed,
+each beside this study's on the same seeds, goal banks and test goals:
+
+"""
 
 PAPER_CLAIMS = ("SoftGPT-full is stable after 50-100 real episodes",
                 "it learns about 2x faster than SAC, SoftGPT-s and SoftGPT-sr",
@@ -407,6 +465,7 @@ imagined latents) against the real one (r + eta on the real latents), mean per s
 model's share is the gap with the real latents in place of the imagined ones:
 
 {_world_model_on_policy(Path(r.run.parts) if r.run.parts else d / "finetune") if r.run.tasks else ""}
+{LEVERS_HEAD + _levers(r.run.levers, r, curves, results) if r.run.levers and r.run.tasks else ""}
 
 ## 5. Final metrics (test seeds disjoint from training; mean over test episodes and seeds)
 
