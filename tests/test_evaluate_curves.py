@@ -84,13 +84,19 @@ def test_the_paper_table_checks_each_claim_on_the_measured_tasks(tmp_path):
     results = {("rolling", v, s): {"results": {"policy": {"mean": {"norm_inc_iou": score[v] + 0.01 * s}}}}
                for v in score for s in (0, 1, 2)}
     results[("cutting", "sac", 0)] = results[("rolling", "sac", 0)]  # one variant of cutting: not measured yet
-    text = paper_against_here(curves, results, ("rolling", "cutting"), 0.6, window=1)
+    sums = {("rolling", "full"): {"wm/1step_model_sum": 1.0, "wm/1step_persistence_sum": 2.0, "wm/3step_model_sum": 3.0,
+                                  "wm/3step_persistence_sum": 2.0, "think/starts": 4, "think/imagined_sum": 8.0,
+                                  "think/real_sum": 4.0}}
+    text = paper_against_here(curves, results, ("rolling", "cutting"), 0.6, window=1, sums=sums, H=3)
     faster, higher = text.splitlines()[3], text.splitlines()[4]
+    # where a thinking claim fails, full's own measurements of its thinking on that task stand beside it
+    assert faster.endswith("| rolling +50%/-50%, return 2.00/1.00 |")
+    assert higher.endswith("| - |")  # holds on rolling: nothing to explain
     # full's 1 - exp(-0.1 e) reaches 0.6 at episode 10, SAC's (0.05) at 19, s's and sr's at 14 and 12:
     # not twice as fast as any of them, so the claim does not hold on this task
-    assert "rolling 19/14/12/10, area x1.12" in faster
+    assert "rolling 19/14/12/10, x1.12" in faster
     assert "| no (0 of 1 tasks) so far (1 of 2 tasks measured) |" in faster
-    assert "rolling 0.71 +- 0.01 (3 seeds) vs SoftGPT-sr 0.51 +- 0.01 (3 seeds)" in higher
+    assert "rolling 0.71 +- 0.01 vs sr 0.51 +- 0.01 (3 seeds)" in higher
     assert "pending (1 of 2 tasks)" in text.splitlines()[-1]
 
 

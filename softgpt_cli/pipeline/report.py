@@ -148,20 +148,45 @@ def _shipped_figures(think: Path | None) -> str:
     return _side_by_side(None, think)
 
 
+def policy_sums(logs_dir: Path) -> dict:
+    """{(task, variant): {column: sum over episodes and seeds}} of the finetune logs' wm/* and think/*
+    columns (numbers: think/horizon is a setting, not a sum)."""
+    sums: dict = {}
+    for log in sorted(Path(logs_dir).rglob("*.log.jsonl")):
+        for row in cv.read_log(log):
+            key = (row.get("task"), row.get("variant"))
+            for k, v in row.items():
+                if k.startswith(("wm/", "think/")) and k != "think/horizon":
+                    sums.setdefault(key, {}).setdefault(k, 0.0)
+                    sums[key][k] += v
+    return sums
+
+
+def _why(task: str, sums: dict, H: int) -> str:
+    """What full's own finetune log measured of its thinking on ``task`` (the numbers behind a claim
+    that fails): its world model's latent gain over persistence at 1 and H steps on its real
+    episodes, and the H-step return thinking credits against the real one, mean per start."""
+    def gains(variant):
+        d = sums.get((task, variant), {})
+        out = []
+        for h in (1, H):
+            m, p = d.get(f"wm/{h}step_model_sum"), d.get(f"wm/{h}step_persistence_sum")
+            out.append(f"{100 * (1 - m / p):+.0f}%" if p else "n/a")
+        return "/".join(out)
+    d = sums.get((task, "full"), {})
+    n = d.get("think/starts", 0)
+    ret = f", return {d['think/imagined_sum'] / n:.2f}/{d['think/real_sum'] / n:.2f}" if n else ""
+    sr = f" ({gains('sr')})" if (task, "sr") in sums else ""
+    return f"{task} {gains('full')}{sr}{ret}"
+
+
 def _world_model_on_policy(logs_dir: Path) -> str:
     """Per task and variant: the latent gain over persistence of the world model the variant thinks
     with (sac, s: the pre-trained one) on the policy's own real episodes, each measured before the
     model trained on it (finetune's wm/* log columns), summed over episodes and seeds; and for the
     variants with a reward model, how far the H-step return thinking credits (open loop on the real
     poses) is from the real one (think/* columns, finetune.latent.return_gap)."""
-    sums: dict = {}
-    for log in sorted(Path(logs_dir).rglob("*.log.jsonl")):
-        for row in cv.read_log(log):
-            key = (row.get("task"), row.get("variant"))
-            for k, v in row.items():
-                if k.startswith(("wm/", "think/")):
-                    sums.setdefault(key, {}).setdefault(k, 0.0)
-                    sums[key][k] += v
+    sums = policy_sums(logs_dir)
     if not sums:
         return "(no finetune log records it)"
     horizons = sorted({int(k.split("/")[1].split("step")[0]) for d in sums.values() for k in d if k.startswith("wm/")})
@@ -286,7 +311,8 @@ def _verdict(table: dict) -> str:
     return "\n".join(out) or "- (needs both the sac and full variants)"
 
 
-LEVERS_HEAD = """Levers on the thinking (issue #28 item 5): the same parts with one finetune setting changed,
+LEVERS_HEAD = """
+Levers on the thinking (issue #28 item 5): the same parts with one finetune setting changed,
 each beside this study's on the same seeds, goal banks and test goals:
 
 """
@@ -308,13 +334,15 @@ def _test_scores(results: dict) -> dict:
 
 def _spread(v: list[float]) -> str:
     import numpy as np
-    return f"{np.mean(v):.2f} +- {np.std(v):.2f} ({len(v)} seeds)"
+    return f"{np.mean(v):.2f} +- {np.std(v):.2f}"
 
 
 def paper_against_here(curves: list, results: dict, tasks: tuple[str, ...], threshold: float,
-                       window: int = cv.WINDOW) -> str:
+                       window: int = cv.WINDOW, sums: dict | None = None, H: int = 3) -> str:
     """The paper's four claims beside what the committed parts measured (the README copies it): per
-    task, on the seeds every variant has finished, so the variants compare on the same goals."""
+    task, on the seeds every variant has finished, so the variants compare on the same goals. Where
+    the thinking claims (2 and 3) fail on a task, the last column gives full's own measurements of
+    its thinking there (``sums``: policy_sums of the logs; H the thinking horizon)."""
     import numpy as np
     seeds = {t: set.intersection(*[{s for (t2, v2, s) in results if (t2, v2) == (t, v)} for v in cv.VARIANTS])
              for t in tasks}
@@ -323,7 +351,9 @@ def paper_against_here(curves: list, results: dict, tasks: tuple[str, ...], thre
     table = cv.episodes_to_threshold(curves, threshold, window) if curves else {}
     test = _test_scores(results)
     done = [t for t in tasks if seeds[t]]
-    rows = ["| the paper | measured here | holds? |", "|---|---|---|"]
+    sums = sums or {}
+    rows = [f"| the paper | measured here | holds? | where it fails: full's world model against persistence on its "
+            f"own episodes at 1/{H} steps (sr's); {H}-step return, imagined/real |", "|---|---|---|---|"]
     # 1. stable: the seed-mean centred mean stays within 0.1 of its final value from episode 50 on
     cells, ok = [], []
     for task in done:
@@ -332,34 +362,38 @@ def paper_against_here(curves: list, results: dict, tasks: tuple[str, ...], thre
         if len(late):
             ok.append(bool(np.abs(late - mean[-1]).max() <= 0.1))
             cells.append(f"{task} {late.min():.2f}-{late.max():.2f}")
-    rows.append(f"| {PAPER_CLAIMS[0]} | full's curve from episode 50 on (stable: within 0.1 of its end): "
-                f"{', '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} |")
+    rows.append(f"| {PAPER_CLAIMS[0]} | full from episode 50 (stable: within 0.1 of its end): "
+                f"{', '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} | - |")
     # 2. 2x faster: episodes to half the oracle at most half of each other variant's
-    cells, ok = [], []
+    cells, ok, why = [], [], []
     for task in done:
         r = table[task]
         eps = {v: r[v]["episodes"] for v in cv.VARIANTS}
         ok.append(eps["full"] is not None and all(eps[v] is None or 2 * eps["full"] <= eps[v]
                                                   for v in ("sac", "s", "sr")))
+        why += [] if ok[-1] else [_why(task, sums, H)]
         cells.append(f"{task} " + "/".join(str(eps[v]) if eps[v] is not None else f">{r[v]['max_episodes']}"
-                                           for v in cv.VARIANTS) + f", area x{r['full']['auc_ratio_to_sac']:.2f}")
-    rows.append(f"| {PAPER_CLAIMS[1]} | episodes to half the oracle, SAC/s/sr/full, and full's area under the "
-                f"curve over SAC's: {'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} |")
+                                           for v in cv.VARIANTS) + f", x{r['full']['auc_ratio_to_sac']:.2f}")
+    rows.append(f"| {PAPER_CLAIMS[1]} | episodes to half the oracle, SAC/s/sr/full; full's area under the curve "
+                f"over SAC's: {'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} | {'; '.join(why) or '-'} |")
+    explained = {w.split()[0] for w in why}
     # 3. final test score above every other variant's
-    cells, ok = [], []
+    cells, ok, why = [], [], []
     for task in done:
         other = max(("sac", "s", "sr"), key=lambda v: np.mean(test[(task, v)]))
         ok.append(bool(np.mean(test[(task, "full")]) > np.mean(test[(task, other)])))
-        cells.append(f"{task} {_spread(test[(task, 'full')])} vs {cv.LABELS[other]} {_spread(test[(task, other)])}")
-    rows.append(f"| {PAPER_CLAIMS[2]} | test score of full against the best other variant: "
-                f"{'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} |")
+        why += [] if ok[-1] else [f"{task} as above" if task in explained else _why(task, sums, H)]
+        cells.append(f"{task} {_spread(test[(task, 'full')])} vs {other} {_spread(test[(task, other)])} "
+                     f"({len(test[(task, 'full')])} seeds)")
+    rows.append(f"| {PAPER_CLAIMS[2]} | test score (mean +- sd over seeds), full vs the best other variant: "
+                f"{'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} | {'; '.join(why) or '-'} |")
     # 4. the largest gains over SAC on rolling and cutting
     gains = {t: float(np.mean(test[(t, "full")]) - np.mean(test[(t, "sac")])) for t in done}
     top = sorted(gains, key=gains.get, reverse=True)[:2]
     verdict = ("yes" if set(top) == {"rolling", "cutting"} else "no") if len(done) == len(tasks) == 4 else \
         f"pending ({len(done)} of {len(tasks)} tasks)"
     rows.append(f"| {PAPER_CLAIMS[3]} | test gain of full over SAC: "
-                f"{', '.join(f'{t} {g:+.2f}' for t, g in gains.items()) or 'pending'} | {verdict} |")
+                f"{', '.join(f'{t} {g:+.2f}' for t, g in gains.items()) or 'pending'} | {verdict} | - |")
     return "\n".join(rows)
 
 
@@ -437,6 +471,10 @@ How the crossing moves with the centred window (the table uses {cv.WINDOW}):
         if old not in snaps:
             old.unlink()
     timing = _timing(pipe)
+    logs = Path(r.run.parts) if r.run.parts else d / "finetune"
+    sums = policy_sums(logs) if r.run.tasks else {}
+    paper = paper_against_here(curves, results, r.run.tasks, thr, sums=sums, H=r.finetune.think_horizon) \
+        if r.run.tasks and results else ""
     text = f"""# SoftGPT run report: recipe `{r.name}`
 
 softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platform.machine()},
@@ -464,7 +502,7 @@ H-step return thinking credits from each real state (open loop on the real tool 
 imagined latents) against the real one (r + eta on the real latents), mean per start; the reward
 model's share is the gap with the real latents in place of the imagined ones:
 
-{_world_model_on_policy(Path(r.run.parts) if r.run.parts else d / "finetune") if r.run.tasks else ""}
+{_world_model_on_policy(logs) if r.run.tasks else ""}
 {LEVERS_HEAD + _levers(r.run.levers, r, curves, results) if r.run.levers and r.run.tasks else ""}
 
 ## 5. Final metrics (test seeds disjoint from training; mean over test episodes and seeds)
@@ -473,7 +511,7 @@ The paper against here (the README's table), on the seeds all four variants have
 scores: normalized incremental IoU on the 16 test goals of each seed, never trained on; curves:
 training episodes after the warm-up, centred mean of {cv.WINDOW}:
 
-{paper_against_here(curves, results, r.run.tasks, thr) if r.run.tasks and results else NOTHING_EVALUATED}
+{paper if r.run.tasks and results else NOTHING_EVALUATED}
 
 {_final_metrics(results, references) if results else NOTHING_EVALUATED}
 
