@@ -88,8 +88,9 @@ class SoftGPTDynamics(nn.Module):
 
         B, h = eps.shape[:2]
         tool = torch.full((B * h,), self.tool_id, dtype=torch.long, device=eps.device)
-        _, seq = self.model.imagine(eps.flatten(0, 1), link.flatten(0, 1), next_pose.flatten(0, 1), tool)  # (Bh, 1, H)
-        return Memory.of(self.model, seq.view(B, h, -1))
+        # the scene tokens alone: imagine's transformer pass and step head over them would be discarded
+        g, _ = self.model.encode_scene(eps.flatten(0, 1), link.flatten(0, 1), next_pose.flatten(0, 1), tool)  # (Bh, H)
+        return Memory.of(self.model, g.view(B, h, -1))
 
     def prefix(self, memory, n: int):
         return memory.prefix(n) if n else None
