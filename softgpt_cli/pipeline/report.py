@@ -384,7 +384,7 @@ def paper_against_here(curves: list, results: dict, tasks: tuple[str, ...], thre
         ok.append(bool(np.mean(test[(task, "full")]) > np.mean(test[(task, other)])))
         why += [] if ok[-1] else [f"{task} as above" if task in explained else _why(task, sums, H)]
         cells.append(f"{task} {_spread(test[(task, 'full')])} vs {other} {_spread(test[(task, other)])} "
-                     f"({len(test[(task, 'full')])} seeds)")
+                     f"({len(test[(task, 'full')])} seed{'s' * (len(test[(task, 'full')]) > 1)})")
     rows.append(f"| {PAPER_CLAIMS[2]} | test score (mean +- sd over seeds), full vs the best other variant: "
                 f"{'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} | {'; '.join(why) or '-'} |")
     # 4. the largest gains over SAC on rolling and cutting
