@@ -75,7 +75,7 @@ def gated_horizon(rows: list[dict], H: int) -> int:
     for h in (H, 1):
         model = sum(r.get(f"wm/{h}step_model_sum", 0.0) for r in recent)
         persistence = sum(r.get(f"wm/{h}step_persistence_sum", 0.0) for r in recent)
-        if any(r.get(f"wm/{h}step_frames") for r in recent) and model < persistence:
+        if model < persistence:  # both 0 where no episode had h steps of contact
             return h
     return 0
 
@@ -221,11 +221,12 @@ class Finetuner:
                     for i in range(start, stop)]
         self.scenes.run(episodes, on_step)
         share = (time.perf_counter() - t0) / len(episodes)  # the scenes ran together: an equal share each
-        rows: list[dict] = []
+        gate, rows = ft.think_gate and self.variant.thinking, []
         for ep in episodes:
-            if ft.think_gate and self.variant.thinking:
+            if gate:
                 self.agent.H = gated_horizon(self.rows + rows, ft.think_horizon)
-            rows.append(self.replay(ep, share))
+            row = self.replay(ep, share)
+            rows.append(row | {"think/horizon": self.agent.H} if gate else row)
         return rows
 
     def replay(self, ep: RealEpisode, collect_time: float) -> dict:
@@ -255,8 +256,6 @@ class Finetuner:
                **{m: float(ep.info.get(m, float("nan"))) for m in METRICS},
                "steps": len(ep.contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
                "updates": agent.n_updates, "wall_time": round(self.wall, 3)}
-        if ft.think_gate and self.variant.thinking:
-            row["think/horizon"] = agent.H
         return row | wm_row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
 
     def world_model_error(self, graphs: dict, ep: RealEpisode) -> dict:

@@ -150,13 +150,13 @@ def _shipped_figures(think: Path | None) -> str:
 
 def policy_sums(logs_dir: Path) -> dict:
     """{(task, variant): {column: sum over episodes and seeds}} of the finetune logs' wm/* and think/*
-    columns (numbers: think/horizon is a setting, not a sum)."""
+    columns."""
     sums: dict = {}
     for log in sorted(Path(logs_dir).rglob("*.log.jsonl")):
         for row in cv.read_log(log):
             key = (row.get("task"), row.get("variant"))
             for k, v in row.items():
-                if k.startswith(("wm/", "think/")) and k != "think/horizon":
+                if k.startswith(("wm/", "think/")):
                     sums.setdefault(key, {}).setdefault(k, 0.0)
                     sums[key][k] += v
     return sums
@@ -180,13 +180,12 @@ def _why(task: str, sums: dict, H: int) -> str:
     return f"{task} {gains('full')}{sr}{ret}"
 
 
-def _world_model_on_policy(logs_dir: Path) -> str:
+def _world_model_on_policy(sums: dict) -> str:
     """Per task and variant: the latent gain over persistence of the world model the variant thinks
     with (sac, s: the pre-trained one) on the policy's own real episodes, each measured before the
     model trained on it (finetune's wm/* log columns), summed over episodes and seeds; and for the
     variants with a reward model, how far the H-step return thinking credits (open loop on the real
-    poses) is from the real one (think/* columns, finetune.latent.return_gap)."""
-    sums = policy_sums(logs_dir)
+    poses) is from the real one (think/* columns, finetune.latent.return_gap); ``sums``: policy_sums."""
     if not sums:
         return "(no finetune log records it)"
     horizons = sorted({int(k.split("/")[1].split("step")[0]) for d in sums.values() for k in d if k.startswith("wm/")})
@@ -210,13 +209,16 @@ def _levers(levers: tuple[str, ...], recipe, curves: list, results: dict) -> str
     """Issue #28 item 5: each lever recipe's committed parts beside this recipe's on the same task,
     variant and seeds: what the lever changed, the test score per seed, the episodes to the
     threshold and the area under the curve; with finetune.think_gate, how far thinking looked."""
+    if not levers:
+        return ""
     import dataclasses
 
     import numpy as np
 
     from softgpt_cli.config import load_recipe
     thr = recipe.evaluate.threshold
-    out = []
+    out = ["", "Levers on the thinking (issue #28 item 5): the same parts with one finetune setting changed,",
+           "each beside this study's on the same seeds, goal banks and test goals:", ""]
     for path in levers:
         lever = load_recipe(path)
         changed = ", ".join(f"finetune.{f.name} = {json.dumps(getattr(lever.finetune, f.name))}"
@@ -238,7 +240,7 @@ def _levers(levers: tuple[str, ...], recipe, curves: list, results: dict) -> str
             seeds = sorted(s for t, v, s in theirs if (t, v) == (task, variant) and (t, v, s) in results)
             if not seeds:
                 continue
-            score = {who: [res[(task, variant, s)]["results"]["policy"]["mean"]["norm_inc_iou"] for s in seeds]
+            score = {who: _test_scores({k: res[k] for k in [(task, variant, s) for s in seeds]})[(task, variant)]
                      for who, res in (("study", results), ("lever", theirs))}
             row = {}
             for who, cs in (("study", curves), ("lever", lever_curves)):
@@ -248,8 +250,8 @@ def _levers(levers: tuple[str, ...], recipe, curves: list, results: dict) -> str
                             (f">{r['max_episodes']}" if r else "n/a") for r in row.values())
             auc = ", ".join(f"{r['auc']:.3f}" if r else "n/a" for r in row.values())
             horizons = [h for log in sorted(parts.glob(f"{task}/{variant}/seed*/policy.log.jsonl"))
-                        if int(log.parent.name[4:]) in seeds for r in cv.read_log(log)
-                        if (h := r.get("think/horizon")) is not None]
+                        for r in cv.read_log(log)
+                        if r.get("seed") in seeds and (h := r.get("think/horizon")) is not None]
             seen = ", ".join(f"{h}: {horizons.count(h)}" for h in sorted(set(horizons), reverse=True)) or "-"
             per_seed = ", ".join(f"{a:.3f}/{b:.3f}" for a, b in zip(score["study"], score["lever"]))
             out.append(f"| {task} | {cv.LABELS.get(variant, variant)} | {', '.join(map(str, seeds))} | "
@@ -311,12 +313,6 @@ def _verdict(table: dict) -> str:
     return "\n".join(out) or "- (needs both the sac and full variants)"
 
 
-LEVERS_HEAD = """
-Levers on the thinking (issue #28 item 5): the same parts with one finetune setting changed,
-each beside this study's on the same seeds, goal banks and test goals:
-
-"""
-
 PAPER_CLAIMS = ("SoftGPT-full is stable after 50-100 real episodes",
                 "it learns about 2x faster than SAC, SoftGPT-s and SoftGPT-sr",
                 "its final reward is higher on all four tasks",
@@ -365,28 +361,29 @@ def paper_against_here(curves: list, results: dict, tasks: tuple[str, ...], thre
     rows.append(f"| {PAPER_CLAIMS[0]} | full from episode 50 (stable: within 0.1 of its end): "
                 f"{', '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} | - |")
     # 2. 2x faster: episodes to half the oracle at most half of each other variant's
-    cells, ok, why = [], [], []
+    cells, ok = [], []
     for task in done:
         r = table[task]
         eps = {v: r[v]["episodes"] for v in cv.VARIANTS}
         ok.append(eps["full"] is not None and all(eps[v] is None or 2 * eps["full"] <= eps[v]
                                                   for v in ("sac", "s", "sr")))
-        why += [] if ok[-1] else [_why(task, sums, H)]
         cells.append(f"{task} " + "/".join(str(eps[v]) if eps[v] is not None else f">{r[v]['max_episodes']}"
                                            for v in cv.VARIANTS) + f", x{r['full']['auc_ratio_to_sac']:.2f}")
+    slower = [t for t, good in zip(done, ok) if not good]
+    why = "; ".join(_why(t, sums, H) for t in slower) or "-"
     rows.append(f"| {PAPER_CLAIMS[1]} | episodes to half the oracle, SAC/s/sr/full; full's area under the curve "
-                f"over SAC's: {'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} | {'; '.join(why) or '-'} |")
-    explained = {w.split()[0] for w in why}
+                f"over SAC's: {'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} | {why} |")
     # 3. final test score above every other variant's
-    cells, ok, why = [], [], []
+    cells, ok = [], []
     for task in done:
         other = max(("sac", "s", "sr"), key=lambda v: np.mean(test[(task, v)]))
         ok.append(bool(np.mean(test[(task, "full")]) > np.mean(test[(task, other)])))
-        why += [] if ok[-1] else [f"{task} as above" if task in explained else _why(task, sums, H)]
         cells.append(f"{task} {_spread(test[(task, 'full')])} vs {other} {_spread(test[(task, other)])} "
                      f"({len(test[(task, 'full')])} seed{'s' * (len(test[(task, 'full')]) > 1)})")
+    why = "; ".join(f"{t} as above" if t in slower else _why(t, sums, H)
+                    for t, good in zip(done, ok) if not good) or "-"
     rows.append(f"| {PAPER_CLAIMS[2]} | test score (mean +- sd over seeds), full vs the best other variant: "
-                f"{'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} | {'; '.join(why) or '-'} |")
+                f"{'; '.join(cells) or 'pending'} | {_holds(ok, len(tasks))} | {why} |")
     # 4. the largest gains over SAC on rolling and cutting
     gains = {t: float(np.mean(test[(t, "full")]) - np.mean(test[(t, "sac")])) for t in done}
     top = sorted(gains, key=gains.get, reverse=True)[:2]
@@ -474,7 +471,7 @@ How the crossing moves with the centred window (the table uses {cv.WINDOW}):
     logs = Path(r.run.parts) if r.run.parts else d / "finetune"
     sums = policy_sums(logs) if r.run.tasks else {}
     paper = paper_against_here(curves, results, r.run.tasks, thr, sums=sums, H=r.finetune.think_horizon) \
-        if r.run.tasks and results else ""
+        if r.run.tasks and results else NOTHING_EVALUATED
     text = f"""# SoftGPT run report: recipe `{r.name}`
 
 softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platform.machine()},
@@ -502,8 +499,8 @@ H-step return thinking credits from each real state (open loop on the real tool 
 imagined latents) against the real one (r + eta on the real latents), mean per start; the reward
 model's share is the gap with the real latents in place of the imagined ones:
 
-{_world_model_on_policy(logs) if r.run.tasks else ""}
-{LEVERS_HEAD + _levers(r.run.levers, r, curves, results) if r.run.levers and r.run.tasks else ""}
+{_world_model_on_policy(sums) if r.run.tasks else ""}
+{_levers(r.run.levers, r, curves, results) if r.run.tasks else ""}
 
 ## 5. Final metrics (test seeds disjoint from training; mean over test episodes and seeds)
 
@@ -511,7 +508,7 @@ The paper against here (the README's table), on the seeds all four variants have
 scores: normalized incremental IoU on the 16 test goals of each seed, never trained on; curves:
 training episodes after the warm-up, centred mean of {cv.WINDOW}:
 
-{paper if r.run.tasks and results else NOTHING_EVALUATED}
+{paper}
 
 {_final_metrics(results, references) if results else NOTHING_EVALUATED}
 
