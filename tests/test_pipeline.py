@@ -102,6 +102,7 @@ def test_evaluate_wrong_task_and_missing_policy(run_dir, tmp_path):
     ("run.cells=knife/random", "valid shapes for knife"),
     ("run.tasks=baking", "unknown task 'baking'"),
     ("run.variants=sac,fancy", "fancy"),
+    ("run.levers=missing.toml", "run.levers: recipe file 'missing.toml' does not exist"),
 ])
 def test_bad_run_settings_fail_before_anything_is_written(tmp_path, override, message):
     out = tmp_path / "run"

@@ -51,6 +51,9 @@ class Pipeline:
         if not recipe.run.data and not recipe.run.world_model:
             raise UserError("run.data = false runs no pretrain, so run.world_model must name the model to think "
                             "with (\"shipped\" or a path)")
+        for lever in recipe.run.levers:  # read by the report: a bad one fails now, not after the parts
+            if not Path(lever).is_file():
+                raise UserError(f"run.levers: recipe file {lever!r} does not exist")
         from softgpt_cli.seeds import check_seed
         check_seed(seed)
         for s in recipe.run.seeds:
