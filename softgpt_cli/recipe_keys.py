@@ -3,7 +3,9 @@ so that the dataset module can explain a hash without importing the recipe and i
 from __future__ import annotations
 
 ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.videos": 0,
-                                     "finetune.think_gate": False, "run.levers": ()}
+                                     "finetune.think_gate": False, "run.levers": (),
+                                     "finetune.goal_input": "embedding", "finetune.goal_cells": 8,
+                                     "finetune.reader_input": "moments", "finetune.relabel": 0.0}
 """Recipe fields added after the hashed field set was fixed (tests/data/recipe_fields.json lists the
 fields there were then), each as "section.field" with the value it was added at. At that value a
 field is left out of :meth:`Recipe.section_hash`, so adding a knob changes no stage's settings and

@@ -40,9 +40,10 @@ STREAMS: dict[str, tuple[int, tuple[tuple[str, int], ...]]] = {
     "evaluate": (6, (("episode", 24), ("seed", SEED_BITS))),  # a test episode (policy and references)
 }
 
-CHILDREN = {"actions": 1, "params": 2, "import": 3}
+CHILDREN = {"actions": 1, "params": 2, "import": 3, "relabel": 4}
 """Spawn keys of the streams drawn from one seed: an episode's random actions and action noise,
-a goal program's parameters, an imported goal's particles inside its shape."""
+a goal program's parameters, an imported goal's particles inside its shape, the hindsight goals
+a finetune episode is relabelled with."""
 
 
 def seed(stream: str, **parts: int) -> int:

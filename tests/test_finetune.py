@@ -67,8 +67,7 @@ def test_each_variant_trains_logs_and_gives_an_evaluable_policy(variant, finetun
     obs, _ = env.reset(seed=123)
     with pytest.raises(RuntimeError, match="set_goal"):
         policy.act(obs, 0)
-    from softgpt_cli.sim.goals import goal_points
-    policy.set_goal(goal_points(env.goal, policy.sim))
+    policy.set_goal(env.goal)
     a = policy.act(obs, 0)
     assert a.shape == (3,) and np.all(np.abs(a) <= 1)
     np.testing.assert_array_equal(a, policy.act(obs, 0))  # deterministic
@@ -216,7 +215,6 @@ def test_a_residual_policy_acts_on_the_default_program_in_training_and_in_evalua
     own a, and the evaluated policy maps its action through the same program."""
     from softgpt_cli.config import load_recipe
     from softgpt_cli.finetune.agent import policy_obs
-    from softgpt_cli.sim.goals import goal_points
     from softgpt_cli.finetune.policy import load_policy, read_checkpoint
     from softgpt_cli.finetune.run import finetune
     from softgpt_cli.sim import programs
@@ -242,7 +240,7 @@ def test_a_residual_policy_acts_on_the_default_program_in_training_and_in_evalua
     policy = load_policy(out)
     env = make_task_env("rolling", policy.sim, split="test")
     obs, _ = env.reset(seed=5)
-    policy.set_goal(goal_points(env.goal, policy.sim))
+    policy.set_goal(env.goal)
     for t in range(T):
         own = policy.actor.act(policy_obs(policy.perceive(obs["points"])["eps"], policy.goal, obs["pose"], t, T),
                                deterministic=True)
@@ -258,7 +256,7 @@ def test_a_residual_policy_acts_on_the_default_program_in_training_and_in_evalua
     del ck["recipe"]["finetune"]["residual"]
     save_checkpoint(tmp_path / "old.pt", ck)
     old = load_policy(tmp_path / "old.pt")
-    old.set_goal(goal_points(env.goal, old.sim))
+    old.set_goal(env.goal)
     np.testing.assert_array_equal(old.act(obs, 0), old.actor.act(
         policy_obs(old.perceive(obs["points"])["eps"], old.goal, obs["pose"], 0, T), deterministic=True))
 
@@ -300,3 +298,35 @@ def test_a_gated_run_logs_its_horizon_and_thinks_only_that_far(finetune_models, 
     plain = load_recipe(None, TINY)
     finetune("rolling", "full", model, skel, tmp_path / "plain.pt", plain, seed=0, episodes=1)
     assert "think/horizon" not in read_log(tmp_path / "plain.log.jsonl")[0]  # the gate is off by default
+
+
+def test_a_grid_goal_input_with_hindsight_relabelling_trains_thinks_and_evaluates(finetune_models, tmp_path,
+                                                                                   monkeypatch):
+    """finetune.goal_input = moments (37 numbers, not E(g)) and finetune.relabel = 0.5: every real
+    episode is stored once more against goals it reached itself; thinking, the reward model and the
+    evaluated policy all read the same goal input."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.policy import load_policy, read_checkpoint
+    from softgpt_cli.finetune.run import finetune
+    from softgpt_cli.sim.goals import make_task_env
+
+    model, skel, targets = finetune_models
+    monkeypatch.setenv("SOFTGPT_GOALS", str(targets))
+    recipe = load_recipe(None, TINY + ("finetune.goal_input=moments", "finetune.relabel=0.5"))
+    out = finetune("rolling", "full", model, skel, tmp_path / "policy.pt", recipe, seed=0, episodes=2)
+    rows = read_log(tmp_path / "policy.log.jsonl")
+    assert [r["relabelled_rows"] for r in rows] == [3, 3]  # one copy of each 3-step episode
+    ck = read_checkpoint(out)
+    buf = ck["agent"]["buffer"]
+    assert buf["size"] == 12 and ck["goal_input"]["kind"] == "moments"
+    obs = np.asarray(buf["obs"])
+    latent = ck["encoder"]["model_config"]["hidden"] * ck["encoder"]["model_config"]["n_object_nodes"]
+    goal_part = obs[:, latent:latent + 37]
+    assert np.array_equal(goal_part[0], goal_part[2])  # the real rows: the episode's own goal throughout
+    assert not np.array_equal(goal_part[0], goal_part[3])  # the copy: goals the episode reached
+    assert rows[-1]["imagined_steps"] > 0
+    policy = load_policy(out)
+    env = make_task_env("rolling", policy.sim, split="test")
+    o, _ = env.reset(seed=1)
+    policy.set_goal(env.goal)
+    assert policy.goal.shape == (37,) and policy.act(o, 0).shape == (3,)

@@ -6,7 +6,9 @@ test, conditioned on E(g), and three references on the same episodes:
 
 * ``oracle``: the goal's own program (its parameters), which reaches it by construction;
 * ``default``: the task's default program, not adapted to the goal;
-* ``random``: uniform random actions (the floor).
+* ``random``: uniform random actions (the floor);
+* ``ceiling``: the goal's own program projected onto the policy's action parameterisation
+  (``finetune.prior.ActionPrior.project``: what a policy on the residual could reach at best).
 
 By default the test goals are the programs' ones; ``imported`` takes the bank's imported goals
 (``make-goals --from``) instead. An imported goal has no program, so it has no oracle: the
@@ -85,19 +87,33 @@ def summarise(episodes: list[dict]) -> dict:
             "std": {k: float(np.std(v)) for k, v in final.items()}}
 
 
-def reference_policies(action_dim: int, task: str, sim_cfg, seed: int) -> dict[str, Callable[[object, int], Actor]]:
+REFERENCES = ("oracle", "default", "random", "ceiling")
+"""The reference policies evaluated beside a policy (the module's docstring says what each is)."""
+PROGRAM_REFERENCES = ("oracle", "ceiling")
+"""The references that run a goal's own program: absent for an imported goal."""
+
+
+def reference_policies(action_dim: int, task: str, sim_cfg, seed: int,
+                       residual: float = 0.0) -> dict[str, Callable[[object, int], Actor]]:
     """Per (goal, episode seed), an actor of each reference: the goal's own program, the default
-    program, random actions (from the episode's own generator: scores do not depend on --envs)."""
-    from softgpt_cli.sim.programs import scripted_policy
+    program, random actions (from the episode's own generator: scores do not depend on --envs),
+    and the goal's program projected onto a policy on the action prior of scale ``residual``."""
+    from softgpt_cli.finetune.prior import ActionPrior
+    from softgpt_cli.sim.programs import scripted_actions, scripted_policy
 
     default = scripted_policy(task, sim_cfg)
+    prior = ActionPrior(task, sim_cfg, residual)
+
+    def ceiling(goal, episode_seed: int) -> Actor:
+        env = prior.project(scripted_actions(task, sim_cfg, goal.params))[1]
+        return lambda obs, t: env[t].copy()  # (T, A): one row per step
 
     def random(goal, episode_seed: int) -> Actor:
         rng = seeds.child(episode_seed, "actions")
         return lambda obs, t: rng.uniform(-1, 1, action_dim).astype(np.float32)
     return {"oracle": lambda goal, s: scripted_policy(task, sim_cfg, goal.params).act,
             "default": lambda goal, s: default.act,
-            "random": random}
+            "random": random, "ceiling": ceiling}
 
 
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
@@ -123,7 +139,7 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
 def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs, imported,
               video) -> dict:
     from softgpt_cli.sim.vec import check_envs
-    from softgpt_cli.sim.goals import bank_or_default, goal_points
+    from softgpt_cli.sim.goals import bank_or_default
     from softgpt_cli.sim.vec import Scenes
     from softgpt_cli.sim.goals import read_bank
 
@@ -143,7 +159,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
             goals = Path(policy.goals_path)
 
         def conditioned(goal, episode_seed) -> Actor:
-            g = policy.goal_embedding(goal_points(goal, sim_cfg))  # per episode: scenes run goals side by side
+            g = policy.goal_vector(goal)  # per episode: scenes run goals side by side
             return lambda obs, t: policy.act(obs, t, goal=g)
         policies["policy"] = conditioned
         parents = [policy_path]
@@ -161,15 +177,16 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     init_taichi(device, sim_cfg.deterministic, sim_cfg.threads)
     parents.append(bank.path)
     test_goals = [bank_goals[i % len(bank_goals)] for i in range(n)]
-    if references or not policies:
-        policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed))
+    if references or not policies:  # the ceiling on the policy's own prior, else the recipe's
+        residual = policy.prior.scale if policy_path is not None else recipe.finetune.residual
+        policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, residual))
     out_dir.mkdir(parents=True, exist_ok=True)
     watched = ["policy"] if "policy" in policies else list(policies)  # the episodes filmed and shown
     # every (policy, test episode) is independent: one list, run B at a time; no oracle for an imported goal
     runs = []
     for name, make in policies.items():
         eps = [(i, s, g) for i, (s, g) in enumerate(zip(episode_seeds, test_goals))
-               if not (name == "oracle" and g.imported)]
+               if not (name in PROGRAM_REFERENCES and g.imported)]
         for j, (i, s, g) in enumerate(eps):
             keep = j == 0 or (name in watched and i < max(video, SIDE_BY_SIDE))
             runs.append(TestEpisode(name, make(g, s), s, g, keep, episode=i))
@@ -185,13 +202,15 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     results = {name: summarise(eps) for name, eps in all_eps.items()}
     for name, eps in all_eps.items():
         results[name]["goals"] = [e["goal"].label for e in eps]
-    absent = {"oracle": "imported goals carry no program, so there is no oracle to compare with"} \
-        if imported and "oracle" in policies else {}
+    absent = {name: f"imported goals carry no program, so there is no {name} to compare with"
+              for name in PROGRAM_REFERENCES if imported and name in policies}
     watched = [name for name in watched if name in all_eps]
     if "oracle" in results and results["oracle"]["mean"]["norm_inc_iou"] < ORACLE_MIN:
         warn(f"{task}: the oracle (each goal's own program) reaches only "
              f"{results['oracle']['mean']['norm_inc_iou']:.3f} normalized incremental IoU (< {ORACLE_MIN}); "
              f"the goals are not reproducible at these settings (sim.deterministic=true makes them so)")
+    if "ceiling" in policies:
+        meta = {**meta, "ceiling_residual": residual}
     summary = {"task": task, "policy": str(policy_path) if policy_path else None, **meta,
                "parents": fmt.parent_record(parents), "seeds": episode_seeds, "episodes": n,
                "goals": [g.label for g in test_goals],

@@ -1,9 +1,9 @@
 """The goal-oriented agent of paper section II-B: SAC on latent states that thinks.
 
-An observation is one flat vector ``[eps (F), E(g) (F), pose (D), t/T (1)]``: the
-frozen encoder's embedding of the dough, the embedding of the episode's goal, the
-current tool pose (the action is an increment, so the next pose is relative to
-it) and the normalised time step (the episode has a fixed length T). On top of the
+An observation is one flat vector ``[eps (F), g (G), pose (D), t/T (1)]``: the
+frozen encoder's embedding of the dough, the episode's goal input (the paper's E(g), G = F,
+or another of finetune/goal_input.py), the current tool pose (the action is an increment,
+so the next pose is relative to it) and the normalised time step (the episode has a fixed length T). On top of the
 shared :class:`~softgpt_cli.rl.sac.SAC` this agent adds
 
 * a latent goal-oriented reward model eta(eps | E(g)), regressed on the real
@@ -53,9 +53,9 @@ class LatentDynamics(Protocol):
         ...
 
 
-def obs_dim_of(latent_dim: int, pose_dim: int) -> int:
-    """Size of the policy's observation [eps, E(g), pose, t/T]."""
-    return 2 * latent_dim + pose_dim + 1
+def obs_dim_of(latent_dim: int, pose_dim: int, goal_dim: int | None = None) -> int:
+    """Size of the policy's observation [eps, g, pose, t/T] (``goal_dim`` None: g is E(g), F numbers)."""
+    return latent_dim + (latent_dim if goal_dim is None else goal_dim) + pose_dim + 1
 
 
 def policy_obs(eps, goal, pose, t: int, horizon: int) -> np.ndarray:
@@ -80,28 +80,34 @@ class NodePool(nn.Module):
 
 
 class PooledObs(nn.Module):
-    """The policy and critics' view of [eps, E(g), pose, t/T]: both latents node-pooled."""
+    """The policy and critics' view of [eps, g, pose, t/T]: eps node-pooled, and g too when it is
+    E(g) (``goal_dim`` None); another goal input (G numbers) is seen as it is."""
 
-    def __init__(self, latent_dim: int, n_nodes: int, pose_dim: int):
+    def __init__(self, latent_dim: int, n_nodes: int, pose_dim: int, goal_dim: int | None = None):
         super().__init__()
-        self.pool, self.latent_dim = NodePool(latent_dim, n_nodes), latent_dim
-        self.out_dim = 2 * self.pool.out_dim + pose_dim + 1
+        self.pool, self.latent_dim, self.goal_dim = NodePool(latent_dim, n_nodes), latent_dim, goal_dim
+        self.out_dim = self.pool.out_dim + (self.pool.out_dim if goal_dim is None else goal_dim) + pose_dim + 1
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         F_ = self.latent_dim
+        if self.goal_dim is not None:
+            return torch.cat([self.pool(obs[..., :F_]), obs[..., F_:]], -1)
         return torch.cat([self.pool(obs[..., :F_]), self.pool(obs[..., F_:2 * F_]), obs[..., 2 * F_:]], -1)
 
 
 class RewardModel(nn.Module):
-    """eta(eps | E(g)): the latent goal-oriented reward, an MLP on [eps, E(g)] (node-pooled with ``pool``)."""
+    """eta(eps | g): the latent goal-oriented reward, an MLP on [eps, g] (node-pooled with ``pool``;
+    g too when it is E(g), ``goal_dim`` None)."""
 
-    def __init__(self, latent_dim: int, hidden: int, pool: NodePool | None = None):
+    def __init__(self, latent_dim: int, hidden: int, pool: NodePool | None = None, goal_dim: int | None = None):
         super().__init__()
         self.pool = pool or nn.Identity()
-        self.net = mlp(2 * (pool.out_dim if pool is not None else latent_dim), 1, hidden)
+        self.goal_view = self.pool if goal_dim is None else nn.Identity()
+        seen = pool.out_dim if pool is not None else latent_dim
+        self.net = mlp(seen + (seen if goal_dim is None else goal_dim), 1, hidden)
 
     def forward(self, eps: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([self.pool(eps), self.pool(goal)], -1)).squeeze(-1)  # (...,)
+        return self.net(torch.cat([self.pool(eps), self.goal_view(goal)], -1)).squeeze(-1)  # (...,)
 
 
 class LatentReplayBuffer(ReplayBuffer):
@@ -175,22 +181,24 @@ class ThinkingSAC(SAC):
                  buffer_size: int = 100_000, think_horizon: int = 3, lam: float = 0.5,
                  dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu",
                  horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None,
-                 pooled: bool = False, prior=None, think_dropout: bool = True):
+                 pooled: bool = False, prior=None, think_dropout: bool = True, goal_dim: int | None = None):
+        """``goal_dim``: the goal input's size, None for E(g) (the latent's size, pooled like eps)."""
         self.variant = VARIANTS[variant]
         if self.variant.thinking and dynamics is None:
             raise ValueError(f"variant {variant!r} thinks and needs a world model")
-        obs_dim = obs_dim_of(latent_dim, pose_dim)
-        view = PooledObs(latent_dim, n_nodes, pose_dim) if pooled else None
+        obs_dim = obs_dim_of(latent_dim, pose_dim, goal_dim)
+        view = PooledObs(latent_dim, n_nodes, pose_dim, goal_dim) if pooled else None
         super().__init__(obs_dim, act_dim, hidden, lr, gamma, tau, buffer_size=1, seed=seed, device=device,
                          alpha0=alpha0, target_entropy=target_entropy, view=view)
         self.horizon = horizon  # T: an imagined step advances t/T by 1/T
         self.buffer = LatentReplayBuffer(obs_dim, act_dim, n_nodes, buffer_size)
         self.latent_dim, self.pose_dim = latent_dim, pose_dim
+        self.goal_dim = latent_dim if goal_dim is None else goal_dim
         self.H, self.lam = think_horizon, lam
         self.dynamics = dynamics if self.variant.thinking else None
         self.reward_model = self.r_optimizer = None
         if self.variant.reward_model:
-            self.reward_model = RewardModel(latent_dim, hidden, view.pool if pooled else None).to(self.device)
+            self.reward_model = RewardModel(latent_dim, hidden, view.pool if pooled else None, goal_dim).to(self.device)
             self.r_optimizer = torch.optim.Adam(self.reward_model.parameters(), lr=lr)
         self.imagined_steps = 0
         self.prior = prior  # finetune/prior.py: the policy's action -> the env's (None: the same)
@@ -198,9 +206,9 @@ class ThinkingSAC(SAC):
 
     # ------------------------------------------------------------ observation layout
     def split(self, obs: torch.Tensor):
-        """[..., 2F + D + 1] -> eps (..., F), goal (..., F), pose (..., D), t/T (..., 1)."""
-        F_ = self.latent_dim
-        return obs[..., :F_], obs[..., F_:2 * F_], obs[..., 2 * F_:-1], obs[..., -1:]
+        """[..., F + G + D + 1] -> eps (..., F), goal (..., G), pose (..., D), t/T (..., 1)."""
+        F_, G = self.latent_dim, self.goal_dim
+        return obs[..., :F_], obs[..., F_:F_ + G], obs[..., F_ + G:-1], obs[..., -1:]
 
     @staticmethod
     def join(eps, goal, pose, time) -> torch.Tensor:

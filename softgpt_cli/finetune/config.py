@@ -17,7 +17,7 @@ class FinetuneConfig(SACConfig):
               "softgpt_every": "[1, inf)", "softgpt_updates": "[0, inf)", "think_horizon": "[1, 1000]",
               "lam": "[0, 1]", "softgpt_lr": "(0, 1]", "softgpt_batch_size": "[1, inf)", "threads": "[0, 1024]",
               "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]",
-              "residual": "[0, 2]"}
+              "residual": "[0, 2]", "goal_cells": "[1, 64]", "relabel": "[0, 0.95]"}
     episodes: int = 10
     """Real training episodes."""
     variant: str = "full"
@@ -55,6 +55,22 @@ class FinetuneConfig(SACConfig):
     each). Pooled is the default: with every node's embedding (2Kh + D + 1 ~ 1,930 inputs for a
     few hundred updates) the policy did not learn within 100 episodes, the pooled one did
     (docs/results/learning_check.md)."""
+    goal_input: str = "embedding"
+    """What the actor, critics and reward model see of the goal (finetune/goal_input.py): "embedding"
+    (the paper's E(g), viewed as policy_input says), "reader" (the goal's program parameters as a
+    probe fitted on the run's training goals reads them from reader_input, in [-1, 1]), "moments"
+    (where the mass went, 37 numbers), "height", "height-diff" or "views-diff" (the goal's grid
+    against the start's, pooled to goal_cells). Chosen by benchmarks/goal_probe.py (docs/results/learn/)."""
+    goal_cells: int = 8
+    """Cells per side that the grid goal inputs are average-pooled to (a divisor of sim.grid)."""
+    reader_input: str = "moments"
+    """The goal features the "reader" goal input reads the parameters from (a goal input other than
+    "embedding" and "reader")."""
+    relabel: float = 0.0
+    """Share of the replay buffer's rows that are relabelled (hindsight goals, Andrychowicz et al.
+    2017): each real episode is also stored round(relabel / (1 - relabel)) more times (carried over
+    episodes), each row against a goal the episode reached later (a state t' > t of its own, the
+    final one included), with the reward the env would have given for that goal. 0: none."""
     residual: float = 0.25
     """s > 0: the policy learns a residual on the task's default program, the env getting
     clip(program_t + s a, -1, 1) (finetune/prior.py; residual policy learning, beyond the paper).
@@ -76,6 +92,13 @@ class FinetuneConfig(SACConfig):
     and more threads than free cores slow every update many times over."""
 
     def __post_init__(self):
+        from softgpt_cli.errors import UserError
+        from softgpt_cli.finetune.goal_input import GOAL_INPUTS
         if self.policy_input not in ("nodes", "pooled"):
-            from softgpt_cli.errors import UserError
             raise UserError(f"finetune.policy_input must be 'nodes' or 'pooled', got {self.policy_input!r}")
+        if self.goal_input not in GOAL_INPUTS + ("reader",):
+            raise UserError(f"finetune.goal_input must be one of {', '.join(GOAL_INPUTS + ('reader',))}, "
+                            f"got {self.goal_input!r}")
+        if self.reader_input in ("embedding", "reader") or self.reader_input not in GOAL_INPUTS:
+            raise UserError(f"finetune.reader_input must be one of "
+                            f"{', '.join(k for k in GOAL_INPUTS if k != 'embedding')}, got {self.reader_input!r}")

@@ -1,8 +1,9 @@
 """A finetuned policy for evaluation: ``load_policy(path).act(obs, t) -> action``.
 
 The checkpoint carries everything the policy needs (skeleton model and encoder
-weights, the actor); ``set_goal`` encodes each episode's goal. So it runs even where the model files it
-was trained from are gone; their paths and hashes stay in it for provenance.
+weights, the actor, the goal input with its reader); ``set_goal`` encodes each episode's goal.
+So it runs even where the model files it was trained from are gone; their paths and hashes
+stay in it for provenance.
 """
 from __future__ import annotations
 
@@ -41,14 +42,20 @@ class Policy:
         encoder = SoftGPT(SoftGPTConfig(**ck["encoder"]["model_config"])).to(device)
         encoder.load_state_dict(ck["encoder"]["model"])
         self.perceive = Perception(skeleton_from_record(ck["skeleton"], device), encoder, device)
+        from softgpt_cli.finetune.goal_input import GoalInput, goal_surface
         tool = TOOLS[get_task(self.task).tool]
         latent = self.perceive.latent_dim
         # a checkpoint from before finetune.policy_input saw every node
         recorded = ck["recipe"].get("finetune", {})  # keys missing from older checkpoints: what they did then
         pooled = recorded.get("policy_input", "nodes") == "pooled"
-        view = PooledObs(latent, self.perceive.n_nodes, tool.pose_dim) if pooled else None
-        self.actor = Actor(obs_dim_of(latent, tool.pose_dim), tool.action_dim, self.recipe.finetune.hidden,
-                           view).to(device)
+        if ck.get("goal_input") is not None:
+            self.goal_input = GoalInput.from_record(ck["goal_input"], self.perceive, goal_surface(self.sim))
+        else:  # a checkpoint from before finetune.goal_input: E(g)
+            self.goal_input = GoalInput("embedding", 1, self.sim.grid, self.perceive, goal_surface(self.sim))
+        goal_dim = None if self.goal_input.is_embedding else self.goal_input.dim
+        view = PooledObs(latent, self.perceive.n_nodes, tool.pose_dim, goal_dim) if pooled else None
+        self.actor = Actor(obs_dim_of(latent, tool.pose_dim, goal_dim), tool.action_dim,
+                           self.recipe.finetune.hidden, view).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
         self.actor.eval()
         self.prior = ActionPrior(self.task, self.sim, recorded.get("residual", 0.0))  # before it: no prior
@@ -56,24 +63,24 @@ class Policy:
         self.model_path, self.model_sim = ck["paths"].get("model", "SoftGPT"), ck["encoder"].get("sim")
         self.goal = None
 
-    def goal_embedding(self, points: np.ndarray) -> np.ndarray:
-        """E(g) of a goal's surface cloud (P, 3) (``sim.goals.goal_points``)."""
-        return self.perceive(points)["eps"]
+    def goal_vector(self, goal) -> np.ndarray:
+        """The goal input of a goal (``sim.goals.Goal``: its particles against its start's)."""
+        return self.goal_input(goal.particles, goal.initial_particles)
 
-    def set_goal(self, points: np.ndarray) -> None:
-        """Condition on a goal: its surface cloud (P, 3), encoded to E(g)."""
-        self.goal = self.goal_embedding(points)
+    def set_goal(self, goal) -> None:
+        """Condition on a goal (``sim.goals.Goal``), encoded by the run's goal input."""
+        self.goal = self.goal_vector(goal)
 
     @torch.no_grad()
     def act(self, obs: dict, t: int, goal: np.ndarray | None = None) -> np.ndarray:
         """obs {"points" (P, 3), "pose" (D,)} at step t -> the env's action in [-1, 1]^A: the tanh of
         the mean, through the run's action prior (none, or a residual on the default program).
 
-        ``goal``: an E(g) from :meth:`goal_embedding` (episodes side by side), else the set goal."""
+        ``goal``: a goal input from :meth:`goal_vector` (episodes side by side), else the set goal."""
         from softgpt_cli.finetune.agent import policy_obs
         goal = self.goal if goal is None else goal
         if goal is None:
-            raise RuntimeError("set_goal(points) before act(): the policy is goal-conditioned")
+            raise RuntimeError("set_goal(goal) before act(): the policy is goal-conditioned")
         eps = self.perceive(obs["points"])["eps"]
         a = self.actor.act(policy_obs(eps, goal, obs["pose"], t, self.sim.horizon), deterministic=True)
         return self.prior.env_action(t, a)

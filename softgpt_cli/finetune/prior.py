@@ -51,3 +51,24 @@ class ActionPrior:
             self._torch[a.device] = torch.as_tensor(self.table, device=a.device)
         idx = (time.squeeze(-1) * self.T).round().long().clamp(0, self.T)
         return (self._torch[a.device][idx] + self.scale * a).clamp(-1, 1)
+
+    def project(self, program: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """A program's env actions projected onto what a policy on this prior can take: the
+        in-class ceiling (issue #35). Returns the policy's actions (T, A) and the env's (T, A).
+
+        At step t the policy takes a_t = clip((want_t - program_default_t) / s, -1, 1), with
+        want_t the program's step plus whatever earlier steps could not reach (carried on,
+        as a policy that observes its tool pose could learn); the env gets clip(default_t +
+        s a_t, -1, 1). With s = 0 the policy's action goes to the env as it is (clipped)."""
+        A = self.table.shape[1]
+        want = np.zeros((self.T, A), np.float64)
+        steps = np.asarray(program, np.float64).reshape(-1, A)[:self.T]
+        want[:len(steps)] = steps
+        policy, env, carry = np.zeros((self.T, A), np.float32), np.zeros((self.T, A), np.float32), np.zeros(A)
+        for t in range(self.T):
+            w = want[t] + carry
+            a = np.clip(w, -1, 1) if self.scale == 0 else np.clip((w - self.table[t]) / self.scale, -1, 1)
+            policy[t] = a
+            env[t] = self.env_action(t, a.astype(np.float32))
+            carry = w - env[t]
+        return policy, env

@@ -107,18 +107,23 @@ class Models:
 
 class RealEpisode(Episode):
     """One real episode as its scene runs it: the policy's observations, actions and rewards, and the
-    perception of each frame, kept for the replay after the round (``Finetuner.replay``)."""
+    perception of each frame, kept for the replay after the round (``Finetuner.replay``); with
+    hindsight relabelling (``finetune.relabel``) also the particles of each state."""
 
     def __init__(self, tuner: "Finetuner", index: int, act):
         super().__init__(episode_seed(tuner.seed, index))  # the seed draws a (start, goal) pair of the bank
         self.tuner, self.index, self.policy = tuner, index, act
         self.steps: list[tuple] = []  # (o, a, r, o2, done, link, link2, t): the replay buffer's rows
+        self.reads = ("particles",) if tuner.recipe.finetune.relabel > 0 else ()
+        self.particles: list[np.ndarray] = []  # s_0 .. s_n, with reads only
 
     def start(self, obs, info, extra) -> None:
         self.goal = self.tuner.goals[info["goal"]]
         self.goal_eps = self.tuner.goal_embedding(self.goal)
         self.frame = self.tuner.perceive(obs["points"])
         self.frames, self.poses, self.contacts, self.ret, self.info = [self.frame], [obs["pose"]], [], 0.0, info
+        if self.reads:
+            self.particles = [extra["particles"]]
 
     def obs_vector(self, frame: dict, pose, t: int) -> np.ndarray:
         return policy_obs(frame["eps"], self.goal_eps, pose, t, self.tuner.recipe.sim.horizon)
@@ -145,6 +150,8 @@ class RealEpisode(Episode):
         self.poses.append(obs["pose"])
         self.contacts.append(bool(info.get("contact", False)))
         self.frame, self.info = frame2, info
+        if self.reads:
+            self.particles.append(extra["particles"])
         return False
 
 
@@ -179,7 +186,9 @@ class Finetuner:
         self.scenes = Scenes(task, min(envs, ft.round_episodes), recipe.sim, device, goals=models.goals_path,
                              split="train")
         self.goals = {f"{g.split}/{g.index}": g for g in bank.split("train")}
-        self._goal_eps = {}  # E(g) per goal, encoded once
+        from softgpt_cli.finetune.goal_input import make_goal_input
+        self.goal_input = make_goal_input(ft, task, recipe.sim, bank.split("train"), self.perceive, seed)
+        self._goal_eps = {}  # the goal input per goal, encoded once
         self.world_model = self.wm_optimizer = dynamics = None
         self.pretrained = encoder  # the pre-trained SoftGPT: measured on the real episodes when none thinks
         if self.variant.thinking:
@@ -192,7 +201,12 @@ class Finetuner:
                                  ft.lam, dynamics, seed=seed, device=device, horizon=recipe.sim.horizon,
                                  alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim,
                                  pooled=ft.policy_input == "pooled", prior=self.prior,
-                                 think_dropout=ft.think_dropout)
+                                 think_dropout=ft.think_dropout,
+                                 goal_dim=None if self.goal_input.is_embedding else self.goal_input.dim)
+        self.relabeller, self.relabel_credit = None, 0.0
+        if ft.relabel > 0:
+            from softgpt_cli.finetune.relabel import Relabeller
+            self.relabeller = Relabeller(self.goal_input, self.perceive.latent_dim, self.agent.goal_dim, recipe.sim)
         self.acting = Acting(ft.round_episodes)
         # the variants that do not think are ~10x cheaper per update: give them more of them
         self.updates_per_interval = ft.updates_per_interval if self.variant.thinking \
@@ -204,10 +218,10 @@ class Finetuner:
         self.settings = settings_of(task, variant, recipe, seed, self.hashes)
 
     def goal_embedding(self, goal) -> np.ndarray:
-        from softgpt_cli.sim.goals import goal_points
+        """The goal input of a bank goal (its particles against its own start), encoded once."""
         key = (goal.split, goal.index)
         if key not in self._goal_eps:
-            self._goal_eps[key] = self.perceive(goal_points(goal, self.recipe.sim))["eps"]
+            self._goal_eps[key] = self.goal_input(goal.particles, goal.initial_particles)
         return self._goal_eps[key]
 
     # ------------------------------------------------------------ one round (rl/rounds.py)
@@ -246,6 +260,7 @@ class Finetuner:
                 stats |= train_world_model(self.world_model, self.wm_optimizer, self.graph_episodes,
                                            ft.softgpt_updates, ft.softgpt_batch_size, self.wm_rng,
                                            self.recipe.pretrain)
+        relabelled = self.relabel(ep)
         graphs = graph_episode(ep.frames, ep.poses, ep.contacts, self.tool) if ep.contacts else None
         wm_row = self.world_model_error(graphs, ep) if graphs is not None else {}
         if self.world_model is not None and graphs is not None:
@@ -255,8 +270,27 @@ class Finetuner:
                "goal": f"{ep.goal.split}/{ep.goal.index}", "return": ep.ret,
                **{m: float(ep.info.get(m, float("nan"))) for m in METRICS},
                "steps": len(ep.contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
-               "updates": agent.n_updates, "wall_time": round(self.wall, 3)}
+               "updates": agent.n_updates, "wall_time": round(self.wall, 3),
+               **({"relabelled_rows": relabelled} if self.relabeller is not None else {})}
         return row | wm_row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
+
+    def relabel(self, ep: RealEpisode) -> int:
+        """Episode ``ep``'s hindsight copies into the buffer (finetune/relabel.py): relabel / (1 - relabel)
+        copies per episode, the fraction carried on to the next; returns the rows added."""
+        if self.relabeller is None:
+            return 0
+        from softgpt_cli.finetune.relabel import env_target
+        share = self.recipe.finetune.relabel
+        self.relabel_credit += share / (1 - share)
+        copies = int(self.relabel_credit + 1e-9)
+        self.relabel_credit -= copies
+        added = 0
+        for rows in self.relabeller.rows(ep.steps, ep.particles, env_target(ep.goal.particles, self.recipe.sim),
+                                         seeds.child(ep.seed, "relabel"), copies):
+            for o, a, r, o2, done, link, link2, t in rows:  # consecutive rows: the copy's own history
+                self.agent.buffer.add(o, a, r, o2, done, link, link2, step=t)
+                added += 1
+        return added
 
     def world_model_error(self, graphs: dict, ep: RealEpisode) -> dict:
         """The world model's open-loop latent error on this real episode before it trains on it, at 1
@@ -293,13 +327,16 @@ class Finetuner:
                 "episodes_done": len(self.rows), "log_rows": list(self.rows), "log_len": len(self.rows),
                 "wall_time": self.wall, "paths": self.paths, "hashes": self.hashes,
                 "skeleton": self.skeleton_record, "encoder": self.encoder_record,
+                "goal_input": self.goal_input.record(),
                 "agent": self.agent.state_dict(), "acting": self.acting.state_dict(), "world_model": wm,
+                "relabel_credit": self.relabel_credit,
                 "torch_version": torch.__version__}
 
     def restore(self, ck: dict) -> None:
         self.agent.load_state_dict(ck["agent"])
         self.acting.load_state_dict(ck.get("acting"), self.agent)
         self.rows, self.wall = list(ck["log_rows"]), ck["wall_time"]
+        self.relabel_credit = float(ck.get("relabel_credit", 0.0))
         if self.world_model is not None:
             wm = ck["world_model"]
             self.world_model.load_state_dict(wm["model"])

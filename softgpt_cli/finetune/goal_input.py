@@ -1,0 +1,198 @@
+"""What the policy sees of its goal (issue #35): the paper's E(g), or the goal against the start.
+
+The paper conditions the policy on E(g), the pre-trained encoder's embedding of the goal's
+skeleton. A probe (benchmarks/goal_probe.py, docs/results/learn/) found that it barely tells
+goals apart: where to cut, where to press, how far to roll are close to invisible in it. The
+alternatives here compare the goal with the episode's start on the metric's own mass grid
+(``sim.metrics.mass_grid``, the grid the score is computed on), so they show what the episode
+must change, and where:
+
+* ``embedding``: E(g) (the paper's; seen pooled or per node as ``finetune.policy_input`` says);
+* ``height``: the goal's height map seen from above (the top occupied node of each column),
+  average-pooled to ``cells`` x ``cells``;
+* ``height-diff``: the goal's height map minus the start's;
+* ``views-diff``: the goal's mass minus the start's, summed along each axis (three views:
+  from above, from the front, from the side), average-pooled to ``cells`` x ``cells`` each;
+* ``moments``: where the mass went, to a fraction of a grid cell: of the goal's mass minus the
+  start's, the share that moved and the centroid and spread of the mass gained and of the mass
+  lost, and the goal's own centroid and extent (5th, 50th, 95th percentile per axis of its
+  particles) relative to the start's, with covariances (37 numbers, :func:`moments`).
+
+Each is computed once per episode, from the goal and the episode's real start: thinking,
+which has no mass grid for its imagined states, reads the same numbers at every imagined
+step, as it reads E(g). Values are in units of the workspace (heights) or of a full column
+of the dough's mass spread over a view, so one scale fits every task.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from softgpt_cli.errors import UserError
+
+GOAL_INPUTS = ("embedding", "height", "height-diff", "views-diff", "moments")
+"""The goal inputs ``finetune.goal_input`` may name."""
+
+
+def _pool(a: np.ndarray, cells: int) -> np.ndarray:
+    """Average-pool the last two axes of a (..., g, g) array to (..., cells, cells)."""
+    g = a.shape[-1]
+    if g % cells:
+        raise UserError(f"finetune.goal_cells = {cells} must divide the sim grid ({g})")
+    k = g // cells
+    return a.reshape(*a.shape[:-2], cells, k, cells, k).mean((-3, -1))
+
+
+def height_map(particles: np.ndarray, grid: int) -> np.ndarray:
+    """(g, g) height of the top occupied node of each (x, z) column, in workspace units (0: empty)."""
+    from softgpt_cli.sim.metrics import mass_grid, occupancy
+    occ = occupancy(mass_grid(particles, grid))  # (x, y, z)
+    top = grid - np.argmax(occ[:, ::-1, :], axis=1)  # first occupied node from above, + 1
+    return np.where(occ.any(1), top, 0).astype(np.float32) / grid
+
+
+def mass_views(particles: np.ndarray, grid: int) -> np.ndarray:
+    """(3, g, g) mass summed along y (from above), z (from the front) and x (from the side), as a
+    share of the dough's mass times g^2 (mass spread evenly over a view would read 1 everywhere)."""
+    from softgpt_cli.sim.metrics import mass_grid
+    m = mass_grid(particles, grid).astype(np.float64)
+    return (np.stack([m.sum(1), m.sum(2), m.sum(0)]) * grid ** 2 / m.sum()).astype(np.float32)
+
+
+_UPPER = np.triu_indices(3)
+
+
+def _weighted(w: np.ndarray, coords: np.ndarray, centre: np.ndarray) -> list[np.ndarray]:
+    """Centroid (relative to ``centre``) and covariance (its 6 upper entries) of ``coords`` weighted by ``w``."""
+    total = w.sum()
+    if total <= 0:
+        return [np.zeros(3), np.zeros(6)]
+    c = (w[:, None] * coords).sum(0) / total
+    x = coords - c
+    cov = (w[:, None, None] * x[:, :, None] * x[:, None, :]).sum(0) / total
+    return [c - centre, cov[_UPPER]]
+
+
+def moments(goal: np.ndarray, start: np.ndarray, grid: int) -> np.ndarray:
+    """(37,) where the mass went: the moved share of the mass; centroid and covariance of the mass
+    gained and of the mass lost (on the mass grid, centroids relative to the start's centroid);
+    the goal particles' percentiles 5/50/95 per axis, centroid and covariance minus the start's.
+    Workspace units, to a fraction of a cell; the covariances see turns (a yaw) that centroids miss."""
+    from softgpt_cli.sim.metrics import mass_grid
+    goal, start = np.asarray(goal, np.float64), np.asarray(start, np.float64)
+    mg, ms = mass_grid(goal, grid).astype(np.float64), mass_grid(start, grid).astype(np.float64)
+    coords = np.stack(np.meshgrid(*[np.arange(grid) / grid] * 3, indexing="ij"), -1).reshape(-1, 3)
+    d = (mg - ms).reshape(-1)
+    centre = start.mean(0)
+    moved = np.abs(d).sum() / (2 * ms.sum())
+    q = [5, 50, 95]
+    spread = np.percentile(goal, q, axis=0) - np.percentile(start, q, axis=0)  # (3, 3)
+    cov = np.cov(goal.T)[_UPPER] - np.cov(start.T)[_UPPER]
+    return np.concatenate([[moved], *_weighted(np.maximum(d, 0), coords, centre),
+                           *_weighted(np.maximum(-d, 0), coords, centre), spread.reshape(-1),
+                           goal.mean(0) - centre, cov]).astype(np.float32)
+
+
+def goal_features(kind: str, goal: np.ndarray, start: np.ndarray, grid: int, cells: int) -> np.ndarray:
+    """The grid goal input ``kind`` (not ``embedding``: that is the encoder's) of a goal's particles
+    against the episode's start particles, flat float32."""
+    if kind == "height":
+        out = _pool(height_map(goal, grid), cells)
+    elif kind == "height-diff":
+        out = _pool(height_map(goal, grid) - height_map(start, grid), cells)
+    elif kind == "views-diff":
+        out = _pool(mass_views(goal, grid) - mass_views(start, grid), cells)
+    elif kind == "moments":
+        out = moments(goal, start, grid)
+    else:
+        raise UserError(f"unknown goal input {kind!r}; valid goal inputs: {', '.join(GOAL_INPUTS)}")
+    return out.reshape(-1).astype(np.float32)
+
+
+def feature_dim(kind: str, cells: int, latent_dim: int) -> int:
+    """How many numbers the goal input ``kind`` has."""
+    return {"embedding": latent_dim, "height": cells ** 2, "height-diff": cells ** 2,
+            "views-diff": 3 * cells ** 2, "moments": 37}[kind]
+
+
+# ---------------------------------------------------------------- a run's goal input
+class GoalInput:
+    """What one run's policy sees of a goal: ``goal_input(goal_particles, start_particles)`` -> (dim,).
+
+    ``kind`` "embedding" encodes the goal's surface cloud with ``perceive`` (E(g)); "reader" reads
+    the goal's program parameters from its ``reader_input`` features with a fitted
+    ``finetune.reader.Probe`` and gives them scaled to [-1, 1] over their ranges (``ranges``); the
+    others are :func:`goal_features`. :meth:`record` and :meth:`from_record` keep it as arrays.
+    """
+
+    def __init__(self, kind: str, cells: int, grid: int, perceive=None, surface=None, reader=None,
+                 reader_input: str = "moments", ranges: dict | None = None, reader_info: dict | None = None):
+        if kind not in GOAL_INPUTS + ("reader",):
+            raise UserError(f"finetune.goal_input must be one of {', '.join(GOAL_INPUTS + ('reader',))}, got {kind!r}")
+        self.kind, self.cells, self.grid = kind, int(cells), int(grid)
+        self.perceive, self.surface = perceive, surface  # embedding: goal particles -> cloud -> eps
+        self.reader, self.reader_input, self.reader_info = reader, reader_input, reader_info or {}
+        self.ranges = ranges or {}
+        if kind == "reader":
+            self.dim = len(self.ranges)
+        else:
+            self.dim = feature_dim(kind, self.cells, perceive.latent_dim if perceive is not None else 0)
+
+    @property
+    def is_embedding(self) -> bool:
+        return self.kind == "embedding"
+
+    def features(self, goal: np.ndarray, start: np.ndarray) -> np.ndarray:
+        """The reader's input features of a goal against its start."""
+        return goal_features(self.reader_input, goal, start, self.grid, self.cells)
+
+    def __call__(self, goal: np.ndarray, start: np.ndarray) -> np.ndarray:
+        if self.kind == "embedding":
+            return self.perceive(self.surface(goal))["eps"]
+        if self.kind == "reader":
+            p = self.reader.predict(self.features(goal, start)[None])[0]
+            lo, hi = (np.array([r[i] for r in self.ranges.values()]) for i in (0, 1))
+            return (2 * (p - lo) / (hi - lo) - 1).astype(np.float32)
+        return goal_features(self.kind, goal, start, self.grid, self.cells)
+
+    def record(self) -> dict:
+        return {"kind": self.kind, "cells": self.cells, "grid": self.grid, "reader_input": self.reader_input,
+                "ranges": {k: list(v) for k, v in self.ranges.items()}, "reader_info": self.reader_info,
+                "reader": None if self.reader is None else self.reader.state_dict()}
+
+    @classmethod
+    def from_record(cls, d: dict, perceive=None, surface=None) -> "GoalInput":
+        from softgpt_cli.finetune.reader import Probe
+        reader = None if d.get("reader") is None else Probe.from_state(d["reader"])
+        return cls(d["kind"], d["cells"], d["grid"], perceive, surface, reader, d.get("reader_input", "moments"),
+                   {k: tuple(v) for k, v in d.get("ranges", {}).items()}, d.get("reader_info"))
+
+
+def goal_surface(sim):
+    """particles -> a goal's surface cloud, resampled as ``sim.goals.goal_points`` does (what E(g) encodes)."""
+    from softgpt_cli.sim.goals import GOAL_SURFACE_SEED
+    from softgpt_cli.sim.surface import surface_points
+    return lambda particles: surface_points(particles, sim.surface_points, sim.alpha,
+                                            np.random.default_rng(GOAL_SURFACE_SEED))
+
+
+def make_goal_input(ft, task: str, sim, train_goals: list, perceive, seed: int) -> GoalInput:
+    """The goal input ``ft`` (a FinetuneConfig) asks for; "reader" is fitted on ``train_goals``
+    (the run's training goals: their features against their own starts, and their parameters)."""
+    surface = goal_surface(sim)
+    kind = ft.goal_input
+    if kind != "reader":
+        return GoalInput(kind, ft.goal_cells, sim.grid, perceive, surface)
+    from softgpt_cli.finetune.reader import FOLDS, fit_reader
+    from softgpt_cli.sim.programs import PARAM_RANGES
+    from softgpt_cli.world import get_task
+    ranges = PARAM_RANGES[get_task(task).name]
+    goals = [g for g in train_goals if not g.imported]
+    if len(goals) < 2 * FOLDS:
+        raise UserError(f"finetune.goal_input = 'reader' is fitted on the run's training goals, which are "
+                        f"{len(goals)}; make a bank with at least {2 * FOLDS} (goals.train)")
+    gi = GoalInput("reader", ft.goal_cells, sim.grid, perceive, surface, None, ft.reader_input, dict(ranges))
+    X = np.stack([gi.features(g.particles, g.initial_particles) for g in goals])
+    Y = np.array([[g.params[k] for k in ranges] for g in goals])
+    gi.reader, found = fit_reader(X, Y, seed)
+    gi.reader_info = {"goals": len(goals), "chosen": gi.reader.kind, **found}
+    return gi
