@@ -10,18 +10,23 @@ targets of issue #16 (policy >= 3x random; policy >= half the oracle) and the ti
 spent per phase.
 
     .venv/bin/python benchmarks/learning_check.py [--tasks rolling,cutting,gathering,shaping] [--episodes 100]
-        [--seeds 3] [--train-goals 16] [--test-goals 16] [--model softgpt.pt --skeleton-model graphs.skel.pt]
+        [--seeds 3] [--train-goals 16] [--test-goals 16] [--model shipped|untrained|softgpt.pt
+        --skeleton-model graphs.skel.pt] [--recipe recipes/cpu-study.toml] [--lever NAME --out FILE.jsonl]
         [--work DIR] [--set KEY=VALUE ...]
 
-Perception (skeleton model and encoder) is frozen while finetuning: pass the models of
-a real run (``runs/quick/models/softgpt.pt`` and ``runs/quick/data/graphs.skel.pt``);
-without them freshly initialised ones are used (the JSON says which). The work folder
-keeps banks, policies and results, so a rerun resumes where it stopped.
+Perception (skeleton model and encoder) is frozen while finetuning: the shipped models by
+default (``--model shipped``), ``untrained`` for freshly initialised ones, or the models of
+a run (``runs/quick/models/softgpt.pt`` and ``runs/quick/data/graphs.skel.pt``); the JSON says
+which. ``--recipe`` starts from a recipe's settings (recipes/cpu-study.toml: the cpu-study's
+banks and finetune settings, so its sac parts are this check's default row). The work folder
+keeps banks, policies and results, so a rerun resumes where it stopped. The evaluation has the
+in-class ceiling beside the oracle, the default program and random actions.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -30,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-REFERENCES = ("oracle", "default", "random")
+from softgpt_cli.evaluate.run import REFERENCES  # noqa: E402 (light: no heavy import at module level)
 
 
 def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: int, model: Path, skel: Path,
@@ -73,6 +78,9 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
                                   "last_fifth": round(float(np.mean(train_last)), 4)},
         "policy_over_random": round(mean["policy"] / mean["random"], 2) if mean["random"] > 1e-6 else None,
         "policy_over_oracle": round(mean["policy"] / mean["oracle"], 3) if mean["oracle"] > 1e-6 else None,
+        # issue #35's measure: the share of the gap between the default program and the in-class ceiling
+        "gap_captured": round((mean["policy"] - mean["default"]) / (mean["ceiling"] - mean["default"]), 3)
+        if mean["ceiling"] - mean["default"] > 1e-6 else None,
         "targets": {"3x_random": mean["policy"] >= 3 * mean["random"],
                     "half_oracle": mean["policy"] >= 0.5 * mean["oracle"],
                     "oracle_at_least_0.9": mean["oracle"] >= 0.9},
@@ -91,7 +99,11 @@ def main() -> None:
                                                            "finished ones in --work).")
     ap.add_argument("--train-goals", type=int, default=16)
     ap.add_argument("--test-goals", type=int, default=16, help="Fresh test goals per seed (one episode each).")
-    ap.add_argument("--model", type=Path, help="SoftGPT checkpoint whose encoder is the frozen perception.")
+    ap.add_argument("--model", default="shipped", help="SoftGPT checkpoint whose encoder is the frozen perception "
+                                                       "(shipped: the one in models/; untrained: fresh).")
+    ap.add_argument("--recipe", help="Recipe to start from (then --train-goals/--test-goals, then --set).")
+    ap.add_argument("--lever", default="default", help="Name of this row in the JSON (what --set changes).")
+    ap.add_argument("--out", type=Path, help="Append each task's JSON line to this file too.")
     ap.add_argument("--skeleton-model", type=Path, help="Point2Skeleton model file (with --model).")
     ap.add_argument("--work", type=Path, help="Work folder (resumable) [default: a temporary one].")
     ap.add_argument("--set", dest="sets", action="append", default=[])
@@ -104,7 +116,7 @@ def main() -> None:
     from softgpt_cli.world import get_task
 
     Console.quiet = True
-    recipe = load_recipe(None, a.sets)
+    recipe = load_recipe(a.recipe, a.sets)
     recipe = replace(recipe, goals=GoalConfig(a.train_goals, a.test_goals))
     tasks = [get_task(t).name for t in a.tasks.split(",")]
     tmp = None
@@ -113,20 +125,21 @@ def main() -> None:
         tmp = tempfile.TemporaryDirectory()
         work = Path(tmp.name)
     work.mkdir(parents=True, exist_ok=True)
-    if a.model is None:
+    if a.model == "untrained":
         sys.path.insert(0, str(Path(__file__).parent))
         from finetune_cost import make_models  # untrained default-size models, saved by their modules
         model, skel = make_models(work, recipe)
         perception = "untrained"
     else:
-        model, skel, perception = a.model, a.skeleton_model, str(a.model)
+        model, skel, perception = (None if a.model == "shipped" else Path(a.model)), a.skeleton_model, a.model
     if recipe.finetune.threads > 0:
         torch.set_num_threads(recipe.finetune.threads)
     sim = recipe.sim
     for task in tasks:
         t0 = time.perf_counter()
         out = check_task(task, recipe, list(range(a.seeds)), a.episodes, a.test_goals, model, skel, work)
-        print(json.dumps({"benchmark": "learning_check", **out, "variant": "sac", "episodes": a.episodes,
+        line = json.dumps({"benchmark": "learning_check", "lever": a.lever, **out, "variant": "sac",
+                          "episodes": a.episodes, "recipe": a.recipe,
                           "seeds": a.seeds, "train_goals": a.train_goals, "test_goals": a.test_goals,
                           "perception": perception,
                           "sizes": {"n_particles": sim.n_particles, "grid": sim.grid, "lqt_points": sim.lqt_points,
@@ -135,9 +148,16 @@ def main() -> None:
                                        "target_entropy": recipe.finetune.target_entropy,
                                        "plain_updates_per_step": recipe.finetune.plain_updates_per_step,
                                        "policy_input": recipe.finetune.policy_input,
-                                       "residual": recipe.finetune.residual},
-                          "set": a.sets,
-                          "wall_s": round(time.perf_counter() - t0, 1)}), flush=True)
+                                       "residual": recipe.finetune.residual,
+                                       "goal_input": recipe.finetune.goal_input,
+                                       "relabel": recipe.finetune.relabel},
+                          "set": a.sets, "load": round(os.getloadavg()[0], 2), "date": time.strftime("%Y-%m-%d"),
+                          "wall_s": round(time.perf_counter() - t0, 1)})
+        print(line, flush=True)
+        if a.out:
+            a.out.parent.mkdir(parents=True, exist_ok=True)
+            with open(a.out, "a") as f:
+                f.write(line + "\n")
     if tmp is not None:
         tmp.cleanup()
 

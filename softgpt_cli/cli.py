@@ -273,8 +273,8 @@ def _register():
         cli.add_command(cmd)
 
 
-_ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "run", "dataset", "recipe", "make-goals",
-          "export-model"]
+_ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "plan", "run", "dataset", "recipe",
+          "make-goals", "export-model"]
 _COMMANDS = [
     ("softgpt_cli.explore.command", "explore"),
     ("softgpt_cli.skeleton.command", "skeletonise"),
@@ -282,6 +282,7 @@ _COMMANDS = [
     ("softgpt_cli.worldmodel.command", "export_model"),
     ("softgpt_cli.finetune.command", "finetune"),
     ("softgpt_cli.evaluate.command", "evaluate"),
+    ("softgpt_cli.plan.command", "plan"),
     ("softgpt_cli.pipeline.command", "run"),
     ("softgpt_cli.sim.command", "make_goals"),
     ("softgpt_cli.sim.command", "make_targets"),  # the old name, hidden

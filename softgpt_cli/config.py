@@ -23,6 +23,7 @@ from softgpt_cli.evaluate.config import EvaluateConfig
 from softgpt_cli.explore.config import ExploreConfig
 from softgpt_cli.finetune.config import FinetuneConfig
 from softgpt_cli.pipeline.config import RunConfig
+from softgpt_cli.plan.config import PlanConfig
 from softgpt_cli.sim.config import GoalConfig, SimConfig
 from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.worldmodel.config import PretrainConfig
@@ -40,6 +41,7 @@ class Recipe:
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    plan: PlanConfig = field(default_factory=PlanConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -118,9 +118,12 @@ def reference_policies(action_dim: int, task: str, sim_cfg, seed: int,
 
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
              device: str, episodes: int | None = None, references: bool = True, goals: Path | None = None,
-             envs: int = 1, imported: bool = False, video: int = 0) -> dict:
+             envs: int = 1, imported: bool = False, video: int = 0, planner=None, only=None) -> dict:
     """Evaluate ``policy_path`` (and the references) on ``task``'s test goals; returns the summary.
 
+    ``planner``: make_planner(policy or None) -> a ``plan.mppi.Planner`` evaluated as "planner"
+    beside the policy and the references (``softgpt plan``), seeded by the policy when one is given;
+    ``only``: the labels of the test goals to use (default: all of the kind ``imported`` picks).
     ``goals``: the goal bank (default: the one the policy was trained with, else the task's
     file in datasets/goals); its sim settings must be the policy's (or the recipe's).
     ``envs`` scenes run the (independent) test episodes in parallel; the results do not depend on it.
@@ -133,11 +136,11 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
 
     with torch_threads(recipe.finetune.threads):
         return _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs,
-                         imported, video)
+                         imported, video, planner, only)
 
 
 def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs, imported,
-              video) -> dict:
+              video, planner=None, only=None) -> dict:
     from softgpt_cli.sim.vec import check_envs
     from softgpt_cli.sim.goals import bank_or_default
     from softgpt_cli.sim.vec import Scenes
@@ -148,7 +151,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     n = episodes or recipe.evaluate.episodes
     episode_seeds = [seeds.seed("evaluate", seed=seed, episode=i) for i in range(n)]
     policies: dict[str, Callable[[object, int], Actor]] = {}
-    parents, meta, sim_cfg = [], {}, recipe.sim
+    parents, meta, sim_cfg, policy = [], {}, recipe.sim, None
     if policy_path is not None:
         from softgpt_cli.finetune.policy import load_policy
         policy = load_policy(policy_path, device)  # before Taichi starts: a wrong file is refused at once
@@ -165,10 +168,13 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
         parents = [policy_path]
         meta = {"variant": policy.variant, "residual": policy.prior.scale}  # the action prior it acts through
     bank = read_bank(bank_or_default(task, goals), task, sim_cfg)  # refuses a bank of other sim settings
-    bank_goals = [g for g in bank.split("test") if g.imported == imported]
+    bank_goals = [g for g in bank.split("test") if g.imported == imported and (only is None or g.label in only)]
     if not bank_goals:
         raise UserError(f"{str(bank.path)!r} holds no {'imported ' if imported else ''}test goals"
                         + (f"; add one with softgpt make-goals --task {task} --from FILE" if imported else ""))
+    if planner is not None:
+        planner = planner(policy)  # after the policy and the bank: a wrong file is refused first
+        policies["planner"] = planner.episode
     if policy_path is not None:  # every input is good: warn of other physics than the world model's, once
         from softgpt_cli.worldmodel.shipped import check_sim
         check_sim(policy.model_sim, sim_cfg, policy.model_path)
@@ -181,7 +187,8 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
         residual = policy.prior.scale if policy_path is not None else recipe.finetune.residual
         policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, residual))
     out_dir.mkdir(parents=True, exist_ok=True)
-    watched = ["policy"] if "policy" in policies else list(policies)  # the episodes filmed and shown
+    # the episodes filmed and shown: the planner's, else the policy's, else every reference's
+    watched = ["planner"] if planner is not None else ["policy"] if "policy" in policies else list(policies)
     # every (policy, test episode) is independent: one list, run B at a time; no oracle for an imported goal
     runs = []
     for name, make in policies.items():
@@ -215,6 +222,8 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
                "parents": fmt.parent_record(parents), "seeds": episode_seeds, "episodes": n,
                "goals": [g.label for g in test_goals],
                "results": results, "absent": absent, "seconds": round(time.perf_counter() - t0, 2)}
+    if planner is not None:
+        summary["plan"] = planner.summary()
     frames_by_policy = {k: v[0]["frames"] for k, v in all_eps.items()}
     snapshots = out_dir / f"{task}_snapshots.png"
     tool = get_task(task).tool

@@ -61,6 +61,7 @@ class Policy:
         self.prior = ActionPrior(self.task, self.sim, recorded.get("residual", 0.0))  # before it: no prior
         self.goals_path = ck["paths"].get("goals")
         self.model_path, self.model_sim = ck["paths"].get("model", "SoftGPT"), ck["encoder"].get("sim")
+        self.model_sha256 = ck.get("hashes", {}).get("model_sha256")  # the world model it was trained on
         self.goal = None
 
     def goal_vector(self, goal) -> np.ndarray:

@@ -167,10 +167,12 @@ class Pipeline:
         return bank
 
     def reference_stage(self, task: str, seed: int, bank: Path) -> Path:
-        """The oracle, default program and random actions on the seed's test goals (once per task and seed)."""
+        """The oracle, default program, random actions and the in-class ceiling (on the recipe's
+        finetune.residual) on the seed's test goals (once per task and seed)."""
         from softgpt_cli.evaluate.run import evaluate
         out = self.dir / "results" / task / f"references_seed{seed}"
-        self.stage(f"evaluate/{task}/references/seed{seed}", {"recipe": self.recipe.section_hash("sim", "evaluate")},
+        self.stage(f"evaluate/{task}/references/seed{seed}", {"recipe": self.recipe.section_hash("sim", "evaluate"),
+                                                              "ceiling_residual": self.recipe.finetune.residual},
                    [bank], [out / f"{task}.json"],
                    lambda: evaluate(task, None, out, self.recipe, seed, self.device, references=True, goals=bank,
                                     envs=self.envs))

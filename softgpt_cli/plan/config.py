@@ -1,0 +1,28 @@
+"""Settings of the planner (``softgpt plan``): MPPI over the tool's actions on SoftGPT's imagination."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PlanConfig:
+    RANGES = {"samples": "[1, 65536]", "iterations": "[1, 100]", "horizon": "[1, 1000]", "elites": "[1, 65536]",
+              "temperature": "(0, inf)", "noise": "(0, 2]", "min_noise": "[0, 2]", "radius_weight": "[0, inf)"}
+    samples: int = 64
+    """Action sequences drawn per iteration (MPPI's population)."""
+    iterations: int = 4
+    """MPPI iterations per real step: draw, score, refit the mean and spread to the elites."""
+    horizon: int = 8
+    """Imagined steps per plan, cut at the episode's end (8 = to the end of an 8-step episode, so
+    the plan is scored on the state the episode ends in). Longer than sim.horizon is refused."""
+    elites: int = 8
+    """Best sequences the mean and spread are refitted to (TD-MPC2: 64 of 512)."""
+    temperature: float = 0.5
+    """MPPI temperature: elite weights exp(-(cost - min cost) / (temperature x cost spread))."""
+    noise: float = 0.3
+    """Initial spread (sd) of the actions around the mean, in action units ([-1, 1])."""
+    min_noise: float = 0.05
+    """Floor of the refitted spread, so a plan keeps exploring around its mean."""
+    radius_weight: float = 1.0
+    """Weight of the skeletal radii beside the positions in the goal distance (Chamfer over
+    (x, y, z, w r) points of the decoded skeleton against the goal's)."""

@@ -1,0 +1,217 @@
+"""Receding-horizon MPPI with SoftGPT: plan the tool's actions toward a goal shape in imagination.
+
+At every real step t the planner (after TD-MPC2's MPPI, Hansen et al. 2024):
+
+1. perceives the real cloud (frozen Point2Skeleton and encoder: eps_t, skeleton, radii, links)
+   and remembers the real steps so far (the world model's memory of eps_k, links, p_{k+1});
+2. draws ``samples`` action sequences a_t..a_{t+H-1} around a mean: the task's default program
+   (or the policy's imagined actions with ``--policy``), warm-started from the last plan;
+3. imagines each with SoftGPT from the real history, as thinking does (eps~_{k+1} =
+   SoftGPT(eps~_k, p_{k+1}), p_{k+1} from p_k and a_k as the env maps them), batched over the
+   samples, and decodes the last imagined latent into a skeleton with radii;
+4. scores each by the Chamfer distance of that skeleton to the goal's (points (x, y, z, w r)),
+   and refits the mean and spread to the best ``elites`` (weights exp(-cost / temperature));
+5. after ``iterations``, acts with the first action of the mean, then replans from the next
+   real observation.
+
+The mean of each iteration is always among the samples, so the plan is never predicted to do
+worse than the program or policy it started from. A :class:`Persistence` model (nothing
+changes) in place of SoftGPT is the control: every sample then costs the same and the planner
+falls back to its starting mean.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from softgpt_cli.plan.config import PlanConfig
+
+
+def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Symmetric Chamfer distance of point sets a (N, K, C) and b (N or 1, M, C) -> (N,): the mean
+    squared distance of each point to the nearest of the other set, both ways."""
+    d = torch.cdist(a, b.expand(a.shape[0], -1, -1)) ** 2  # (N, K, M)
+    return d.min(2).values.mean(1) + d.min(1).values.mean(1)
+
+
+class Persistence(torch.nn.Module):
+    """The control world model: every imagined latent is the current one ("nothing changes")."""
+
+    def __init__(self, pose_fn):
+        super().__init__()
+        self.pose_fn = pose_fn
+
+    def next_pose(self, pose, action):
+        return self.pose_fn(pose, action)
+
+    def imagine(self, eps, link, next_pose, memory=None):
+        return eps, memory
+
+    def history(self, eps, link, next_pose):
+        return None
+
+
+def _expand(memory, n: int):
+    """A batch-1 world-model memory for ``n`` samples (views, no copies)."""
+    from softgpt_cli.worldmodel.model import Memory
+    if memory is None or memory.tokens is None:
+        return None if memory is None else Memory(None)
+    kv = None if memory.kv is None else [(k.expand(n, *k.shape[1:]), v.expand(n, *v.shape[1:]))
+                                         for k, v in memory.kv]
+    return Memory(memory.tokens.expand(n, *memory.tokens.shape[1:]), kv)
+
+
+class Planner:
+    """MPPI on a world model for one task: ``episode(goal, seed)`` -> an act(obs, t) for one episode.
+
+    ``dynamics``: finetune.latent.SoftGPTDynamics (or :class:`Persistence`); ``perceive``:
+    finetune.latent.Perception; ``model``: the SoftGPT whose decoder reads imagined latents;
+    ``start``: (T, A) env actions the plan starts around (the default program), or ``policy``
+    (finetune.policy.Policy) whose imagined actions it starts around instead.
+    """
+
+    def __init__(self, cfg: PlanConfig, horizon: int, dynamics, perceive, model, start: np.ndarray,
+                 goal_surface, policy=None):
+        self.cfg, self.T = cfg, int(horizon)
+        self.dynamics, self.perceive, self.model, self.policy = dynamics, perceive, model, policy
+        self.start = np.asarray(start, np.float32)  # (T, A)
+        self.goal_surface = goal_surface
+        self.A = self.start.shape[1]
+        self.log: list[dict] = []  # per real step: goal distances, real and predicted, seconds
+        self.episodes = 0
+        self.model_name = "persistence" if isinstance(dynamics, Persistence) else "SoftGPT"
+
+    def goal_points(self, goal) -> torch.Tensor:
+        """The goal's skeleton with weighted radii, (1, K, 4)."""
+        f = self.perceive(self.goal_surface(goal.particles))
+        return self._points(torch.as_tensor(f["skeleton"])[None], torch.as_tensor(f["radius"])[None])
+
+    def _points(self, skeleton, radius):
+        return torch.cat([skeleton, self.cfg.radius_weight * radius.unsqueeze(-1)], -1)
+
+    def episode(self, goal, seed: int):
+        """The planner acting on one episode toward ``goal`` (noise from the episode's ``seed``)."""
+        from softgpt_cli import seeds
+        self.episodes += 1
+        return _Episode(self, goal, seeds.child(seed, "actions"), self.episodes - 1)
+
+    def summary(self) -> dict:
+        """Settings, time per real step and per episode, and the goal distance the model predicted one
+        step ahead against the real one (beside persistence's: the distance now), from the log."""
+        from dataclasses import asdict
+        rows = self.log
+        by = {}
+        for r in rows:
+            by.setdefault(r["episode"], {})[r["t"]] = r
+        pred, pers = [], []
+        for steps in by.values():
+            for t, r in steps.items():
+                if t + 1 in steps:
+                    real = steps[t + 1]["distance_now"]
+                    pred.append(abs(r["predicted_next"] - real)), pers.append(abs(r["distance_now"] - real))
+        secs = [r["seconds"] for r in rows]
+        return {"config": asdict(self.cfg), "model": self.model_name, "real_steps": len(rows),
+                "seconds_per_step": round(float(np.mean(secs)), 4) if secs else None,
+                "seconds_per_episode": round(float(np.sum(secs)) / max(1, len(by)), 3),
+                "one_step_distance_error": {"model": round(float(np.mean(pred)), 6) if pred else None,
+                                            "persistence": round(float(np.mean(pers)), 6) if pers else None,
+                                            "pairs": len(pred)},
+                "per_step": rows}
+
+    @torch.inference_mode()
+    def rollout_cost(self, frame: dict, pose: np.ndarray, memory, actions: torch.Tensor, target) -> torch.Tensor:
+        """Cost (N,) of action sequences (N, H, A) imagined from the real state ``frame`` at ``pose``."""
+        N = actions.shape[0]
+        eps = torch.as_tensor(frame["eps"])[None].expand(N, -1)
+        link = torch.as_tensor(frame["link"]).long()[None].expand(N, -1)
+        p = torch.as_tensor(pose, dtype=torch.float32)[None].expand(N, -1)
+        mem = _expand(memory, N)
+        for h in range(actions.shape[1]):
+            p = self.dynamics.next_pose(p, actions[:, h])
+            eps, mem = self.dynamics.imagine(eps, link, p, mem)
+        skel = torch.as_tensor(frame["skeleton"])[None]
+        rad = torch.as_tensor(frame["radius"])[None]
+        if isinstance(self.dynamics, Persistence):
+            s, r = skel.expand(N, -1, -1), rad.expand(N, -1)
+        else:
+            e0 = torch.as_tensor(frame["eps"])[None]
+            s, r = self.model.decode_prediction(eps, e0, skel, rad)
+        return chamfer(self._points(s, r), target)
+
+    def policy_mean(self, frame, pose, memory, t: int, H: int, goal_vec) -> np.ndarray:
+        """The policy's deterministic actions (H, A) along its own imagined rollout, through its prior."""
+        from softgpt_cli.finetune.agent import policy_obs
+        eps = torch.as_tensor(frame["eps"])[None]
+        link = torch.as_tensor(frame["link"]).long()[None]
+        p = torch.as_tensor(pose, dtype=torch.float32)[None]
+        mem, out = memory, []
+        with torch.inference_mode():
+            for h in range(H):
+                o = policy_obs(eps[0].numpy(), goal_vec, p[0].numpy(), t + h, self.T)
+                a = self.policy.prior.env_action(t + h, self.policy.actor.act(o, deterministic=True))
+                out.append(a)
+                p = self.dynamics.next_pose(p, torch.as_tensor(a)[None])
+                eps, mem = self.dynamics.imagine(eps, link, p, mem)
+        return np.stack(out).astype(np.float32)
+
+
+class _Episode:
+    """One episode's planning state: the real history, the last plan, the goal."""
+
+    def __init__(self, planner: Planner, goal, rng: np.random.Generator, index: int):
+        self.p, self.goal, self.rng, self.index = planner, goal, rng, index
+        self.target = planner.goal_points(goal)
+        self.goal_vec = planner.policy.goal_vector(goal) if planner.policy is not None else None
+        self.eps, self.links, self.poses = [], [], []  # real eps_k, links_k, and poses p_k
+        self.plan: np.ndarray | None = None  # the last plan's actions after the one acted on
+
+    def memory(self):
+        """The world model's memory of the real steps before now: eps_k, links_k, p_{k+1}, k < t."""
+        if len(self.poses) < 2:
+            return None
+        eps = torch.as_tensor(np.stack(self.eps[:-1]))[None]
+        link = torch.as_tensor(np.stack(self.links[:-1])).long()[None]
+        nxt = torch.as_tensor(np.stack(self.poses[1:]), dtype=torch.float32)[None]
+        with torch.inference_mode():
+            return self.p.dynamics.history(eps, link, nxt)
+
+    def __call__(self, obs: dict, t: int) -> np.ndarray:
+        import time
+        p, cfg = self.p, self.p.cfg
+        t0 = time.perf_counter()
+        frame = p.perceive(obs["points"])
+        self.eps.append(frame["eps"]), self.links.append(frame["link"]), self.poses.append(np.asarray(obs["pose"]))
+        H = min(cfg.horizon, p.T - t)
+        memory = self.memory()
+        if p.policy is not None:
+            mean = p.policy_mean(frame, obs["pose"], memory, t, H, self.goal_vec)
+        else:
+            mean = p.start[t:t + H].copy()
+            if self.plan is not None:  # warm start: the rest of the last plan, the program after it
+                k = min(len(self.plan), H)
+                mean[:k] = self.plan[:k]
+        sd = np.full_like(mean, cfg.noise)
+        best_cost = None
+        for _ in range(cfg.iterations):
+            noise = self.rng.standard_normal((cfg.samples, H, p.A)).astype(np.float32)
+            acts = np.clip(mean[None] + sd[None] * noise, -1, 1)
+            acts[0] = mean  # the mean is always a candidate
+            cost = p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(acts), self.target).numpy()
+            order = np.argsort(cost, kind="stable")[:cfg.elites]
+            c = cost[order]
+            span = float(c[-1] - c[0]) + 1e-12
+            w = np.exp(-(c - c[0]) / (cfg.temperature * span))
+            w /= w.sum()
+            elite = acts[order]
+            new_mean = (w[:, None, None] * elite).sum(0)
+            sd = np.clip(np.sqrt((w[:, None, None] * (elite - new_mean) ** 2).sum(0)), cfg.min_noise, cfg.noise)
+            mean, best_cost = new_mean.astype(np.float32), float(c[0])
+        self.plan = mean[1:]
+        acted = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None]), self.target)[0])
+        nxt = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None, :1]), self.target)[0])
+        now = float(chamfer(p._points(torch.as_tensor(frame["skeleton"])[None],
+                                      torch.as_tensor(frame["radius"])[None]), self.target)[0])
+        p.log.append({"goal": self.goal.label, "episode": self.index, "t": t, "distance_now": now,
+                      "predicted_next": nxt, "predicted_end": acted,
+                      "best_sample": best_cost, "imagined_steps": H, "seconds": time.perf_counter() - t0})
+        return np.clip(mean[0], -1, 1).astype(np.float32)
