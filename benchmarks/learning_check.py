@@ -39,7 +39,7 @@ from softgpt_cli.evaluate.run import REFERENCES  # noqa: E402 (light: no heavy i
 
 
 def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: int, model: Path, skel: Path,
-               work: Path) -> dict:
+               work: Path, banks: Path | None = None) -> dict:
     from softgpt_cli.evaluate.run import evaluate
     from softgpt_cli.finetune.run import finetune
     from softgpt_cli.sim.banks import make_bank
@@ -50,7 +50,8 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
     for s in seeds:
         d = work / task / f"seed{s}"
         t0 = time.perf_counter()
-        bank = make_bank(d / "goals.h5", task, recipe, seed=s, picture=False)
+        bank = make_bank(banks / f"seed{s}" / f"{task}.h5" if banks else d / "goals.h5", task, recipe, seed=s,
+                         picture=False)
         t1 = time.perf_counter()
         policy = finetune(task, "sac", model, skel, d / "policy.pt", recipe, seed=s, episodes=episodes, goals=bank)
         t2 = time.perf_counter()
@@ -105,6 +106,9 @@ def main() -> None:
     ap.add_argument("--lever", default="default", help="Name of this row in the JSON (what --set changes).")
     ap.add_argument("--out", type=Path, help="Append each task's JSON line to this file too.")
     ap.add_argument("--skeleton-model", type=Path, help="Point2Skeleton model file (with --model).")
+    ap.add_argument("--banks", type=Path, help="Folder of the goal banks, BANKS/seedS/TASK.h5, shared between "
+                                                "levers (softgpt make-goals --seed S -o BANKS/seedS makes them) "
+                                                "[default: one per seed in the work folder].")
     ap.add_argument("--work", type=Path, help="Work folder (resumable) [default: a temporary one].")
     ap.add_argument("--set", dest="sets", action="append", default=[])
     a = ap.parse_args()
@@ -137,7 +141,7 @@ def main() -> None:
     sim = recipe.sim
     for task in tasks:
         t0 = time.perf_counter()
-        out = check_task(task, recipe, list(range(a.seeds)), a.episodes, a.test_goals, model, skel, work)
+        out = check_task(task, recipe, list(range(a.seeds)), a.episodes, a.test_goals, model, skel, work, a.banks)
         line = json.dumps({"benchmark": "learning_check", "lever": a.lever, **out, "variant": "sac",
                           "episodes": a.episodes, "recipe": a.recipe,
                           "seeds": a.seeds, "train_goals": a.train_goals, "test_goals": a.test_goals,

@@ -15,11 +15,15 @@ from softgpt_cli.errors import UserError
               help="Goal bank whose test goals to plan toward [default: datasets/goals/TASK.h5].")
 @click.option("--goal", "goal_file", type=click.Path(path_type=Path),
               help="Instead: one shape (mesh .ply .obj .stl, or point cloud .ply .pcd .xyz) to plan toward, "
-                   "added as a test goal to a copy of the bank in OUTPUT (as make-goals --from does) "
+                   "added as a test goal to a copy of the bank (--goals, or the task's) in OUTPUT, as make-goals "
+                   "--from does "
                    "[default: none].")
 @click.option("--model", default="shipped", show_default=True,
               help="World model to plan with: shipped (models/), a softgpt pretrain checkpoint, or persistence "
                    "(predicts no change: the control).")
+@click.option("--skeleton-model", "skeleton_model", type=click.Path(path_type=Path),
+              help="The skeleton model of --model's graphs [default: the one its graph files record, or the "
+                   "shipped one beside the shipped model].")
 @click.option("--policy", "policy_path", type=click.Path(path_type=Path),
               help="A finetuned policy.pt whose imagined actions the samples start around (evaluated alone "
                    "beside the planner too) [default: none, the task's default program].")
@@ -30,7 +34,7 @@ from softgpt_cli.errors import UserError
 @stage_options(default_output="plan", output_help="Output folder: TASK.json (with a plan section), TASK.h5, "
                "TASK_snapshots.png, TASK_goals.png.", resume_option=False)
 @envs_option
-def plan(task, goals, goal_file, model, policy_path, episodes, video, envs, args):
+def plan(task, goals, goal_file, model, skeleton_model, policy_path, episodes, video, envs, args):
     """Plan the tool's actions toward each test goal by MPPI on SoftGPT's imagination (no
     training: the pre-trained model alone), replanning after every real step, and act in the
     simulator; scored beside the oracle, the in-class ceiling, the default program and random
@@ -45,8 +49,6 @@ def plan(task, goals, goal_file, model, policy_path, episodes, video, envs, args
     recipe = args.recipe()
     from softgpt_cli.world import get_task
     get_task(task)
-    if goals is not None and goal_file is not None:
-        raise UserError("give --goals BANK or --goal FILE, not both (--goal adds its shape to a copy of the bank)")
     if episodes is not None and episodes < 1:
         raise UserError(f"--episodes must be at least 1, got {episodes}")
     if video < 0:
@@ -60,7 +62,7 @@ def plan(task, goals, goal_file, model, policy_path, episodes, video, envs, args
     from softgpt_cli.evaluate.run import print_table
     from softgpt_cli.plan.run import plan as run_plan
     summary = run_plan(task, args.output, recipe, args.seed, args.device, model, policy_path, goals, goal_file,
-                       episodes, envs, video)
+                       episodes, envs, video, skeleton_model)
     if not args.quiet:
         print_table(summary)
         p = summary["plan"]

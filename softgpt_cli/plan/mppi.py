@@ -11,6 +11,7 @@ At every real step t the planner (after TD-MPC2's MPPI, Hansen et al. 2024):
    samples, and decodes the last imagined latent into a skeleton with radii;
 4. scores each by the Chamfer distance of that skeleton to the goal's (points (x, y, z, w r)),
    and refits the mean and spread to the best ``elites`` (weights exp(-cost / temperature));
+   where the model scores the elites alike, the mean is kept;
 5. after ``iterations``, acts with the first action of the mean, then replans from the next
    real observation.
 
@@ -199,13 +200,17 @@ class _Episode:
             cost = p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(acts), self.target).numpy()
             order = np.argsort(cost, kind="stable")[:cfg.elites]
             c = cost[order]
-            span = float(c[-1] - c[0]) + 1e-12
+            span = float(c[-1] - c[0])
+            if best_cost is None:
+                best_cost = float(cost[0])  # the starting mean's
+            if span <= 1e-9 * max(1.0, abs(float(c[0]))):  # the model tells the samples apart no more:
+                continue  # keep the mean (persistence plans its starting mean exactly)
             w = np.exp(-(c - c[0]) / (cfg.temperature * span))
             w /= w.sum()
             elite = acts[order]
             new_mean = (w[:, None, None] * elite).sum(0)
             sd = np.clip(np.sqrt((w[:, None, None] * (elite - new_mean) ** 2).sum(0)), cfg.min_noise, cfg.noise)
-            mean, best_cost = new_mean.astype(np.float32), float(c[0])
+            mean, best_cost = new_mean.astype(np.float32), min(best_cost, float(c[0]))
         self.plan = mean[1:]
         acted = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None]), self.target)[0])
         nxt = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None, :1]), self.target)[0])

@@ -29,7 +29,7 @@ def check_plan_config(cfg, sim) -> None:
         raise UserError(f"plan.elites = {cfg.elites} is more than plan.samples = {cfg.samples}")
 
 
-def make_planner(task: str, recipe, model, device: str = "cpu"):
+def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path | None = None):
     """make(policy or None) -> a Planner on ``model`` (a SoftGPT path, "shipped"/None, or "persistence")
     for ``evaluate(planner=...)``; the models are loaded (and a wrong file refused) at once."""
     from softgpt_cli.finetune.goal_input import goal_surface
@@ -50,7 +50,7 @@ def make_planner(task: str, recipe, model, device: str = "cpu"):
         raise UserError(f"world model {str(path)!r} does not exist; give --model shipped, persistence or a "
                         f"softgpt pretrain checkpoint")
     softgpt, ck = load_softgpt(path, device)
-    perceive = Perception(load_skeleton_model(resolve_skeleton(path, ck, None), device), softgpt, device)
+    perceive = Perception(load_skeleton_model(resolve_skeleton(path, ck, skeleton), device), softgpt, device)
     sim = recipe.sim
     tool = make_tool(t.tool, floor_y=FLOOR_BOUND / sim.grid)  # the env's own tool (sim/engine.py)
     pose_fn = tool.pose_fn(tool.action_scale(sim.move_scale, sim.rotate_scale, sim.gap_scale))
@@ -72,18 +72,20 @@ def make_planner(task: str, recipe, model, device: str = "cpu"):
 
 def plan(task: str, out_dir: Path, recipe, seed: int, device: str, model=None, policy: Path | None = None,
          goals: Path | None = None, goal_file: Path | None = None, episodes: int | None = None, envs: int = 1,
-         video: int = 0) -> dict:
+         video: int = 0, skeleton: Path | None = None) -> dict:
     """Plan toward ``task``'s test goals (or the shape in ``goal_file``) and evaluate it; the summary."""
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.evaluate.run import evaluate
     from softgpt_cli.sim.goals import bank_or_default, read_bank
 
-    make = make_planner(task, recipe, model, device)
+    make = make_planner(task, recipe, model, device, skeleton)
     only = None
     if goal_file is not None:  # the shape as a test goal of a copy of the bank, in the output folder
         from softgpt_cli.sim.banks import import_goals
+        from softgpt_cli.sim.shape_files import read_solid
+        read_solid(Path(goal_file))  # a missing, empty or unreadable shape is refused before anything is written
         src = bank_or_default(task, goals)
-        read_bank(src, task, recipe.sim)  # a missing or foreign bank is refused before anything is written
+        read_bank(src, task, recipe.sim)  # as is a missing bank or one of other sim settings
         out_dir.mkdir(parents=True, exist_ok=True)
         copy = out_dir / "goals.h5"
         if not copy.exists():
