@@ -245,7 +245,9 @@ def test_a_policy_is_evaluated_on_imported_goals_and_filmed(shapes, tmp_path, on
     assert Path(summary["goals_picture"]).is_file()
     (video,) = summary["videos"]  # --video alone: the first episode
     frames = iio.imread(video)
-    assert frames.shape[0] >= 8 + 1 and frames.shape[1:] == (320, 320, 3)  # a frame per state, 320 x 320
+    # every LQT point of every step (sim.lqt_points = 2 here, 10 by default), 640 x 640
+    assert frames.shape[0] >= 8 * 2 + 1 and frames.shape[1:] == (640, 640, 3)
+    assert "no ceiling" in summary["absent"]["ceiling"]  # no program, so no projected program either
 
 
 @pytest.mark.parametrize("kind", ["interaction", "graph"])

@@ -50,14 +50,18 @@ Actor = Callable[[dict, int], np.ndarray]
 class TestEpisode(Episode):
     """One test episode from its goal's own start: per-step metrics (T+1), rewards (T), frames."""
 
-    def __init__(self, name: str, act: Actor, seed: int, goal, keep_frames: bool, episode: int = 0):
-        super().__init__(seed, {"goal": goal})
+    def __init__(self, name: str, act: Actor, seed: int, goal, keep_frames: bool, episode: int = 0,
+                 film: bool = False):
+        super().__init__(seed, {"goal": goal, "film": film})
         self.name, self.policy, self.goal, self.episode = name, act, goal, episode
-        self.reads = ("particles",) if keep_frames else ()
+        self.reads = ("particles",) if keep_frames or film else ()
+        if film:  # every LQT point of every step, for its video
+            self.reads += ("film_frames",)
 
     def start(self, obs, info, extra) -> None:
         self.rows, self.rewards = [info], []
         self.frames = [(extra["particles"], obs["pose"])] if self.reads else []
+        self.film = list(self.frames) if "film_frames" in self.reads else []
 
     def act(self, obs, t: int) -> np.ndarray:
         return self.policy(obs, t)
@@ -69,12 +73,15 @@ class TestEpisode(Episode):
         self.rewards.append(reward)
         if self.reads:
             self.frames.append((extra["particles"], obs["pose"]))
+        if "film_frames" in extra:
+            self.film += extra["film_frames"]
         return False
 
     def result(self) -> dict:
         out = {m: np.array([row[m] for row in self.rows], np.float32) for m in METRICS}
         out["reward"] = np.array(self.rewards, np.float32)
-        out.update(frames=self.frames, seed=self.seed, goal=self.goal, episode=self.episode, name=self.name)
+        out.update(frames=self.frames, film=self.film, seed=self.seed, goal=self.goal, episode=self.episode,
+                   name=self.name)
         return out
 
 
@@ -196,7 +203,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
                if not (name in PROGRAM_REFERENCES and g.imported)]
         for j, (i, s, g) in enumerate(eps):
             keep = j == 0 or (name in watched and i < max(video, SIDE_BY_SIDE))
-            runs.append(TestEpisode(name, make(g, s), s, g, keep, episode=i))
+            runs.append(TestEpisode(name, make(g, s), s, g, keep, episode=i, film=name in watched and i < video))
     t0 = time.perf_counter()
     with Scenes(task, min(envs, len(runs)), sim_cfg, device, goals=bank.path, split="test") as scenes, \
             Console.progress() as progress:  # step-level, over every policy's test episodes
@@ -269,16 +276,19 @@ def _side_by_side(episodes: list[dict], tool: str, path: Path, name: str) -> Pat
 
 
 def _videos(episodes: list[dict], tool: str, folder: Path, name_of: bool) -> list[Path]:
-    """An MP4 (or GIF) per episode: the dough, the tool, and the goal as a grey ghost."""
-    from softgpt_cli.sim.render import render_frames, write_video
+    """An MP4 (or GIF) per episode: every LQT point of every step (sim.lqt_points frames a step), framed on
+    the dough, the tool as a solid, and the goal as a faint overlay."""
+    from softgpt_cli.sim.render import FILM_FPS, film_frames, write_video
 
     out = []
     for e in episodes:
-        label = e["goal"].label
-        images = render_frames(e["frames"], tool, ghost=e["goal"].particles,
-                               titles=[f"{label} t={t}" for t in range(len(e["frames"]))])
+        frames = e["film"] or e["frames"]
+        per_step = max(1, (len(frames) - 1) // max(1, len(e["frames"]) - 1))
+        label = f"{e['name']} on {e['goal'].label}"
+        images = film_frames(frames, tool, ghost=e["goal"].particles,
+                             titles=[f"{label}, step {(k + per_step - 1) // per_step}" for k in range(len(frames))])
         stem = f"{e['name']}_" if name_of else ""
-        out.append(write_video(images, folder / f"{stem}episode_{e['episode']:03d}.mp4"))
+        out.append(write_video(images, folder / f"{stem}episode_{e['episode']:03d}.mp4", fps=FILM_FPS))
     return out
 
 

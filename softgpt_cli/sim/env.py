@@ -63,6 +63,7 @@ class DoughEnv(gymnasium.Env):
         self._plan_v = np.zeros(self.tool.plan_dim)
         self._blown = False
         self.tracker: Tracker | None = None
+        self._film, self._film_frames = False, []
         self.shape_params: dict = {}
 
     def _resolve_target(self, target):
@@ -83,7 +84,8 @@ class DoughEnv(gymnasium.Env):
         {"start_seed": s} starts from the settled shape that ``reset(seed=s)`` starts from (a goal's
         start, deformation included); {"target": Target} sets the target from this episode on
         (goal banks: sim/goals.py); {"clearance": c} starts the tool c above (or around) the dough
-        instead of the tool's default gap.
+        instead of the tool's default gap; {"film": True} keeps the dough and the tool at every LQT point of
+        each step (:meth:`film_frames`: ``sim.lqt_points`` frames per step, for videos).
         """
         super().reset(seed=seed)
         options = options or {}
@@ -112,6 +114,7 @@ class DoughEnv(gymnasium.Env):
         self.sim.set_tool_pose(pose)
         self._priority = self.np_random.random(len(particles))  # tracked surface: ranks for the episode
         self.t, self._blown = 0, False
+        self._film, self._film_frames = bool(options.get("film", False)), []
         self._plan_v = np.zeros(self.tool.plan_dim)
         target = Target.from_particles(particles, self.cfg.grid, "initial") if self._target == "initial" \
             else self._target
@@ -136,8 +139,11 @@ class DoughEnv(gymnasium.Env):
         pos, vel = lqt.plan(self.tool.to_plan(ref, ref), self._plan_v, self.tool.to_plan(goal, ref),
                             self.cfg.lqt_points, dt_env)
         self.sim.take_contact()
+        self._film_frames = []
         for x in pos:
             self.sim.step_to(self.tool.from_plan(x, ref))
+            if self._film:
+                self._film_frames.append((self.sim.particles(), self.sim.tool_pose().astype(np.float32)))
         self._plan_v = vel[-1]
         contact = self.sim.take_contact()
         particles = self.sim.particles()
@@ -186,6 +192,10 @@ class DoughEnv(gymnasium.Env):
     def particles(self) -> np.ndarray:
         """The full particle positions (n,3) float32."""
         return self.sim.particles()
+
+    def film_frames(self) -> list:
+        """The last step's (particles, pose) at each of its LQT points, with reset option "film" (else [])."""
+        return self._film_frames
 
     def state(self) -> dict:
         """The full particle state: x, v, C (APIC) and F (deformation gradient), numpy arrays."""

@@ -123,6 +123,83 @@ def render_frames(frames: list, tool_name: str | None, ghost: np.ndarray | None 
     return out
 
 
+# ---------------------------------------------------------------- films (evaluate/plan --video)
+FILM_PIXELS = 640
+"""A film frame is 640 x 640 pixels, framed on the dough."""
+FILM_FPS = 20
+"""Film frames per second: two real steps a second at sim.lqt_points = 10 frames a step."""
+_HULLS: dict = {}
+
+
+def _tool_triangles(tool_name: str, pose) -> np.ndarray:
+    """The tool at ``pose`` as a solid: each primitive's convex hull, (T, 3, 3) triangles."""
+    from scipy.spatial import ConvexHull
+    model = make_tool(tool_name, floor_y=0.0)
+    centres, quats = model.prim_poses(np.asarray(pose, float))
+    tris = []
+    for k, (prim, c, q) in enumerate(zip(model.primitives, centres, quats)):
+        key = (tool_name, k)
+        if key not in _HULLS:  # every primitive is convex: its hull is the solid
+            local = surface_samples(prim, 12)
+            _HULLS[key] = (local, ConvexHull(local).simplices)
+        local, simplices = _HULLS[key]
+        tris.append((local @ qmat(q).T + c)[simplices])
+    return np.concatenate(tris)
+
+
+def _film_box(frames: list, ghost) -> tuple[np.ndarray, float]:
+    """Centre (3,) and half-width of a cube around the dough of every frame and the goal (not the tool)."""
+    pts = np.concatenate([_thin(p) for p, _ in frames if p is not None] + ([_thin(ghost)] if ghost is not None else []))
+    lo, hi = pts.min(0), pts.max(0)
+    centre = (lo + hi) / 2
+    half = max(0.08, 0.65 * float((hi - lo).max()))
+    centre[1] = max(centre[1], half * 0.6)  # the floor near the bottom of the picture
+    return centre, half
+
+
+def film_frames(frames: list, tool_name: str | None, ghost: np.ndarray | None = None,
+                titles: list | None = None) -> list[np.ndarray]:
+    """Video frames (640, 640, 3) uint8 of (particles, pose) frames, framed on the dough: the dough
+    coloured by height, the tool as a shaded solid, the goal ``ghost`` as a faint overlay."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    plt = _pyplot()
+    centre, half = _film_box(frames, ghost)
+    fig = plt.figure(figsize=(FILM_PIXELS / DPI, FILM_PIXELS / DPI), dpi=DPI)
+    light = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
+    g = None if ghost is None else _thin(ghost)
+    out = []
+    for i, (particles, pose) in enumerate(frames):
+        fig.clear()
+        ax = fig.add_subplot(1, 1, 1, projection="3d")
+        if g is not None:  # world y is up; matplotlib's 3-D z is up: plot (x, z, y)
+            ax.scatter(g[:, 0], g[:, 2], g[:, 1], s=14, c="tab:cyan", alpha=0.12, linewidths=0)
+        if particles is not None:
+            x = _thin(particles)
+            ax.scatter(x[:, 0], x[:, 2], x[:, 1], s=7, c=x[:, 1], cmap="copper", vmin=0.0,
+                       vmax=max(0.05, float(centre[1] + half)), linewidths=0, depthshade=True)
+        if tool_name is not None and pose is not None:
+            tri = _tool_triangles(tool_name, pose)[..., [0, 2, 1]]
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
+            shade = 0.35 + 0.65 * np.abs(n @ light[[0, 2, 1]])
+            colours = np.clip(np.array([0.2, 0.45, 0.85])[None] * shade[:, None], 0, 1)
+            ax.add_collection3d(Poly3DCollection(tri, facecolors=colours, edgecolors="none", alpha=0.85))
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[2] - half, centre[2] + half)
+        ax.set_zlim(0.0, 2 * half * 0.75)
+        ax.set_box_aspect((1, 1, 0.75))
+        ax.view_init(elev=28, azim=-60)
+        ax.tick_params(labelsize=7)
+        ax.set_xlabel("x"), ax.set_ylabel("z"), ax.set_zlabel("y")
+        if titles:
+            ax.set_title(titles[i], fontsize=11)
+        fig.tight_layout()
+        fig.canvas.draw()
+        out.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+    plt.close(fig)
+    return out
+
+
 def write_video(images: list[np.ndarray], path, fps: int = FPS) -> Path:
     """Write ``images`` (RGB uint8) as an H.264 MP4 at ``path``; as a GIF when ``path`` ends in .gif or
     where no ffmpeg is available (then ``path`` with .gif). Returns the file written."""
