@@ -18,7 +18,8 @@ Perception (skeleton model and encoder) is frozen while finetuning: the shipped 
 default (``--model shipped``), ``untrained`` for freshly initialised ones, or the models of
 a run (``runs/quick/models/softgpt.pt`` and ``runs/quick/data/graphs.skel.pt``); the JSON says
 which. ``--recipe`` starts from a recipe's settings (recipes/cpu-study.toml: the cpu-study's
-banks and finetune settings, so its sac parts are this check's default row). The work folder
+banks and finetune settings, so its sac parts are this check's default row). ``--banks`` shares
+banks between levers run side by side (waited for while make-goals makes them). The work folder
 keeps banks, policies and results, so a rerun resumes where it stopped. The evaluation has the
 in-class ceiling beside the oracle, the default program and random actions.
 """
@@ -38,6 +39,18 @@ import numpy as np
 from softgpt_cli.evaluate.run import REFERENCES  # noqa: E402 (light: no heavy import at module level)
 
 
+def wait_for(bank: Path, task: str, recipe) -> Path:
+    """A shared bank (--banks), waited for until another process (make-goals) has finished it."""
+    from softgpt_cli.errors import UserError
+    from softgpt_cli.sim.goals import read_bank
+    while True:
+        try:
+            read_bank(bank, task, recipe.sim)
+            return bank
+        except (UserError, OSError):  # not there yet, or unfinished: make-goals is on it
+            time.sleep(20)
+
+
 def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: int, model: Path, skel: Path,
                work: Path, banks: Path | None = None) -> dict:
     from softgpt_cli.evaluate.run import evaluate
@@ -50,8 +63,8 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
     for s in seeds:
         d = work / task / f"seed{s}"
         t0 = time.perf_counter()
-        bank = make_bank(banks / f"seed{s}" / f"{task}.h5" if banks else d / "goals.h5", task, recipe, seed=s,
-                         picture=False)
+        bank = wait_for(banks / f"seed{s}" / f"{task}.h5", task, recipe) if banks else \
+            make_bank(d / "goals.h5", task, recipe, seed=s, picture=False)
         t1 = time.perf_counter()
         policy = finetune(task, "sac", model, skel, d / "policy.pt", recipe, seed=s, episodes=episodes, goals=bank)
         t2 = time.perf_counter()
@@ -109,6 +122,8 @@ def main() -> None:
     ap.add_argument("--banks", type=Path, help="Folder of the goal banks, BANKS/seedS/TASK.h5, shared between "
                                                 "levers (softgpt make-goals --seed S -o BANKS/seedS makes them) "
                                                 "[default: one per seed in the work folder].")
+    ap.add_argument("--by-seed", action="store_true", help="One JSON line per (task, seed), seed by seed, instead "
+                                                            "of one per task over the seeds.")
     ap.add_argument("--work", type=Path, help="Work folder (resumable) [default: a temporary one].")
     ap.add_argument("--set", dest="sets", action="append", default=[])
     a = ap.parse_args()
@@ -139,12 +154,14 @@ def main() -> None:
     if recipe.finetune.threads > 0:
         torch.set_num_threads(recipe.finetune.threads)
     sim = recipe.sim
-    for task in tasks:
+    runs = [(t, [sd]) for sd in range(a.seeds) for t in tasks] if a.by_seed else [(t, list(range(a.seeds)))
+                                                                                 for t in tasks]
+    for task, seeds in runs:
         t0 = time.perf_counter()
-        out = check_task(task, recipe, list(range(a.seeds)), a.episodes, a.test_goals, model, skel, work, a.banks)
+        out = check_task(task, recipe, seeds, a.episodes, a.test_goals, model, skel, work, a.banks)
         line = json.dumps({"benchmark": "learning_check", "lever": a.lever, **out, "variant": "sac",
                           "episodes": a.episodes, "recipe": a.recipe,
-                          "seeds": a.seeds, "train_goals": a.train_goals, "test_goals": a.test_goals,
+                          "seeds": seeds, "train_goals": a.train_goals, "test_goals": a.test_goals,
                           "perception": perception,
                           "sizes": {"n_particles": sim.n_particles, "grid": sim.grid, "lqt_points": sim.lqt_points,
                                     "substeps": sim.substeps, "dt": sim.dt, "horizon": sim.horizon},

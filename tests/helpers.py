@@ -97,3 +97,23 @@ def write_graphs(path, parents, cells, episodes: int = 4, T: int = 8, attrs: dic
             w.write_episode(tool, shape, episode(tool, shape, T=T, K=30, seed=100 * c + e), {"seed": e})
     w.finalize()
     return path
+
+
+def run_cli(*args):
+    """``softgpt ARGS`` in process (click's runner), exceptions not caught: a bug stays a traceback."""
+    from click.testing import CliRunner
+    from softgpt_cli.cli import cli
+    return CliRunner().invoke(cli, [*map(str, args)], catch_exceptions=False)
+
+
+def set_options(sets) -> list[str]:
+    """``--set K=V`` options for each recipe override in ``sets``."""
+    return [a for s in sets for a in ("--set", s)]
+
+
+def one_error(res, folder: Path, match: str) -> None:
+    """A refused command: exit code 2, one line "error: ..." naming ``match``, nothing left in ``folder``."""
+    assert res.exit_code == 2, res.output
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0], res.output
+    assert not folder.exists() or not list(folder.iterdir())

@@ -2,26 +2,18 @@
 control, an imported shape, and bad inputs refused in one line (tiny untrained models)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
-from softgpt_cli.cli import cli
-from tests.helpers import finetune_inputs
+from tests.helpers import finetune_inputs, one_error, run_cli as run, set_options
 
 SETS = ("sim.n_particles=300", "sim.lqt_points=2", "sim.surface_points=128", "sim.horizon=8",
         "goals.train=2", "goals.test=2", "plan.samples=8", "plan.iterations=2", "plan.elites=4", "plan.horizon=3",
         "finetune.threads=1")
 
 
-def run(*args):
-    return CliRunner().invoke(cli, [*map(str, args)], catch_exceptions=False)
-
-
 def sets(extra=SETS):
-    return [a for s in extra for a in ("--set", s)]
+    return set_options(extra)
 
 
 @pytest.fixture(scope="module")
@@ -79,13 +71,6 @@ def test_plan_toward_an_imported_shape(plan_inputs, tmp_path):
     assert summary["goals"] == ["test/2 (cube.obj)"] and "oracle" not in summary["results"]  # no program
     assert set(summary["absent"]) == {"oracle", "ceiling"}
     assert summary["plan"]["real_steps"] == 8
-
-
-def one_error(res, folder: Path, match: str) -> None:
-    assert res.exit_code == 2, res.output
-    lines = res.output.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0], res.output
-    assert not folder.exists() or not list(folder.iterdir())
 
 
 def test_bad_inputs_are_refused_in_one_line(plan_inputs, tmp_path):

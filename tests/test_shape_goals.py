@@ -12,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
-from softgpt_cli.cli import cli
+from tests.helpers import one_error, run_cli as run, set_options
 
 N, GRID, FLOOR = 1500, 32, 3 / 32
 SETS = ("sim.n_particles=300", "sim.lqt_points=2", "sim.surface_points=64", "sim.horizon=8",
@@ -129,12 +128,8 @@ def test_align_lays_the_longest_axis_along_x_and_the_shortest_up(tmp_path):
 
 
 # ---------------------------------------------------------------- the command, end to end
-def run(*args):
-    return CliRunner().invoke(cli, [*map(str, args)], catch_exceptions=False)
-
-
 def sets(extra=SETS):
-    return [a for s in extra for a in ("--set", s)]
+    return set_options(extra)
 
 
 @pytest.fixture(scope="module")
@@ -174,11 +169,6 @@ def test_make_goals_from_adds_test_goals_once_with_their_source(shapes, tmp_path
     env.close()
 
 
-def one_error(res, folder: Path, match: str) -> None:
-    assert res.exit_code == 2, res.output
-    lines = res.output.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and match in lines[0], res.output
-    assert not folder.exists() or not list(folder.iterdir())
 
 
 @pytest.mark.parametrize("name,content,match", [
