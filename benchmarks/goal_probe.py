@@ -39,6 +39,8 @@ CANDIDATES = {  # name -> the goal input kinds it joins, each with its pooled ce
     "views-diff 32x32": [("views-diff", 32)],
     "moments": [("moments", None)],
     "moments + views-diff 8x8": [("moments", None), ("views-diff", 8)],
+    "profiles": [("profiles", None)],
+    "moments + profiles": [("moments", None), ("profiles", None)],
 }
 
 
@@ -139,9 +141,33 @@ def probe_task(task, recipe, bank_path, perceive, worth: bool, envs: int, seed: 
     return result
 
 
+def report(lines: list[dict]) -> str:
+    """Markdown tables of probe lines: held-out R^2 per parameter (the probe cross-validation chose), and
+    the worth of each candidate beside the references, per task."""
+    out = []
+    for d in lines:
+        keys = d["params"]
+        out += [f"**{d['task']}** ({d['train_goals']} training and {d['test_goals']} test goals, bank seed "
+                f"{d['bank_seed']}): held-out R^2 per parameter",
+                "", "| goal input | numbers | probe (by CV) | " + " | ".join(keys) + " | worth |",
+                "|---|---|---|" + "---|" * len(keys) + "---|"]
+        worth = d.get("worth", {})
+        for cand, row in d["candidates"].items():
+            r2s = row[row["chosen"]]["test_r2"]
+            w = worth.get(cand, {}).get("mean")
+            out.append(f"| {cand} | {row['dim']} | {row['chosen']} | " + " | ".join(f"{r2s[k]:.2f}" for k in keys)
+                       + f" | {'-' if w is None else f'{w:.3f}'} |")
+        if worth:
+            refs = ", ".join(f"{k} {worth[k]['mean']:.3f}" for k in ("oracle", "ceiling", "default", "random")
+                             if k in worth)
+            out += ["", f"References on the same test goals: {refs}."]
+        out.append("")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--goals", type=Path, required=True, help="Folder of the TASK.h5 goal banks.")
+    ap.add_argument("--goals", type=Path, help="Folder of the TASK.h5 goal banks.")
     ap.add_argument("--tasks", default="rolling,cutting,gathering,shaping")
     ap.add_argument("--recipe", default="recipes/cpu-study.toml")
     ap.add_argument("--worth", action="store_true", help="Also run the programs with the probes' parameters.")
@@ -149,7 +175,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0, help="Cross-validation folds and evaluation episode seeds.")
     ap.add_argument("--only", default="", help="Comma-separated candidate names [default: all of CANDIDATES].")
     ap.add_argument("--out", type=Path, help="Append each task's JSON line to this file too.")
+    ap.add_argument("--report", type=Path, help="Instead: print the markdown tables of this JSONL file.")
     a = ap.parse_args()
+    if a.report:
+        print(report([json.loads(x) for x in a.report.read_text().splitlines() if x.strip()]))
+        return
 
     import os
     import torch

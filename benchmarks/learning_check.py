@@ -20,7 +20,9 @@ a run (``runs/quick/models/softgpt.pt`` and ``runs/quick/data/graphs.skel.pt``);
 which. ``--recipe`` starts from a recipe's settings (recipes/cpu-study.toml: the cpu-study's
 banks and finetune settings, so its sac parts are this check's default row). ``--banks`` shares
 banks between levers run side by side (waited for while make-goals makes them). The work folder
-keeps banks, policies and results, so a rerun resumes where it stopped. The evaluation has the
+keeps banks, policies and results, so a rerun resumes where it stopped; with ``--out``, a
+(task, seeds) whose line for this lever and settings is in the file already is not run again
+(a later session continues a committed file). The evaluation has the
 in-class ceiling beside the oracle, the default program and random actions.
 """
 from __future__ import annotations
@@ -105,6 +107,46 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
     }
 
 
+def report(lines: list[dict], study: Path | None = None) -> str:
+    """Markdown: per task, each lever's test score (mean over the seeds it has, per seed in brackets)
+    beside the references on the same goals and the share of the default-to-ceiling gap it captures;
+    ``study``: the cpu-study's parts folder, whose sac parts are today's default on the same test goals."""
+    by: dict = {}
+    for r in lines:
+        for i, sd in enumerate(r["seeds"]):
+            cell = by.setdefault((r["task"], r["lever"]), {})
+            cell[sd] = {k: v["per_seed"][i] for k, v in r["norm_inc_iou"].items()}
+    if study is not None:  # the study's sac: the policy; its references from its own parts
+        for task in {t for t, _ in by}:
+            for sd in range(3):
+                f = study / task / "sac" / f"seed{sd}" / "evaluation.json"
+                if f.is_file():
+                    pol = json.loads(f.read_text())["results"]["policy"]["mean"]["norm_inc_iou"]
+                    by.setdefault((task, "cpu-study sac (default)"), {})[sd] = {"policy": pol}
+    out = ["| task | lever | seeds | policy | default | ceiling | oracle | gap captured |",
+           "|---|---|---|---|---|---|---|---|"]
+    for task in sorted({t for t, _ in by}):
+        refs: dict = {}
+        for (t, lever), cell in by.items():
+            if t == task:
+                for sd, v in cell.items():
+                    for k in ("default", "ceiling", "oracle"):
+                        if k in v:
+                            refs.setdefault(k, {})[sd] = v[k]
+        for (t, lever), cell in sorted(by.items(), key=lambda kv: kv[0][1]):
+            if t != task:
+                continue
+            seeds = sorted(cell)
+            mean = lambda k: float(np.mean([refs[k][sd] for sd in seeds if sd in refs.get(k, {})]))  # noqa: E731
+            pol = float(np.mean([cell[sd]["policy"] for sd in seeds]))
+            d, c = mean("default"), mean("ceiling")
+            gap = (pol - d) / (c - d) if c - d > 1e-6 else float("nan")
+            per = ", ".join(f"{cell[sd]['policy']:.3f}" for sd in seeds)
+            out.append(f"| {task} | {lever} | {','.join(map(str, seeds))} | {pol:.3f} ({per}) | {d:.3f} | {c:.3f} | "
+                       f"{mean('oracle'):.3f} | {gap:.2f} |")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", default="rolling,cutting,gathering,shaping")
@@ -126,7 +168,13 @@ def main() -> None:
                                                             "of one per task over the seeds.")
     ap.add_argument("--work", type=Path, help="Work folder (resumable) [default: a temporary one].")
     ap.add_argument("--set", dest="sets", action="append", default=[])
+    ap.add_argument("--report", type=Path, help="Instead: print the markdown table of this JSONL file "
+                                                 "(with --study PARTS: the cpu-study's sac beside).")
+    ap.add_argument("--study", type=Path, help="With --report: the cpu-study's parts folder.")
     a = ap.parse_args()
+    if a.report:
+        print(report([json.loads(x) for x in a.report.read_text().splitlines() if x.strip()], a.study))
+        return
 
     import torch
     from softgpt_cli.common import Console
@@ -156,7 +204,16 @@ def main() -> None:
     sim = recipe.sim
     runs = [(t, [sd]) for sd in range(a.seeds) for t in tasks] if a.by_seed else [(t, list(range(a.seeds)))
                                                                                  for t in tasks]
+    done = set()
+    if a.out and a.out.exists():  # lines already written for this lever and settings: not run again
+        for x in a.out.read_text().splitlines():
+            r = json.loads(x)
+            if r.get("lever") == a.lever and r.get("set") == a.sets and r.get("train_goals") == a.train_goals:
+                done.add((r["task"], tuple(r["seeds"])))
     for task, seeds in runs:
+        if (task, tuple(seeds)) in done:
+            print(f"{a.lever} {task} seeds {seeds}: in {a.out} already", file=sys.stderr)
+            continue
         t0 = time.perf_counter()
         out = check_task(task, recipe, seeds, a.episodes, a.test_goals, model, skel, work, a.banks)
         line = json.dumps({"benchmark": "learning_check", "lever": a.lever, **out, "variant": "sac",

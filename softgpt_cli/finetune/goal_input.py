@@ -16,7 +16,8 @@ must change, and where:
 * ``moments``: where the mass went, to a fraction of a grid cell: of the goal's mass minus the
   start's, the share that moved and the centroid and spread of the mass gained and of the mass
   lost, and the goal's own centroid and extent (5th, 50th, 95th percentile per axis of its
-  particles) relative to the start's, with covariances (37 numbers, :func:`moments`).
+  particles) relative to the start's, with covariances (37 numbers, :func:`moments`);
+* ``profiles``: the goal's particle histogram along each axis minus the start's (3 x 64 numbers).
 
 Each is computed once per episode, from the goal and the episode's real start: thinking,
 which has no mass grid for its imagined states, reads the same numbers at every imagined
@@ -29,7 +30,7 @@ import numpy as np
 
 from softgpt_cli.errors import UserError
 
-GOAL_INPUTS = ("embedding", "height", "height-diff", "views-diff", "moments")
+GOAL_INPUTS = ("embedding", "height", "height-diff", "views-diff", "moments", "profiles")
 """The goal inputs ``finetune.goal_input`` may name."""
 
 
@@ -92,6 +93,19 @@ def moments(goal: np.ndarray, start: np.ndarray, grid: int) -> np.ndarray:
                            goal.mean(0) - centre, cov]).astype(np.float32)
 
 
+PROFILE_BINS = 64
+"""Bins per axis of :func:`profiles` over the workspace [0, 1] (two per cell of the cpu preset's grid)."""
+
+
+def profiles(goal: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """(3 x PROFILE_BINS,) the goal's particle histogram along x, y and z minus the start's, as shares of
+    the particles: where along each axis mass was gained or lost (a cut's gap, a press's spread)."""
+    edges = np.linspace(0.0, 1.0, PROFILE_BINS + 1)
+    n = float(len(goal))
+    return np.concatenate([np.histogram(goal[:, k], edges)[0] / n - np.histogram(start[:, k], edges)[0] / len(start)
+                           for k in range(3)]).astype(np.float32)
+
+
 def goal_features(kind: str, goal: np.ndarray, start: np.ndarray, grid: int, cells: int) -> np.ndarray:
     """The grid goal input ``kind`` (not ``embedding``: that is the encoder's) of a goal's particles
     against the episode's start particles, flat float32."""
@@ -103,6 +117,8 @@ def goal_features(kind: str, goal: np.ndarray, start: np.ndarray, grid: int, cel
         out = _pool(mass_views(goal, grid) - mass_views(start, grid), cells)
     elif kind == "moments":
         out = moments(goal, start, grid)
+    elif kind == "profiles":
+        out = profiles(goal, start)
     else:
         raise UserError(f"unknown goal input {kind!r}; valid goal inputs: {', '.join(GOAL_INPUTS)}")
     return out.reshape(-1).astype(np.float32)
@@ -111,7 +127,7 @@ def goal_features(kind: str, goal: np.ndarray, start: np.ndarray, grid: int, cel
 def feature_dim(kind: str, cells: int, latent_dim: int) -> int:
     """How many numbers the goal input ``kind`` has."""
     return {"embedding": latent_dim, "height": cells ** 2, "height-diff": cells ** 2,
-            "views-diff": 3 * cells ** 2, "moments": 37}[kind]
+            "views-diff": 3 * cells ** 2, "moments": 37, "profiles": 3 * PROFILE_BINS}[kind]
 
 
 # ---------------------------------------------------------------- a run's goal input
