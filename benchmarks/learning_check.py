@@ -79,8 +79,8 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
         secs["goals"] += t1 - t0
         secs["finetune"] += t2 - t1
         secs["evaluate"] += time.perf_counter() - t2
-        for name in scores:
-            scores[name].append(summary["results"][name]["mean"]["norm_inc_iou"])
+        for name in summary["results"]:  # the policy, the references and, on a reader prior, "prior"
+            scores.setdefault(name, []).append(summary["results"][name]["mean"]["norm_inc_iou"])
         rows = [json.loads(x) for x in (d / "policy.log.jsonl").read_text().splitlines() if x.strip()]
         k = max(1, len(rows) // 5)  # first and last fifth of the training episodes
         train_first.append(float(np.mean([r["norm_inc_iou"] for r in rows[:k]])))

@@ -119,3 +119,27 @@ def test_the_ceiling_is_the_program_a_residual_policy_can_reach():
     big = np.array(scripted_actions("cutting", sim, {"x": 0.6, "z": 0.0, "depth": 1.0}))
     _, env = prior.project(big)
     assert env[0, 0] == pytest.approx(0.25) and env[1, 0] == pytest.approx(0.25) and env[2, 0] == pytest.approx(0.1)
+
+
+def test_the_reader_prior_is_the_goal_program_its_goal_input_reads():
+    """finetune.prior = reader: g (the parameters scaled to [-1, 1]) gives the goal's own program under the
+    residual, in numpy (the env) and torch (thinking) alike; the ceiling on it needs no residual at all."""
+    import torch
+    from softgpt_cli.finetune.prior import ActionPrior
+    from softgpt_cli.sim.programs import PARAM_RANGES, draw_params, scripted_actions
+    sim = SimConfig()
+    rng = np.random.default_rng(1)
+    for task in ("rolling", "cutting", "gathering", "shaping"):
+        prior = ActionPrior(task, sim, 0.25, "reader")
+        params = draw_params(task, rng)
+        g = np.array([2 * (params[k] - lo) / (hi - lo) - 1 for k, (lo, hi) in PARAM_RANGES[task].items()], np.float32)
+        program = np.array(scripted_actions(task, sim, params))
+        np.testing.assert_allclose(prior.table_for(g)[:len(program)], program, atol=1e-6)
+        a = rng.uniform(-1, 1, (8, program.shape[1])).astype(np.float32)
+        time = torch.arange(8, dtype=torch.float32)[:, None] / 8
+        got = prior.env_action_t(time, torch.as_tensor(a), torch.as_tensor(np.stack([g] * 8))).numpy()
+        np.testing.assert_allclose(got, [prior.env_action(t, a[t], g) for t in range(8)], atol=1e-6)
+        assert np.abs(prior.project(program, g)[0]).max() < 1e-5  # the read program is the goal's: a = 0
+    with pytest.raises(Exception, match="goal_input = 'reader'"):
+        from softgpt_cli.config import load_recipe
+        load_recipe(None, ["finetune.prior=reader"])

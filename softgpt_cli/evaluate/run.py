@@ -8,7 +8,9 @@ test, conditioned on E(g), and three references on the same episodes:
 * ``default``: the task's default program, not adapted to the goal;
 * ``random``: uniform random actions (the floor);
 * ``ceiling``: the goal's own program projected onto the policy's action parameterisation
-  (``finetune.prior.ActionPrior.project``: what a policy on the residual could reach at best).
+  (``finetune.prior.ActionPrior.project``: what a policy on the residual could reach at best);
+* ``prior``: for a policy whose residual sits on the goal's program as its goal reader reads it
+  (``finetune.prior = "reader"``), that program alone (the residual's starting point).
 
 By default the test goals are the programs' ones; ``imported`` takes the bank's imported goals
 (``make-goals --from``) instead. An imported goal has no program, so it has no oracle: the
@@ -100,27 +102,33 @@ PROGRAM_REFERENCES = ("oracle", "ceiling")
 """The references that run a goal's own program: absent for an imported goal."""
 
 
-def reference_policies(action_dim: int, task: str, sim_cfg, seed: int,
-                       residual: float = 0.0) -> dict[str, Callable[[object, int], Actor]]:
+def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, residual: float = 0.0,
+                       policy=None) -> dict[str, Callable[[object, int], Actor]]:
     """Per (goal, episode seed), an actor of each reference: the goal's own program, the default
     program, random actions (from the episode's own generator: scores do not depend on --envs),
-    and the goal's program projected onto a policy on the action prior of scale ``residual``."""
+    and the goal's program projected onto a policy on the action prior of scale ``residual`` (or
+    on ``policy``'s own prior, read from its goal input; then also "prior": that prior alone)."""
     from softgpt_cli.finetune.prior import ActionPrior
     from softgpt_cli.sim.programs import scripted_actions, scripted_policy
 
     default = scripted_policy(task, sim_cfg)
-    prior = ActionPrior(task, sim_cfg, residual)
+    prior = ActionPrior(task, sim_cfg, residual) if policy is None else policy.prior
+    read = policy is not None and prior.J is not None  # a goal-dependent prior (finetune.prior = "reader")
 
     def ceiling(goal, episode_seed: int) -> Actor:
-        env = prior.project(scripted_actions(task, sim_cfg, goal.params))[1]
+        env = prior.project(scripted_actions(task, sim_cfg, goal.params), policy.goal_vector(goal) if read else None)[1]
         return lambda obs, t: env[t].copy()  # (T, A): one row per step
+
+    def prior_alone(goal, episode_seed: int) -> Actor:
+        table = prior.table_for(policy.goal_vector(goal))
+        return lambda obs, t: np.clip(table[t], -1, 1).astype(np.float32)
 
     def random(goal, episode_seed: int) -> Actor:
         rng = seeds.child(episode_seed, "actions")
         return lambda obs, t: rng.uniform(-1, 1, action_dim).astype(np.float32)
     return {"oracle": lambda goal, s: scripted_policy(task, sim_cfg, goal.params).act,
             "default": lambda goal, s: default.act,
-            "random": random, "ceiling": ceiling}
+            "random": random, "ceiling": ceiling, **({"prior": prior_alone} if read else {})}
 
 
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
@@ -192,7 +200,8 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     test_goals = [bank_goals[i % len(bank_goals)] for i in range(n)]
     if references or not policies:  # the ceiling on the policy's own prior, else the recipe's
         residual = policy.prior.scale if policy_path is not None else recipe.finetune.residual
-        policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, residual))
+        policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, residual,
+                                           policy))
     out_dir.mkdir(parents=True, exist_ok=True)
     # the episodes filmed and shown: the planner's, else the policy's, else every reference's
     watched = ["planner"] if planner is not None else ["policy"] if "policy" in policies else list(policies)

@@ -66,6 +66,11 @@ class FinetuneConfig(SACConfig):
     reader_input: str = "moments"
     """The goal features the "reader" goal input reads the parameters from (a goal input other than
     "embedding" and "reader")."""
+    prior: str = "default"
+    """The program under the residual (finetune/prior.py): "default" (the task's default program) or
+    "reader" (the goal's own program as the goal reader reads it: needs goal_input = "reader"; the
+    residual then learns corrections to the read program, whose own score evaluate reports as the
+    reference "prior")."""
     relabel: float = 0.0
     """Share of the replay buffer's rows that are relabelled (hindsight goals, Andrychowicz et al.
     2017): each real episode is also stored round(relabel / (1 - relabel)) more times (carried over
@@ -99,6 +104,12 @@ class FinetuneConfig(SACConfig):
         if self.goal_input not in GOAL_INPUTS + ("reader",):
             raise UserError(f"finetune.goal_input must be one of {', '.join(GOAL_INPUTS + ('reader',))}, "
                             f"got {self.goal_input!r}")
+        if self.prior not in ("default", "reader"):
+            raise UserError(f"finetune.prior must be 'default' or 'reader', got {self.prior!r}")
+        if self.prior == "reader" and (self.goal_input != "reader" or self.relabel > 0):
+            raise UserError("finetune.prior = 'reader' reads the program from the goal input: it needs "
+                            "finetune.goal_input = 'reader' and no relabelling (finetune.relabel = 0: a relabelled "
+                            "goal would change the program under the stored actions)")
         if self.reader_input in ("embedding", "reader") or self.reader_input not in GOAL_INPUTS:
             raise UserError(f"finetune.reader_input must be one of "
                             f"{', '.join(k for k in GOAL_INPUTS if k != 'embedding')}, got {self.reader_input!r}")

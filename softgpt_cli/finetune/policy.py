@@ -58,7 +58,8 @@ class Policy:
                            self.recipe.finetune.hidden, view).to(device)
         self.actor.load_state_dict(ck["agent"]["actor"])
         self.actor.eval()
-        self.prior = ActionPrior(self.task, self.sim, recorded.get("residual", 0.0))  # before it: no prior
+        self.prior = ActionPrior(self.task, self.sim, recorded.get("residual", 0.0),  # before it: no prior
+                                 recorded.get("prior", "default"))
         self.goals_path = ck["paths"].get("goals")
         self.model_path, self.model_sim = ck["paths"].get("model", "SoftGPT"), ck["encoder"].get("sim")
         self.model_sha256 = ck.get("hashes", {}).get("model_sha256")  # the world model it was trained on
@@ -84,7 +85,7 @@ class Policy:
             raise RuntimeError("set_goal(goal) before act(): the policy is goal-conditioned")
         eps = self.perceive(obs["points"])["eps"]
         a = self.actor.act(policy_obs(eps, goal, obs["pose"], t, self.sim.horizon), deterministic=True)
-        return self.prior.env_action(t, a)
+        return self.prior.env_action(t, a, goal)
 
 
 def read_checkpoint(path: Path) -> dict:

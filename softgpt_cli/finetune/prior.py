@@ -10,6 +10,12 @@ observation, so Q(o, a) stays a function of what the policy sees.
 
 s = 0 is the paper's policy (recipes/paper.toml): the env gets a unchanged. The default is
 s = 0.25 (finetune.residual says why).
+
+With ``finetune.prior = "reader"`` the program under the residual is the goal's own program as
+the goal reader reads it (finetune/reader.py): the policy's goal input g is the program's
+parameters scaled to [-1, 1], and every task program is affine in its parameters, so the
+prior's table is base + J p(g), per episode. Q(o, a) stays a function of what the policy sees:
+g is in its observation.
 """
 from __future__ import annotations
 
@@ -21,10 +27,10 @@ from softgpt_cli.errors import UserError
 class ActionPrior:
     """``env_action(t, a)`` (numpy) and ``env_action_t(time, a)`` (torch, time = t/T) of a policy action."""
 
-    def __init__(self, task: str, sim_cfg, scale: float):
+    def __init__(self, task: str, sim_cfg, scale: float, program: str = "default"):
         from softgpt_cli.sim.programs import scripted_actions
         from softgpt_cli.world import get_task, get_tool
-        self.scale, self.T = float(scale), int(sim_cfg.horizon)
+        self.scale, self.T, self.program = float(scale), int(sim_cfg.horizon), program
         table = np.zeros((self.T + 1, get_tool(get_task(task).tool).action_dim), np.float32)  # no-ops after it
         if self.scale > 0:
             try:
@@ -34,25 +40,69 @@ class ActionPrior:
                                 f"or set finetune.residual=0 (the paper's policy)") from None
             table[:len(program)] = program
         self.table = table
+        self.J = None  # reader prior: table(g) = table + sum_k p_k(g) J_k
+        if self.program == "reader" and self.scale > 0:
+            self._reader_program(task, sim_cfg)
+        elif self.program not in ("default", "reader"):
+            raise UserError(f"finetune.prior must be 'default' or 'reader', got {self.program!r}")
         self._torch = {}
 
-    def env_action(self, t: int, a: np.ndarray) -> np.ndarray:
-        """The env's action at step t for the policy's action a (A,)."""
+    def _reader_program(self, task: str, sim_cfg) -> None:
+        """base + J p: the program's table as an affine function of its parameters (checked at the corners)."""
+        from softgpt_cli.sim.programs import PARAM_RANGES, scripted_actions
+        from softgpt_cli.world import get_task
+        name = get_task(task).name
+        self.keys = list(PARAM_RANGES[name])
+        self.lo = np.array([PARAM_RANGES[name][k][0] for k in self.keys], np.float32)
+        self.hi = np.array([PARAM_RANGES[name][k][1] for k in self.keys], np.float32)
+
+        def table(p):
+            out = np.zeros_like(self.table)
+            acts = scripted_actions(name, sim_cfg, dict(zip(self.keys, map(float, p))))
+            out[:len(acts)] = acts
+            return out
+        base = table(np.zeros(len(self.keys)))
+        J = np.stack([table(np.eye(len(self.keys))[k]) - base for k in range(len(self.keys))])  # (P, T+1, A)
+        for p in (self.lo, self.hi, (self.lo + self.hi) / 2):
+            if not np.allclose(table(p), base + np.tensordot(p, J, 1), atol=1e-5):
+                raise UserError(f"finetune.prior = 'reader' needs the {name} program to take one action per step "
+                                f"at these sim settings (its action scales split some steps); use prior 'default'")
+        self.table, self.J = base.astype(np.float32), J.astype(np.float32)
+
+    def params(self, goal: np.ndarray) -> np.ndarray:
+        """The program parameters (P,) a reader goal input g in [-1, 1] stands for."""
+        return self.lo + (np.asarray(goal, np.float32)[..., :len(self.keys)] + 1) / 2 * (self.hi - self.lo)
+
+    def table_for(self, goal=None) -> np.ndarray:
+        """(T + 1, A) the program under the residual, for the episode's goal input (the reader prior's)."""
+        if self.J is None:
+            return self.table
+        return self.table + np.tensordot(self.params(goal), self.J, 1)
+
+    def env_action(self, t: int, a: np.ndarray, goal=None) -> np.ndarray:
+        """The env's action at step t for the policy's action a (A,) (``goal``: the episode's goal input)."""
         if self.scale == 0:
             return a
-        return np.clip(self.table[min(int(t), self.T)] + self.scale * np.asarray(a, np.float32), -1, 1)
+        return np.clip(self.table_for(goal)[min(int(t), self.T)] + self.scale * np.asarray(a, np.float32), -1, 1)
 
-    def env_action_t(self, time, a):
-        """The same for a batch: time (B, 1) = t/T, a (B, A) -> (B, A), differentiable in a."""
+    def env_action_t(self, time, a, goal=None):
+        """The same for a batch: time (B, 1) = t/T, a (B, A), goal (B, G) -> (B, A), differentiable in a."""
         if self.scale == 0:
             return a
         import torch
         if a.device not in self._torch:
-            self._torch[a.device] = torch.as_tensor(self.table, device=a.device)
+            self._torch[a.device] = (torch.as_tensor(self.table, device=a.device),
+                                     None if self.J is None else torch.as_tensor(self.J, device=a.device))
+        table, J = self._torch[a.device]
         idx = (time.squeeze(-1) * self.T).round().long().clamp(0, self.T)
-        return (self._torch[a.device][idx] + self.scale * a).clamp(-1, 1)
+        base = table[idx]  # (B, A)
+        if J is not None:
+            lo, hi = (torch.as_tensor(x, device=a.device) for x in (self.lo, self.hi))
+            p = lo + (goal[..., :len(self.keys)] + 1) / 2 * (hi - lo)  # (B, P)
+            base = base + torch.einsum("bp,bpa->ba", p, J[:, idx].transpose(0, 1))
+        return (base + self.scale * a).clamp(-1, 1)
 
-    def project(self, program: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    def project(self, program: list[np.ndarray], goal=None) -> tuple[np.ndarray, np.ndarray]:
         """A program's env actions projected onto what a policy on this prior can take: the
         in-class ceiling (issue #35). Returns the policy's actions (T, A) and the env's (T, A).
 
@@ -64,11 +114,12 @@ class ActionPrior:
         want = np.zeros((self.T, A), np.float64)
         steps = np.asarray(program, np.float64).reshape(-1, A)[:self.T]
         want[:len(steps)] = steps
+        table = self.table_for(goal)
         policy, env, carry = np.zeros((self.T, A), np.float32), np.zeros((self.T, A), np.float32), np.zeros(A)
         for t in range(self.T):
             w = want[t] + carry
-            a = np.clip(w, -1, 1) if self.scale == 0 else np.clip((w - self.table[t]) / self.scale, -1, 1)
+            a = np.clip(w, -1, 1) if self.scale == 0 else np.clip((w - table[t]) / self.scale, -1, 1)
             policy[t] = a
-            env[t] = self.env_action(t, a.astype(np.float32))
+            env[t] = self.env_action(t, a.astype(np.float32), goal)
             carry = w - env[t]
         return policy, env

@@ -131,7 +131,7 @@ class RealEpisode(Episode):
     def act(self, obs, t: int) -> np.ndarray:
         self.o = self.obs_vector(self.frame, obs["pose"], t)
         self.a = self.policy(self.o, t)  # the policy's action: what the buffer keeps
-        return self.tuner.prior.env_action(t, self.a)
+        return self.tuner.prior.env_action(t, self.a, self.goal_eps)
 
     def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
         t = len(self.steps)
@@ -382,7 +382,7 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
     from softgpt_cli.sim.goals import read_bank
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device, goals)
     bank = read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before Taichi starts
-    prior = ActionPrior(task, recipe.sim, recipe.finetune.residual)  # as does a program longer than T
+    prior = ActionPrior(task, recipe.sim, recipe.finetune.residual, recipe.finetune.prior)  # and a long program
     from softgpt_cli.worldmodel.shipped import check_sim
     check_sim(models.ckpt.get("sim"), recipe.sim, model_path)  # all inputs are good: warn of other physics
     # after the model files: a wrong file is refused before Taichi starts
