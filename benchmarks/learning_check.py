@@ -110,7 +110,8 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
 def report(lines: list[dict], study: Path | None = None) -> str:
     """Markdown: per task, each lever's test score (mean over the seeds it has, per seed in brackets)
     beside the references on the same goals and the share of the default-to-ceiling gap it captures;
-    ``study``: the cpu-study's parts folder, whose sac parts are today's default on the same test goals."""
+    ``study``: the cpu-study's parts folder, whose sac parts are today's default on the same test goals
+    (shown on the seeds the levers have measured, whose references they share)."""
     by: dict = {}
     for r in lines:
         for i, sd in enumerate(r["seeds"]):
@@ -136,7 +137,9 @@ def report(lines: list[dict], study: Path | None = None) -> str:
         for (t, lever), cell in sorted(by.items(), key=lambda kv: kv[0][1]):
             if t != task:
                 continue
-            seeds = sorted(cell)
+            seeds = sorted(sd for sd in cell if sd in refs.get("ceiling", {}))  # the seeds a lever measured
+            if not seeds:
+                continue
             mean = lambda k: float(np.mean([refs[k][sd] for sd in seeds if sd in refs.get(k, {})]))  # noqa: E731
             pol = float(np.mean([cell[sd]["policy"] for sd in seeds]))
             d, c = mean("default"), mean("ceiling")
