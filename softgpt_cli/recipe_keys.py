@@ -6,7 +6,7 @@ ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.vid
                                      "finetune.think_gate": False, "run.levers": (),
                                      "finetune.goal_input": "embedding", "finetune.goal_cells": 8,
                                      "finetune.reader_input": "moments", "finetune.relabel": 0.0,
-                                     "finetune.prior": "default",
+                                     "finetune.prior": "default", "finetune.residual_init": "random",
                                      **{f"plan.{k}": v for k, v in (
                                          ("samples", 64), ("iterations", 4), ("horizon", 8), ("elites", 8),
                                          ("temperature", 0.5), ("noise", 0.3), ("min_noise", 0.05),

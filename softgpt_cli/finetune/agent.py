@@ -181,8 +181,11 @@ class ThinkingSAC(SAC):
                  buffer_size: int = 100_000, think_horizon: int = 3, lam: float = 0.5,
                  dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu",
                  horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None,
-                 pooled: bool = False, prior=None, think_dropout: bool = True, goal_dim: int | None = None):
-        """``goal_dim``: the goal input's size, None for E(g) (the latent's size, pooled like eps)."""
+                 pooled: bool = False, prior=None, think_dropout: bool = True, goal_dim: int | None = None,
+                 zero_init: bool = False):
+        """``goal_dim``: the goal input's size, None for E(g) (the latent's size, pooled like eps);
+        ``zero_init``: the actor's last layer starts at zero (mean action 0: a residual policy starts
+        as its prior)."""
         self.variant = VARIANTS[variant]
         if self.variant.thinking and dynamics is None:
             raise ValueError(f"variant {variant!r} thinks and needs a world model")
@@ -192,6 +195,9 @@ class ThinkingSAC(SAC):
                          alpha0=alpha0, target_entropy=target_entropy, view=view)
         self.horizon = horizon  # T: an imagined step advances t/T by 1/T
         self.buffer = LatentReplayBuffer(obs_dim, act_dim, n_nodes, buffer_size)
+        if zero_init:
+            with torch.no_grad():
+                self.actor.trunk[-1].weight.zero_(), self.actor.trunk[-1].bias.zero_()
         self.latent_dim, self.pose_dim = latent_dim, pose_dim
         self.goal_dim = latent_dim if goal_dim is None else goal_dim
         self.H, self.lam = think_horizon, lam

@@ -71,6 +71,11 @@ class FinetuneConfig(SACConfig):
     "reader" (the goal's own program as the goal reader reads it: needs goal_input = "reader"; the
     residual then learns corrections to the read program, whose own score evaluate reports as the
     reference "prior")."""
+    residual_init: str = "random"
+    """How the actor's last layer starts: "random" (PyTorch's init, as SAC does) or "zero" (the policy's
+    mean action starts at 0, so a residual policy starts as its prior, as residual RL does: Johannink
+    et al. 2019). With the reader prior the program alone already scores near the ceiling on some
+    tasks, and a random start moves the policy away from it."""
     relabel: float = 0.0
     """Share of the replay buffer's rows that are relabelled (hindsight goals, Andrychowicz et al.
     2017): each real episode is also stored round(relabel / (1 - relabel)) more times (carried over
@@ -104,6 +109,8 @@ class FinetuneConfig(SACConfig):
         if self.goal_input not in GOAL_INPUTS + ("reader",):
             raise UserError(f"finetune.goal_input must be one of {', '.join(GOAL_INPUTS + ('reader',))}, "
                             f"got {self.goal_input!r}")
+        if self.residual_init not in ("random", "zero"):
+            raise UserError(f"finetune.residual_init must be 'random' or 'zero', got {self.residual_init!r}")
         if self.prior not in ("default", "reader"):
             raise UserError(f"finetune.prior must be 'default' or 'reader', got {self.prior!r}")
         if self.prior == "reader" and (self.goal_input != "reader" or self.relabel > 0):

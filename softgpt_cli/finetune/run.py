@@ -202,7 +202,8 @@ class Finetuner:
                                  alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim,
                                  pooled=ft.policy_input == "pooled", prior=self.prior,
                                  think_dropout=ft.think_dropout,
-                                 goal_dim=None if self.goal_input.is_embedding else self.goal_input.dim)
+                                 goal_dim=None if self.goal_input.is_embedding else self.goal_input.dim,
+                                 zero_init=ft.residual_init == "zero")
         self.relabeller, self.relabel_credit = None, 0.0
         if ft.relabel > 0:
             from softgpt_cli.finetune.relabel import Relabeller
