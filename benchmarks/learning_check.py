@@ -124,29 +124,30 @@ def report(lines: list[dict], study: Path | None = None) -> str:
                 if f.is_file():
                     pol = json.loads(f.read_text())["results"]["policy"]["mean"]["norm_inc_iou"]
                     by.setdefault((task, "cpu-study sac (default)"), {})[sd] = {"policy": pol}
-    out = ["| task | lever | seeds | policy | default | ceiling | oracle | gap captured |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = ["| task | lever | seeds | policy | default | ceiling | oracle | read program alone | gap captured |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for task in sorted({t for t, _ in by}):
-        refs: dict = {}
+        shared: dict = {}  # the default program, the oracle and the default prior's ceiling, per seed
         for (t, lever), cell in by.items():
-            if t == task:
-                for sd, v in cell.items():
-                    for k in ("default", "ceiling", "oracle"):
+            for sd, v in cell.items():
+                if t == task and "prior" not in v:
+                    for k in ("default", "oracle", "ceiling"):
                         if k in v:
-                            refs.setdefault(k, {})[sd] = v[k]
+                            shared.setdefault(k, {})[sd] = v[k]
         for (t, lever), cell in sorted(by.items(), key=lambda kv: kv[0][1]):
             if t != task:
                 continue
-            seeds = sorted(sd for sd in cell if sd in refs.get("ceiling", {}))  # the seeds a lever measured
+            seeds = sorted(sd for sd in cell if sd in shared.get("ceiling", {}))  # the seeds a lever measured
             if not seeds:
                 continue
-            mean = lambda k: float(np.mean([refs[k][sd] for sd in seeds if sd in refs.get(k, {})]))  # noqa: E731
-            pol = float(np.mean([cell[sd]["policy"] for sd in seeds]))
-            d, c = mean("default"), mean("ceiling")
+            own = lambda k: float(np.mean([cell[sd].get(k, shared.get(k, {}).get(sd, np.nan))  # noqa: E731
+                                           for sd in seeds]))
+            pol, d, c = own("policy"), own("default"), own("ceiling")  # a reader prior's ceiling is its own
             gap = (pol - d) / (c - d) if c - d > 1e-6 else float("nan")
             per = ", ".join(f"{cell[sd]['policy']:.3f}" for sd in seeds)
+            prior = f"{own('prior'):.3f}" if all("prior" in cell[sd] for sd in seeds) else "-"
             out.append(f"| {task} | {lever} | {','.join(map(str, seeds))} | {pol:.3f} ({per}) | {d:.3f} | {c:.3f} | "
-                       f"{mean('oracle'):.3f} | {gap:.2f} |")
+                       f"{own('oracle'):.3f} | {prior} | {gap:.2f} |")
     return "\n".join(out)
 
 

@@ -25,9 +25,36 @@ import time
 from pathlib import Path
 
 
+def report(lines: list[dict]) -> str:
+    """Markdown: per task and row (label), the planner's normalized incremental IoU (mean over the seeds
+    it has, per seed in brackets) beside the references on the same episodes, seconds per real step,
+    and the one-step goal-distance error of the model against persistence's."""
+    import numpy as np
+    out = ["| task | planner | seeds | planner | policy alone | default | ceiling | oracle | random | s / step "
+           "(load) | 1-step distance error, model / persistence |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    keyed = {}
+    for r in lines:
+        keyed[(r["task"], r["label"], r["seed"])] = r  # the last line of a (task, label, seed) counts
+    for task in sorted({k[0] for k in keyed}):
+        for label in sorted({k[1] for k in keyed if k[0] == task}):
+            rows = [r for k, r in sorted(keyed.items()) if k[0] == task and k[1] == label]
+            m = lambda name: np.mean([r["norm_inc_iou"][name] for r in rows]) if all(  # noqa: E731
+                name in r["norm_inc_iou"] for r in rows) else float("nan")
+            per = ", ".join(f"{r['norm_inc_iou']['planner']:.3f}" for r in rows)
+            e = [r["one_step_distance_error"] for r in rows]
+            err = f"{np.mean([x['model'] for x in e]):.5f} / {np.mean([x['persistence'] for x in e]):.5f}"
+            secs = f"{np.mean([r['seconds_per_step'] for r in rows]):.2f} ({min(r['load'] for r in rows):.1f}-" \
+                   f"{max(r['load'] for r in rows):.1f})"
+            pol = f"{m('policy'):.3f}" if np.isfinite(m("policy")) else "-"
+            out.append(f"| {task} | {label} | {','.join(str(r['seed']) for r in rows)} | {m('planner'):.3f} ({per}) | "
+                       f"{pol} | {m('default'):.3f} | {m('ceiling'):.3f} | {m('oracle'):.3f} | {m('random'):.3f} | "
+                       f"{secs} | {err} |")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--banks", type=Path, required=True)
+    ap.add_argument("--banks", type=Path)
     ap.add_argument("--tasks", default="rolling,cutting,gathering,shaping")
     ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--goals", type=int, default=8, help="Test goals per seed (one episode each).")
@@ -39,7 +66,11 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("runs/plan_check"))
     ap.add_argument("--out", type=Path)
     ap.add_argument("--set", dest="sets", action="append", default=[])
+    ap.add_argument("--report", type=Path, help="Instead: print the markdown table of this JSONL file.")
     a = ap.parse_args()
+    if a.report:
+        print(report([json.loads(x) for x in a.report.read_text().splitlines() if x.strip()]))
+        return
 
     from softgpt_cli.common import Console
     from softgpt_cli.config import load_recipe

@@ -88,7 +88,7 @@ def test_evaluate_gives_the_same_summary_whatever_envs(banks, tmp_path):
     recipe = load_recipe(None, BANK_TINY)
     got = {B: evaluate("shaping", None, tmp_path / f"b{B}", recipe, 0, "cpu", episodes=2, goals=banks[1], envs=B)
            for B in (1, 2)}
-    assert set(got[1]["results"]) == {"oracle", "default", "random"}
+    assert set(got[1]["results"]) == {"oracle", "default", "random", "ceiling"}
     assert got[1]["results"] == got[2]["results"]
     r = got[2]["results"]["random"]["per_episode"]["return"]
     assert r[0] != r[1]  # each episode draws its own random actions

@@ -69,7 +69,8 @@ def test_evaluate_a_tiny_policy(run_dir, tmp_path):
                   "-o", str(tmp_path), "--recipe", str(TINY))
     assert res.returncode == 0, res.stderr
     summary = json.loads((tmp_path / "rolling.json").read_text())
-    assert set(summary["results"]) == {"policy", "oracle", "default", "random"}
+    assert set(summary["results"]) == {"policy", "oracle", "default", "random", "ceiling"}
+    assert summary["ceiling_residual"] == summary["residual"]  # the ceiling on the policy's own residual
     for res_ in summary["results"].values():
         assert len(res_["per_episode"]["iou"]) == 2
         assert 0 <= res_["mean"]["norm_inc_iou"] <= 1
