@@ -21,9 +21,12 @@ Make the banks first, e.g. ``softgpt make-goals --task all --recipe recipes/cpu-
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from jsonl import emit, read_lines, stamp  # noqa: E402
 
 import numpy as np
 
@@ -178,10 +181,9 @@ def main() -> None:
     ap.add_argument("--report", type=Path, help="Instead: print the markdown tables of this JSONL file.")
     a = ap.parse_args()
     if a.report:
-        print(report([json.loads(x) for x in a.report.read_text().splitlines() if x.strip()]))
+        print(report(read_lines(a.report)))
         return
 
-    import os
     import torch
     from softgpt_cli.common import Console
     from softgpt_cli.config import load_recipe
@@ -201,13 +203,7 @@ def main() -> None:
     for task in a.tasks.split(","):
         res = probe_task(task, recipe, a.goals / f"{task}.h5", perceive, a.worth, a.envs, a.seed,
                          [c for c in a.only.split(",") if c])
-        res.update(load=round(os.getloadavg()[0], 2), date=time.strftime("%Y-%m-%d"))
-        line = json.dumps(res)
-        print(line, flush=True)
-        if a.out:
-            a.out.parent.mkdir(parents=True, exist_ok=True)
-            with open(a.out, "a") as f:
-                f.write(line + "\n")
+        emit({**res, **stamp()}, a.out)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import tempfile
 import time
@@ -38,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).parent))
+from jsonl import emit, read_lines, stamp  # noqa: E402
 from softgpt_cli.evaluate.run import REFERENCES  # noqa: E402 (light: no heavy import at module level)
 
 
@@ -177,7 +178,7 @@ def main() -> None:
     ap.add_argument("--study", type=Path, help="With --report: the cpu-study's parts folder.")
     a = ap.parse_args()
     if a.report:
-        print(report([json.loads(x) for x in a.report.read_text().splitlines() if x.strip()], a.study))
+        print(report(read_lines(a.report), a.study))
         return
 
     import torch
@@ -210,8 +211,7 @@ def main() -> None:
                                                                                  for t in tasks]
     done = set()
     if a.out and a.out.exists():  # lines already written for this lever and settings: not run again
-        for x in a.out.read_text().splitlines():
-            r = json.loads(x)
+        for r in read_lines(a.out):
             if r.get("lever") == a.lever and r.get("set") == a.sets and r.get("train_goals") == a.train_goals:
                 done.add((r["task"], tuple(r["seeds"])))
     for task, seeds in runs:
@@ -220,7 +220,7 @@ def main() -> None:
             continue
         t0 = time.perf_counter()
         out = check_task(task, recipe, seeds, a.episodes, a.test_goals, model, skel, work, a.banks)
-        line = json.dumps({"benchmark": "learning_check", "lever": a.lever, **out, "variant": "sac",
+        emit({"benchmark": "learning_check", "lever": a.lever, **out, "variant": "sac",
                           "episodes": a.episodes, "recipe": a.recipe,
                           "seeds": seeds, "train_goals": a.train_goals, "test_goals": a.test_goals,
                           "perception": perception,
@@ -233,13 +233,7 @@ def main() -> None:
                                        "residual": recipe.finetune.residual,
                                        "goal_input": recipe.finetune.goal_input,
                                        "relabel": recipe.finetune.relabel},
-                          "set": a.sets, "load": round(os.getloadavg()[0], 2), "date": time.strftime("%Y-%m-%d"),
-                          "wall_s": round(time.perf_counter() - t0, 1)})
-        print(line, flush=True)
-        if a.out:
-            a.out.parent.mkdir(parents=True, exist_ok=True)
-            with open(a.out, "a") as f:
-                f.write(line + "\n")
+                          "set": a.sets, **stamp(), "wall_s": round(time.perf_counter() - t0, 1)}, a.out)
     if tmp is not None:
         tmp.cleanup()
 

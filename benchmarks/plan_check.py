@@ -20,9 +20,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
+import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from jsonl import emit, read_lines, stamp  # noqa: E402
 
 
 def report(lines: list[dict]) -> str:
@@ -69,7 +72,7 @@ def main() -> None:
     ap.add_argument("--report", type=Path, help="Instead: print the markdown table of this JSONL file.")
     a = ap.parse_args()
     if a.report:
-        print(report([json.loads(x) for x in a.report.read_text().splitlines() if x.strip()]))
+        print(report(read_lines(a.report)))
         return
 
     from softgpt_cli.common import Console
@@ -95,7 +98,7 @@ def main() -> None:
                 summary = plan(task, out, recipe, s, "cpu", model=a.model, policy=policy, goals=bank,
                                episodes=a.goals, envs=a.envs)
             p = summary["plan"]
-            line = json.dumps({
+            emit({
                 "benchmark": "plan_check", "label": label, "task": task, "seed": s, "model": a.model,
                 "policy": str(policy) if policy else None, "goals": summary["goals"],
                 "norm_inc_iou": {k: round(v["mean"]["norm_inc_iou"], 4) for k, v in summary["results"].items()},
@@ -103,13 +106,7 @@ def main() -> None:
                              for k, v in summary["results"].items()},
                 "seconds_per_step": p["seconds_per_step"], "seconds_per_episode": p["seconds_per_episode"],
                 "one_step_distance_error": p["one_step_distance_error"], "plan": p["config"],
-                "load": round(os.getloadavg()[0], 2), "date": time.strftime("%Y-%m-%d"),
-                "wall_s": round(time.perf_counter() - t0, 1)})
-            print(line, flush=True)
-            if a.out:
-                a.out.parent.mkdir(parents=True, exist_ok=True)
-                with open(a.out, "a") as f:
-                    f.write(line + "\n")
+                **stamp(), "wall_s": round(time.perf_counter() - t0, 1)}, a.out)
 
 
 if __name__ == "__main__":
