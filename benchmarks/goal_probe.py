@@ -83,7 +83,9 @@ def run_programs(task, sim, bank_path, test, params_by_name: dict, residual: flo
     from softgpt_cli.sim.vec import Scenes
     from softgpt_cli.world import get_task, get_tool
 
-    refs = reference_policies(get_tool(get_task(task).tool).action_dim, task, sim, seed, residual)
+    from softgpt_cli.finetune.prior import ActionPrior
+    refs = reference_policies(get_tool(get_task(task).tool).action_dim, task, sim, seed,
+                              ActionPrior(task, sim, residual))
     runs = []
     for i, g in enumerate(test):
         s = seeds.seed("evaluate", seed=seed, episode=i)

@@ -102,17 +102,15 @@ PROGRAM_REFERENCES = ("oracle", "ceiling")
 """The references that run a goal's own program: absent for an imported goal."""
 
 
-def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, residual: float = 0.0,
+def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
                        policy=None) -> dict[str, Callable[[object, int], Actor]]:
     """Per (goal, episode seed), an actor of each reference: the goal's own program, the default
     program, random actions (from the episode's own generator: scores do not depend on --envs),
-    and the goal's program projected onto a policy on the action prior of scale ``residual`` (or
-    on ``policy``'s own prior, read from its goal input; then also "prior": that prior alone)."""
-    from softgpt_cli.finetune.prior import ActionPrior
+    and the goal's program projected onto a policy on the action ``prior`` (finetune.prior; for a
+    ``policy`` whose prior reads its goal input, read from it, and then also "prior": that alone)."""
     from softgpt_cli.sim.programs import scripted_actions, scripted_policy
 
     default = scripted_policy(task, sim_cfg)
-    prior = ActionPrior(task, sim_cfg, residual) if policy is None else policy.prior
     read = policy is not None and prior.J is not None  # a goal-dependent prior (finetune.prior = "reader")
 
     def ceiling(goal, episode_seed: int) -> Actor:
@@ -199,8 +197,9 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     parents.append(bank.path)
     test_goals = [bank_goals[i % len(bank_goals)] for i in range(n)]
     if references or not policies:  # the ceiling on the policy's own prior, else the recipe's
-        residual = policy.prior.scale if policy_path is not None else recipe.finetune.residual
-        policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, residual,
+        from softgpt_cli.finetune.prior import ActionPrior
+        prior = policy.prior if policy is not None else ActionPrior(task, sim_cfg, recipe.finetune.residual)
+        policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, prior,
                                            policy))
     out_dir.mkdir(parents=True, exist_ok=True)
     # the episodes filmed and shown: the planner's, else the policy's, else every reference's
@@ -233,7 +232,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
              f"{results['oracle']['mean']['norm_inc_iou']:.3f} normalized incremental IoU (< {ORACLE_MIN}); "
              f"the goals are not reproducible at these settings (sim.deterministic=true makes them so)")
     if "ceiling" in policies:
-        meta = {**meta, "ceiling_residual": residual}
+        meta = {**meta, "ceiling_residual": prior.scale}
     summary = {"task": task, "policy": str(policy_path) if policy_path else None, **meta,
                "parents": fmt.parent_record(parents), "seeds": episode_seeds, "episodes": n,
                "goals": [g.label for g in test_goals],

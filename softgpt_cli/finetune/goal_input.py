@@ -184,11 +184,10 @@ class GoalInput:
 
 
 def goal_surface(sim):
-    """particles -> a goal's surface cloud, resampled as ``sim.goals.goal_points`` does (what E(g) encodes)."""
-    from softgpt_cli.sim.goals import GOAL_SURFACE_SEED
-    from softgpt_cli.sim.surface import surface_points
-    return lambda particles: surface_points(particles, sim.surface_points, sim.alpha,
-                                            np.random.default_rng(GOAL_SURFACE_SEED))
+    """particles -> a goal's surface cloud (``sim.goals.goal_cloud`` at ``sim``: what E(g) encodes)."""
+    import functools
+    from softgpt_cli.sim.goals import goal_cloud
+    return functools.partial(goal_cloud, sim_cfg=sim)
 
 
 def make_goal_input(ft, task: str, sim, train_goals: list, perceive, seed: int) -> GoalInput:

@@ -22,6 +22,8 @@ falls back to its starting mean.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import torch
 
@@ -177,7 +179,6 @@ class _Episode:
             return self.p.dynamics.history(eps, link, nxt)
 
     def __call__(self, obs: dict, t: int) -> np.ndarray:
-        import time
         p, cfg = self.p, self.p.cfg
         t0 = time.perf_counter()
         frame = p.perceive(obs["points"])

@@ -50,11 +50,15 @@ GOAL_SURFACE_SEED = 0
 """Seed of the surface resampling of a goal (E(g) is encoded once per goal)."""
 
 
-def goal_points(goal, sim_cfg) -> np.ndarray:
-    """Surface cloud (P, 3) of a goal's state, resampled like an observation."""
+def goal_cloud(particles: np.ndarray, sim_cfg) -> np.ndarray:
+    """Surface cloud (P, 3) of a goal state's particles, resampled like an observation (what E(g) encodes)."""
     from softgpt_cli.sim.surface import surface_points
-    return surface_points(goal.particles, sim_cfg.surface_points, sim_cfg.alpha,
-                          np.random.default_rng(GOAL_SURFACE_SEED))
+    return surface_points(particles, sim_cfg.surface_points, sim_cfg.alpha, np.random.default_rng(GOAL_SURFACE_SEED))
+
+
+def goal_points(goal, sim_cfg) -> np.ndarray:
+    """Surface cloud (P, 3) of a goal's state (:func:`goal_cloud` of its particles)."""
+    return goal_cloud(goal.particles, sim_cfg)
 UNCHECKED = ("deterministic", "threads", "surface_points", "alpha", "tracked_surface", "randomize")
 """Sim fields that do not change the physics of a goal's program (not compared between bank and env)."""
 
