@@ -274,7 +274,7 @@ def _register():
 
 
 _ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "plan", "run", "dataset", "recipe",
-          "make-goals", "export-model"]
+          "make-goals", "demos", "export-model"]
 _COMMANDS = [
     ("softgpt_cli.explore.command", "explore"),
     ("softgpt_cli.skeleton.command", "skeletonise"),
@@ -285,6 +285,7 @@ _COMMANDS = [
     ("softgpt_cli.plan.command", "plan"),
     ("softgpt_cli.pipeline.command", "run"),
     ("softgpt_cli.sim.command", "make_goals"),
+    ("softgpt_cli.demos.command", "demos"),
     ("softgpt_cli.sim.command", "make_targets"),  # the old name, hidden
 ]
 _register()

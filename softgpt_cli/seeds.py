@@ -38,6 +38,7 @@ STREAMS: dict[str, tuple[int, tuple[tuple[str, int], ...]]] = {
     "goal-test": (4, (("index", 24), ("seed", SEED_BITS))),  # a test goal's start and program
     "finetune": (5, (("episode", 24), ("seed", SEED_BITS))),  # a real episode's (start, goal) draw
     "evaluate": (6, (("episode", 24), ("seed", SEED_BITS))),  # a test episode (policy and references)
+    "demo": (7, (("index", 24), ("seed", SEED_BITS))),  # a demonstration's start and program (demos make/record)
 }
 
 CHILDREN = {"actions": 1, "params": 2, "import": 3, "relabel": 4}

@@ -55,6 +55,10 @@ def check_report(out, model, data, contacts, skeleton=None) -> dict:
     for cell, m in [*report["cells"].items(), ("overall", report["overall"])]:
         assert tuple(m) == KEYS, cell
         assert m["frames/1step"] == (sum(contacts.values()) if cell == "overall" else contacts[cell])
+    quarters = report["by_quarter"]  # each cell's episodes in recorded order, in four runs that add up
+    assert len(quarters) == 4 and all(tuple(q)[1:] == KEYS for q in quarters)
+    assert sum(q["episodes"] for q in quarters) == report["episodes"]
+    assert sum(q["frames/1step"] for q in quarters) == report["overall"]["frames/1step"]
     return report
 
 

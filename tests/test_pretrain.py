@@ -248,3 +248,28 @@ def test_interaction_file_through_the_real_skeletonise_stage(tmp_path):
         assert fmt.file_sha256(data) in {p["sha256"] for p in json.loads(ds.attrs["parents"])}
     res = run(*args, "--overwrite")
     assert res.exit_code == 0 and "reusing its graph file" in res.output
+
+
+def test_validation_on_other_explorers_and_augmentation(small_graphs, tmp_path):
+    """--valid: another file's episodes choose the kept step, the training split is unchanged and the
+    file is recorded apart from the training data; pretrain.augment moves the training windows (the
+    weights differ from unaugmented ones), and bad values of both are one line and exit 2."""
+    other = write_graph_file(tmp_path / "other.h5", CELLS[:2], episodes=3, T=10, K=8, seed=7)
+    micro = sets(*MICRO, "pretrain.steps=20")
+    base, fresh = tmp_path / "base.pt", tmp_path / "fresh.pt"
+    assert run("pretrain", small_graphs, "-o", base, "--quiet", *micro).exit_code == 0
+    res = run("pretrain", small_graphs, "--valid", other, "-o", fresh, "--quiet", *micro)
+    assert res.exit_code == 0, res.output
+    a, b = _state(base), _state(fresh)
+    assert {k.split(":")[0] for k in b["valid_episodes"]} == {"other.h5"} and len(b["valid_episodes"]) == 6
+    assert b["test_episodes"] == a["test_episodes"]
+    assert b["metrics"]["split/train_episodes"] == a["metrics"]["split/train_episodes"]
+    assert b["dataset_hashes"][-1] == {"path": str(other), "sha256": fmt.file_sha256(other), "role": "valid"}
+    turned = tmp_path / "d4.pt"
+    assert run("pretrain", small_graphs, "-o", turned, "--quiet", *micro, "--set", "pretrain.augment=d4").exit_code == 0
+    assert any(not torch.equal(v, _state(turned)["model"][k]) for k, v in a["model"].items())
+    res = run("pretrain", small_graphs, "--valid", small_graphs, "-o", tmp_path / "x.pt", *micro)
+    assert res.exit_code == 2 and "also an input" in res.output
+    res = run("pretrain", small_graphs, "-o", tmp_path / "x.pt", *micro, "--set", "pretrain.augment=flip")
+    assert res.exit_code == 2 and "pretrain.augment must be one of" in res.output
+    assert not (tmp_path / "x.pt").exists()

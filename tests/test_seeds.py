@@ -27,6 +27,7 @@ def reachable() -> dict[str, dict[str, range]]:
         "goal-test": {"seed": range(BANK_SEEDS), "index": range(EPISODES)},
         "finetune": {"seed": range(RUN_SEEDS), "episode": range(EPISODES)},
         "evaluate": {"seed": range(RUN_SEEDS), "episode": range(EPISODES)},
+        "demo": {"seed": range(RUN_SEEDS), "index": range(EPISODES)},
     }
 
 

@@ -66,7 +66,8 @@ def test_shipped_files_load_without_pickle_and_match_the_card():
     test = ckpt["evaluation"]["test"]
     assert test["split"] == "test" and test["overall"]["latent/1step_gain"] > 0  # it beats persistence
     assert set(test["overall"]) == set(KEYS)
-    fresh = ckpt["evaluation"]["fresh"]
+    from softgpt_cli.worldmodel.card import fresh_reports
+    fresh = fresh_reports(ckpt["evaluation"])[0]
     counted = [c for c, m in fresh["cells"].items() if m["frames/1step"] >= 200]
     assert len(counted) >= 4, fresh["cells"]
 
@@ -97,10 +98,11 @@ def test_export_writes_safetensors_pairs_figures_and_a_card(trained, tmp_path):
     from softgpt_cli.worldmodel.model import load_softgpt
 
     model, skel, sim = trained
-    fresh = tmp_path / "fresh.h5"
+    fresh, other = tmp_path / "fresh.h5", tmp_path / "other.h5"
     write_interaction(fresh, cells=CELLS, episodes=2, T=4, seed=1)
+    write_interaction(other, cells=CELLS[:1], episodes=2, T=4, seed=2)
     out = tmp_path / "models"
-    res = run("export-model", model, "--fresh", fresh, "-o", out, "--quiet")
+    res = run("export-model", model, "--fresh", fresh, "--fresh", other, "-o", out, "--quiet")
     assert res.exit_code == 0, res.output
     names = sorted(p.name for p in out.iterdir())
     assert names == ["README.md", "skeleton.json", "skeleton.safetensors", "softgpt.json", "softgpt.safetensors"]
@@ -116,10 +118,13 @@ def test_export_writes_safetensors_pairs_figures_and_a_card(trained, tmp_path):
     ev = ckpt["evaluation"]
     assert ev["test"]["split"] == "test" and ev["test"]["episodes"] == len(ckpt["test_episodes"])
     assert set(ev["test"]["overall"]) == set(KEYS) and set(ev["test"]["cells"]) <= {f"{t}/{s}" for t, s in CELLS}
-    assert ev["fresh"]["data_sha256"] == fmt.file_sha256(fresh) and ev["fresh"]["data_recipe_seed"] == [1]
-    assert set(ev["fresh"]["cells"]) == {f"{t}/{s}" for t, s in CELLS}
+    first, second = ev["fresh"]  # one evaluation per --fresh file, in order
+    assert first["data_sha256"] == fmt.file_sha256(fresh) and first["data_recipe_seed"] == [1]
+    assert set(first["cells"]) == {f"{t}/{s}" for t, s in CELLS} and second["data_recipe_seed"] == [2]
+    assert set(second["cells"]) == {"/".join(CELLS[0])}
     card = (out / "README.md").read_text()
-    assert "Fresh data it never saw" in card and "rolling-pin/ball" in card and "scripts/make-models.sh" in card
+    assert "Fresh data it never saw (2 file(s)" in card and "rolling-pin/ball" in card
+    assert "scripts/make-models.sh" in card and "File 2:" in card and "other.h5" in card
 
 
 def test_export_refuses_fresh_data_of_the_training_seed_and_writes_nothing(trained, tmp_path):

@@ -131,3 +131,40 @@ def test_synthetic_dynamics_respond_to_the_tool():
     assert np.all(np.diff(height) <= 1e-6)  # never grows back
     moved = np.abs(np.diff(e["skeleton"], axis=0)).max(axis=(1, 2))
     assert np.all(moved[~e["contact"]] < 1e-6)  # no contact: nothing changes
+
+
+@pytest.mark.parametrize("mode", ["d4", "rotate"])
+def test_scene_symmetry_moves_dough_and_tool_as_one_rigid_scene(mode):
+    """Every tool's surface at the moved pose is the moved surface (signed distances of moved points
+    agree), the dough keeps its shape, the workspace maps to itself under d4, and both the turn and
+    the mirror are drawn."""
+    from softgpt_cli.worldmodel.graph import scene_symmetry
+    rng = np.random.default_rng(0)
+    B, L, K = 64, 3, 5
+    for name, tool in TOOLS.items():
+        pose = np.zeros((B, L + 1, POSE_DIM), np.float32)
+        pose[..., :3] = rng.uniform(0.15, 0.85, (B, L + 1, 3))
+        q = rng.normal(size=(B, L + 1, 4))
+        pose[..., 3:7] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        pose[..., 7] = rng.uniform(0.05, 0.3, (B, L + 1))
+        skel = rng.uniform(0.3, 0.7, (B, L + 1, K, 3)).astype(np.float32)
+        batch = make_batch(skel, np.full((B, L + 1, K), 0.02), np.zeros((B, L + 1, K), int), pose,
+                           np.full(B, TOOL_INDEX[name]))
+        moved = scene_symmetry(batch, mode, torch.Generator().manual_seed(1))
+        assert torch.equal(moved["radius"], batch["radius"]) and torch.equal(moved["link"], batch["link"])
+        d = lambda s: torch.cdist(s.flatten(0, 1), s.flatten(0, 1))  # noqa: E731
+        torch.testing.assert_close(d(moved["skeleton"]), d(batch["skeleton"]), atol=1e-5, rtol=0)
+        assert (moved["next_pose"][..., 3] >= 0).all()
+        old, new = batch["next_pose"].numpy(), moved["next_pose"].numpy()
+        # the moved skeleton points against the moved tool: the same signed distances
+        for b in range(0, B, 7):
+            i = rng.integers(L)
+            pts, pts_moved = batch["skeleton"][b, i + 1].numpy(), moved["skeleton"][b, i + 1].numpy()
+            # the tool as a whole (a mirror swaps the dual flats' two plates)
+            np.testing.assert_allclose(tool.sdf(new[b, i, :tool.pose_dim], pts_moved).min(0),
+                                       tool.sdf(old[b, i, :tool.pose_dim], pts).min(0), atol=1e-5)
+    if mode == "d4":  # quarter turns and the mirror keep the square workspace [0.1, 0.9]^2
+        xz = moved["next_pose"][..., [0, 2]]
+        assert xz.min() >= 0.15 - 1e-5 and xz.max() <= 0.85 + 1e-5
+        assert not torch.equal(moved["skeleton"], batch["skeleton"])
+    assert torch.equal(scene_symmetry(batch, "none", torch.Generator())["skeleton"], batch["skeleton"])

@@ -13,7 +13,7 @@ import numpy as np
 from softgpt_cli import __version__
 
 FORMAT_NAME = "softgpt-dataset"
-FORMAT_VERSION = "1.3.0"
+FORMAT_VERSION = "1.4.0"
 SUPPORTED_MAJOR = 1
 COMPRESSION = dict(compression="gzip", compression_opts=4, shuffle=True, fletcher32=True)
 
@@ -37,6 +37,11 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "radius": ("float32", ("K",), "T+1", True),
         "link": ("int16", ("K",), "T+1", True),
         **_COMMON,
+    },
+    "demos": {  # one demonstration: the task's tool driven through its poses (softgpt demos)
+        "points": ("float32", ("P", 3), "T+1", True),
+        "particles": ("float32", ("N", 3), "T+1", True),  # frame T is the demonstration's goal
+        **_COMMON,  # reward: the env's, against the demonstration's own final state
     },
     "evaluation": {
         "iou": ("float32", (), "T+1", True),

@@ -24,6 +24,11 @@ CHUNK = 64
 """Episodes rolled out at once (bounds memory on a large file; the sums are the same)."""
 
 
+QUARTERS = 4
+"""Each cell's episodes, in the order its explorer recorded them, are cut into this many equal runs
+(``by_quarter``): how the model does on the data of an explorer that has just begun against one that
+has learned (issue #36)."""
+
 SPLITS = ("all", "test")
 """Which episodes of the file: every one, or only those the model's checkpoint holds out as its test split."""
 
@@ -63,8 +68,14 @@ def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path | None
                                 f"--split test is for the graph file the model was pre-trained on")
         cells = _read_cells(ds, model, skeleton, recipe.skeleton.batch_frames, device, keep)
         kind = ds.kind
-    totals = {cell: _totals(model, eps, device) for cell, eps in cells.items()}
+    quarters = {(cell, q): eps[q * len(eps) // QUARTERS:(q + 1) * len(eps) // QUARTERS]
+                for cell, eps in cells.items() for q in range(QUARTERS)}
+    totals = {key: _totals(model, eps, device) for key, eps in quarters.items() if eps}
     overall = summarise([t for ts in totals.values() for t in ts])
+
+    def of(pick) -> dict:  # the metrics over the groups ``pick`` takes (none where they hold no episode)
+        chosen = [t for key, ts in totals.items() if pick(key) for t in ts]
+        return summarise(chosen) if chosen else {"frames/1step": 0}
     report = {
         "model": str(model_path), "model_sha256": fmt.file_sha256(model_path),
         "data": str(data_path), "data_sha256": fmt.file_sha256(data_path), "data_kind": kind,
@@ -73,7 +84,9 @@ def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path | None
         "split": split, "episodes": sum(len(eps) for eps in cells.values()),
         "horizon": overall["horizon"],  # HORIZON, or the model's window if that is shorter
         "overall": _keys(overall),
-        "cells": {f"{tool}/{shape}": _keys(summarise(ts)) for (tool, shape), ts in totals.items()},
+        "cells": {f"{tool}/{shape}": _keys(of(lambda k, c=(tool, shape): k[0] == c)) for tool, shape in cells},
+        "by_quarter": [{"episodes": sum(len(eps) for (c, q2), eps in quarters.items() if q2 == q),
+                        **_keys(of(lambda k, q=q: k[1] == q))} for q in range(QUARTERS)],
         "softgpt_version": __version__, "git_commit": fmt.git_commit(), "seed": seed, "device": device,
     }
     if out_dir is not None:
@@ -161,9 +174,10 @@ def print_table(report: dict) -> None:
         space, h = k.split("/")
         table.add_column("contact\nsteps" if space == "frames" else f"{space}\n{h.split('step')[0]}-step",
                          justify="right")
-    rows = [*report["cells"].items(), ("overall", report["overall"])]
+    quarters = [(f"quarter {q + 1} of each cell", m) for q, m in enumerate(report.get("by_quarter", []))]
+    rows = [*report["cells"].items(), ("overall", report["overall"]), *quarters]
     for name, m in rows:
         table.add_row(f"[bold]{name}[/bold]" if name == "overall" else name,
                       *[str(m[k]) if k.startswith("frames") else "n/a" if m[k] is None else f"{100 * m[k]:+.1f}%"
-                        for k in KEYS])
+                        for k in KEYS], end_section=name == "overall")
     table_console().print(table)

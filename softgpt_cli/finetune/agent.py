@@ -122,6 +122,8 @@ class LatentReplayBuffer(ReplayBuffer):
         self.link = np.zeros((capacity, n_nodes), np.int16)
         self.next_link = np.zeros((capacity, n_nodes), np.int16)
         self.step = np.zeros(capacity, np.int32)
+        self.pinned = 0  # rows [0, pinned) are demonstrations (finetune/demos.py): the ring never overwrites them
+        self.demo_share = 0.0  # the share of a batch drawn from the pinned rows (set by the trainer)
 
     def add(self, obs, act, rew, next_obs, done, link=None, next_link=None, step: int = 0) -> None:
         i = self.pos
@@ -129,9 +131,23 @@ class LatentReplayBuffer(ReplayBuffer):
             self.link[i], self.next_link[i] = link, next_link
         self.step[i] = step
         super().add(obs, act, rew, next_obs, done)
+        if self.pos < self.pinned:  # the ring wrapped: past the demonstrations
+            self.pos = self.pinned
+
+    def pin(self) -> None:
+        """Keep every row so far (the demonstrations) for good, and oversample them (``demo_share``)."""
+        self.pinned = self.size
+
+    def _draw(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n rows, uniform; with pinned rows, each a pinned one with probability ``demo_share``."""
+        idx = rng.integers(0, self.size, n)
+        if self.pinned and self.demo_share > 0:
+            demo = rng.random(n) < self.demo_share
+            idx[demo] = rng.integers(0, self.pinned, int(demo.sum()))
+        return idx
 
     def sample(self, n: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        return self.gather(rng.integers(0, self.size, n))
+        return self.gather(self._draw(n, rng))
 
     def gather(self, idx: np.ndarray) -> dict[str, torch.Tensor]:
         return {k: torch.as_tensor(getattr(self, k)[idx]) for k in self.KEYS} | {"idx": torch.as_tensor(idx)}
@@ -142,21 +158,30 @@ class LatentReplayBuffer(ReplayBuffer):
         A batch whose rows share t shares its history length, so thinking runs it as one batch.
         Rows whose history was overwritten by the ring are left out.
         """
-        t = self.step[rng.integers(0, self.size)]
+        t = self.step[self._draw(1, rng)[0]] if self.pinned else self.step[rng.integers(0, self.size)]
         age = (self.pos - 1 - np.arange(self.size)) % self.capacity  # 0: newest row
-        cand = np.flatnonzero((self.step[:self.size] == t) & (age + t < self.size))
-        return rng.choice(cand, n) if len(cand) else rng.integers(0, self.size, n)
+        cand = np.flatnonzero((self.step[:self.size] == t) & ((age + t < self.size) | (np.arange(self.size)
+                                                                                     < self.pinned)))
+        if not len(cand):
+            return self._draw(n, rng)
+        pick = rng.choice(cand, n)
+        demo = cand[cand < self.pinned]
+        if len(demo) and self.demo_share > 0:  # the demonstrations' rows at this step, oversampled
+            use = rng.random(n) < self.demo_share
+            pick[use] = rng.choice(demo, int(use.sum()))
+        return pick
 
     def state_dict(self) -> dict:
         d = super().state_dict()
         d.update(link=self.link[:self.size].copy(), next_link=self.next_link[:self.size].copy(),
-                 step=self.step[:self.size].copy())
+                 step=self.step[:self.size].copy(), pinned=self.pinned)
         return d
 
     def load_state_dict(self, d: dict) -> None:
         super().load_state_dict(d)
         self.link[:self.size], self.next_link[:self.size] = d["link"], d["next_link"]
         self.step[:self.size] = d["step"]
+        self.pinned = int(d.get("pinned", 0))
 
 
 @contextlib.contextmanager

@@ -20,22 +20,34 @@ from softgpt_cli.errors import UserError
 @click.option("--episodes", type=int, help="Real training episodes [default: recipe finetune.episodes].")
 @click.option("--goals", "goals", type=click.Path(path_type=Path),
               help="Goal bank (softgpt make-goals) [default: datasets/goals/TASK.h5].")
+@click.option("--demos", "demos", type=click.Path(path_type=Path),
+              help="A demos file (softgpt demos record / make) to learn from: behaviour cloning first, then "
+                   "its rows in every replay batch; with --episodes 0, the cloned policy alone [default: recipe "
+                   "finetune.demos, none].")
 @envs_option
 @stage_options(default_output="policy.pt")
-def finetune(task, model_path, skeleton_path, variant, episodes, goals, envs, args):
+def finetune(task, model_path, skeleton_path, variant, episodes, goals, demos, envs, args):
     """Learn a goal-oriented policy for TASK on the SoftGPT latent state (paper II-B).
 
     Writes the checkpoint (-o, also the evaluator's policy) and a learning log
     beside it (NAME.log.jsonl, one row per episode); a rerun resumes it.
     """
+    from dataclasses import replace
+
     from softgpt_cli.finetune.variants import get_variant
     from softgpt_cli.world import get_task
 
     get_task(task)
     recipe = args.recipe()
+    if demos is not None:
+        if not demos.is_file():
+            raise UserError(f"demos file {str(demos)!r} does not exist; make one with softgpt demos record or make")
+        recipe = replace(recipe, finetune=replace(recipe.finetune, demos=str(demos)))
     get_variant(variant or recipe.finetune.variant)
-    if episodes is not None and episodes < 1:
-        raise UserError(f"--episodes must be at least 1, got {episodes}")
+    least = 0 if recipe.finetune.demos else 1
+    if episodes is not None and episodes < least:
+        raise UserError(f"--episodes must be at least {least}, got {episodes}"
+                        + ("" if least == 0 else " (0 is the behaviour-cloned policy alone, with --demos)"))
     from softgpt_cli.worldmodel.shipped import world_model_path
     model_path = world_model_path(model_path)
     if not model_path.is_file():

@@ -17,7 +17,8 @@ class FinetuneConfig(SACConfig):
               "softgpt_every": "[1, inf)", "softgpt_updates": "[0, inf)", "think_horizon": "[1, 1000]",
               "lam": "[0, 1]", "softgpt_lr": "(0, 1]", "softgpt_batch_size": "[1, inf)", "threads": "[0, 1024]",
               "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]",
-              "residual": "[0, 2]", "goal_cells": "[1, 64]", "relabel": "[0, 0.95]"}
+              "residual": "[0, 2]", "goal_cells": "[1, 64]", "relabel": "[0, 0.95]", "bc_steps": "[0, 1000000]",
+              "demo_ratio": "[0, 1]", "demo_decay": "[0, 1]"}
     episodes: int = 10
     """Real training episodes."""
     variant: str = "full"
@@ -97,6 +98,16 @@ class FinetuneConfig(SACConfig):
     the dough, measured before the model trained on each): think_horizon steps where it beat
     persistence at think_horizon steps, 1 where only at 1 step, none where at neither (Q~ = Q).
     False: always think_horizon steps. Issue #28 item 5's second lever (recipes/cpu-study-gate.toml)."""
+    demos: str = ""
+    """A demos file (softgpt demos record / make) to learn from as well (finetune/demos.py): behaviour
+    cloning first, then its rows in every replay batch; "" none. ``finetune --demos`` sets it."""
+    bc_steps: int = 1000
+    """Behaviour-cloning steps of the actor on the demonstrations before the first real episode."""
+    demo_ratio: float = 0.5
+    """Share of each replay batch drawn from the demonstrations' rows at the first real episode."""
+    demo_decay: float = 0.97
+    """The share is demo_ratio x demo_decay ^ episode (MoDem's decaying oversampling): 0.97 halves it
+    in about 23 episodes."""
     threads: int = 1
     """CPU threads for torch while finetuning (0: torch's default); its networks are small,
     and more threads than free cores slow every update many times over."""

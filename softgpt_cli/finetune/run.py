@@ -103,6 +103,7 @@ class Models:
                        "skeleton_sha256": fmt.file_sha256(self.skeleton_path)}
         if goals_path is not None and Path(goals_path).is_file():  # a missing bank: refused just after
             self.hashes["goals_sha256"] = fmt.file_sha256(goals_path)
+        self.demos_path = None
 
 
 class RealEpisode(Episode):
@@ -204,6 +205,11 @@ class Finetuner:
                                  think_dropout=ft.think_dropout,
                                  goal_dim=None if self.goal_input.is_embedding else self.goal_input.dim,
                                  zero_init=ft.residual_init == "zero")
+        self.demos = None  # (rows, graphs, gap) of finetune.demos (finetune/demos.py)
+        if ft.demos:
+            from softgpt_cli.demos.record import read_demos
+            from softgpt_cli.finetune.demos import demo_rows
+            self.demos = demo_rows(read_demos(Path(ft.demos), task, recipe.sim), self, f"{ft.demos!r}")
         self.relabeller, self.relabel_credit = None, 0.0
         if ft.relabel > 0:
             from softgpt_cli.finetune.relabel import Relabeller
@@ -217,6 +223,20 @@ class Finetuner:
         self.rows: list[dict] = []
         self.wall = 0.0
         self.settings = settings_of(task, variant, recipe, seed, self.hashes)
+
+    def seed_with_demos(self) -> None:
+        """A new run's start with demonstrations: their rows pinned in the buffer, the actor cloned on
+        them, their graphs among the world model's episodes (MoDem's first two phases)."""
+        from softgpt_cli.finetune.demos import clone
+        rows, graphs, _ = self.demos
+        for ep in rows:
+            for o, a, r, o2, done, link, link2, t in ep:
+                self.agent.buffer.add(o, a, r, o2, done, link, link2, step=t)
+        self.agent.buffer.pin()
+        ft = self.recipe.finetune
+        self.bc = clone(self.agent, rows, ft.bc_steps, ft.batch_size, np.random.default_rng(self.seed + 104729))
+        if self.world_model is not None:
+            self.graph_episodes += graphs
 
     def goal_embedding(self, goal) -> np.ndarray:
         """The goal input of a bank goal (its particles against its own start), encoded once."""
@@ -250,6 +270,8 @@ class Finetuner:
         from softgpt_cli.finetune.latent import graph_episode, train_world_model
         ft, agent = self.recipe.finetune, self.agent
         t0, stats = time.perf_counter(), {}
+        if agent.buffer.pinned:
+            agent.buffer.demo_share = ft.demo_ratio * ft.demo_decay ** ep.index
         for o, a, r, o2, done, link, link2, t in ep.steps:
             agent.buffer.add(o, a, r, o2, done, link, link2, step=t)
             agent.global_step += 1
@@ -272,7 +294,8 @@ class Finetuner:
                **{m: float(ep.info.get(m, float("nan"))) for m in METRICS},
                "steps": len(ep.contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
                "updates": agent.n_updates, "wall_time": round(self.wall, 3),
-               **({"relabelled_rows": relabelled} if self.relabeller is not None else {})}
+               **({"relabelled_rows": relabelled} if self.relabeller is not None else {}),
+               **({"demo_share": round(agent.buffer.demo_share, 6)} if agent.buffer.pinned else {})}
         return row | wm_row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
 
     def relabel(self, ep: RealEpisode) -> int:
@@ -331,6 +354,8 @@ class Finetuner:
                 "goal_input": self.goal_input.record(),
                 "agent": self.agent.state_dict(), "acting": self.acting.state_dict(), "world_model": wm,
                 "relabel_credit": self.relabel_credit,
+                "demos": None if self.demos is None else {"path": self.recipe.finetune.demos, **self.demos[2],
+                                                          **getattr(self, "bc", {})},
                 "torch_version": torch.__version__}
 
     def restore(self, ck: dict) -> None:
@@ -338,6 +363,7 @@ class Finetuner:
         self.acting.load_state_dict(ck.get("acting"), self.agent)
         self.rows, self.wall = list(ck["log_rows"]), ck["wall_time"]
         self.relabel_credit = float(ck.get("relabel_credit", 0.0))
+        self.bc = {k: v for k, v in (ck.get("demos") or {}).items() if k.startswith("bc/")}
         if self.world_model is not None:
             wm = ck["world_model"]
             self.world_model.load_state_dict(wm["model"])
@@ -365,8 +391,9 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
     from softgpt_cli.worldmodel.shipped import world_model_path
     output, model_path = Path(output), world_model_path(model_path)
     n_episodes = recipe.finetune.episodes if episodes is None else episodes
-    if n_episodes < 1:
-        raise UserError(f"--episodes must be at least 1, got {n_episodes}")
+    if n_episodes < (0 if recipe.finetune.demos else 1):
+        raise UserError(f"--episodes must be at least {0 if recipe.finetune.demos else 1}, got {n_episodes}"
+                        + ("" if recipe.finetune.demos else " (0 is the behaviour-cloned policy alone, with --demos)"))
     from softgpt_cli.common import torch_threads
     from softgpt_cli.sim.goals import bank_or_default
     goals = bank_or_default(task, goals)
@@ -382,6 +409,10 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
     from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.goals import read_bank
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device, goals)
+    if recipe.finetune.demos:
+        from softgpt_cli.demos.record import read_demos
+        read_demos(Path(recipe.finetune.demos), task, recipe.sim)  # another task's or physics': refused here
+        models.hashes["demos_sha256"] = fmt.file_sha256(recipe.finetune.demos)
     bank = read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before Taichi starts
     prior = ActionPrior(task, recipe.sim, recipe.finetune.residual, recipe.finetune.prior)  # and a long program
     from softgpt_cli.worldmodel.shipped import check_sim
@@ -407,6 +438,9 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
         if ck is not None:
             tuner.restore(ck)
             log(f"resuming {output} after {len(tuner.rows)} episodes")
+        elif tuner.demos is not None:
+            tuner.seed_with_demos()
+            save_checkpoint(output, tuner.checkpoint())  # the cloned policy: what 0 episodes give
         _write_rows(log_file, tuner.rows)  # truncate to the checkpoint's rows (or start empty)
         with Console.progress() as progress:
             bar = progress.add_task(f"finetune {task}/{variant}", total=n_episodes, completed=len(tuner.rows))
@@ -426,6 +460,9 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
                 row = rows[-1]
                 progress.update(bar, completed=index, description=f"finetune {task}/{variant} IoU {row['iou']:.3f} "
                                                                   f"return {row['return']:.3f}")
+    if not tuner.rows:
+        log(f"{task}/{variant}: the behaviour-cloned policy, no real episodes")
+        return output
     last = tuner.rows[-1]
     log(f"{task}/{variant}: {len(tuner.rows)} episodes, {last['env_steps']} real steps, "
         f"{last['imagined_steps']} imagined, final IoU {last['iou']:.3f} ({tuner.wall:.1f} s)")

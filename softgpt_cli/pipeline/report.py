@@ -81,12 +81,13 @@ def _side_by_side(own: dict | None, think: Path) -> str:
     if not ev:
         tm = Path(think).with_suffix(".metrics.json")
         ev = {"test": json.loads(tm.read_text())} if tm.exists() else {}
-    for name, label in (("test", "its test split"), ("fresh", "fresh data it never saw")):
-        if name in ev:
-            rep = ev[name]
-            figures = rep.get("overall", rep)
-            n = rep.get("episodes", rep.get("split/test_episodes", "?"))
-            columns.append((f"{Path(think).name}, which finetune thinks with ({label}, {n} episodes)", figures))
+    from softgpt_cli.worldmodel.card import fresh_reports
+    reports = [("its test split", ev["test"])] if "test" in ev else []
+    reports += [("fresh data it never saw", rep) for rep in fresh_reports(ev)]
+    for label, rep in reports:
+        n = rep.get("episodes", rep.get("split/test_episodes", "?"))
+        columns.append((f"{Path(think).name}, which finetune thinks with ({label}, {n} episodes)",
+                        rep.get("overall", rep)))
     lines = ["| gain over persistence | " + " | ".join(c for c, _ in columns) + " |",
              "|---" * (len(columns) + 1) + "|"]
     for k in KEYS:

@@ -17,6 +17,13 @@ COLUMNS = (("frames/1step", "contact steps"), ("latent/1step_gain", "latent 1-st
            ("skeleton/4step_gain", "skeleton 4-step"))
 
 
+def fresh_reports(evaluation: dict) -> list[dict]:
+    """The fresh-data evaluations of a shipped model's JSON, in the order they were given (a model
+    exported before several --fresh files were taken holds one, as a dict)."""
+    fresh = evaluation.get("fresh") or []
+    return [fresh] if isinstance(fresh, dict) else list(fresh)
+
+
 def _gain(v) -> str:
     return "n/a" if v is None else f"{100 * v:+.1f}%"
 
@@ -87,7 +94,7 @@ def write_card(out_dir: Path, meta: dict, composition: dict, params: dict) -> Pa
     sim_keys = ("preset", "grid", "n_particles", "E", "nu", "yield_stress", "gravity", "floor_friction",
                 "tool_friction", "action_time", "lqt_points", "surface_points", "tracked_surface", "alpha")
     contact = sum(c["contact"] for c in composition.values())
-    fresh = ev.get("fresh")
+    fresh = fresh_reports(ev)
     test = ev.get("test")
     window = meta["model_config"].get("window")
     text = f"""# The shipped SoftGPT (model card)
@@ -132,7 +139,7 @@ latents) and skeleton space (decoded 30-point skeletons against the next frames'
 
 {figures_table(test) if test else '(not measured)'}
 
-### Fresh data it never saw ({'n/a' if not fresh else f"{fresh['episodes']} episodes"})
+### Fresh data it never saw ({_fresh_count(fresh)})
 
 {_fresh_text(fresh) if fresh else '(not measured: export with --fresh DATA)'}
 
@@ -140,8 +147,8 @@ latents) and skeleton space (decoded 30-point skeletons against the next frames'
 
     {REMAKE}
 
-runs the data recipe, explores the fresh data with another seed, and exports both models with
-this card (`softgpt export-model runs/data/models/softgpt.pt --fresh runs/fresh/interaction.h5 -o models`).
+runs the data recipe, explores the fresh data with other seeds, and exports both models with
+this card (`softgpt export-model runs/data/models/softgpt.pt --fresh FILE ... -o models`).
 
 ## Not valid for
 
@@ -164,8 +171,36 @@ def _volume_note(scale: float) -> str:
             "is not measured.")
 
 
-def _fresh_text(fresh: dict) -> str:
-    src = ", ".join(str(s) for s in fresh.get("data_recipe_seed") or []) or "?"
-    return (f"From `{Path(fresh['data']).name}` (sha256 `{fresh['data_sha256'][:12]}`), explored by explorers "
-            f"started anew with seed {src}, which no episode of the training data used.\n\n"
-            f"{figures_table(fresh)}\n\nTargets on fresh data:\n\n" + "\n".join(target_lines(fresh)))
+def _fresh_count(fresh: list[dict]) -> str:
+    return "n/a" if not fresh else f"{len(fresh)} file(s), {sum(f['episodes'] for f in fresh)} episodes"
+
+
+def _per_file(report: dict) -> str:
+    """'seed S, N contact steps over C cells' of one fresh evaluation."""
+    seeds = ", ".join(str(x) for x in report.get("data_recipe_seed") or []) or "?"
+    cells = [m["frames/1step"] for m in report["cells"].values()]
+    return (f"`{Path(report['data']).name}` (sha256 `{report['data_sha256'][:12]}`): explorers started anew with "
+            f"seed {seeds}; {len(report['cells'])} cells, {min(cells, default=0)}-{max(cells, default=0)} contact "
+            f"steps per cell")
+
+
+def _fresh_text(fresh: list[dict]) -> str:
+    """The fresh files: one overall row each, their cells side by side, each file's targets."""
+    files = "\n".join(f"{i + 1}. {_per_file(r)}" for i, r in enumerate(fresh))
+    head = "| file | episodes | " + " | ".join(h for _, h in COLUMNS) + " |"
+    rows = [head, "|---" * (len(COLUMNS) + 2) + "|"]
+    for i, r in enumerate(fresh):
+        m = r["overall"]
+        rows.append(f"| {i + 1} | {r['episodes']} | " + " | ".join(
+            str(m[k]) if k.startswith("frames") else _gain(m[k]) for k, _ in COLUMNS) + " |")
+    cells = sorted({c for r in fresh for c in r["cells"]})
+    by_cell = ["| tool/shape | " + " | ".join(f"file {i + 1}" for i in range(len(fresh))) + " |",
+               "|---" * (len(fresh) + 1) + "|"]
+    for c in cells:
+        by_cell.append(f"| {c} | " + " | ".join(
+            "-" if c not in r["cells"] else f"{_gain(r['cells'][c]['latent/1step_gain'])} / "
+            f"{_gain(r['cells'][c]['skeleton/1step_gain'])}" for r in fresh) + " |")
+    targets = "\n".join(f"File {i + 1}:\n\n" + "\n".join(target_lines(r)) + "\n" for i, r in enumerate(fresh))
+    return (f"No episode of the training data came from these explorers:\n\n{files}\n\nOverall, per file:\n\n"
+            + "\n".join(rows) + "\n\nPer cell, latent / skeleton 1-step gain:\n\n" + "\n".join(by_cell)
+            + f"\n\nTargets on fresh data:\n\n{targets}")

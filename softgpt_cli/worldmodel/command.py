@@ -40,10 +40,21 @@ def _skeletonised(path: Path, recipe, args) -> Path:
                                  overwrite=out.exists(), quiet=args.quiet))
 
 
+def _skeleton_parents(path: Path) -> set[str]:
+    """sha256 of the skeleton model(s) a graph file records among its parents."""
+    from softgpt_cli import dataformat as fmt
+    with fmt.open_dataset(path, "graph") as ds:
+        return {p.get("sha256") for p in json.loads(ds.attrs.get("parents", "[]")) if str(p["path"]).endswith(".pt")}
+
+
 @click.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--valid", "valid", multiple=True, type=click.Path(path_type=Path),
+              help="A graph file whose episodes are the validation split (early stopping, the kept step), "
+                   "e.g. of explorers started anew with another --seed, skeletonised with the same skeleton "
+                   "model (repeatable) [default: none, a seeded share of INPUTS' episodes].")
 @stage_options(default_output="softgpt.pt")
-def pretrain(inputs, args):
+def pretrain(inputs, valid, args):
     """Pre-train SoftGPT (graph encoder + GPT-2 world model) on INPUTS.
 
     INPUTS are graph files from skeletonise, or interaction files from explore,
@@ -61,6 +72,11 @@ def pretrain(inputs, args):
         raise UserError(f"-o {args.output} names an HDF5 file; a SoftGPT checkpoint is a .pt file")
     if args.output.resolve() in {Path(p).resolve() for p in inputs}:
         raise UserError("the checkpoint -o must not be one of the inputs")
+    for v in valid:
+        with fmt.open_dataset(v, "graph"):
+            pass
+        if Path(v).resolve() in {Path(p).resolve() for p in inputs}:
+            raise UserError(f"--valid {str(v)!r} is also an input; validation episodes must not be trained on")
 
     from softgpt_cli.worldmodel import train
 
@@ -72,11 +88,16 @@ def pretrain(inputs, args):
             graphs.append(p)
         else:  # only rank 0 skeletonises; the others wait at the barrier and read its file
             graphs.append(_skeletonised(p, recipe, args) if rank == 0 else graph_path_for(p))
+    theirs = set().union(*map(_skeleton_parents, graphs))
+    for v in valid:
+        if _skeleton_parents(v) != theirs:
+            raise UserError(f"--valid {str(v)!r} was skeletonised with another skeleton model than the inputs; "
+                            f"skeletonise it with theirs (softgpt skeletonise --model ...)")
     try:
         if distributed:
             import torch.distributed as dist
             dist.barrier()
-        train.pretrain(graphs, args.output, recipe, args.seed, args.device, args.overwrite)
+        train.pretrain(graphs, args.output, recipe, args.seed, args.device, args.overwrite, valid_paths=valid)
     finally:
         if distributed:
             import torch.distributed as dist
@@ -90,9 +111,9 @@ def pretrain(inputs, args):
 @click.argument("model", type=click.Path(path_type=Path))
 @click.option("--skeleton-model", "skeleton_path", type=click.Path(path_type=Path),
               help="The Point2Skeleton its graphs were made with [default: the one its graph files record].")
-@click.option("--fresh", type=click.Path(path_type=Path),
-              help="Interaction or graph file explored with another --seed, to measure generalisation on "
-                   "[default: none].")
+@click.option("--fresh", multiple=True, type=click.Path(path_type=Path),
+              help="Interaction or graph file explored by explorers started anew with another --seed, to "
+                   "measure generalisation on (repeatable: each gets its own table) [default: none].")
 @stage_options(default_output="models", output_help="Output folder: softgpt.safetensors/.json, "
                "skeleton.safetensors/.json and README.md (the model card).")
 def export_model(model, skeleton_path, fresh, args):
@@ -103,9 +124,10 @@ def export_model(model, skeleton_path, fresh, args):
     each --fresh file, and writes the model card README.md from those figures, e.g.
 
     \b
-      softgpt export-model runs/data/models/softgpt.pt --fresh runs/fresh/interaction.h5 -o models
+      softgpt export-model runs/data/models/softgpt.pt --fresh runs/fresh/s2_250.h5 \\
+          --fresh runs/fresh/s2_60.h5 -o models
     """
-    for p in (model, fresh):
+    for p in (model, *fresh):
         if p is not None and not Path(p).is_file():
             raise UserError(f"{str(p)!r} does not exist")
     from softgpt_cli.worldmodel.shipped import export
@@ -113,6 +135,7 @@ def export_model(model, skeleton_path, fresh, args):
     meta = export(model, args.output, args.recipe(), skeleton_path, fresh, args.seed, args.device)
     if not args.quiet:
         from softgpt_cli.evaluate.world_model import print_table
-        for rep in meta["evaluation"].values():  # the test split, then the fresh data
+        from softgpt_cli.worldmodel.card import fresh_reports
+        for rep in [meta["evaluation"]["test"], *fresh_reports(meta["evaluation"])]:
             print_table(rep)
     click.echo(f"wrote {args.output}/softgpt.safetensors, skeleton.safetensors (+ .json) and README.md")

@@ -6,6 +6,14 @@ from dataclasses import dataclass, field
 from softgpt_cli.world import TOOLS
 
 
+AUGMENTATIONS = ("none", "d4", "rotate")
+"""Symmetries of the scene a training window may be moved by (``pretrain.augment``): "d4" the eight
+that map the simulator's grid, floor and square tool workspace onto themselves exactly (rotations by
+multiples of 90 degrees about the vertical axis through the workspace's centre, each with or without
+the mirror x -> 1 - x); "rotate" any angle, with or without the mirror (the grid is then only
+approximately symmetric, and a tool near a workspace corner may land outside the workspace)."""
+
+
 def tool_features(n_tools: int) -> int:
     """Features per manipulator node: position, quaternion, gap, plate side, one-hot of ``n_tools``."""
     return 3 + 4 + 1 + 1 + n_tools
@@ -103,9 +111,21 @@ class PretrainConfig:
     """Keep the weights of the validation with the lowest held-out 1-step latent error relative to
     persistence (contact steps) and end the run with them: the checkpoint's ``model`` and the
     reported metrics are those weights (``best_step`` says when). False: the last step's weights."""
+    augment: str = "none"
+    """Symmetries each training window is moved by, drawn afresh per window (graph.AUGMENTATIONS):
+    "none"; "d4", the eight exact symmetries of the grid and the square workspace (quarter turns
+    about the vertical axis through its centre, with or without the mirror x -> 1 - x); "rotate",
+    any angle of turn, with or without the mirror. Dough and tool move together, so the physics
+    holds (the data augmentation the paper's discussion names). Validation and test windows are
+    never moved."""
     threads: int = 1
     """CPU threads for torch (0: torch's default, all cores). One thread is ~35% slower on an
     idle 2-core machine but 20x faster when other jobs share it (the model's ops are tiny)."""
     model: SoftGPTConfig = field(default_factory=SoftGPTConfig)
     """The model's sizes (pretrain.model.hidden, .layers, .heads, .window = L, the frames per
     training window, .dropout while training); n_object_nodes is taken from the graph data."""
+
+    def __post_init__(self):
+        from softgpt_cli.errors import UserError
+        if self.augment not in AUGMENTATIONS:
+            raise UserError(f"pretrain.augment must be one of {', '.join(AUGMENTATIONS)}, got {self.augment!r}")

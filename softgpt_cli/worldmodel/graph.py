@@ -12,11 +12,13 @@ so L+1 object frames and L next-poses, and starts at any offset in its episode.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
 from softgpt_cli.world import TOOL_INDEX, TOOLS
-from softgpt_cli.worldmodel.config import tool_features
+from softgpt_cli.worldmodel.config import AUGMENTATIONS, tool_features  # noqa: F401 (AUGMENTATIONS: also from here)
 
 POSE_DIM = max(t.pose_dim for t in TOOLS.values())
 """Dmax: poses are zero-padded to this (position 3, quaternion 4, gap 1)."""
@@ -194,3 +196,52 @@ def feature_stats(episodes: list[dict]) -> dict[str, torch.Tensor]:
     rad = np.concatenate([e["radius"].reshape(-1) for e in episodes])
     return {"pos_mean": torch.tensor(pos.mean(0)), "pos_std": torch.tensor(pos.std(0) + 1e-6),
             "rad_mean": torch.tensor(rad.mean()), "rad_std": torch.tensor(rad.std() + 1e-6)}
+
+
+# ---------------------------------------------------------------- augmentation
+AXIS_XZ = 0.5
+"""The vertical axis the scene turns about: x = z = 0.5, the centre of the tool workspace and of the
+start shapes (``tools.base.WORKSPACE_XZ``)."""
+
+
+def scene_symmetry(batch: dict[str, torch.Tensor], mode: str, generator: torch.Generator) -> dict:
+    """The batch with each window's dough and tool moved by one random symmetry of the scene.
+
+    Skeletal points and tool positions turn (and mirror) together about the vertical axis through
+    (0.5, 0.5); the tool's quaternion turns with them (a mirror conjugates it: (w, x, y, z) ->
+    (w, x, -y, -z), then the turn multiplies from the left), kept with w >= 0 like the recorded
+    poses. Radii, links, masks and contact do not change: a mirrored or turned window is one the
+    physics could have produced (every tool is symmetric under the mirror; the dual flats' two
+    plates swap sides). ``mode`` is one of :data:`AUGMENTATIONS`; "none" returns the batch as is.
+    """
+    if mode == "none":
+        return batch
+    from softgpt_cli import quat
+    B = batch["skeleton"].shape[0]
+    if mode == "d4":
+        theta = torch.randint(4, (B,), generator=generator).float() * (math.pi / 2)
+    else:
+        theta = torch.rand(B, generator=generator) * (2 * math.pi)
+    mirror = torch.rand(B, generator=generator) < 0.5  # (B,)
+    c, s = theta.cos(), theta.sin()
+
+    def turn(p):  # (B, ..., 3) world positions -> turned; R_y(theta) [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+        shape = (B,) + (1,) * (p.dim() - 2)
+        u = p[..., 0] - AXIS_XZ
+        u = torch.where(mirror.view(shape), -u, u)
+        v = p[..., 2] - AXIS_XZ
+        cb, sb = c.view(shape), s.view(shape)
+        return torch.stack([AXIS_XZ + cb * u + sb * v, p[..., 1], AXIS_XZ - sb * u + cb * v], -1)
+
+    pose = batch["next_pose"]  # (B, L, Dmax): position, quaternion, extra numbers
+    q = pose[..., 3:7]
+    sign = torch.tensor([1.0, 1.0, -1.0, -1.0])
+    q = torch.where(mirror.view(B, 1, 1), q * sign, q)
+    half = theta / 2
+    q_turn = torch.stack([half.cos(), torch.zeros(B), half.sin(), torch.zeros(B)], -1)  # (B, 4) about y
+    q = quat.qmul(q_turn.unsqueeze(1).expand_as(q), q)
+    q = torch.where(q[..., :1] < 0, -q, q)
+    out = dict(batch)
+    out["skeleton"] = turn(batch["skeleton"])
+    out["next_pose"] = torch.cat([turn(pose[..., :3]), q, pose[..., 7:]], -1)
+    return out

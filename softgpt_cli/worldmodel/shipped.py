@@ -97,12 +97,13 @@ def check_sim(model_sim: dict | None, sim_cfg, model_path) -> bool:
 
 
 # ---------------------------------------------------------------- export
-def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None = None, fresh: Path | None = None,
+def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None = None, fresh=(),
            seed: int = 0, device: str = "cpu") -> dict:
     """Ship a finished pretrain checkpoint: write it and its skeleton model into ``out_dir`` as
-    the two pairs, measure the shipped files on the model's own test split and on the ``fresh``
-    data file (explored with another seed), record those figures in softgpt.json and write the
-    card. Returns softgpt.json's content. Every input is checked before anything is written."""
+    the two pairs, measure the shipped files on the model's own test split and on each ``fresh``
+    data file (explored by explorers started anew with other seeds), record those figures in
+    softgpt.json and write the card. Returns softgpt.json's content. Every input is checked before
+    anything is written."""
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.checkpoint import atomic_write, write_weights
     from softgpt_cli.evaluate.world_model import evaluate_world_model
@@ -114,23 +115,25 @@ def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None =
     if not ckpt.get("complete", True):
         raise UserError(f"{str(model_path)!r} is a pretrain run that has not finished; finish it first "
                         f"(rerun the same softgpt pretrain)")
-    graphs = [Path(d["path"] if isinstance(d, dict) else d) for d in ckpt.get("dataset_hashes", [])]
+    graphs = [Path(d["path"] if isinstance(d, dict) else d) for d in ckpt.get("dataset_hashes", [])
+              if not (isinstance(d, dict) and d.get("role") == "valid")]  # trained on (not a --valid file)
     missing = [str(g) for g in graphs if not g.is_file()]
     if not graphs or missing:
         raise UserError(f"the graph files {str(model_path)!r} was trained on are needed to measure it on its test "
                         f"split and to count its data; not found: {', '.join(missing) or 'none recorded'}")
     sim = ckpt.get("sim") or graphs_sim(graphs)
-    fresh_seeds: list[int] = []
-    if fresh is not None:
-        trained = _explore_seeds(graphs)
-        fresh_seeds = sorted(_explore_seeds([Path(fresh)]))
-        if set(fresh_seeds) & trained:
-            raise UserError(f"{str(fresh)!r} was explored with a seed of the training data ({sorted(trained)}); "
+    fresh = [Path(f) for f in ([fresh] if isinstance(fresh, (str, Path)) else fresh or ())]
+    fresh_seeds: list[list[int]] = []
+    trained = explore_seeds(graphs)
+    for f in fresh:
+        fresh_seeds.append(sorted(explore_seeds([f])))
+        if set(fresh_seeds[-1]) & trained:
+            raise UserError(f"{str(f)!r} was explored with a seed of the training data ({sorted(trained)}); "
                             f"fresh data must come from another --seed")
-        theirs = data_sim(Path(fresh))
+        theirs = data_sim(f)
         diff = sim_differences(sim, theirs) if sim and theirs else []
         if diff:
-            raise UserError(f"{str(fresh)!r} was simulated with other sim settings than the training data "
+            raise UserError(f"{str(f)!r} was simulated with other sim settings than the training data "
                             f"({'; '.join(diff[:4])}); fresh data must share the model's physics")
     skel_path = resolve_skeleton(Path(model_path), ckpt, skeleton_path)
     skel = read_skeleton_checkpoint(skel_path)
@@ -150,9 +153,9 @@ def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None =
 
     # measured on the shipped files, as a user loads them; then recorded beside the weights
     evaluation = {"test": evaluate_world_model(model_out, graphs[0], None, recipe, seed, device, split="test")}
-    if fresh is not None:
-        evaluation["fresh"] = {**evaluate_world_model(model_out, Path(fresh), None, recipe, seed, device),
-                               "data_recipe_seed": fresh_seeds}
+    if fresh:
+        evaluation["fresh"] = [{**evaluate_world_model(model_out, f, None, recipe, seed, device),
+                                "data_recipe_seed": seeds} for f, seeds in zip(fresh, fresh_seeds)]
     meta_out = {**json.loads(json_out.read_text()), "evaluation": evaluation}
     atomic_write(json_out, json.dumps(meta_out, indent=1, sort_keys=True) + "\n")
     params = {SOFTGPT_FILE: sum(v.numel() for v in ckpt["model"].values()),
@@ -161,7 +164,7 @@ def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None =
     return meta_out
 
 
-def _explore_seeds(paths) -> set:
+def explore_seeds(paths) -> set:
     """The explore seeds of data files (an interaction file's own, a graph file's sources')."""
     from softgpt_cli import dataformat as fmt
     out = set()

@@ -21,7 +21,8 @@ from softgpt_cli import __version__
 from softgpt_cli import dataformat as fmt
 from softgpt_cli.common import Console, evenly_spaced, log, warn
 from softgpt_cli.errors import UserError
-from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features
+from softgpt_cli.recipe_keys import hashed_section
+from softgpt_cli.worldmodel.graph import ShiftedDataset, feature_stats, graph_features, scene_symmetry
 from softgpt_cli.worldmodel.metrics import format_metrics, rollout_metrics, validation_loss
 from softgpt_cli.checkpoint import atomic_write, load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from softgpt_cli.worldmodel.model import CHECKPOINT_KIND, SoftGPT, model_record
@@ -70,13 +71,16 @@ def train_step(model, batch, optimizer, scheduler=None, grad_clip: float = 1.0,
 
 
 # ---------------------------------------------------------------- data
-def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction: float, eval_episodes: int):
+def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction: float, eval_episodes: int,
+                        valid_paths: tuple[Path, ...] = ()):
     """Episodes of every graph file in three disjoint splits by episode -> (train, valid, test, info).
 
     test: the file's own seeded split (``dataformat.split_episodes`` with ``test_fraction`` and
     the file's ``split_seed``, so every run on the file holds out the same episodes), used only
     for the reported metrics. valid: a seeded share of the rest, for early stopping (empty when
-    the files have too few episodes: then there is no early stopping).
+    the files have too few episodes: then there is no early stopping). With ``valid_paths`` (other
+    graph files, e.g. of explorers started anew), validation is their episodes instead, and the
+    files' own seeded share stays held out unused, so the training split is the same either way.
     """
     if valid_fraction + test_fraction >= 1:
         raise UserError(f"pretrain.valid_fraction {valid_fraction} + pretrain.test_fraction {test_fraction} "
@@ -98,6 +102,15 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
                 if name != "train":
                     keys[name].append(f"{path.name}:{ref.key}")
         hashes.append({"path": str(path), "sha256": fmt.file_sha256(path)})
+    if valid_paths:
+        splits["valid"], keys["valid"] = [], []
+        for path in valid_paths:
+            with fmt.open_dataset(path, "graph") as ds:
+                for ref in ds.episodes():
+                    splits["valid"].append(graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose",
+                                                                         "contact")), ref.tool))
+                    keys["valid"].append(f"{path.name}:{ref.key}")
+            hashes.append({"path": str(path), "sha256": fmt.file_sha256(path), "role": "valid"})
     if not splits["train"] or not splits["test"]:
         raise UserError(f"pretrain needs training and test episodes (and validation episodes for early stopping); "
                         f"{', '.join(map(str, paths))} "
@@ -174,22 +187,24 @@ def _load_resumable(output: Path) -> dict:
 
 # ---------------------------------------------------------------- the loop
 def pretrain(graph_paths: list[Path], output: Path, recipe, seed: int = 0, device: str = "cpu",
-             overwrite: bool = False, stop_after: int | None = None) -> dict:
+             overwrite: bool = False, stop_after: int | None = None, valid_paths: tuple[Path, ...] = ()) -> dict:
     """Train (or resume) SoftGPT on graph files; write the checkpoint and its metrics file.
 
     ``stop_after`` ends the loop after that many steps without a final save, as a
-    kill would (tests use it). Returns the final metrics (empty when stopped). Torch runs
+    kill would (tests use it); ``valid_paths``: graph files whose episodes are the validation split
+    (``load_graph_episodes``). Returns the final metrics (empty when stopped). Torch runs
     on ``pretrain.threads`` threads meanwhile, and on its own setting again after.
     """
     from softgpt_cli.common import torch_threads
     with torch_threads(recipe.pretrain.threads):
-        return Pretraining(graph_paths, output, recipe, seed, device).train(overwrite, stop_after)
+        return Pretraining(graph_paths, output, recipe, seed, device, valid_paths).train(overwrite, stop_after)
 
 
 class Pretraining:
     """One pretrain run: its data splits, model, optimiser and schedule, and the kept best weights."""
 
-    def __init__(self, graph_paths: list[Path], output: Path, recipe, seed: int, device: str):
+    def __init__(self, graph_paths: list[Path], output: Path, recipe, seed: int, device: str,
+                 valid_paths: tuple[Path, ...] = ()):
         cfg = self.cfg = recipe.pretrain
         self.output, self.recipe, self.seed = Path(output), recipe, seed
         self.rank, self.world, self.dev = dist_setup(device)
@@ -198,12 +213,13 @@ class Pretraining:
         if cfg.batch_size % self.world:
             raise UserError(f"pretrain.batch_size {cfg.batch_size} must be divisible by the {self.world} processes")
         self.train_eps, self.valid_eps, self.test_eps, self.info = load_graph_episodes(
-            graph_paths, cfg.valid_fraction, cfg.test_fraction, cfg.eval_episodes)
+            graph_paths, cfg.valid_fraction, cfg.test_fraction, cfg.eval_episodes, tuple(map(Path, valid_paths)))
         from softgpt_cli.worldmodel.shipped import graphs_sim
         self.sim = graphs_sim(graph_paths)  # recorded: finetune warns when a run's physics differ
         # what the trained weights depend on: a rerun must match it to resume (threads and
         # checkpoint spacing are how the run executes, not what it computes)
-        settings = {k: v for k, v in asdict(cfg).items() if k not in ("threads", "checkpoint_every")}
+        settings = {k: v for k, v in hashed_section(asdict(cfg), "pretrain").items()
+                    if k not in ("threads", "checkpoint_every")}
         self.run_config = {"pretrain": settings, "seed": seed,
                            "dataset_hashes": [h["sha256"] for h in self.info["dataset_hashes"]]}
         window, dev = cfg.model.window, self.dev
@@ -295,7 +311,8 @@ class Pretraining:
         cfg = self.cfg
         idx = torch.randint(len(self.train_set), (cfg.batch_size,), generator=self.gen)
         shard = idx.view(self.world, cfg.batch_size // self.world)[self.rank].to(self.dev)  # (B / world,)
-        logs = train_step(net, self.train_set.batch(shard), self.optimizer, self.scheduler, cfg.grad_clip,
+        batch = scene_symmetry(self.train_set.batch(shard), cfg.augment, self.gen)
+        logs = train_step(net, batch, self.optimizer, self.scheduler, cfg.grad_clip,
                           cfg.aux_weight, cfg.node_weight)
         self.step += 1
         return logs
