@@ -15,7 +15,7 @@ PY=${PYTHON:-python3.11}
 command -v "$PY" >/dev/null || PY=python3
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 # torch==2.13.0 is pinned in setup.cfg: the CPU build (a plain "torch" would pull a multi-GB CUDA build)
-if ! .venv/bin/python -c "import softgpt_cli, torch, taichi, open3d, h5py, ray, stable_baselines3, safetensors" >/dev/null 2>&1; then
+if ! .venv/bin/python -c "import softgpt_cli, torch, taichi, open3d, h5py, ray, stable_baselines3, safetensors, xdist" >/dev/null 2>&1; then
   .venv/bin/pip install -q --upgrade pip 2>&1 | grep -v "^WARNING: Location" || true
   .venv/bin/pip install -q -e '.[test,ray]' 2>&1 | grep -v -e "^WARNING: Location" -e BuildBackendWarning || true
 fi

@@ -20,3 +20,14 @@ def one_torch_thread():
 def finetune_models(tmp_path_factory):
     """(softgpt.pt, skel.pt, goals folder) at tiny sizes, for FINETUNE_TINY."""
     return finetune_inputs(tmp_path_factory.mktemp("finetune_models"), FINETUNE_TINY)
+
+
+def pytest_runtest_logreport(report):
+    """With SOFTGPT_TEST_TIMES=FILE, each test phase's seconds are appended to FILE as it ends
+    ("seconds phase outcome nodeid"), so a run that is stopped early still says where the time went
+    (``sort -rn FILE | head``); CI's time budget is kept with it."""
+    import os
+    path = os.environ.get("SOFTGPT_TEST_TIMES")
+    if path:
+        with open(path, "a") as f:
+            f.write(f"{report.duration:.2f} {report.when} {report.outcome} {report.nodeid}\n")

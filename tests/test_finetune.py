@@ -85,7 +85,7 @@ def test_resume_after_kill_continues_the_log_without_gaps_or_repeats(finetune_mo
            *[a for s in TINY for a in ("--set", s)]]
     log_file = tmp_path / "policy.log.jsonl"
     proc = subprocess.Popen(cmd, env=_cli_env(targets), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 90
+    deadline = time.time() + 600  # a loaded machine (two test workers) can take minutes to start
     while time.time() < deadline and proc.poll() is None:
         if log_file.exists() and len(read_log(log_file)) >= 1:
             break

@@ -153,7 +153,7 @@ def test_kill_minus_nine_then_resume(small_graphs, tmp_path):
     out = tmp_path / "killed.pt"
     proc = subprocess.Popen([sys.executable, "-m", "softgpt_cli", "pretrain", str(small_graphs), "-o", str(out), *args],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # a loaded machine can take minutes to start
     while not out.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
