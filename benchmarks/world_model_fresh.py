@@ -50,14 +50,17 @@ def report(lines: list[dict]) -> str:
             out.append(f"| {name} | {split} | {','.join(map(str, r['explore_seeds'])) or '?'} | "
                        f"{min(per_cell)}-{max(per_cell)} | {label} | "
                        + " | ".join(_pct(r["overall"][g]) for g in GAINS) + " |")
-    out += ["", "Latent 1-step gain per quarter of each cell's episodes, in the order the explorer recorded them:", "",
+    out += ["", "Latent 1-step gain per quarter of each cell's episodes, in the order the explorer recorded them "
+            "(contact steps; persistence's 1-step latent error there, how much the dough changes per step):", "",
             "| data | split | model | quarter 1 | quarter 2 | quarter 3 | quarter 4 |", "|---|---|---|---|---|---|---|"]
     for name, split in files:
         for label in labels:
             r = keyed.get((label, name, split))
             if r is not None and r.get("by_quarter"):
                 out.append(f"| {name} | {split} | {label} | " + " | ".join(
-                    f"{_pct(q['latent/1step_gain'])} ({q['frames/1step']})" for q in r["by_quarter"]) + " |")
+                    f"{_pct(q['latent/1step_gain'])} ({q['frames/1step']}"
+                    + (f"; {q['latent/1step_persistence']:.4f}" if q.get("latent/1step_persistence") else "") + ")"
+                    for q in r["by_quarter"]) + " |")
     out += ["", "Latent 1-step gain per cell:", ""]
     cells = sorted({c for r in keyed.values() for c in r["cells"]})
     cols = [(label, name, split) for name, split in files for label in labels if (label, name, split) in keyed]

@@ -56,7 +56,7 @@ def check_report(out, model, data, contacts, skeleton=None) -> dict:
         assert tuple(m) == KEYS, cell
         assert m["frames/1step"] == (sum(contacts.values()) if cell == "overall" else contacts[cell])
     quarters = report["by_quarter"]  # each cell's episodes in recorded order, in four runs that add up
-    assert len(quarters) == 4 and all(tuple(q)[1:] == KEYS for q in quarters)
+    assert len(quarters) == 4 and all(tuple(q)[1:-1] == KEYS and "latent/1step_persistence" in q for q in quarters)
     assert sum(q["episodes"] for q in quarters) == report["episodes"]
     assert sum(q["frames/1step"] for q in quarters) == report["overall"]["frames/1step"]
     return report

@@ -85,8 +85,9 @@ def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path | None
         "horizon": overall["horizon"],  # HORIZON, or the model's window if that is shorter
         "overall": _keys(overall),
         "cells": {f"{tool}/{shape}": _keys(of(lambda k, c=(tool, shape): k[0] == c)) for tool, shape in cells},
-        "by_quarter": [{"episodes": sum(len(eps) for (c, q2), eps in quarters.items() if q2 == q),
-                        **_keys(of(lambda k, q=q: k[1] == q))} for q in range(QUARTERS)],
+        "by_quarter": [_quarter(of(lambda k, q=q: k[1] == q),
+                                sum(len(eps) for (c, q2), eps in quarters.items() if q2 == q))
+                       for q in range(QUARTERS)],
         "softgpt_version": __version__, "git_commit": fmt.git_commit(), "seed": seed, "device": device,
     }
     if out_dir is not None:
@@ -155,6 +156,12 @@ def _totals(model, episodes: list[dict], device: str) -> list[dict]:
     from softgpt_cli.worldmodel.metrics import rollout_totals
     return [rollout_totals(model, ShiftedDataset(episodes[i:i + CHUNK], model.config.window, device), HORIZON)
             for i in range(0, len(episodes), CHUNK)]
+
+
+def _quarter(metrics: dict, episodes: int) -> dict:
+    """One quarter's gains, with how much the dough changes per contact step there (persistence's
+    1-step latent error: an explorer that has just begun may graze the dough more than it presses)."""
+    return {"episodes": episodes, **_keys(metrics), "latent/1step_persistence": metrics.get("latent/1step_persistence")}
 
 
 def _keys(metrics: dict) -> dict:
