@@ -73,6 +73,13 @@ def test_a_pose_file_round_trips_through_the_simulator(recorded, tmp_path):
     from softgpt_cli.demos.record import read_pose_file
     back = read_pose_file(write_pose_file(tmp_path / "c.csv", "rolling-pin", demo["tool_pose"]), "rolling-pin", 3)
     np.testing.assert_allclose(back, demo["tool_pose"], atol=1e-6)
+    # the dataset commands read a demos file like the others
+    info = run_cli("dataset", "info", path, "--json")
+    assert info.exit_code == 0 and json.loads(info.output)["kind"] == "demos"
+    assert json.loads(info.output)["episodes"] == 1
+    assert run_cli("dataset", "validate", path).exit_code == 0
+    res = run_cli("dataset", "show", path, "-o", tmp_path / "demo.gif")
+    assert res.exit_code == 0 and (tmp_path / "demo.gif").stat().st_size > 0, res.output
 
 
 def test_bad_pose_files_and_demos_files_are_one_line_and_exit_2(recorded, tmp_path):

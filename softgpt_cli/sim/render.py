@@ -239,18 +239,18 @@ def _pyplot():
 
 # ---------------------------------------------------------------- recorded episodes (softgpt dataset show)
 def show_episode(path, episode: str, out) -> Path:
-    """A video of one recorded episode of an interaction file (its clouds and tool) or a graph file (its
-    skeletal spheres, over the clouds of the interaction episode it came from when that file is still
-    there). ``episode``: its number K in the file's order, or its key tool/shape/episode_NNNNNN."""
+    """A video of one recorded episode of an interaction or demos file (its clouds and tool) or a graph
+    file (its skeletal spheres, over the clouds of the interaction episode it came from when that file
+    is still there). ``episode``: its number K in the file's order, or its key tool/shape/episode_NNNNNN."""
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.errors import UserError
 
     if not str(out).lower().endswith((".mp4", ".gif")):
         raise UserError(f"-o {str(out)!r}: a video is written as .mp4 (or .gif)")
-    with fmt.open_dataset(path, ("interaction", "graph")) as ds:
+    with fmt.open_dataset(path, ("interaction", "graph", "demos")) as ds:
         refs = ds.episodes()
         ref = _episode_ref(refs, episode, path)
-        fields = ("points", "tool_pose") if ds.kind == "interaction" else ("skeleton", "radius", "tool_pose")
+        fields = ("skeleton", "radius", "tool_pose") if ds.kind == "graph" else ("points", "tool_pose")
         data = ds.read(ref, fields)
         source = ds.episode_attrs(ref).get("source", ref.key)
         kind = ds.kind
@@ -260,7 +260,11 @@ def show_episode(path, episode: str, out) -> Path:
         clouds = _source_clouds(path, source, len(spheres))
     frames = [(None if clouds is None else clouds[t], data["tool_pose"][t]) for t in range(len(data["tool_pose"]))]
     titles = [f"{ref.key} t={t}" for t in range(len(frames))]
-    return write_video(render_frames(frames, ref.tool, titles=titles, spheres=spheres), out)
+    tool = ref.tool
+    if kind == "demos":  # a demonstration's group names its task: the task's tool drew it
+        from softgpt_cli.world import get_task
+        tool = get_task(ref.tool).tool
+    return write_video(render_frames(frames, tool, titles=titles, spheres=spheres), out)
 
 
 def _episode_ref(refs: list, episode: str, path):
