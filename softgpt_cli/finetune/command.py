@@ -44,10 +44,6 @@ def finetune(task, model_path, skeleton_path, variant, episodes, goals, demos, e
             raise UserError(f"demos file {str(demos)!r} does not exist; make one with softgpt demos record or make")
         recipe = replace(recipe, finetune=replace(recipe.finetune, demos=str(demos)))
     get_variant(variant or recipe.finetune.variant)
-    least = 0 if recipe.finetune.demos else 1
-    if episodes is not None and episodes < least:
-        raise UserError(f"--episodes must be at least {least}, got {episodes}"
-                        + ("" if least == 0 else " (0 is the behaviour-cloned policy alone, with --demos)"))
     from softgpt_cli.worldmodel.shipped import world_model_path
     model_path = world_model_path(model_path)
     if not model_path.is_file():

@@ -103,7 +103,6 @@ class Models:
                        "skeleton_sha256": fmt.file_sha256(self.skeleton_path)}
         if goals_path is not None and Path(goals_path).is_file():  # a missing bank: refused just after
             self.hashes["goals_sha256"] = fmt.file_sha256(goals_path)
-        self.demos_path = None
 
 
 class RealEpisode(Episode):
@@ -160,7 +159,7 @@ class Finetuner:
     """One run: scenes, frozen perception, the agent, the world model and the counters."""
 
     def __init__(self, task: str, variant: str, models: Models, recipe: Recipe, seed: int, device: str,
-                 bank, prior, envs: int = 1):
+                 bank, prior, envs: int = 1, demos: list[dict] | None = None):
         import torch
         from softgpt_cli.finetune.agent import ThinkingSAC
         from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics, world_model_for
@@ -205,11 +204,8 @@ class Finetuner:
                                  think_dropout=ft.think_dropout,
                                  goal_dim=None if self.goal_input.is_embedding else self.goal_input.dim,
                                  zero_init=ft.residual_init == "zero")
-        self.demos = None  # (rows, graphs, gap) of finetune.demos (finetune/demos.py)
-        if ft.demos:
-            from softgpt_cli.demos.record import read_demos
-            from softgpt_cli.finetune.demos import demo_rows
-            self.demos = demo_rows(read_demos(Path(ft.demos), task, recipe.sim), self, f"{ft.demos!r}")
+        self.demos = demos  # finetune.demos's demonstrations (demos/record.py read_demos), or None
+        self.demo_record = {}  # what seeding with them gave (finetune/demos.py), kept in the checkpoint
         self.relabeller, self.relabel_credit = None, 0.0
         if ft.relabel > 0:
             from softgpt_cli.finetune.relabel import Relabeller
@@ -227,14 +223,15 @@ class Finetuner:
     def seed_with_demos(self) -> None:
         """A new run's start with demonstrations: their rows pinned in the buffer, the actor cloned on
         them, their graphs among the world model's episodes (MoDem's first two phases)."""
-        from softgpt_cli.finetune.demos import clone
-        rows, graphs, _ = self.demos
+        from softgpt_cli.finetune.demos import clone, demo_rows
+        ft = self.recipe.finetune
+        rows, graphs, gap = demo_rows(self.demos, self, repr(ft.demos))
         for ep in rows:
             for o, a, r, o2, done, link, link2, t in ep:
                 self.agent.buffer.add(o, a, r, o2, done, link, link2, step=t)
         self.agent.buffer.pin()
-        ft = self.recipe.finetune
-        self.bc = clone(self.agent, rows, ft.bc_steps, ft.batch_size, np.random.default_rng(self.seed + 104729))
+        bc = clone(self.agent, rows, ft.bc_steps, ft.batch_size, np.random.default_rng(self.seed + 104729))
+        self.demo_record = {"path": ft.demos, **gap, **bc}
         if self.world_model is not None:
             self.graph_episodes += graphs
 
@@ -354,8 +351,7 @@ class Finetuner:
                 "goal_input": self.goal_input.record(),
                 "agent": self.agent.state_dict(), "acting": self.acting.state_dict(), "world_model": wm,
                 "relabel_credit": self.relabel_credit,
-                "demos": None if self.demos is None else {"path": self.recipe.finetune.demos, **self.demos[2],
-                                                          **getattr(self, "bc", {})},
+                "demos": self.demo_record or None,
                 "torch_version": torch.__version__}
 
     def restore(self, ck: dict) -> None:
@@ -363,7 +359,7 @@ class Finetuner:
         self.acting.load_state_dict(ck.get("acting"), self.agent)
         self.rows, self.wall = list(ck["log_rows"]), ck["wall_time"]
         self.relabel_credit = float(ck.get("relabel_credit", 0.0))
-        self.bc = {k: v for k, v in (ck.get("demos") or {}).items() if k.startswith("bc/")}
+        self.demo_record = ck.get("demos") or {}
         if self.world_model is not None:
             wm = ck["world_model"]
             self.world_model.load_state_dict(wm["model"])
@@ -391,9 +387,10 @@ def finetune(task: str, variant: str | None, model_path, skeleton_path, output, 
     from softgpt_cli.worldmodel.shipped import world_model_path
     output, model_path = Path(output), world_model_path(model_path)
     n_episodes = recipe.finetune.episodes if episodes is None else episodes
-    if n_episodes < (0 if recipe.finetune.demos else 1):
-        raise UserError(f"--episodes must be at least {0 if recipe.finetune.demos else 1}, got {n_episodes}"
-                        + ("" if recipe.finetune.demos else " (0 is the behaviour-cloned policy alone, with --demos)"))
+    least = 0 if recipe.finetune.demos else 1  # 0 episodes: the behaviour-cloned policy alone
+    if n_episodes < least:
+        raise UserError(f"--episodes must be at least {least}, got {n_episodes}"
+                        + ("" if least == 0 else " (0 is the behaviour-cloned policy alone, with --demos)"))
     from softgpt_cli.common import torch_threads
     from softgpt_cli.sim.goals import bank_or_default
     goals = bank_or_default(task, goals)
@@ -409,9 +406,10 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
     from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.goals import read_bank
     models = Models(model_path, None if skeleton_path is None else Path(skeleton_path), device, goals)
+    demos = None
     if recipe.finetune.demos:
         from softgpt_cli.demos.record import read_demos
-        read_demos(Path(recipe.finetune.demos), task, recipe.sim)  # another task's or physics': refused here
+        demos = read_demos(Path(recipe.finetune.demos), task, recipe.sim)  # another task's or physics': refused
         models.hashes["demos_sha256"] = fmt.file_sha256(recipe.finetune.demos)
     bank = read_bank(goals, task, recipe.sim)  # a missing or mismatched bank fails before Taichi starts
     prior = ActionPrior(task, recipe.sim, recipe.finetune.residual, recipe.finetune.prior)  # and a long program
@@ -433,7 +431,7 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
             log(f"{output} is already complete ({ck['episodes_done']} of {n_episodes} episodes)")
             return output
     output.parent.mkdir(parents=True, exist_ok=True)
-    tuner = Finetuner(task, variant, models, recipe, seed, device, bank, prior, envs)
+    tuner = Finetuner(task, variant, models, recipe, seed, device, bank, prior, envs, demos)
     with tuner.scenes:
         if ck is not None:
             tuner.restore(ck)

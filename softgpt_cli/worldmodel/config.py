@@ -112,12 +112,9 @@ class PretrainConfig:
     persistence (contact steps) and end the run with them: the checkpoint's ``model`` and the
     reported metrics are those weights (``best_step`` says when). False: the last step's weights."""
     augment: str = "none"
-    """Symmetries each training window is moved by, drawn afresh per window (graph.AUGMENTATIONS):
-    "none"; "d4", the eight exact symmetries of the grid and the square workspace (quarter turns
-    about the vertical axis through its centre, with or without the mirror x -> 1 - x); "rotate",
-    any angle of turn, with or without the mirror. Dough and tool move together, so the physics
-    holds (the data augmentation the paper's discussion names). Validation and test windows are
-    never moved."""
+    """Symmetries each training window is moved by, drawn afresh per window: one of AUGMENTATIONS
+    (above). Dough and tool move together, so the physics holds (the data augmentation the paper's
+    discussion names; graph.scene_symmetry). Validation and test windows are never moved."""
     threads: int = 1
     """CPU threads for torch (0: torch's default, all cores). One thread is ~35% slower on an
     idle 2-core machine but 20x faster when other jobs share it (the model's ops are tiny)."""

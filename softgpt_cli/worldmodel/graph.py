@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from softgpt_cli.world import TOOL_INDEX, TOOLS
-from softgpt_cli.worldmodel.config import AUGMENTATIONS, tool_features  # noqa: F401 (AUGMENTATIONS: also from here)
+from softgpt_cli.worldmodel.config import tool_features
 
 POSE_DIM = max(t.pose_dim for t in TOOLS.values())
 """Dmax: poses are zero-padded to this (position 3, quaternion 4, gap 1)."""
@@ -212,17 +212,19 @@ def scene_symmetry(batch: dict[str, torch.Tensor], mode: str, generator: torch.G
     (w, x, -y, -z), then the turn multiplies from the left), kept with w >= 0 like the recorded
     poses. Radii, links, masks and contact do not change: a mirrored or turned window is one the
     physics could have produced (every tool is symmetric under the mirror; the dual flats' two
-    plates swap sides). ``mode`` is one of :data:`AUGMENTATIONS`; "none" returns the batch as is.
+    plates swap sides). ``mode`` is one of ``config.AUGMENTATIONS``; "none" returns the batch as is.
+    The draws come from ``generator`` (CPU) and move to the batch's device.
     """
     if mode == "none":
         return batch
     from softgpt_cli import quat
-    B = batch["skeleton"].shape[0]
+    B, dev = batch["skeleton"].shape[0], batch["skeleton"].device
     if mode == "d4":
         theta = torch.randint(4, (B,), generator=generator).float() * (math.pi / 2)
     else:
         theta = torch.rand(B, generator=generator) * (2 * math.pi)
-    mirror = torch.rand(B, generator=generator) < 0.5  # (B,)
+    mirror = (torch.rand(B, generator=generator) < 0.5).to(dev)  # (B,)
+    theta = theta.to(dev)
     c, s = theta.cos(), theta.sin()
 
     def turn(p):  # (B, ..., 3) world positions -> turned; R_y(theta) [[c, 0, s], [0, 1, 0], [-s, 0, c]]
@@ -235,10 +237,9 @@ def scene_symmetry(batch: dict[str, torch.Tensor], mode: str, generator: torch.G
 
     pose = batch["next_pose"]  # (B, L, Dmax): position, quaternion, extra numbers
     q = pose[..., 3:7]
-    sign = torch.tensor([1.0, 1.0, -1.0, -1.0])
-    q = torch.where(mirror.view(B, 1, 1), q * sign, q)
-    half = theta / 2
-    q_turn = torch.stack([half.cos(), torch.zeros(B), half.sin(), torch.zeros(B)], -1)  # (B, 4) about y
+    q = torch.where(mirror.view(B, 1, 1), q * q.new_tensor([1.0, 1.0, -1.0, -1.0]), q)
+    half, zero = theta / 2, torch.zeros_like(theta)
+    q_turn = torch.stack([half.cos(), zero, half.sin(), zero], -1)  # (B, 4) about y
     q = quat.qmul(q_turn.unsqueeze(1).expand_as(q), q)
     q = torch.where(q[..., :1] < 0, -q, q)
     out = dict(batch)

@@ -96,7 +96,7 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
             rest = [r.key for r in refs if r.key not in test]
             valid = set(fmt.split_episodes(rest, valid_fraction / max(1e-9, 1 - test_fraction), seed + 1))
             for ref in refs:
-                ep = graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose", "contact")), ref.tool)
+                ep = _episode(ds, ref)
                 name = "test" if ref.key in test else "valid" if ref.key in valid else "train"
                 splits[name].append(ep)
                 if name != "train":
@@ -107,8 +107,7 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
         for path in valid_paths:
             with fmt.open_dataset(path, "graph") as ds:
                 for ref in ds.episodes():
-                    splits["valid"].append(graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose",
-                                                                         "contact")), ref.tool))
+                    splits["valid"].append(_episode(ds, ref))
                     keys["valid"].append(f"{path.name}:{ref.key}")
             hashes.append({"path": str(path), "sha256": fmt.file_sha256(path), "role": "valid"})
     if not splits["train"] or not splits["test"]:
@@ -125,6 +124,11 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
             {"dataset_hashes": hashes, "valid_episodes": keys["valid"], "test_episodes": keys["test"],
              "evaluated_episodes": {name: [keys[name][i] for i in pick[name]] for name in ("valid", "test")},
              "n_object_nodes": K.pop()})
+
+
+def _episode(ds, ref) -> dict:
+    """One graph-file episode as the model reads it (graph.graph_features)."""
+    return graph_features(ds.read(ref, ("skeleton", "radius", "link", "tool_pose", "contact")), ref.tool)
 
 
 def split_sizes(**splits) -> dict[str, int]:
