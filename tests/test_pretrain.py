@@ -272,4 +272,12 @@ def test_validation_on_other_explorers_and_augmentation(small_graphs, tmp_path):
     assert res.exit_code == 2 and "also an input" in res.output
     res = run("pretrain", small_graphs, "-o", tmp_path / "x.pt", *micro, "--set", "pretrain.augment=flip")
     assert res.exit_code == 2 and "pretrain.augment must be one of" in res.output
+    from tests.helpers import write_graphs
+    (tmp_path / "other.skel.pt").write_bytes(b"another skeleton model")
+    skeletons = write_graphs(tmp_path / "skel.h5", [tmp_path / "other.skel.pt"], CELLS[:1], episodes=2)
+    res = run("pretrain", small_graphs, "--valid", skeletons, "-o", tmp_path / "x.pt", *micro)
+    assert res.exit_code == 2 and "another skeleton model" in res.output
+    bank = fmt.write_bank(tmp_path / "bank.h5", "rolling", {}, [], "{}", 0, complete=True)
+    res = run("pretrain", small_graphs, "--valid", bank, "-o", tmp_path / "x.pt", *micro)
+    assert res.exit_code == 2 and "expected graph" in res.output
     assert not (tmp_path / "x.pt").exists()
