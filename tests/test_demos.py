@@ -3,6 +3,7 @@ and behaviour cloning that reproduces a demonstration's final shape on its own g
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -169,3 +170,34 @@ def test_behaviour_cloning_on_one_demonstration_reproduces_its_final_shape(recor
     env.close()
     assert mine["norm_inc_iou"] > 0.99  # the demonstration's own actions reach its own goal
     assert info["norm_inc_iou"] >= 0.9, (info, acts)
+
+
+def test_a_demos_study_runs_in_parts_and_reports_them(tmp_path):
+    """``softgpt run`` with run.demos (issue #37 item 4): per task and seed the scripted demonstrator's
+    first K demonstrations, a part per variant and K (bc: cloning alone), kept in run.parts and
+    reported beside the references; "bc" without run.demos is refused in one line."""
+    from tests.helpers import read_log
+    parts = tmp_path / "study" / "parts"
+    recipe = Path(__file__).parent / "data" / "tiny.toml"
+    sets = ["--set", "run.tasks=rolling", "--set", "run.variants=bc,sac", "--set", "run.demos=1",
+            "--set", "run.data=false", "--set", "run.world_model=shipped", "--set", f"run.parts={parts}",
+            "--set", "finetune.episodes=1", "--set", "finetune.bc_steps=20", "--quiet"]
+    res = run_cli("run", recipe, "-o", tmp_path / "run", *sets)
+    assert res.exit_code == 0, res.output
+    for part in ("bc+1demos", "sac+1demos", "references"):
+        assert (parts / "rolling" / part / "seed0" / "part.json").is_file(), part
+    assert len(read_log(parts / "rolling" / "sac+1demos" / "seed0" / "policy.log.jsonl")) == 1
+    from softgpt_cli.demos.record import read_demos
+    from softgpt_cli.config import load_recipe
+    made = read_demos(tmp_path / "run" / "demos" / "rolling" / "seed0_1.h5", "rolling", load_recipe(recipe).sim)
+    assert [d["source"]["kind"] for d in made] == ["program"]
+    report = (tmp_path / "study" / "report.md").read_text()
+    bc = json.loads((parts / "rolling" / "bc+1demos" / "seed0" / "evaluation.json").read_text())
+    score = bc["results"]["policy"]["mean"]["norm_inc_iou"]
+    assert f"| rolling | 1 | BC alone | 1 | {score:.3f} (" in report
+    assert "| rolling | 1 | SAC + demos | 1 |" in report and "| rolling | - | oracle (reference) |" in report
+    assert "1 demonstration, BC alone: at least 0.8 of the oracle on" in report
+    res = run_cli("run", recipe, "-o", tmp_path / "again", *sets, "--report")  # from the parts alone
+    assert res.exit_code == 0, res.output
+    one_error(run_cli("run", recipe, "-o", tmp_path / "no", "--set", "run.variants=bc,sac"), "needs run.demos")
+    assert not (tmp_path / "no").exists()

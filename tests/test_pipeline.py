@@ -168,7 +168,7 @@ def test_parts_are_kept_and_a_fresh_run_folder_runs_only_the_missing_ones(run_di
 
 
 @pytest.mark.parametrize("only, message", [("baking", "not one of this recipe's run.tasks"),
-                                           ("rolling/fancy", "not one of run.variants"),
+                                           ("rolling/fancy", "not one of this recipe's parts"),
                                            ("rolling/sac/7", "seed 7 is not one of run.seeds"),
                                            ("rolling//0", "is not TASK[/VARIANT[/SEED]]")])
 def test_bad_only_is_one_line(tmp_path, only, message):

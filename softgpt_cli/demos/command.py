@@ -92,36 +92,13 @@ def make(task, count, args):
 
     Resumable: a rerun adds the demonstrations that are missing.
     """
-    import numpy as np
-
-    from softgpt_cli.demos.record import demo_env, open_writer, play, start_seed
-    from softgpt_cli.sim.programs import draw_params, scripted_actions
+    from softgpt_cli.demos.record import make_demos
     from softgpt_cli.world import get_task
-    from softgpt_cli import seeds
 
     t = get_task(task)
     if count < 1:
         raise UserError(f"-n must be at least 1, got {count}")
-    recipe = args.recipe()
     _check_output(args.output)
-    scripted_actions(t.name, recipe.sim)  # a program longer than the horizon: refused before anything is written
-    writer = open_writer(args.output, t.name, recipe, args.seed, [], args.overwrite)
-    try:
-        done = len(writer.episodes())
-        if done < count:
-            from softgpt_cli.sim.engine import init_taichi
-            init_taichi(args.device, recipe.sim.deterministic, recipe.sim.threads)
-            env = demo_env(t.name, recipe.sim, args.device)
-            for i in range(done, count):
-                start = start_seed(args.seed, i)
-                params = draw_params(t.name, seeds.child(start, "params"))
-                data = play(env, start, np.stack(scripted_actions(t.name, recipe.sim, params)))
-                source = {"kind": "program", "task": t.name, "params": params}
-                writer.write_episode(t.name, t.shape, data, {"seed": start, "source": json.dumps(source)})
-                log(f"demonstration {i + 1}/{count}: {t.name} program {params}")
-            env.close()
-        out = writer.finalize()
-    finally:
-        writer.close()
+    out = make_demos(args.output, t.name, args.recipe(), args.seed, count, args.device, args.overwrite)
     click.echo(f"wrote {out} ({count} demonstrations)")
 

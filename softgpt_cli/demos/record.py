@@ -252,6 +252,36 @@ def open_writer(path: Path, task: str, recipe, seed: int, parents: list[dict], o
                              overwrite=overwrite, valid_fraction=0.0)
 
 
+def make_demos(path: Path, task: str, recipe, seed: int, count: int, device: str = "cpu",
+               overwrite: bool = False) -> Path:
+    """The scripted demonstrator (``softgpt demos make``): the task's program with drawn parameters,
+    ``count`` times from the demo seed stream of ``seed``; resumable (a rerun adds what is missing),
+    and demonstration i is the same in a file of any ``count`` > i."""
+    from softgpt_cli.common import log
+    from softgpt_cli.sim.programs import draw_params, scripted_actions
+    from softgpt_cli.world import get_task
+    task = get_task(task).name
+    scripted_actions(task, recipe.sim)  # a program longer than the horizon: refused before anything is written
+    writer = open_writer(path, task, recipe, seed, [], overwrite)
+    try:
+        done = len(writer.episodes())
+        if done < count:
+            from softgpt_cli.sim.engine import init_taichi
+            init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
+            env = demo_env(task, recipe.sim, device)
+            for i in range(done, count):
+                start = start_seed(seed, i)
+                params = draw_params(task, seeds.child(start, "params"))
+                data = play(env, start, np.stack(scripted_actions(task, recipe.sim, params)))
+                source = {"kind": "program", "task": task, "params": params}
+                writer.write_episode(task, get_task(task).shape, data, {"seed": start, "source": json.dumps(source)})
+                log(f"demonstration {i + 1}/{count}: {task} program {params}")
+            env.close()
+        return writer.finalize()
+    finally:
+        writer.close()
+
+
 def read_demos(path: Path, task: str, sim_cfg) -> list[dict]:
     """The demonstrations of a demos file for ``task`` at ``sim_cfg``'s settings: per demonstration its
     arrays (demos schema), ``source`` and ``seed``. One UserError for another kind, task or physics."""

@@ -7,12 +7,13 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class RunConfig:
     RANGES = {  # valid values, checked when a recipe is loaded (not a field: no annotation)
-        "seeds": "[0, inf)", "explore_samples": "[-1, inf)", "envs": "[0, 1024]",
+        "seeds": "[0, inf)", "explore_samples": "[-1, inf)", "envs": "[0, 1024]", "demos": "[1, 1000]",
     }
     tasks: tuple[str, ...] = ("rolling",)
     """Tasks to finetune and evaluate."""
     variants: tuple[str, ...] = ("sac", "s", "sr", "full")
-    """Finetune variants to compare."""
+    """Finetune variants to compare; with run.demos also "bc", behaviour cloning on the demonstrations
+    alone (no real episode)."""
     seeds: tuple[int, ...] = (0,)
     """Finetune seeds per variant."""
     cells: tuple[str, ...] = ()
@@ -35,6 +36,13 @@ class RunConfig:
     """Recipes of levers on this study's thinking (issue #28 item 5: the same study with one
     finetune setting changed, e.g. recipes/cpu-study-gate.toml) whose committed run.parts the
     report sets beside this recipe's, one to one on the same task, variant and seeds."""
+    demos: tuple[int, ...] = ()
+    """A demos study (issue #37): for each task and seed, the scripted demonstrator's first K
+    demonstrations of that seed (softgpt demos make -n K --seed S) for each K here, and each variant
+    learns from each file (finetune.demos), one part per K named VARIANT+Kdemos. (): none."""
+    beside: str = ""
+    """With run.demos: a committed parts folder of the same tasks without demonstrations (e.g.
+    docs/results/cpu-study/parts) whose sac and full rows the report sets beside ("": none)."""
     envs: int = 0
     """Scenes simulated in parallel by explore, make-goals, finetune and evaluate (--envs; 0: the
     number of cores). The results do not depend on it, so it is not part of any stage's key."""

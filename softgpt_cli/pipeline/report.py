@@ -262,6 +262,93 @@ def _levers(levers: tuple[str, ...], recipe, curves: list, results: dict) -> str
     return "\n".join(out).rstrip()
 
 
+def _demos_study(recipe, curves: list, results: dict, references: dict) -> str:
+    """Issue #37's study (run.demos): per task and number of demonstrations, behaviour cloning alone and
+    each variant learning from the demonstrations, beside (run.beside) the same variants without them:
+    the test score per seed, the real episodes the learning curve took to reach the threshold, and the
+    issue's targets counted from them."""
+    import dataclasses
+
+    import numpy as np
+    run, thr = recipe.run, recipe.evaluate.threshold
+    name_of = {}  # a curve's part is its folder (TASK/PART/seedS); its rows say only the finetune variant
+    curves = [dataclasses.replace(c, variant=name_of.setdefault(c.path, Path(c.path).parent.parent.name))
+              for c in curves]
+    scores = _test_scores(results)
+    beside: dict = {}
+    if run.beside:
+        folder = Path(run.beside)
+        for f in sorted(folder.glob("*/*/seed*/evaluation.json")):
+            task, part, seed = f.parts[-4], f.parts[-3], int(f.parts[-2].removeprefix("seed"))
+            if task in run.tasks and part in run.variants and seed in run.seeds:
+                beside.setdefault((task, part), []).append(
+                    json.loads(f.read_text())["results"]["policy"]["mean"]["norm_inc_iou"])
+        theirs = [c for c in cv.collect([folder]) if c.seed in run.seeds] if beside else []
+    refs: dict = {}
+    for (task, _), summ in sorted(references.items()):
+        for ref in ("default", "ceiling", "oracle"):
+            if ref in summ["results"]:
+                refs.setdefault((task, ref), []).append(summ["results"][ref]["mean"]["norm_inc_iou"])
+
+    def crossing(cs: list, task: str, part: str) -> str:
+        g = cv.group(cs, task, part)
+        if g is None:
+            return "-"
+        ep, mean, _, _, n = g
+        hit = np.nonzero(mean >= thr)[0]
+        return str(int(ep[hit[0]])) if len(hit) else f"not within {int(ep[-1])}"
+
+    out = [f"Test score: normalized incremental IoU on each seed's test goals (oracle = 1), mean (per seed); "
+           f"episodes: the first real episode at which the learning curve (centred mean of {cv.WINDOW}, over "
+           f"seeds) reaches {thr:g}. Demonstrations: the scripted demonstrator's first K of each seed "
+           f"(`softgpt demos make -n K --seed S`).", "",
+           "| task | demonstrations | policy | seeds | test score (per seed) | episodes to reach the threshold |",
+           "|---|---|---|---|---|---|"]
+    for task in run.tasks:
+        for k in run.demos:
+            for v in run.variants:
+                part = f"{v}+{k}demos"
+                if (task, part) not in scores:
+                    continue
+                sc = scores[(task, part)]
+                label = "BC alone" if v == "bc" else f"{cv.LABELS.get(v, v)} + demos"
+                out.append(f"| {task} | {k} | {label} | {len(sc)} | {np.mean(sc):.3f} ("
+                           f"{', '.join(f'{x:.3f}' for x in sc)}) | "
+                           f"{'0 (no real episode)' if v == 'bc' else crossing(curves, task, part)} |")
+        for v in run.variants:
+            if (task, v) in beside:
+                sc = beside[(task, v)]
+                out.append(f"| {task} | 0 | {cv.LABELS.get(v, v)} (`{run.beside}`) | {len(sc)} | {np.mean(sc):.3f} "
+                           f"({', '.join(f'{x:.3f}' for x in sc)}) | {crossing(theirs, task, v)} |")
+        for ref in ("default", "ceiling", "oracle"):
+            if (task, ref) in refs:
+                out.append(f"| {task} | - | {ref} (reference) | {len(refs[(task, ref)])} | "
+                           f"{np.mean(refs[(task, ref)]):.3f} | - |")
+    out += ["", "Against issue #37's targets (means over the seeds finished):", ""]
+    learners = [v for v in run.variants if v != "bc"]
+    for k in run.demos:
+        for v in run.variants:
+            got = {t: np.mean(scores[(t, f"{v}+{k}demos")]) for t in run.tasks if (t, f"{v}+{k}demos") in scores}
+            if got:
+                out.append(f"- {k} demonstration{'s' * (k > 1)}, {'BC alone' if v == 'bc' else cv.LABELS.get(v, v)}: "
+                           f"at least 0.8 of the oracle on {sum(x >= 0.8 for x in got.values())} of {len(got)} tasks, "
+                           f"at least 0.6 on {sum(x >= 0.6 for x in got.values())} (target: 0.8 on 3 of 4 with 5, "
+                           f"0.6 on 2 of 4 with 1)")
+        if "full" in learners and "sac" in learners:
+            fewer = []
+            for t in run.tasks:
+                g = {v: cv.group(curves, t, f"{v}+{k}demos") for v in ("full", "sac")}
+                if None in g.values():
+                    continue
+                first = {v: next((int(e) for e, m in zip(g[v][0], g[v][1]) if m >= thr), None) for v in g}
+                if first["full"] is not None and (first["sac"] is None or first["full"] < first["sac"]):
+                    fewer.append(t)
+            out.append(f"- {k} demonstration{'s' * (k > 1)}: SoftGPT-full + demos reached {thr:g} in fewer real "
+                       f"episodes than SAC + demos on {len(fewer)} task{'s' * (len(fewer) != 1)}"
+                       f"{' (' + ', '.join(fewer) + ')' if fewer else ''} (target: 2 of 4)")
+    return "\n".join(out)
+
+
 def _timing(pipe) -> list[str]:
     """Seconds per stage of this run; with run.parts, per committed part (as its part.json recorded)."""
     stages = pipe.manifest["stages"]
@@ -433,7 +520,10 @@ def write_report(path: Path, pipe, data: Path | None, graphs: Path | None, model
     r = pipe.recipe
     thr = r.evaluate.threshold
     table = {}
-    if r.run.tasks:
+    if r.run.tasks and r.run.demos:  # a demos study (issue #37): its own table, no Fig. 3 claims
+        curves = cv.collect([Path(r.run.parts) if r.run.parts else d / "finetune"])
+        learning = _demos_study(r, curves, results, references or {})
+    elif r.run.tasks:
         curves = cv.collect([Path(r.run.parts) if r.run.parts else d / "finetune"])
         cv.plot(curves, figs / "learning_curves.png", thr)
         table = cv.episodes_to_threshold(curves, thr)
@@ -470,9 +560,10 @@ How the crossing moves with the centred window (the table uses {cv.WINDOW}):
             old.unlink()
     timing = _timing(pipe)
     logs = Path(r.run.parts) if r.run.parts else d / "finetune"
-    sums = policy_sums(logs) if r.run.tasks else {}
+    sums = policy_sums(logs) if r.run.tasks and not r.run.demos else {}
     paper = paper_against_here(curves, results, r.run.tasks, thr, sums=sums, H=r.finetune.think_horizon) \
-        if r.run.tasks and results else NOTHING_EVALUATED
+        if r.run.tasks and results and not r.run.demos else ("(a demos study: section 4)" if r.run.demos
+                                                             else NOTHING_EVALUATED)
     text = f"""# SoftGPT run report: recipe `{r.name}`
 
 softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platform.machine()},

@@ -13,7 +13,8 @@ Layout of RUN_DIR::
     models/softgpt.pt              pretrain (+ softgpt.metrics.json); finetune thinks with it, or
                                    with run.world_model (the shipped one in models/, or a path)
     goals/TASK/seedS.h5            the goal bank of finetune seed S at the recipe's sim settings (+ .png)
-    finetune/TASK/VARIANT/seedS/   policy.pt + policy.log.jsonl
+    demos/TASK/seedS_K.h5          run.demos: the first K scripted demonstrations of seed S
+    finetune/TASK/PART/seedS/      policy.pt + policy.log.jsonl (PART: the variant, or VARIANT+Kdemos)
     results/TASK/references_seedS/ the oracle, default program and random on seed S's test goals
     results/TASK/VARIANT_seedS/    evaluate (per policy)
     report.md, figures/            the report (beside run.parts when that is set)
@@ -65,9 +66,7 @@ class Pipeline:
         self.jobs = self.explore_jobs()  # bad cells, tasks or variants fail before anything is written
         for task in recipe.run.tasks:
             get_task(task)
-        from softgpt_cli.finetune.variants import get_variant
-        for v in recipe.run.variants:
-            get_variant(v)
+        policy_parts(recipe.run)  # an unknown variant, or "bc" without demonstrations: refused now
         run_dir.mkdir(parents=True, exist_ok=True)
         self.manifest = json.loads(self.manifest_path.read_text()) if self.manifest_path.exists() else {"stages": {}}
 
@@ -97,7 +96,7 @@ class Pipeline:
 
     def n_stages(self) -> int:
         r = self.recipe.run
-        return 3 * r.data + len(r.tasks) * len(r.seeds) * (2 + 2 * len(r.variants))
+        return 3 * r.data + len(r.tasks) * len(r.seeds) * (2 + 2 * len(policy_parts(r)) + len(r.demos))
 
     # ------------------------------------------------------------ the stages
     def run(self) -> Path:
@@ -112,20 +111,20 @@ class Pipeline:
         results, references = {}, {}
         for task in r.run.tasks:
             for s in r.run.seeds:
-                jobs = [(task, v, s) for v in r.run.variants if self.chosen(task, v, s)]
+                jobs = [(task, p, s) for p in policy_parts(r.run) if self.chosen(task, p[0], s)]
                 if not jobs and not self.chosen(task, None, s):
                     continue
                 if self.report_only:  # only what is committed: nothing runs
                     references[(task, s)] = self.part(task, "references", s, None)
-                    for _, v, _ in jobs:
-                        results[(task, v, s)] = self.part(task, v, s, None)
+                    for _, (name, _, _), _ in jobs:
+                        results[(task, name, s)] = self.part(task, name, s, None)
                     continue
                 bank = self.bank_stage(task, s)
                 references[(task, s)] = self.part(task, "references", s, lambda: self.reference_stage(
                     task, s, bank))
-                for _, v, _ in jobs:
-                    results[(task, v, s)] = self.part(task, v, s, lambda v=v: self.policy_stages(
-                        task, v, s, bank, think, think_skel))
+                for _, p, _ in jobs:
+                    results[(task, p[0], s)] = self.part(task, p[0], s, lambda p=p: self.policy_stages(
+                        task, p, s, bank, think, think_skel))
         results = {k: v for k, v in results.items() if v is not None}
         references = {k: v for k, v in references.items() if v is not None}
         if self.only:
@@ -178,20 +177,39 @@ class Pipeline:
                                     envs=self.envs))
         return out
 
-    def policy_stages(self, task: str, variant: str, seed: int, bank: Path, think: Path, think_skel: Path) -> Path:
-        """finetune then evaluate one (task, variant, seed); returns the folder of its evaluation."""
+    def demos_stage(self, task: str, seed: int, count: int) -> Path:
+        """The scripted demonstrator's first ``count`` demonstrations of ``seed`` (run.demos)."""
+        from softgpt_cli.demos.record import make_demos
+        out = self.dir / "demos" / task / f"seed{seed}_{count}.h5"
+        self.stage(f"demos/{task}/seed{seed}_{count}", {"recipe": self.recipe.section_hash("sim"), "seed": seed,
+                                                         "count": count}, [], [out],
+                   lambda: make_demos(out, task, self.recipe, seed, count, self.device))
+        return out
+
+    def policy_stages(self, task: str, part: tuple[str, str, int], seed: int, bank: Path, think: Path,
+                      think_skel: Path) -> Path:
+        """finetune then evaluate one (task, part, seed); ``part``: (name, variant, demonstrations) of
+        policy_parts. Returns the folder of its evaluation."""
+        from dataclasses import replace
+
         from softgpt_cli.evaluate.run import evaluate
         from softgpt_cli.finetune.run import finetune
-        r = self.recipe
-        pol = self.dir / "finetune" / task / variant / f"seed{seed}" / "policy.pt"
-        self.stage(f"finetune/{task}/{variant}/seed{seed}", {"recipe": r.section_hash("sim", "finetune"),
-                                                             "variant": variant},
-                   [think, think_skel, bank], [pol],
-                   lambda: finetune(task, variant, think, think_skel, pol, r, seed, self.device, goals=bank,
-                                    envs=self.envs))
-        out = self.dir / "results" / task / f"{variant}_seed{seed}"
-        self.stage(f"evaluate/{task}/{variant}/seed{seed}", {"recipe": r.section_hash("sim", "evaluate"),
-                                                            "references": False},
+        name, variant, count = part
+        r, episodes, demos = self.recipe, None, []
+        if count:
+            demos = [self.demos_stage(task, seed, count)]
+            r = replace(r, finetune=replace(r.finetune, demos=str(demos[0])))
+            if variant == "bc":  # the cloned policy alone
+                variant, episodes = "sac", 0
+        pol = self.dir / "finetune" / task / name / f"seed{seed}" / "policy.pt"
+        self.stage(f"finetune/{task}/{name}/seed{seed}", {"recipe": self.recipe.section_hash("sim", "finetune"),
+                                                          "variant": name},
+                   [think, think_skel, bank, *demos], [pol],
+                   lambda: finetune(task, variant, think, think_skel, pol, r, seed, self.device, episodes=episodes,
+                                    goals=bank, envs=self.envs))
+        out = self.dir / "results" / task / f"{name}_seed{seed}"
+        self.stage(f"evaluate/{task}/{name}/seed{seed}", {"recipe": r.section_hash("sim", "evaluate"),
+                                                         "references": False},
                    [pol, bank], [out / f"{task}.json"],
                    lambda: evaluate(task, pol, out, r, seed, self.device, references=False, goals=bank,
                                     envs=self.envs, video=r.evaluate.videos))
@@ -301,6 +319,22 @@ def _cell(text: str) -> tuple[str, str]:
     return parts[0], parts[1]
 
 
+def policy_parts(run) -> list[tuple[str, str, int]]:
+    """(part name, variant, demonstrations) of each policy part of a task and seed: the variants, or with
+    run.demos each variant once per count K, named VARIANT+Kdemos ("bc": cloning alone). One UserError
+    for an unknown variant."""
+    from softgpt_cli.finetune.variants import get_variant
+    for v in run.variants:
+        if v == "bc" and not run.demos:
+            raise UserError("run.variants \"bc\" is behaviour cloning on demonstrations; it needs run.demos "
+                            "(e.g. [1, 5])")
+        if v != "bc":
+            get_variant(v)
+    if not run.demos:
+        return [(v, v, 0) for v in run.variants]
+    return [(f"{v}+{k}demos", v, k) for k in run.demos for v in run.variants]
+
+
 def _check_only(spec: str, run) -> None:
     """A --only entry TASK[/VARIANT[/SEED]] that names a part of the recipe, or one UserError."""
     parts = spec.split("/")
@@ -308,8 +342,9 @@ def _check_only(spec: str, run) -> None:
         raise UserError(f"--only {spec!r} is not TASK[/VARIANT[/SEED]], e.g. rolling/full/0")
     if parts[0] not in run.tasks:
         raise UserError(f"--only {spec!r}: {parts[0]!r} is not one of this recipe's run.tasks ({', '.join(run.tasks)})")
-    if len(parts) > 1 and parts[1] not in (*run.variants, "references"):
-        raise UserError(f"--only {spec!r}: {parts[1]!r} is not one of run.variants ({', '.join(run.variants)}) "
+    names = [p[0] for p in policy_parts(run)]
+    if len(parts) > 1 and parts[1] not in (*names, "references"):
+        raise UserError(f"--only {spec!r}: {parts[1]!r} is not one of this recipe's parts ({', '.join(names)}) "
                         f"or references")
     if len(parts) > 2 and parts[2] not in {str(s) for s in run.seeds}:
         raise UserError(f"--only {spec!r}: seed {parts[2]} is not one of run.seeds ({run.seeds})")
