@@ -8,7 +8,7 @@ ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.vid
                                      "finetune.reader_input": "moments", "finetune.relabel": 0.0,
                                      "finetune.prior": "default", "finetune.residual_init": "random",
                                      "pretrain.augment": "none", "finetune.demos": "", "finetune.bc_steps": 1000,
-                                     "finetune.demo_ratio": 0.5, "finetune.demo_decay": 0.97, "run.demos": (),
+                                     "finetune.demo_ratio": 0.5, "finetune.demo_decay": 0.97, "run.demos": (), "finetune.prior_weight": 0.0,
                                      "run.beside": "",
                                      **{f"plan.{k}": v for k, v in (
                                          ("samples", 64), ("iterations", 4), ("horizon", 8), ("elites", 8),

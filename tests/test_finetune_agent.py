@@ -397,3 +397,24 @@ def test_think_dropout_false_thinks_with_the_world_model_in_eval_mode(think_drop
     agent.update(16)
     assert modes and all(m == think_dropout for m in modes)
     assert model.training
+
+
+def test_prior_weight_keeps_the_mean_action_near_the_prior():
+    """finetune.prior_weight: where the critic favours leaving the prior (here every action dimension
+    pays), the penalised actor's mean action stays much nearer 0 (its prior) than plain SAC's."""
+    means = {}
+    for weight in (0.0, 5.0):
+        torch.manual_seed(0)
+        agent = ThinkingSAC(F, D, A, K, "sac", hidden=32, seed=0, buffer_size=1000, zero_init=True,
+                            prior_weight=weight, alpha0=0.01, target_entropy=-10.0)
+        rng = np.random.default_rng(0)
+        for i in range(400):
+            a = rng.uniform(-1, 1, A)
+            agent.buffer.add(rng.random(O), a, float(a.mean()), rng.random(O), 1.0, np.zeros(K), np.zeros(K))
+        for _ in range(200):
+            agent.update(32)
+        with torch.no_grad():
+            obs = torch.as_tensor(rng.random((256, O)), dtype=torch.float32)
+            means[weight] = float(agent.actor.sample(obs)[2].mean())
+    assert means[0.0] > 0.5, means  # plain SAC goes where the reward is
+    assert 0 <= means[5.0] < 0.5 * means[0.0], means

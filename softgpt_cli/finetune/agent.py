@@ -207,10 +207,10 @@ class ThinkingSAC(SAC):
                  dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu",
                  horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None,
                  pooled: bool = False, prior=None, think_dropout: bool = True, goal_dim: int | None = None,
-                 zero_init: bool = False):
+                 zero_init: bool = False, prior_weight: float = 0.0):
         """``goal_dim``: the goal input's size, None for E(g) (the latent's size, pooled like eps);
         ``zero_init``: the actor's last layer starts at zero (mean action 0: a residual policy starts
-        as its prior)."""
+        as its prior); ``prior_weight``: finetune.prior_weight (the actor's pull towards its prior)."""
         self.variant = VARIANTS[variant]
         if self.variant.thinking and dynamics is None:
             raise ValueError(f"variant {variant!r} thinks and needs a world model")
@@ -233,6 +233,7 @@ class ThinkingSAC(SAC):
             self.r_optimizer = torch.optim.Adam(self.reward_model.parameters(), lr=lr)
         self.imagined_steps = 0
         self.prior = prior  # finetune/prior.py: the policy's action -> the env's (None: the same)
+        self.prior_weight = prior_weight
         self.think_dropout = think_dropout  # False: the world model thinks in eval mode (no dropout)
 
     # ------------------------------------------------------------ observation layout
@@ -328,15 +329,19 @@ class ThinkingSAC(SAC):
             return r + self.gamma * (1 - batch["done"]) * (torch.min(q1, q2) - self.alpha * logp2)
 
     def actor_objective(self, obs, link=None, history=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """min Q~(eps_t, a~) + eta(eps_t | E(g)) - alpha log pi(a~), per sample, and log pi.
+        """min Q~(eps_t, a~) + eta(eps_t | E(g)) - alpha log pi(a~), per sample, and log pi; with
+        prior_weight, less prior_weight x mean |value| x the mean squared mean action.
 
         eta(eps_t) does not depend on the action (it only shifts the reported loss);
         the imagined part carries the gradient through the world model into the action.
         """
-        a, logp, _ = self.actor.sample(obs)
+        a, logp, mean = self.actor.sample(obs)
         q1, q2 = self.values(obs, link, a, (self.qf1, self.qf2), history)
         eps, goal = self.split(obs)[:2]
-        return torch.min(q1, q2) + self.eta(eps, goal).detach() - self.alpha * logp, logp
+        value = torch.min(q1, q2) + self.eta(eps, goal).detach() - self.alpha * logp
+        if self.prior_weight:  # TD3+BC's term, the prior (a mean residual of 0) as the behaviour
+            value = value - self.prior_weight * value.abs().mean().detach() * mean.pow(2).mean(-1)
+        return value, logp
 
     def reward_step(self, batch) -> dict[str, float]:
         """Regress eta(eps_{t+1} | E(g)) on the real reward r_t."""

@@ -18,7 +18,8 @@ class FinetuneConfig(SACConfig):
               "lam": "[0, 1]", "softgpt_lr": "(0, 1]", "softgpt_batch_size": "[1, inf)", "threads": "[0, 1024]",
               "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]",
               "residual": "[0, 2]", "goal_cells": "[1, 64]", "relabel": "[0, 0.95]", "bc_steps": "[0, 1000000]",
-              "demo_ratio": "[0, 1]", "demo_decay": "[0, 1]"}
+              "demo_ratio": "[0, 1]", "demo_decay": "[0, 1]",
+              "prior_weight": "[0, 100]"}
     episodes: int = 10
     """Real training episodes."""
     variant: str = "full"
@@ -77,6 +78,12 @@ class FinetuneConfig(SACConfig):
     mean action starts at 0, so a residual policy starts as its prior, as residual RL does: Johannink
     et al. 2019). With the reader prior the program alone already scores near the ceiling on some
     tasks, and a random start moves the policy away from it."""
+    prior_weight: float = 0.0
+    """Weight of a penalty that keeps the policy's mean residual near 0, i.e. the policy near its prior:
+    TD3+BC's cloning term (Fujimoto & Gu 2021) with the prior as the behaviour, scaled by the critic's
+    mean |value| (TD3+BC's alpha = 2.5 is 0.4 here), so the actor leaves the prior only where the critic's
+    gain outweighs it. For a strong prior (the reader's) and a critic fitted on a few hundred real
+    steps. 0: none."""
     relabel: float = 0.0
     """Share of the replay buffer's rows that are relabelled (hindsight goals, Andrychowicz et al.
     2017): each real episode is also stored round(relabel / (1 - relabel)) more times (carried over
