@@ -8,8 +8,8 @@ ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.vid
                                      "finetune.reader_input": "moments", "finetune.relabel": 0.0,
                                      "finetune.prior": "default", "finetune.residual_init": "random",
                                      "pretrain.augment": "none", "finetune.demos": "", "finetune.bc_steps": 1000,
-                                     "finetune.demo_ratio": 0.5, "finetune.demo_decay": 0.97, "run.demos": (), "finetune.prior_weight": 0.0,
-                                     "run.beside": "",
+                                     "finetune.demo_ratio": 0.5, "finetune.demo_decay": 0.97, "run.demos": (),
+                                     "run.beside": "", "finetune.prior_weight": 0.0,
                                      **{f"plan.{k}": v for k, v in (
                                          ("samples", 64), ("iterations", 4), ("horizon", 8), ("elites", 8),
                                          ("temperature", 0.5), ("noise", 0.3), ("min_noise", 0.05),
