@@ -159,6 +159,15 @@ class DatasetWriter:
                 refs.append(EpisodeRef(pa, pb, name))
         return refs
 
+    def episode_attrs(self, ref: EpisodeRef) -> dict:
+        """The attributes of one complete episode, from its part or from the final file."""
+        for f in (self.parts / f"{ref.tool}__{ref.shape}__{ref.name}.h5", self.path):
+            if f.is_file():
+                with h5py.File(f, "r") as h:
+                    if ref.key in h:
+                        return dict(h[ref.key].attrs)
+        raise KeyError(f"{self.path}: no episode {ref.key}")
+
     def count(self, a: str, b: str) -> dict:
         """Episodes, steps and contact samples written for one cell."""
         if (a, b) not in self._counts:

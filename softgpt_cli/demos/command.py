@@ -50,7 +50,7 @@ def record(task, poses_path, args):
     sha = fmt.file_sha256(poses_path)
     writer = open_writer(args.output, t.name, recipe, args.seed, [], args.overwrite)
     try:
-        if any(json.loads(writer_attrs(writer, r)["source"]).get("sha256") == sha for r in writer.episodes()):
+        if any(json.loads(writer.episode_attrs(r).get("source", "{}")).get("sha256") == sha for r in writer.episodes()):
             log(f"{poses_path} is already in {args.output}")
         else:
             from softgpt_cli.sim.engine import init_taichi
@@ -66,17 +66,6 @@ def record(task, poses_path, args):
     finally:
         writer.close()
     click.echo(f"wrote {out}")
-
-
-def writer_attrs(writer, ref) -> dict:
-    """The attributes of an episode a writer holds (a part, or the finished file it continues)."""
-    import h5py
-    for f in (writer.parts / f"{ref.tool}__{ref.shape}__{ref.name}.h5", writer.path):
-        if f.is_file():
-            with h5py.File(f, "r") as h:
-                if ref.key in h:
-                    return dict(h[ref.key].attrs)
-    return {"source": "{}"}
 
 
 @demos.command("make")

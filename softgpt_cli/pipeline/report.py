@@ -187,8 +187,6 @@ def _world_model_on_policy(sums: dict) -> str:
     model trained on it (finetune's wm/* log columns), summed over episodes and seeds; and for the
     variants with a reward model, how far the H-step return thinking credits (open loop on the real
     poses) is from the real one (think/* columns, finetune.latent.return_gap); ``sums``: policy_sums."""
-    if not sums:
-        return "(no finetune log records it)"
     horizons = sorted({int(k.split("/")[1].split("step")[0]) for d in sums.values() for k in d if k.startswith("wm/")})
     head = "| task | variant | " + " | ".join(f"latent gain, {h} step{'s' * (h > 1)} (frames)" for h in horizons)
     head += " | H-step return: real, imagined, mean abs gap (reward model's share) (starts)"
@@ -564,6 +562,14 @@ How the crossing moves with the centred window (the table uses {cv.WINDOW}):
     paper = paper_against_here(curves, results, r.run.tasks, thr, sums=sums, H=r.finetune.think_horizon) \
         if r.run.tasks and results and not r.run.demos else ("(a demos study: section 4)" if r.run.demos
                                                              else NOTHING_EVALUATED)
+    on_policy = "" if not sums else f"""
+World model on the policy's own contact frames (a positive gain: better than persistence), and the
+H-step return thinking credits from each real state (open loop on the real tool poses: 2 eta on the
+imagined latents) against the real one (r + eta on the real latents), mean per start; the reward
+model's share is the gap with the real latents in place of the imagined ones:
+
+{_world_model_on_policy(sums)}
+"""
     text = f"""# SoftGPT run report: recipe `{r.name}`
 
 softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platform.machine()},
@@ -585,13 +591,7 @@ softgpt {__version__}, seed {pipe.seed}, device {pipe.device}, machine: {platfor
 ## 4. Learning curves
 
 {learning}
-
-World model on the policy's own contact frames (a positive gain: better than persistence), and the
-H-step return thinking credits from each real state (open loop on the real tool poses: 2 eta on the
-imagined latents) against the real one (r + eta on the real latents), mean per start; the reward
-model's share is the gap with the real latents in place of the imagined ones:
-
-{_world_model_on_policy(sums) if r.run.tasks else ""}
+{on_policy}
 {_levers(r.run.levers, r, curves, results) if r.run.tasks else ""}
 
 ## 5. Final metrics (test seeds disjoint from training; mean over test episodes and seeds)
