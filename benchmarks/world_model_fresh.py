@@ -6,7 +6,7 @@ with other seeds, or the data run's own graph file with ``--split test``) with `
 --world-model``'s own code (evaluate/world_model.py): per Table 1 cell, overall, and per quarter of
 each cell's episodes in recorded order (an explorer that has just begun against one that has
 learned). One JSON line per (model, file): its gains, the file's explore seeds and contact samples
-per cell, the machine's load. A (model, file, split) already in --out is skipped.
+per cell, the machine's load. A (model, file contents, split) already in --out is skipped.
 
     .venv/bin/python benchmarks/world_model_fresh.py --model shipped=shipped --model d4=runs/wm/d4.pt \\
         --data runs/fresh/s2_250.h5 --data runs/fresh/s2_60.h5 [--split all|test] \\
@@ -87,15 +87,16 @@ def main() -> None:
     from softgpt_cli.config import load_recipe
     from softgpt_cli.evaluate.world_model import evaluate_world_model
     from softgpt_cli.worldmodel.shipped import explore_seeds, world_model_path
-    done = {(r["label"], r["data_name"], r["split"], r["model_sha256"]) for r in read_lines(a.out)} \
+    done = {(r["label"], r["data_sha256"], r["split"], r["model_sha256"]) for r in read_lines(a.out)} \
         if a.out and a.out.exists() else set()
+    shas = {data: fmt.file_sha256(data) for data in a.data}  # a remade file of the same name is new data
     recipe = load_recipe(None, [])
     for spec in a.model:
         label, _, path = spec.partition("=")
         model = world_model_path(path or label)
         sha = fmt.file_sha256(model)
         for data in a.data:
-            if (label, data.name, a.split, sha) in done:
+            if (label, shas[data], a.split, sha) in done:
                 print(f"skip {label} on {data.name} ({a.split}): in {a.out}", file=sys.stderr)
                 continue
             t0 = time.perf_counter()

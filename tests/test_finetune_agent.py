@@ -418,3 +418,30 @@ def test_prior_weight_keeps_the_mean_action_near_the_prior():
             means[weight] = float(agent.actor.sample(obs)[2].mean())
     assert means[0.0] > 0.5, means  # plain SAC goes where the reward is
     assert 0 <= means[5.0] < 0.5 * means[0.0], means
+
+
+def test_critic_dropout_gives_droq_critics_that_train_and_resume():
+    """finetune.critic_dropout: both critics and their targets get dropout and layer norm (DroQ), drawn
+    afresh on every pass while training and off in eval mode; updates run, and the agent's state
+    (with the layer norms) loads into a fresh agent that then values actions the same."""
+    agent = ThinkingSAC(F, D, A, K, "sac", hidden=32, seed=0, buffer_size=1000, critic_dropout=0.2)
+    for q in (agent.qf1, agent.qf2, agent.qf1_target, agent.qf2_target):
+        kinds = [type(m).__name__ for m in q.net]
+        assert kinds.count("Dropout") == 2 and kinds.count("LayerNorm") == 2, kinds
+    plain = ThinkingSAC(F, D, A, K, "sac", hidden=32, seed=0, buffer_size=1000)
+    assert not any(isinstance(m, torch.nn.Dropout) for m in plain.qf1.net)
+    rng = np.random.default_rng(0)
+    for _ in range(64):
+        a = rng.uniform(-1, 1, A)
+        agent.buffer.add(rng.random(O), a, float(a.mean()), rng.random(O), 1.0, np.zeros(K), np.zeros(K))
+    losses = [agent.update(32)["losses/qf1"] for _ in range(60)]
+    assert np.mean(losses[-10:]) < np.mean(losses[:10]), losses
+    obs, act = torch.rand(16, O), torch.rand(16, A) * 2 - 1
+    with torch.no_grad():
+        assert not torch.allclose(agent.qf1(obs, act), agent.qf1(obs, act))  # dropout while training
+        agent.qf1.eval()
+        assert torch.equal(agent.qf1(obs, act), agent.qf1(obs, act))
+        again = ThinkingSAC(F, D, A, K, "sac", hidden=32, seed=1, buffer_size=1000, critic_dropout=0.2)
+        again.load_state_dict(agent.state_dict())
+        again.qf1.eval()
+        torch.testing.assert_close(again.qf1(obs, act), agent.qf1(obs, act))

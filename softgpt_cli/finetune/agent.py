@@ -207,17 +207,18 @@ class ThinkingSAC(SAC):
                  dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu",
                  horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None,
                  pooled: bool = False, prior=None, think_dropout: bool = True, goal_dim: int | None = None,
-                 zero_init: bool = False, prior_weight: float = 0.0):
+                 zero_init: bool = False, prior_weight: float = 0.0, critic_dropout: float = 0.0):
         """``goal_dim``: the goal input's size, None for E(g) (the latent's size, pooled like eps);
         ``zero_init``: the actor's last layer starts at zero (mean action 0: a residual policy starts
-        as its prior); ``prior_weight``: finetune.prior_weight (the actor's pull towards its prior)."""
+        as its prior); ``prior_weight``: finetune.prior_weight (the actor's pull towards its prior);
+        ``critic_dropout``: finetune.critic_dropout (DroQ's critics)."""
         self.variant = VARIANTS[variant]
         if self.variant.thinking and dynamics is None:
             raise ValueError(f"variant {variant!r} thinks and needs a world model")
         obs_dim = obs_dim_of(latent_dim, pose_dim, goal_dim)
         view = PooledObs(latent_dim, n_nodes, pose_dim, goal_dim) if pooled else None
         super().__init__(obs_dim, act_dim, hidden, lr, gamma, tau, buffer_size=1, seed=seed, device=device,
-                         alpha0=alpha0, target_entropy=target_entropy, view=view)
+                         alpha0=alpha0, target_entropy=target_entropy, view=view, critic_dropout=critic_dropout)
         self.horizon = horizon  # T: an imagined step advances t/T by 1/T
         self.buffer = LatentReplayBuffer(obs_dim, act_dim, n_nodes, buffer_size)
         if zero_init:

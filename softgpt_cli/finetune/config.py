@@ -19,7 +19,7 @@ class FinetuneConfig(SACConfig):
               "plain_updates_per_step": "[1, 1000]", "alpha0": "(0, 100]", "target_entropy": "[-100, 100]",
               "residual": "[0, 2]", "goal_cells": "[1, 64]", "relabel": "[0, 0.95]", "bc_steps": "[0, 1000000]",
               "demo_ratio": "[0, 1]", "demo_decay": "[0, 1]",
-              "prior_weight": "[0, 100]"}
+              "prior_weight": "[0, 100]", "critic_dropout": "[0, 0.5]"}
     episodes: int = 10
     """Real training episodes."""
     variant: str = "full"
@@ -84,6 +84,11 @@ class FinetuneConfig(SACConfig):
     mean |value| (TD3+BC's alpha = 2.5 is 0.4 here), so the actor leaves the prior only where the critic's
     gain outweighs it. For a strong prior (the reader's) and a critic fitted on a few hundred real
     steps. 0: none."""
+    critic_dropout: float = 0.0
+    """DroQ (Hiraoka et al. 2022): > 0 gives both critics (and their targets) dropout at this rate and
+    layer norm after each hidden layer, so they can take many more updates per real step
+    (plain_updates_per_step, updates_per_interval) without overfitting a few hundred transitions;
+    DroQ itself uses 0.01 with 20 updates per step. 0: plain SAC critics."""
     relabel: float = 0.0
     """Share of the replay buffer's rows that are relabelled (hindsight goals, Andrychowicz et al.
     2017): each real episode is also stored round(relabel / (1 - relabel)) more times (carried over

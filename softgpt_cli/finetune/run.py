@@ -203,7 +203,8 @@ class Finetuner:
                                  pooled=ft.policy_input == "pooled", prior=self.prior,
                                  think_dropout=ft.think_dropout,
                                  goal_dim=None if self.goal_input.is_embedding else self.goal_input.dim,
-                                 zero_init=ft.residual_init == "zero", prior_weight=ft.prior_weight)
+                                 zero_init=ft.residual_init == "zero", prior_weight=ft.prior_weight,
+                                 critic_dropout=ft.critic_dropout)
         self.demos = demos  # finetune.demos's demonstrations (demos/record.py read_demos), or None
         self.demo_record = {}  # what seeding with them gave (finetune/demos.py), kept in the checkpoint
         self.relabeller, self.relabel_credit = None, 0.0

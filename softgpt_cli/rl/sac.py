@@ -16,16 +16,22 @@ import torch.nn.functional as F
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
-def mlp(inp: int, out: int, hidden: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                         nn.Linear(hidden, out))
+def mlp(inp: int, out: int, hidden: int, dropout: float = 0.0) -> nn.Sequential:
+    """Two hidden ReLU layers; with ``dropout`` > 0 each hidden layer is Linear, Dropout, LayerNorm,
+    ReLU: DroQ's critic (Hiraoka et al. 2022), whose dropout acts as a small ensemble and keeps the
+    value estimates in check at a high update-to-data ratio."""
+    def hidden_layer(i):
+        extra = [nn.Dropout(dropout), nn.LayerNorm(hidden)] if dropout > 0 else []
+        return [nn.Linear(i, hidden), *extra, nn.ReLU()]
+    return nn.Sequential(*hidden_layer(inp), *hidden_layer(hidden), nn.Linear(hidden, out))
 
 
 class SoftQNetwork(nn.Module):
-    def __init__(self, obs_dim: int, act_dim: int, hidden: int, view: nn.Module | None = None):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int, view: nn.Module | None = None,
+                 dropout: float = 0.0):
         super().__init__()
         self.view = view or nn.Identity()  # what of the observation the network sees (no weights)
-        self.net = mlp(getattr(view, "out_dim", obs_dim) + act_dim, 1, hidden)
+        self.net = mlp(getattr(view, "out_dim", obs_dim) + act_dim, 1, hidden, dropout)
 
     def forward(self, obs, act):
         return self.net(torch.cat([self.view(obs), act], -1)).squeeze(-1)  # (B,)
@@ -103,15 +109,16 @@ class SAC:
     def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, lr: float = 3e-4,
                  gamma: float = 0.99, tau: float = 0.005, buffer_size: int = 100_000, seed: int = 0,
                  device: str = "cpu", alpha0: float = 1.0, target_entropy: float | None = None,
-                 view: nn.Module | None = None):
+                 view: nn.Module | None = None, critic_dropout: float = 0.0):
         """``view``: a weightless module mapping observations to what the networks see (with an
-        ``out_dim``), e.g. pooled latents; the buffer keeps whole observations."""
+        ``out_dim``), e.g. pooled latents; the buffer keeps whole observations. ``critic_dropout``:
+        > 0 gives the critics DroQ's dropout and layer norm (``mlp``)."""
         torch.manual_seed(seed)
         self.device = torch.device(device)
         self.gamma, self.tau = gamma, tau
         self.actor = Actor(obs_dim, act_dim, hidden, view).to(self.device)
-        self.qf1, self.qf2 = (SoftQNetwork(obs_dim, act_dim, hidden, view) for _ in range(2))
-        self.qf1_target, self.qf2_target = (SoftQNetwork(obs_dim, act_dim, hidden, view) for _ in range(2))
+        self.qf1, self.qf2, self.qf1_target, self.qf2_target = (
+            SoftQNetwork(obs_dim, act_dim, hidden, view, critic_dropout) for _ in range(4))
         self.qf1_target.load_state_dict(self.qf1.state_dict())
         self.qf2_target.load_state_dict(self.qf2.state_dict())
         for m in (self.qf1, self.qf2, self.qf1_target, self.qf2_target):
