@@ -1,0 +1,84 @@
+#!/usr/bin/env bash
+# Issue #36's levers for the shipped world model, each measured on the same fresh explorers
+# (docs/results/worldmodel/): one line that a later session reruns to continue after a stop.
+#
+#   bash scripts/wm-levers.sh [d4|valid|shards ...]     # default: all three
+#
+# 1. the data run (recipes/data.toml, seed 0) up to its skeletonise; its own pretrain is the shipped
+#    model's recipe, so the shipped model stands for it (the data run is not bit-identical run to run);
+# 2. fresh explorers started anew: seed 5 at 250 contact samples per cell (validation: the lever is
+#    chosen there, never on the test sets), seeds 2, 3, 4 at 250 and at 60 (test);
+# 3. the levers, each a 15,000-step pretrain on 1 thread (two run side by side on 2 cores):
+#    d4      pretrain.augment = "d4" (dough and tool turned and mirrored together);
+#    valid   early stopping on the seed-5 explorers (--valid), skeletonised with the run's model;
+#    shards  the same volume from 8 explorers started anew (explore --shard I/8 at scale 0.35 / 8,
+#            seed 6), merged, skeletonised with the run's skeleton model;
+# 4. benchmarks/world_model_fresh.py: each model (and the shipped one) on the validation set, the
+#    six test sets and the data run's test split, into docs/results/worldmodel/fresh.jsonl.
+# Every step resumes; about 3 h on a quiet 2-core machine for all three levers.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+S="${SOFTGPT:-.venv/bin/softgpt}"
+P="${PYTHON:-.venv/bin/python}"
+LEVERS=("${@:-d4 valid shards}")
+read -r -a LEVERS <<< "${LEVERS[*]}"
+mkdir -p runs/fresh runs/wm runs/shards
+
+data_until_skeletonise() {
+  # the run's stages, explore and skeletonise, without its pretrain
+  "$S" explore --all --recipe recipes/data.toml --quiet -o runs/data/data/interaction.h5
+  "$S" skeletonise runs/data/data/interaction.h5 --recipe recipes/data.toml --quiet -o runs/data/data/graphs.h5
+}
+
+fresh() {
+  for f in 5_250 2_250 3_250 4_250 2_60 3_60 4_60; do
+    "$S" explore --all --samples "${f#*_}" --seed "${f%_*}" --recipe recipes/data.toml --envs 1 --quiet \
+      -o "runs/fresh/s$f.h5"
+  done
+}
+
+shards() {
+  local parts=()
+  for i in 0 1 2 3 4 5 6 7; do
+    "$S" explore --all --scale 0.04375 --shard "$i/8" --seed 6 --recipe recipes/data.toml --quiet \
+      -o "runs/shards/shard$i.h5"
+    parts+=("runs/shards/shard$i.h5")
+  done
+  [ -f runs/shards/interaction.h5 ] || "$S" dataset merge "${parts[@]}" -o runs/shards/interaction.h5
+  "$S" skeletonise runs/shards/interaction.h5 --model runs/data/data/graphs.skel.pt --recipe recipes/data.toml \
+    --quiet -o runs/shards/graphs.h5
+}
+
+pretrain_lever() {
+  case "$1" in
+    d4) "$S" pretrain runs/data/data/graphs.h5 --recipe recipes/data.toml --set pretrain.augment=d4 --quiet \
+          -o runs/wm/d4.pt ;;
+    valid) "$S" skeletonise runs/fresh/s5_250.h5 --model runs/data/data/graphs.skel.pt --recipe recipes/data.toml \
+             --quiet -o runs/fresh/g_s5_250.h5
+           "$S" pretrain runs/data/data/graphs.h5 --recipe recipes/data.toml --valid runs/fresh/g_s5_250.h5 --quiet \
+             -o runs/wm/valid.pt ;;
+    shards) shards
+            "$S" pretrain runs/shards/graphs.h5 --recipe recipes/data.toml --quiet -o runs/wm/shards.pt ;;
+    *) echo "unknown lever $1 (d4, valid or shards)" >&2; exit 2 ;;
+  esac
+}
+
+measure() {  # LABEL=PATH on validation, the test sets, and the data run's test split
+  local sets=()
+  for f in s2_250 s3_250 s4_250 s2_60 s3_60 s4_60; do sets+=(--data "runs/fresh/$f.h5"); done
+  "$P" benchmarks/world_model_fresh.py --model "$1" --data runs/fresh/s5_250.h5 --out docs/results/worldmodel/fresh.jsonl
+  "$P" benchmarks/world_model_fresh.py --model "$1" "${sets[@]}" --out docs/results/worldmodel/fresh.jsonl
+  "$P" benchmarks/world_model_fresh.py --model "$1" --data runs/data/data/graphs.h5 --split test \
+    --out docs/results/worldmodel/fresh.jsonl
+}
+
+data_until_skeletonise
+fresh
+measure shipped=shipped
+# two levers at a time, one thread each
+for ((i = 0; i < ${#LEVERS[@]}; i += 2)); do
+  pids=()
+  for l in "${LEVERS[@]:i:2}"; do (pretrain_lever "$l" && measure "$l=runs/wm/$l.pt") & pids+=($!); done
+  for p in "${pids[@]}"; do wait "$p"; done
+done
+"$P" benchmarks/world_model_fresh.py --report docs/results/worldmodel/fresh.jsonl
