@@ -2,25 +2,30 @@
 # Issue #36's levers for the shipped world model, each measured on the same fresh explorers
 # (docs/results/worldmodel/): one line that a later session reruns to continue after a stop.
 #
-#   bash scripts/wm-levers.sh [d4|valid|shards ...]     # default: all three
+#   bash scripts/wm-levers.sh [retrained|d4|valid|shards ...]     # default: all four
 #
-# 1. the data run (recipes/data.toml, seed 0) up to its skeletonise; its own pretrain is the shipped
-#    model's recipe, so the shipped model stands for it (the data run is not bit-identical run to run);
+# 1. the data run (recipes/data.toml, seed 0) up to its skeletonise; the data run is not bit-identical
+#    run to run (its learner thread), so the baseline is retrained on this draw (lever "retrained",
+#    the shipped model's recipe) and the shipped model is measured beside it;
 # 2. fresh explorers started anew: seed 5 at 250 contact samples per cell (validation: the lever is
 #    chosen there, never on the test sets), seeds 2, 3, 4 at 250 and at 60 (test);
-# 3. the levers, each a 15,000-step pretrain on 1 thread (two run side by side on 2 cores):
+# 3. the levers, each a 15,000-step pretrain on 1 thread (WM_JOBS at a time, default 2), beside the
+#    test explorers:
+#    retrained  the shipped model's recipe on this data run;
 #    d4      pretrain.augment = "d4" (dough and tool turned and mirrored together);
 #    valid   early stopping on the seed-5 explorers (--valid), skeletonised with the run's model;
 #    shards  the same volume from 8 explorers started anew (explore --shard I/8 at scale 0.35 / 8,
 #            seed 6), merged, skeletonised with the run's skeleton model;
 # 4. benchmarks/world_model_fresh.py: each model (and the shipped one) on the validation set, the
 #    six test sets and the data run's test split, into docs/results/worldmodel/fresh.jsonl.
-# Every step resumes; about 3 h on a quiet 2-core machine for all three levers.
+# Every step resumes; retrained, d4 and valid take about 2 h on a quiet 2-core machine; shards about
+# 1.5 h more.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 S="${SOFTGPT:-.venv/bin/softgpt}"
 P="${PYTHON:-.venv/bin/python}"
-LEVERS=("${@:-d4 valid shards}")
+LEVERS=("${@:-retrained d4 valid shards}")
+JOBS="${WM_JOBS:-2}"
 read -r -a LEVERS <<< "${LEVERS[*]}"
 mkdir -p runs/fresh runs/wm runs/shards
 
@@ -30,8 +35,8 @@ data_until_skeletonise() {
   "$S" skeletonise runs/data/data/interaction.h5 --recipe recipes/data.toml --quiet -o runs/data/data/graphs.h5
 }
 
-fresh() {
-  for f in 5_250 2_250 3_250 4_250 2_60 3_60 4_60; do
+fresh() {  # fresh SEED_SAMPLES ...
+  for f in "$@"; do
     "$S" explore --all --samples "${f#*_}" --seed "${f%_*}" --recipe recipes/data.toml --envs 1 --quiet \
       -o "runs/fresh/s$f.h5"
   done
@@ -51,6 +56,7 @@ shards() {
 
 pretrain_lever() {
   case "$1" in
+    retrained) "$S" pretrain runs/data/data/graphs.h5 --recipe recipes/data.toml --quiet -o runs/wm/retrained.pt ;;
     d4) "$S" pretrain runs/data/data/graphs.h5 --recipe recipes/data.toml --set pretrain.augment=d4 --quiet \
           -o runs/wm/d4.pt ;;
     valid) "$S" skeletonise runs/fresh/s5_250.h5 --model runs/data/data/graphs.skel.pt --recipe recipes/data.toml \
@@ -59,7 +65,7 @@ pretrain_lever() {
              -o runs/wm/valid.pt ;;
     shards) shards
             "$S" pretrain runs/shards/graphs.h5 --recipe recipes/data.toml --quiet -o runs/wm/shards.pt ;;
-    *) echo "unknown lever $1 (d4, valid or shards)" >&2; exit 2 ;;
+    *) echo "unknown lever $1 (retrained, d4, valid or shards)" >&2; exit 2 ;;
   esac
 }
 
@@ -72,13 +78,18 @@ measure() {  # LABEL=PATH on validation, the test sets, and the data run's test 
     --out docs/results/worldmodel/fresh.jsonl
 }
 
-data_until_skeletonise
-fresh
-measure shipped=shipped
-# two levers at a time, one thread each
-for ((i = 0; i < ${#LEVERS[@]}; i += 2)); do
-  pids=()
-  for l in "${LEVERS[@]:i:2}"; do (pretrain_lever "$l" && measure "$l=runs/wm/$l.pt") & pids+=($!); done
-  for p in "${pids[@]}"; do wait "$p"; done
+# the data run beside the validation explorers; then the levers beside the test explorers
+data_until_skeletonise & d=$!
+fresh 5_250
+wait "$d"
+fresh 2_250 3_250 4_250 2_60 3_60 4_60 & f=$!
+pids=()
+for l in "${LEVERS[@]}"; do
+  while [ "$(jobs -rp | wc -l)" -gt "$JOBS" ]; do sleep 20; done
+  pretrain_lever "$l" & pids+=($!)
 done
+for p in "${pids[@]}"; do wait "$p"; done
+wait "$f"
+measure shipped=shipped
+for l in "${LEVERS[@]}"; do measure "$l=runs/wm/$l.pt"; done
 "$P" benchmarks/world_model_fresh.py --report docs/results/worldmodel/fresh.jsonl
