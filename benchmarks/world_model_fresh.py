@@ -33,13 +33,42 @@ def _pct(v) -> str:
     return "n/a" if v is None else f"{100 * v:+.1f}%"
 
 
+def _kind(r: dict, validation: str) -> str:
+    """Which group a line's file belongs to in the summary: validation, the data run's test split,
+    or fresh test explorers by contact steps per cell."""
+    if r["data_name"] == validation:
+        return f"validation: {validation}"
+    if r["split"] == "test":
+        return f"test split of {r['data_name']}"
+    return f"fresh test, {min(m['frames/1step'] for m in r['cells'].values())} per cell"
+
+
+def summary(lines: list[dict], validation: str = "s5_250.h5") -> str:
+    """Markdown: each model's overall gains averaged over the files of each group (_kind), on the
+    latest draw of every file (the data sha256 of the file's last line): a model measured on an
+    older draw of a file is left out of that file's group."""
+    keyed = {(r["label"], r["data_name"], r["split"]): r for r in lines}
+    latest = {(r["data_name"], r["split"]): r["data_sha256"] for r in lines}
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for (label, name, split), r in keyed.items():
+        if r["data_sha256"] == latest[(name, split)]:
+            groups.setdefault((_kind(r, validation), label), []).append(r)
+    out = ["| data | model | files | " + " | ".join(g.replace("_gain", "") for g in GAINS) + " |",
+           "|---" * (3 + len(GAINS)) + "|"]
+    for (kind, label), rs in sorted(groups.items()):
+        out.append(f"| {kind} | {label} | {len(rs)} | " + " | ".join(
+            _pct(sum(r["overall"][g] for r in rs) / len(rs)) for g in GAINS) + " |")
+    return "\n".join(out)
+
+
 def report(lines: list[dict]) -> str:
-    """Markdown: per file, each model's overall gains; then each model's gains per quarter of the
-    cells' recorded episodes; then per cell, latent 1-step gain of each model."""
+    """Markdown: the summary by group of files; per file, each model's overall gains; then each model's
+    gains per quarter of the cells' recorded episodes; then per cell, latent 1-step gain of each model."""
     keyed = {(r["label"], r["data_name"], r["split"]): r for r in lines}  # the last line counts
     files = sorted({(k[1], k[2]) for k in keyed})
     labels = sorted({k[0] for k in keyed})
-    out = ["| data | split | explore seed | contact steps per cell | model | " + " | ".join(
+    out = ["Mean over the files of each group (the latest draw of each file):", "", summary(lines), "",
+           "| data | split | explore seed | contact steps per cell | model | " + " | ".join(
         g.replace("_gain", "") for g in GAINS) + " |", "|---" * (5 + len(GAINS)) + "|"]
     for name, split in files:
         for label in labels:
