@@ -126,3 +126,26 @@ def test_interaction_file_without_a_skeleton_model_to_find(tmp_path):
     write_interaction(data)
     out = tmp_path / "out"
     one_error(run("evaluate", "--world-model", model, data, "-o", out), out, "--skeleton-model")
+
+
+def test_test_split_is_the_files_own_held_out_episodes_whatever_else_the_model_saw(files, tmp_path):
+    """--split test measures on the graph file's own seeded test split: the same episodes for every
+    model, and never an episode the model trained on, even when it was pre-trained on a second file
+    of the same name (whose test episodes' keys are the same strings)."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.evaluate.world_model import evaluate_world_model
+    from softgpt_cli.worldmodel.train import pretrain, test_split
+
+    model, graphs, skel = files
+    other = write_graphs(tmp_path / "b" / "graphs.h5", [skel], CELLS, episodes=8, attrs={"split_seed": 7})
+    with fmt.open_dataset(graphs) as a, fmt.open_dataset(other) as b:
+        held, held_other = test_split(a, 0.2), test_split(b, 0.2)
+        assert held_other - held and held_other - held <= {r.key for r in a.episodes()}  # keys that collide
+    both = tmp_path / "both.pt"
+    pretrain([graphs, other], both, load_recipe(None, MICRO), seed=0)
+    recipe = load_recipe(None, [])
+    for m in (model, both):  # trained on the file alone, and on it beside the other
+        assert evaluate_world_model(m, graphs, None, recipe, split="test")["episodes"] == len(held)
+    untrained = tmp_path / "elsewhere.pt"  # a model pre-trained on the other file only: the same episodes
+    pretrain([other], untrained, load_recipe(None, MICRO), seed=0)
+    assert evaluate_world_model(untrained, graphs, None, recipe, split="test")["episodes"] == len(held)

@@ -30,13 +30,41 @@ QUARTERS = 4
 has learned (issue #36)."""
 
 SPLITS = ("all", "test")
-"""Which episodes of the file: every one, or only those the model's checkpoint holds out as its test split."""
+"""Which episodes of the file: every one, or only the graph file's own seeded test split (_test_split)."""
+
+
+def _test_split(ds, data_path: Path, model_path: Path, ckpt: dict) -> set[str]:
+    """The graph file's own seeded test episodes (worldmodel/train.py test_split, at the model's
+    pretrain.test_fraction): held out by every pretrain on the file, so the same episodes whichever
+    model is measured, and data a model never trained on when it was pre-trained on other files.
+    Keys are not matched by file name: two inputs of one name (runs/a/graphs.h5, runs/b/graphs.h5)
+    would mix their test episodes."""
+    import json
+
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.config import recipe_from_dict
+    from softgpt_cli.worldmodel.train import test_split
+    if ds.kind != "graph":
+        raise UserError(f"--split test is for a graph file (its seeded test split); {str(data_path)!r} is an "
+                        f"{ds.kind} file")
+    recipe = ckpt.get("recipe")
+    recipe = json.loads(recipe) if isinstance(recipe, str) else recipe or {}
+    keep = test_split(ds, recipe_from_dict(recipe).pretrain.test_fraction)
+    sha = fmt.file_sha256(data_path)
+    if any(h.get("sha256") == sha and h.get("role") != "valid" for h in ckpt.get("dataset_hashes") or []):
+        held = {k.partition(":")[2] for k in ckpt.get("test_episodes", [])}
+        if not keep <= held:  # pre-trained on this file with another test_fraction: some were trained on
+            raise UserError(f"{str(model_path)!r} was pre-trained on {str(data_path)!r} with another test split "
+                            f"({len(keep - held)} of the file's {len(keep)} test episodes were trained on)")
+    if not keep:
+        raise UserError(f"{str(data_path)!r} has no test episodes (too few episodes for a test split)")
+    return keep
 
 
 def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path | None, recipe, seed: int = 0,
                          device: str = "cpu", skeleton_path: Path | None = None, split: str = "all") -> dict:
     """Evaluate the SoftGPT at ``model_path`` on the episodes of ``data_path`` (``split``: all of
-    them, or the model's own test episodes of that file); write ``out_dir/world_model.json``
+    them, or the graph file's own seeded test split, _test_split); write ``out_dir/world_model.json``
     (unless None) and return what it holds. Every input is checked before anything is written."""
     import torch
 
@@ -61,11 +89,7 @@ def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path | None
         skeleton = _skeleton_model(model_path, ckpt, skeleton_path, model, device) if ds.kind == "interaction" else None
         keep = None
         if split == "test":
-            held_out = set(ckpt.get("test_episodes", []))
-            keep = {r.key for r in ds.episodes() if f"{Path(data_path).name}:{r.key}" in held_out}
-            if not keep:
-                raise UserError(f"{str(data_path)!r} holds none of the test episodes of {str(model_path)!r}; "
-                                f"--split test is for the graph file the model was pre-trained on")
+            keep = _test_split(ds, data_path, model_path, ckpt)
         cells = _read_cells(ds, model, skeleton, recipe.skeleton.batch_frames, device, keep)
         kind = ds.kind
     quarters = {(cell, q): eps[q * len(eps) // QUARTERS:(q + 1) * len(eps) // QUARTERS]

@@ -112,8 +112,8 @@ files themselves.
 
 - Recipe `{r.name}` (`recipes/{r.name}.toml`), seed {meta.get('run_config', {}).get('seed', '?')}, softgpt
   {meta.get('softgpt_version', '?')}, git commit `{(meta.get('data', {}).get('git_commit') or '?')[:12]}`.
-- Data volume: explore.scale = {r.explore.scale} of the paper's Table 1, {contact:,} contact samples
-  (Table 1: 57,366). {_volume_note(r.explore.scale)}
+- Data volume: {contact:,} contact samples, {contact / 57366:.2f} of the paper's Table 1 (57,366), from
+  {_sources(meta.get('data', {}).get('sources'), r.explore.scale)} {_volume_note(contact / 57366)}
 - Pre-trained {m.get('best_step', '?')} of {r.pretrain.steps:,} steps kept (best validation step; validation
   1-step latent error {m.get('valid/latent_1step_vs_persistence', float('nan')):.3f} x persistence),
   window {window} steps, {params.get('softgpt.safetensors', 0):,} parameters.
@@ -138,6 +138,7 @@ latents) and skeleton space (decoded 30-point skeletons against the next frames'
 ### Test split of its own data ({'n/a' if not test else f"{test['episodes']} episodes"})
 
 {figures_table(test) if test else '(not measured)'}
+{_other_tests(ev.get('tests') or [])}
 
 ### Fresh data it never saw ({_fresh_count(fresh)})
 
@@ -147,8 +148,9 @@ latents) and skeleton space (decoded 30-point skeletons against the next frames'
 
     {REMAKE}
 
-runs the data recipe, explores the fresh data with other seeds, and exports both models with
-this card (`softgpt export-model runs/data/models/softgpt.pt --fresh FILE ... -o models`).
+explores the training data (the script's header says how), pre-trains, explores the fresh data with
+other seeds, and exports both models with this card (`softgpt export-model CHECKPOINT --fresh FILE ...
+-o models`).
 
 ## Not valid for
 
@@ -163,12 +165,33 @@ this card (`softgpt export-model runs/data/models/softgpt.pt --fresh FILE ... -o
     return atomic_write(Path(out_dir) / "README.md", text)
 
 
+def _sources(sources, scale: float) -> str:
+    """The graph files it was trained on, each with its explorers' seeds and size (one: the data recipe's
+    explore.scale)."""
+    if not sources or len(sources) == 1:
+        return f"the data recipe's explorers (explore.scale = {scale})."
+    return "; ".join(f"`{s['path']}` (explore seeds {', '.join(map(str, s['explore_seeds']))}: {s['episodes']:,} "
+                     f"episodes, {s['contact']:,} contact samples)" for s in sources) + "."
+
+
 def _volume_note(scale: float) -> str:
     if scale >= 1:
         return ""
     return ("Not the full volume (scale 1.0): a data run takes about an hour per 0.35 on this 2-core "
             "machine, and the full one did not fit one working session; what the extra volume would buy "
             "is not measured.")
+
+
+def _other_tests(tests: list[dict]) -> str:
+    """The test splits of the other graph files it was trained on, one overall row each."""
+    if len(tests) < 2:
+        return ""
+    head = "| graph file | episodes | " + " | ".join(h for _, h in COLUMNS) + " |"
+    rows = [head, "|---" * (len(COLUMNS) + 2) + "|"]
+    for t in tests:
+        rows.append(f"| `{t['data']}` | {t['episodes']} | " + " | ".join(
+            str(t['overall'][k]) if k.startswith("frames") else _gain(t['overall'][k]) for k, _ in COLUMNS) + " |")
+    return "\nThe test split of each graph file it was trained on (the table above is the first's):\n\n" + "\n".join(rows) + "\n"
 
 
 def _fresh_count(fresh: list[dict]) -> str:

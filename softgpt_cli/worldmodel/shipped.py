@@ -143,16 +143,27 @@ def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None =
     out_dir.mkdir(parents=True, exist_ok=True)
 
     skel_out, _ = write_weights({**skel, "source": fmt.parent_record([skel_path])[0]}, out_dir / SKELETON_FILE)
-    with fmt.open_dataset(graphs[0], "graph") as ds:
-        composition = ds.composition()
-        data = {"graphs": fmt.parent_record(graphs), "git_commit": ds.attrs.get("git_commit"),
-                "composition": {f"{t}/{s}": c for (t, s), c in composition.items()}}
+    composition: dict = {}  # summed over the graph files it was trained on
+    sources = []
+    for g in graphs:
+        with fmt.open_dataset(g, "graph") as ds:
+            mine = ds.composition()
+            if g == graphs[0]:
+                commit = ds.attrs.get("git_commit")
+        for cell, c in mine.items():
+            composition[cell] = {k: composition.get(cell, {}).get(k, 0) + v for k, v in c.items()}
+        sources.append({"path": str(g), "explore_seeds": sorted(explore_seeds([g])),
+                        "contact": sum(c["contact"] for c in mine.values()),
+                        "episodes": sum(c["episodes"] for c in mine.values())})
+    data = {"graphs": fmt.parent_record(graphs), "git_commit": commit, "sources": sources,
+            "composition": {f"{t}/{s}": c for (t, s), c in composition.items()}}
     meta = {**ckpt, "sim": sim, "data": data, "skeleton_model": skel_out.name,
             "skeleton_model_sha256": fmt.file_sha256(skel_out), "source": fmt.parent_record([model_path])[0]}
     model_out, json_out = write_weights(meta, out_dir / SOFTGPT_FILE)
 
     # measured on the shipped files, as a user loads them; then recorded beside the weights
-    evaluation = {"test": evaluate_world_model(model_out, graphs[0], None, recipe, seed, device, split="test")}
+    tests = [evaluate_world_model(model_out, g, None, recipe, seed, device, split="test") for g in graphs]
+    evaluation = {"test": tests[0], **({"tests": tests} if len(tests) > 1 else {})}  # each file's own test split
     if fresh:
         evaluation["fresh"] = [{**evaluate_world_model(model_out, f, None, recipe, seed, device),
                                 "data_recipe_seed": seeds} for f, seeds in zip(fresh, fresh_seeds)]
