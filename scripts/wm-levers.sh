@@ -2,7 +2,7 @@
 # Issue #36's levers for the shipped world model, each measured on the same fresh explorers
 # (docs/results/worldmodel/): one line that a later session reruns to continue after a stop.
 #
-#   bash scripts/wm-levers.sh [retrained|d4|valid|shards ...]     # default: all four
+#   bash scripts/wm-levers.sh [retrained|d4|valid|shards|more ...]     # default: all five
 #
 # 1. the data run (recipes/data.toml, seed 0) up to its skeletonise; the data run is not bit-identical
 #    run to run (its learner thread), so the baseline is retrained on this draw (lever "retrained",
@@ -16,15 +16,15 @@
 #    valid   early stopping on the seed-5 explorers (--valid), skeletonised with the run's model;
 #    shards  the same volume from 8 explorers started anew (explore --shard I/8 at scale 0.35 / 8,
 #            seed 6), merged, skeletonised with the run's skeleton model;
+#    more    the data run and the shards together (twice the volume): the shipped model since 2026-12-24;
 # 4. benchmarks/world_model_fresh.py: each model (and the shipped one) on the validation set, the
 #    six test sets and the data run's test split, into docs/results/worldmodel/fresh.jsonl.
-# Every step resumes; retrained, d4 and valid take about 2 h on a quiet 2-core machine; shards about
-# 1.5 h more.
+# Every step resumes; all five took 2 h 10 min on this 2-core machine (2026-12-24), mostly beside each other.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 S="${SOFTGPT:-.venv/bin/softgpt}"
 P="${PYTHON:-.venv/bin/python}"
-LEVERS=("${@:-retrained d4 valid shards}")
+LEVERS=("${@:-retrained d4 valid shards more}")
 JOBS="${WM_JOBS:-2}"
 read -r -a LEVERS <<< "${LEVERS[*]}"
 mkdir -p runs/fresh runs/wm runs/shards
@@ -42,7 +42,9 @@ fresh() {  # fresh SEED_SAMPLES ...
   done
 }
 
-shards() {
+shards() {  # one at a time (the shards and more levers both need them): the second waits, then resumes
+  (
+  flock 9
   local parts=()
   for i in 0 1 2 3 4 5 6 7; do
     "$S" explore --all --scale 0.04375 --shard "$i/8" --seed 6 --recipe recipes/data.toml --quiet \
@@ -52,6 +54,7 @@ shards() {
   [ -f runs/shards/interaction.h5 ] || "$S" dataset merge "${parts[@]}" -o runs/shards/interaction.h5
   "$S" skeletonise runs/shards/interaction.h5 --model runs/data/data/graphs.skel.pt --recipe recipes/data.toml \
     --quiet -o runs/shards/graphs.h5
+  ) 9>runs/shards/.make.lock
 }
 
 pretrain_lever() {
@@ -65,7 +68,10 @@ pretrain_lever() {
              -o runs/wm/valid.pt ;;
     shards) shards
             "$S" pretrain runs/shards/graphs.h5 --recipe recipes/data.toml --quiet -o runs/wm/shards.pt ;;
-    *) echo "unknown lever $1 (retrained, d4, valid or shards)" >&2; exit 2 ;;
+    more) shards
+          "$S" pretrain runs/data/data/graphs.h5 runs/shards/graphs.h5 --recipe recipes/data.toml --quiet \
+            -o runs/wm/more.pt ;;
+    *) echo "unknown lever $1 (retrained, d4, valid, shards or more)" >&2; exit 2 ;;
   esac
 }
 
