@@ -134,12 +134,12 @@ def test_test_split_is_the_files_own_held_out_episodes_whatever_else_the_model_s
     of the same name (whose test episodes' keys are the same strings)."""
     from softgpt_cli.config import load_recipe
     from softgpt_cli.evaluate.world_model import evaluate_world_model
-    from softgpt_cli.worldmodel.train import pretrain, test_split
+    from softgpt_cli.worldmodel.train import pretrain
 
     model, graphs, skel = files
     other = write_graphs(tmp_path / "b" / "graphs.h5", [skel], CELLS, episodes=8, attrs={"split_seed": 7})
     with fmt.open_dataset(graphs) as a, fmt.open_dataset(other) as b:
-        held, held_other = test_split(a, 0.2), test_split(b, 0.2)
+        held, held_other = fmt.test_split(a, 0.2), fmt.test_split(b, 0.2)
         assert held_other - held and held_other - held <= {r.key for r in a.episodes()}  # keys that collide
     both = tmp_path / "both.pt"
     pretrain([graphs, other], both, load_recipe(None, MICRO), seed=0)

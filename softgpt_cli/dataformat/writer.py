@@ -310,3 +310,11 @@ def split_episodes(keys: list[str], valid_fraction: float, seed: int) -> list[st
     n_valid = max(1, int(round(valid_fraction * len(keys))))
     rng = np.random.default_rng(seed)
     return sorted(keys[i] for i in rng.choice(len(keys), n_valid, replace=False))
+
+
+def test_split(ds, test_fraction: float) -> set[str]:
+    """The keys of an open graph file's own seeded test episodes (its ``split_seed``): what every
+    pretrain on the file holds out, whatever else it is given, and what ``evaluate --world-model
+    --split test`` measures on."""
+    seed = int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))
+    return set(split_episodes([r.key for r in ds.episodes()], test_fraction, seed))

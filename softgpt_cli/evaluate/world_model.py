@@ -34,7 +34,7 @@ SPLITS = ("all", "test")
 
 
 def _test_split(ds, data_path: Path, model_path: Path, ckpt: dict) -> set[str]:
-    """The graph file's own seeded test episodes (worldmodel/train.py test_split, at the model's
+    """The graph file's own seeded test episodes (``dataformat.test_split``, at the model's
     pretrain.test_fraction): held out by every pretrain on the file, so the same episodes whichever
     model is measured, and data a model never trained on when it was pre-trained on other files.
     Keys are not matched by file name: two inputs of one name (runs/a/graphs.h5, runs/b/graphs.h5)
@@ -43,13 +43,12 @@ def _test_split(ds, data_path: Path, model_path: Path, ckpt: dict) -> set[str]:
 
     from softgpt_cli import dataformat as fmt
     from softgpt_cli.config import recipe_from_dict
-    from softgpt_cli.worldmodel.train import test_split
     if ds.kind != "graph":
         raise UserError(f"--split test is for a graph file (its seeded test split); {str(data_path)!r} is an "
                         f"{ds.kind} file")
     recipe = ckpt.get("recipe")
     recipe = json.loads(recipe) if isinstance(recipe, str) else recipe or {}
-    keep = test_split(ds, recipe_from_dict(recipe).pretrain.test_fraction)
+    keep = fmt.test_split(ds, recipe_from_dict(recipe).pretrain.test_fraction)
     sha = fmt.file_sha256(data_path)
     if any(h.get("sha256") == sha and h.get("role") != "valid" for h in ckpt.get("dataset_hashes") or []):
         held = {k.partition(":")[2] for k in ckpt.get("test_episodes", [])}

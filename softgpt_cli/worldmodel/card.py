@@ -191,7 +191,8 @@ def _other_tests(tests: list[dict]) -> str:
     for t in tests:
         rows.append(f"| `{t['data']}` | {t['episodes']} | " + " | ".join(
             str(t['overall'][k]) if k.startswith("frames") else _gain(t['overall'][k]) for k, _ in COLUMNS) + " |")
-    return "\nThe test split of each graph file it was trained on (the table above is the first's):\n\n" + "\n".join(rows) + "\n"
+    return ("\nThe test split of each graph file it was trained on (the table above is the first's):\n\n"
+            + "\n".join(rows) + "\n")
 
 
 def _fresh_count(fresh: list[dict]) -> str:
@@ -226,4 +227,26 @@ def _fresh_text(fresh: list[dict]) -> str:
     targets = "\n".join(f"File {i + 1}:\n\n" + "\n".join(target_lines(r)) + "\n" for i, r in enumerate(fresh))
     return (f"No episode of the training data came from these explorers:\n\n{files}\n\nOverall, per file:\n\n"
             + "\n".join(rows) + "\n\nPer cell, latent / skeleton 1-step gain:\n\n" + "\n".join(by_cell)
-            + f"\n\nTargets on fresh data:\n\n{targets}")
+            + f"\n\nTargets on fresh data:\n\n{targets}" + _why(fresh))
+
+
+def _why(fresh: list[dict]) -> str:
+    """Where the fresh-data gains come from: each file's cells cut into four runs of episodes in the
+    order the explorer recorded them, latent 1-step gain and persistence's error (the dough's change
+    per step) from the first run to the last. An explorer that has just begun mostly grazes the dough."""
+    rows, earlier = [], 0
+    for i, r in enumerate(fresh):
+        q = r.get("by_quarter") or []
+        if len(q) == 4 and all(x.get("latent/1step_persistence") is not None and x.get("latent/1step_gain") is not None
+                               for x in q):
+            earlier += q[0]["latent/1step_gain"] < q[3]["latent/1step_gain"]
+            rows.append(f"| {i + 1} | " + " | ".join(
+                f"{_gain(x['latent/1step_gain'])} ({x['latent/1step_persistence']:.3f})" for x in q) + " |")
+    if not rows:
+        return ""
+    return (f"\nWhy: the model does worst on the steps of explorers that have just begun (the first quarter of "
+            f"each cell's episodes below the last on {earlier} of {len(rows)} files), which mostly graze the dough; "
+            f"docs/results/worldmodel/ measures the levers against it. Latent 1-step gain per quarter of each "
+            "cell's episodes in recorded order (persistence's 1-step latent error, the change per step):\n\n"
+            "| file | quarter 1 | quarter 2 | quarter 3 | quarter 4 |\n"
+            "|---|---|---|---|---|\n" + "\n".join(rows) + "\n")

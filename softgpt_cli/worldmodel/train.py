@@ -92,7 +92,7 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
         with fmt.open_dataset(path, "graph") as ds:
             refs = ds.episodes()
             seed = int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))
-            test = test_split(ds, test_fraction)
+            test = fmt.test_split(ds, test_fraction)
             rest = [r.key for r in refs if r.key not in test]
             valid = set(fmt.split_episodes(rest, valid_fraction / max(1e-9, 1 - test_fraction), seed + 1))
             for ref in refs:
@@ -124,15 +124,6 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
             {"dataset_hashes": hashes, "valid_episodes": keys["valid"], "test_episodes": keys["test"],
              "evaluated_episodes": {name: [keys[name][i] for i in pick[name]] for name in ("valid", "test")},
              "n_object_nodes": K.pop()})
-
-
-def test_split(ds, test_fraction: float) -> set[str]:
-    """The keys of a graph file's own seeded test episodes (its ``split_seed``): what every pretrain on
-    the file holds out, whatever else it is given, and what ``evaluate --world-model --split test``
-    measures on."""
-    from softgpt_cli import dataformat as fmt
-    seed = int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))
-    return set(fmt.split_episodes([r.key for r in ds.episodes()], test_fraction, seed))
 
 
 def _episode(ds, ref) -> dict:
