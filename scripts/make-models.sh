@@ -12,23 +12,11 @@
 # Resumable: rerun the same line after a stop. About 2 h on a quiet 2-core machine.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-S="${SOFTGPT:-.venv/bin/softgpt}"
-R=(--recipe recipes/data.toml --quiet)
-"$S" explore --all "${R[@]}" -o runs/data/data/interaction.h5
-"$S" skeletonise runs/data/data/interaction.h5 "${R[@]}" -o runs/data/data/graphs.h5
-SHARDS=()
-for i in 0 1 2 3 4 5 6 7; do
-  "$S" explore --all --scale 0.04375 --shard "$i/8" --seed 6 "${R[@]}" -o "runs/shards/shard$i.h5"
-  SHARDS+=("runs/shards/shard$i.h5")
-done
-[ -f runs/shards/interaction.h5 ] || "$S" dataset merge "${SHARDS[@]}" -o runs/shards/interaction.h5
-"$S" skeletonise runs/shards/interaction.h5 --model runs/data/data/graphs.skel.pt "${R[@]}" -o runs/shards/graphs.h5
-"$S" pretrain runs/data/data/graphs.h5 runs/shards/graphs.h5 "${R[@]}" -o runs/wm/more.pt
+. scripts/data-steps.sh
+data_until_skeletonise
+pretrain_more
+TESTS=(2_250 3_250 4_250 2_60 3_60 4_60)
+fresh "${TESTS[@]}"
 FRESH=()
-for n in 250 60; do
-  for s in 2 3 4; do
-    "$S" explore --all --samples "$n" --seed "$s" --envs 1 "${R[@]}" -o "runs/fresh/s${s}_${n}.h5"
-    FRESH+=(--fresh "runs/fresh/s${s}_${n}.h5")
-  done
-done
-"$S" export-model runs/wm/more.pt "${FRESH[@]}" "${R[@]}" -o models
+for f in "${TESTS[@]}"; do FRESH+=(--fresh "runs/fresh/s$f.h5"); done
+"$S" export-model runs/wm/more.pt "${FRESH[@]}" --recipe recipes/data.toml --quiet -o models

@@ -27,35 +27,8 @@ P="${PYTHON:-.venv/bin/python}"
 LEVERS=("${@:-retrained d4 valid shards more}")
 JOBS="${WM_JOBS:-2}"
 read -r -a LEVERS <<< "${LEVERS[*]}"
-mkdir -p runs/fresh runs/wm runs/shards
 
-data_until_skeletonise() {
-  # the run's stages, explore and skeletonise, without its pretrain
-  "$S" explore --all --recipe recipes/data.toml --quiet -o runs/data/data/interaction.h5
-  "$S" skeletonise runs/data/data/interaction.h5 --recipe recipes/data.toml --quiet -o runs/data/data/graphs.h5
-}
-
-fresh() {  # fresh SEED_SAMPLES ...
-  for f in "$@"; do
-    "$S" explore --all --samples "${f#*_}" --seed "${f%_*}" --recipe recipes/data.toml --envs 1 --quiet \
-      -o "runs/fresh/s$f.h5"
-  done
-}
-
-shards() {  # one at a time (the shards and more levers both need them): the second waits, then resumes
-  (
-  flock 9
-  local parts=()
-  for i in 0 1 2 3 4 5 6 7; do
-    "$S" explore --all --scale 0.04375 --shard "$i/8" --seed 6 --recipe recipes/data.toml --quiet \
-      -o "runs/shards/shard$i.h5"
-    parts+=("runs/shards/shard$i.h5")
-  done
-  [ -f runs/shards/interaction.h5 ] || "$S" dataset merge "${parts[@]}" -o runs/shards/interaction.h5
-  "$S" skeletonise runs/shards/interaction.h5 --model runs/data/data/graphs.skel.pt --recipe recipes/data.toml \
-    --quiet -o runs/shards/graphs.h5
-  ) 9>runs/shards/.make.lock
-}
+. scripts/data-steps.sh  # data_until_skeletonise, fresh, shards, pretrain_more: shared with make-models.sh
 
 pretrain_lever() {
   case "$1" in
@@ -68,9 +41,7 @@ pretrain_lever() {
              -o runs/wm/valid.pt ;;
     shards) shards
             "$S" pretrain runs/shards/graphs.h5 --recipe recipes/data.toml --quiet -o runs/wm/shards.pt ;;
-    more) shards
-          "$S" pretrain runs/data/data/graphs.h5 runs/shards/graphs.h5 --recipe recipes/data.toml --quiet \
-            -o runs/wm/more.pt ;;
+    more) pretrain_more ;;
     *) echo "unknown lever $1 (retrained, d4, valid, shards or more)" >&2; exit 2 ;;
   esac
 }

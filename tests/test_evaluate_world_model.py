@@ -111,6 +111,12 @@ def test_bad_inputs_are_one_line_and_exit_2(files, tmp_path):
     one_error(run("evaluate", "--world-model", model, graphs, "--task", "rolling", "-o", out), out, "--task")
     one_error(run("evaluate", "--world-model", model, graphs, "--skeleton-model", skel, "-o", out), out,
               "is a graph file")
+    write_interaction(tmp_path / "data.h5")
+    one_error(run("evaluate", "--world-model", model, tmp_path / "data.h5", "--split", "test", "-o", out), out,
+              "--split test is for a graph file")
+    single = write_graphs(tmp_path / "one.h5", [skel], CELLS[:1], episodes=1)
+    one_error(run("evaluate", "--world-model", model, single, "--split", "test", "-o", out), out,
+              "too few episodes for a test split")
 
 
 def test_interaction_file_without_a_skeleton_model_to_find(tmp_path):

@@ -22,7 +22,7 @@ from softgpt_cli.dataformat.schema import (  # noqa: F401  (the public names eve
     episode_name, file_sha256, git_commit, parent_record, provenance,
 )
 from softgpt_cli.dataformat.reader import Dataset, EpisodeRef, interaction_sources, open_dataset  # noqa: F401
-from softgpt_cli.dataformat.writer import (DatasetWriter, settings_diff, split_episodes, test_split,  # noqa: F401
-                                         unfinished)
+from softgpt_cli.dataformat.writer import (DatasetWriter, settings_diff, split_episodes, split_seed,  # noqa: F401
+                                         test_split, unfinished)
 from softgpt_cli.dataformat.goals import GOAL_FIELDS, read_bank_record, write_bank  # noqa: F401
 from softgpt_cli.dataformat.merge import merge, validate  # noqa: F401

@@ -312,9 +312,14 @@ def split_episodes(keys: list[str], valid_fraction: float, seed: int) -> list[st
     return sorted(keys[i] for i in rng.choice(len(keys), n_valid, replace=False))
 
 
+def split_seed(ds) -> int:
+    """The seed of an open file's own splits: ``split_seed`` (the first source's seed in a merged
+    file), else its ``seed``."""
+    return int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))
+
+
 def test_split(ds, test_fraction: float) -> set[str]:
-    """The keys of an open graph file's own seeded test episodes (its ``split_seed``): what every
-    pretrain on the file holds out, whatever else it is given, and what ``evaluate --world-model
-    --split test`` measures on."""
-    seed = int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))
-    return set(split_episodes([r.key for r in ds.episodes()], test_fraction, seed))
+    """The keys of an open graph file's own seeded test episodes: what every pretrain on the file
+    holds out, whatever else it is given, and what ``evaluate --world-model --split test`` measures on
+    (empty with fewer than two episodes)."""
+    return set(split_episodes([r.key for r in ds.episodes()], test_fraction, split_seed(ds)))

@@ -33,12 +33,12 @@ SPLITS = ("all", "test")
 """Which episodes of the file: every one, or only the graph file's own seeded test split (_test_split)."""
 
 
-def _test_split(ds, data_path: Path, model_path: Path, ckpt: dict) -> set[str]:
-    """The graph file's own seeded test episodes (``dataformat.test_split``, at the model's
-    pretrain.test_fraction): held out by every pretrain on the file, so the same episodes whichever
-    model is measured, and data a model never trained on when it was pre-trained on other files.
-    Keys are not matched by file name: two inputs of one name (runs/a/graphs.h5, runs/b/graphs.h5)
-    would mix their test episodes."""
+def _test_split(ds, data_path: Path, ckpt: dict) -> set[str]:
+    """The graph file's own seeded test episodes (``dataformat.test_split`` at the model's
+    pretrain.test_fraction): the function pretrain holds them out with, so a model pre-trained on the
+    file never trained on them, and the same episodes whichever model is measured. (The checkpoint's
+    list of held-out keys is not matched: it names files by their base name, and two inputs of one
+    name, runs/a/graphs.h5 and runs/b/graphs.h5, would mix their test episodes.)"""
     import json
 
     from softgpt_cli import dataformat as fmt
@@ -49,14 +49,8 @@ def _test_split(ds, data_path: Path, model_path: Path, ckpt: dict) -> set[str]:
     recipe = ckpt.get("recipe")
     recipe = json.loads(recipe) if isinstance(recipe, str) else recipe or {}
     keep = fmt.test_split(ds, recipe_from_dict(recipe).pretrain.test_fraction)
-    sha = fmt.file_sha256(data_path)
-    if any(h.get("sha256") == sha and h.get("role") != "valid" for h in ckpt.get("dataset_hashes") or []):
-        held = {k.partition(":")[2] for k in ckpt.get("test_episodes", [])}
-        if not keep <= held:  # pre-trained on this file with another test_fraction: some were trained on
-            raise UserError(f"{str(model_path)!r} was pre-trained on {str(data_path)!r} with another test split "
-                            f"({len(keep - held)} of the file's {len(keep)} test episodes were trained on)")
     if not keep:
-        raise UserError(f"{str(data_path)!r} has no test episodes (too few episodes for a test split)")
+        raise UserError(f"{str(data_path)!r} has too few episodes for a test split (two or more are needed)")
     return keep
 
 
@@ -88,7 +82,7 @@ def evaluate_world_model(model_path: Path, data_path: Path, out_dir: Path | None
         skeleton = _skeleton_model(model_path, ckpt, skeleton_path, model, device) if ds.kind == "interaction" else None
         keep = None
         if split == "test":
-            keep = _test_split(ds, data_path, model_path, ckpt)
+            keep = _test_split(ds, data_path, ckpt)
         cells = _read_cells(ds, model, skeleton, recipe.skeleton.batch_frames, device, keep)
         kind = ds.kind
     quarters = {(cell, q): eps[q * len(eps) // QUARTERS:(q + 1) * len(eps) // QUARTERS]

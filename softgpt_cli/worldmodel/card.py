@@ -28,15 +28,26 @@ def _gain(v) -> str:
     return "n/a" if v is None else f"{100 * v:+.1f}%"
 
 
+def _figures(m: dict) -> str:
+    """One metrics dict as the COLUMNS' markdown cells."""
+    return " | ".join(str(m[k]) if k.startswith("frames") else _gain(m[k]) for k, _ in COLUMNS)
+
+
 def figures_table(report: dict) -> str:
     """A world_model.json report (evaluate/world_model.py) as a markdown table, cells then overall."""
     head = "| tool/shape | " + " | ".join(h for _, h in COLUMNS) + " |"
     lines = [head, "|---" * (len(COLUMNS) + 1) + "|"]
     rows = [*report["cells"].items(), ("**overall**", report["overall"])]
     for name, m in rows:
-        lines.append(f"| {name} | " + " | ".join(str(m[k]) if k.startswith("frames") else _gain(m[k])
-                                                 for k, _ in COLUMNS) + " |")
+        lines.append(f"| {name} | {_figures(m)} |")
     return "\n".join(lines)
+
+
+def _overall_table(first: str, reports: list[tuple[str, dict]]) -> str:
+    """One overall row per (label, report): its episodes and COLUMNS."""
+    rows = [f"| {first} | episodes | " + " | ".join(h for _, h in COLUMNS) + " |", "|---" * (len(COLUMNS) + 2) + "|"]
+    rows += [f"| {label} | {r['episodes']} | {_figures(r['overall'])} |" for label, r in reports]
+    return "\n".join(rows)
 
 
 def target_lines(report: dict) -> list[str]:
@@ -186,13 +197,8 @@ def _other_tests(tests: list[dict]) -> str:
     """The test splits of the other graph files it was trained on, one overall row each."""
     if len(tests) < 2:
         return ""
-    head = "| graph file | episodes | " + " | ".join(h for _, h in COLUMNS) + " |"
-    rows = [head, "|---" * (len(COLUMNS) + 2) + "|"]
-    for t in tests:
-        rows.append(f"| `{t['data']}` | {t['episodes']} | " + " | ".join(
-            str(t['overall'][k]) if k.startswith("frames") else _gain(t['overall'][k]) for k, _ in COLUMNS) + " |")
     return ("\nThe test split of each graph file it was trained on (the table above is the first's):\n\n"
-            + "\n".join(rows) + "\n")
+            + _overall_table("graph file", [(f"`{t['data']}`", t) for t in tests]) + "\n")
 
 
 def _fresh_count(fresh: list[dict]) -> str:
@@ -211,12 +217,7 @@ def _per_file(report: dict) -> str:
 def _fresh_text(fresh: list[dict]) -> str:
     """The fresh files: one overall row each, their cells side by side, each file's targets."""
     files = "\n".join(f"{i + 1}. {_per_file(r)}" for i, r in enumerate(fresh))
-    head = "| file | episodes | " + " | ".join(h for _, h in COLUMNS) + " |"
-    rows = [head, "|---" * (len(COLUMNS) + 2) + "|"]
-    for i, r in enumerate(fresh):
-        m = r["overall"]
-        rows.append(f"| {i + 1} | {r['episodes']} | " + " | ".join(
-            str(m[k]) if k.startswith("frames") else _gain(m[k]) for k, _ in COLUMNS) + " |")
+    overall = _overall_table("file", [(str(i + 1), r) for i, r in enumerate(fresh)])
     cells = sorted({c for r in fresh for c in r["cells"]})
     by_cell = ["| tool/shape | " + " | ".join(f"file {i + 1}" for i in range(len(fresh))) + " |",
                "|---" * (len(fresh) + 1) + "|"]
@@ -226,7 +227,7 @@ def _fresh_text(fresh: list[dict]) -> str:
             f"{_gain(r['cells'][c]['skeleton/1step_gain'])}" for r in fresh) + " |")
     targets = "\n".join(f"File {i + 1}:\n\n" + "\n".join(target_lines(r)) + "\n" for i, r in enumerate(fresh))
     return (f"No episode of the training data came from these explorers:\n\n{files}\n\nOverall, per file:\n\n"
-            + "\n".join(rows) + "\n\nPer cell, latent / skeleton 1-step gain:\n\n" + "\n".join(by_cell)
+            + overall + "\n\nPer cell, latent / skeleton 1-step gain:\n\n" + "\n".join(by_cell)
             + f"\n\nTargets on fresh data:\n\n{targets}" + _why(fresh))
 
 
@@ -237,8 +238,8 @@ def _why(fresh: list[dict]) -> str:
     rows, earlier = [], 0
     for i, r in enumerate(fresh):
         q = r.get("by_quarter") or []
-        if len(q) == 4 and all(x.get("latent/1step_persistence") is not None and x.get("latent/1step_gain") is not None
-                               for x in q):
+        keys = ("latent/1step_gain", "latent/1step_persistence")
+        if len(q) == 4 and all(x.get(k) is not None for x in q for k in keys):
             earlier += q[0]["latent/1step_gain"] < q[3]["latent/1step_gain"]
             rows.append(f"| {i + 1} | " + " | ".join(
                 f"{_gain(x['latent/1step_gain'])} ({x['latent/1step_persistence']:.3f})" for x in q) + " |")

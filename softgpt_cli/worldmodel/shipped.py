@@ -147,15 +147,13 @@ def export(model_path: Path, out_dir: Path, recipe, skeleton_path: Path | None =
     sources = []
     for g in graphs:
         with fmt.open_dataset(g, "graph") as ds:
-            mine = ds.composition()
-            if g == graphs[0]:
-                commit = ds.attrs.get("git_commit")
+            mine, commit = ds.composition(), ds.attrs.get("git_commit")
         for cell, c in mine.items():
             composition[cell] = {k: composition.get(cell, {}).get(k, 0) + v for k, v in c.items()}
-        sources.append({"path": str(g), "explore_seeds": sorted(explore_seeds([g])),
+        sources.append({"path": str(g), "explore_seeds": sorted(explore_seeds([g])), "git_commit": commit,
                         "contact": sum(c["contact"] for c in mine.values()),
                         "episodes": sum(c["episodes"] for c in mine.values())})
-    data = {"graphs": fmt.parent_record(graphs), "git_commit": commit, "sources": sources,
+    data = {"graphs": fmt.parent_record(graphs), "git_commit": sources[0]["git_commit"], "sources": sources,
             "composition": {f"{t}/{s}": c for (t, s), c in composition.items()}}
     meta = {**ckpt, "sim": sim, "data": data, "skeleton_model": skel_out.name,
             "skeleton_model_sha256": fmt.file_sha256(skel_out), "source": fmt.parent_record([model_path])[0]}

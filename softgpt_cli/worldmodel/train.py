@@ -91,10 +91,9 @@ def load_graph_episodes(paths: list[Path], valid_fraction: float, test_fraction:
     for path in paths:
         with fmt.open_dataset(path, "graph") as ds:
             refs = ds.episodes()
-            seed = int(ds.attrs.get("split_seed", ds.attrs.get("seed", 0)))
             test = fmt.test_split(ds, test_fraction)
             rest = [r.key for r in refs if r.key not in test]
-            valid = set(fmt.split_episodes(rest, valid_fraction / max(1e-9, 1 - test_fraction), seed + 1))
+            valid = set(fmt.split_episodes(rest, valid_fraction / max(1e-9, 1 - test_fraction), fmt.split_seed(ds) + 1))
             for ref in refs:
                 ep = _episode(ds, ref)
                 name = "test" if ref.key in test else "valid" if ref.key in valid else "train"
