@@ -106,6 +106,7 @@ def main() -> None:
                              for k, v in summary["results"].items()},
                 "seconds_per_step": p["seconds_per_step"], "seconds_per_episode": p["seconds_per_episode"],
                 "one_step_distance_error": p["one_step_distance_error"], "plan": p["config"],
+                "kept_policy_share": p.get("kept_policy_share"),
                 **stamp(), "wall_s": round(time.perf_counter() - t0, 1)}, a.out)
 
 

@@ -88,3 +88,30 @@ def test_bad_inputs_are_refused_in_one_line(plan_inputs, tmp_path):
     one_error(run(*base, "--goals", bank, *sets((*SETS, "plan.elites=9"))), out, "plan.elites")
     one_error(run(*base[:4], tmp_path / "none.pt", *base[5:], "--goals", bank, *sets()), out, "does not exist")
     one_error(run(*base, "--goals", tmp_path / "none.h5", *sets()), out, "does not exist")
+
+
+def test_planning_seeded_by_a_policy_at_margin_one_acts_as_the_policy(plan_inputs, tmp_path):
+    """seed_margin = 1: no refit is predicted better than the policy by all of its distance, so the
+    planner acts as the policy alone on every step; at 0 it acts on the refit where it is predicted better."""
+    model, skel, goals = plan_inputs
+    pol = tmp_path / "p.pt"
+    res = run("finetune", "--task", "cutting", "--variant", "sac", "--model", model, "--skeleton-model", skel,
+              "--goals", goals / "cutting.h5", "--episodes", 1, "--envs", 1, "-o", pol, "--quiet", *sets())
+    assert res.exit_code == 0, res.output
+    import json
+    for margin in (1, 0):
+        out = tmp_path / f"m{margin}"
+        res = run("plan", "--task", "cutting", "--model", model, "--skeleton-model", skel, "--goals",
+                  goals / "cutting.h5", "--policy", pol, "--episodes", 1, "--envs", 1, "-o", out, "--quiet",
+                  *sets((*SETS, f"plan.seed_margin={margin}")))
+        assert res.exit_code == 0, res.output
+        summary = json.loads((out / "cutting.json").read_text())
+        r, p = summary["results"], summary["plan"]
+        assert {"planner", "policy"} <= set(r)
+        if margin == 1:
+            assert p["kept_policy_share"] == 1.0
+            assert all(s["predicted_end"] == s["predicted_start"] for s in p["per_step"])
+            assert r["planner"]["per_episode"]["norm_inc_iou"] == r["policy"]["per_episode"]["norm_inc_iou"]
+        else:
+            kept = [s["kept_start"] for s in p["per_step"]]
+            assert kept == [not s["predicted_end"] < s["predicted_start"] for s in p["per_step"]]

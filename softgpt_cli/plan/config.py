@@ -7,7 +7,8 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class PlanConfig:
     RANGES = {"samples": "[1, 65536]", "iterations": "[1, 100]", "horizon": "[1, 1000]", "elites": "[1, 65536]",
-              "temperature": "(0, inf)", "noise": "(0, 2]", "min_noise": "[0, 2]", "radius_weight": "[0, inf)"}
+              "temperature": "(0, inf)", "noise": "(0, 2]", "min_noise": "[0, 2]", "radius_weight": "[0, inf)",
+              "seed_margin": "[0, 1]"}
     samples: int = 64
     """Action sequences drawn per iteration (MPPI's population)."""
     iterations: int = 4
@@ -26,3 +27,9 @@ class PlanConfig:
     radius_weight: float = 1.0
     """Weight of the skeletal radii beside the positions in the goal distance (Chamfer over
     (x, y, z, w r) points of the decoded skeleton against the goal's)."""
+    seed_margin: float = 0.0
+    """With ``--policy`` only: act on the refitted plan only where its predicted goal distance is below
+    the policy's own sequence's by more than this share of it, else act as the policy does. A policy
+    trained on real rewards is worth more than the model's ranking of small differences (the model's
+    one-step distance error is about a third of a near-oracle plan's distance); 0 acts on any
+    predicted gain, 1 always acts as the policy."""

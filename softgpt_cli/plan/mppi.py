@@ -12,8 +12,9 @@ At every real step t the planner (after TD-MPC2's MPPI, Hansen et al. 2024):
 4. scores each by the Chamfer distance of that skeleton to the goal's (points (x, y, z, w r)),
    and refits the mean and spread to the best ``elites`` (weights exp(-cost / temperature));
    where the model scores the elites alike, the mean is kept;
-5. after ``iterations``, acts with the first action of the mean, then replans from the next
-   real observation.
+5. after ``iterations``, acts with the first action of the mean (seeded by a policy: only where
+   the mean is predicted better than the policy's own sequence by ``seed_margin``, else as the
+   policy does), then replans from the next real observation.
 
 The mean of each iteration is always among the samples, so the plan is never predicted to do
 worse than the program or policy it started from. A :class:`Persistence` model (nothing
@@ -116,6 +117,8 @@ class Planner:
         return {"config": asdict(self.cfg), "model": self.model_name, "real_steps": len(rows),
                 "seconds_per_step": round(float(np.mean(secs)), 4) if secs else None,
                 "seconds_per_episode": round(float(np.sum(secs)) / max(1, len(by)), 3),
+                "kept_policy_share": round(float(np.mean([r["kept_start"] for r in rows])), 4)
+                if rows and self.policy is not None else None,
                 "one_step_distance_error": {"model": round(float(np.mean(pred)), 6) if pred else None,
                                             "persistence": round(float(np.mean(pers)), 6) if pers else None,
                                             "pairs": len(pred)},
@@ -193,7 +196,7 @@ class _Episode:
                 k = min(len(self.plan), H)
                 mean[:k] = self.plan[:k]
         sd = np.full_like(mean, cfg.noise)
-        best_cost = None
+        start, start_cost, best_cost = mean.copy(), None, None
         for _ in range(cfg.iterations):
             noise = self.rng.standard_normal((cfg.samples, H, p.A)).astype(np.float32)
             acts = np.clip(mean[None] + sd[None] * noise, -1, 1)
@@ -203,7 +206,7 @@ class _Episode:
             c = cost[order]
             span = float(c[-1] - c[0])
             if best_cost is None:
-                best_cost = float(cost[0])  # the starting mean's
+                start_cost = best_cost = float(cost[0])  # the starting mean's
             if span <= 1e-9 * max(1.0, abs(float(c[0]))):  # the model tells the samples apart no more:
                 continue  # keep the mean (persistence plans its starting mean exactly)
             w = np.exp(-(c - c[0]) / (cfg.temperature * span))
@@ -212,12 +215,16 @@ class _Episode:
             new_mean = (w[:, None, None] * elite).sum(0)
             sd = np.clip(np.sqrt((w[:, None, None] * (elite - new_mean) ** 2).sum(0)), cfg.min_noise, cfg.noise)
             mean, best_cost = new_mean.astype(np.float32), min(best_cost, float(c[0]))
-        self.plan = mean[1:]
         acted = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None]), self.target)[0])
+        kept = p.policy is not None and not acted < (1.0 - cfg.seed_margin) * start_cost
+        if kept:  # the refit is not predicted better than the policy by the margin: act as the policy
+            mean, acted = start, start_cost
+        self.plan = mean[1:]
         nxt = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None, :1]), self.target)[0])
         now = float(chamfer(p._points(torch.as_tensor(frame["skeleton"])[None],
                                       torch.as_tensor(frame["radius"])[None]), self.target)[0])
         p.log.append({"goal": self.goal.label, "episode": self.index, "t": t, "distance_now": now,
                       "predicted_next": nxt, "predicted_end": acted,
+                      "predicted_start": start_cost, "kept_start": kept,
                       "best_sample": best_cost, "imagined_steps": H, "seconds": time.perf_counter() - t0})
         return np.clip(mean[0], -1, 1).astype(np.float32)
