@@ -76,7 +76,8 @@ FINETUNE_TINY = (
         "sim.n_particles=300", "sim.horizon=3", "sim.lqt_points=2", "sim.surface_points=128",
         "finetune.hidden=32", "finetune.batch_size=16", "finetune.learning_starts=3", "finetune.update_every=3",
         "finetune.updates_per_interval=2", "finetune.softgpt_every=3", "finetune.softgpt_updates=2",
-        "finetune.think_horizon=2", "finetune.residual=0")  # the default program does not fit 3 steps
+        "finetune.think_horizon=2", "finetune.residual=0",  # the default program does not fit 3 steps
+        "finetune.goal_input=embedding", "finetune.prior=default")  # synthetic goals have no program to read
 """A finetune recipe of seconds per run (tests/conftest.py's finetune_models are made for it)."""
 
 

@@ -142,4 +142,4 @@ def test_the_reader_prior_is_the_goal_program_its_goal_input_reads():
         assert np.abs(prior.project(program, g)[0]).max() < 1e-5  # the read program is the goal's: a = 0
     with pytest.raises(Exception, match="goal_input = 'reader'"):
         from softgpt_cli.config import load_recipe
-        load_recipe(None, ["finetune.prior=reader"])
+        load_recipe(None, ["finetune.goal_input=embedding"])  # the default prior reads the goal reader

@@ -149,7 +149,7 @@ def test_make_goals(tmp_path):
     d = tmp_path / "o"
     d.mkdir()
     cmd = [sys.executable, "-m", "softgpt_cli", "make-goals", "--task", "rolling", "--envs", "2", "-o", str(d),
-           "--quiet", *_sets([*SIM, "sim.horizon=8", "goals.train=6", "goals.test=4"])]
+           "--quiet", *_sets([*SIM, "sim.horizon=8", "goals.train=10", "goals.test=4"])]
     stress(cmd, d / "rolling.h5", h5_digest)
 
 

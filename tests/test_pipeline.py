@@ -104,6 +104,7 @@ def test_evaluate_wrong_task_and_missing_policy(run_dir, tmp_path):
     ("run.tasks=baking", "unknown task 'baking'"),
     ("run.variants=sac,fancy", "fancy"),
     ("run.levers=missing.toml", "run.levers: recipe file 'missing.toml' does not exist"),
+    ("finetune.goal_input=reader", "at least 10 (goals.train)"),  # tiny.toml has 2 training goals
 ])
 def test_bad_run_settings_fail_before_anything_is_written(tmp_path, override, message):
     out = tmp_path / "run"

@@ -8,7 +8,7 @@ import pytest
 from tests.helpers import finetune_inputs, one_error, run_cli as run, set_options
 
 SETS = ("sim.n_particles=300", "sim.lqt_points=2", "sim.surface_points=128", "sim.horizon=8",
-        "goals.train=2", "goals.test=2", "plan.samples=8", "plan.iterations=2", "plan.elites=4", "plan.horizon=3",
+        "goals.train=10", "goals.test=2", "plan.samples=8", "plan.iterations=2", "plan.elites=4", "plan.horizon=3",
         "finetune.threads=1")
 
 

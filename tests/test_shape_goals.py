@@ -17,7 +17,7 @@ from tests.helpers import one_error, run_cli as run, set_options
 
 N, GRID, FLOOR = 1500, 32, 3 / 32
 SETS = ("sim.n_particles=300", "sim.lqt_points=2", "sim.surface_points=64", "sim.horizon=8",
-        "goals.train=1", "goals.test=1")
+        "goals.train=10", "goals.test=1")  # the goal reader is fitted on 10 or more
 
 
 def write_obj(path: Path, V, F) -> Path:

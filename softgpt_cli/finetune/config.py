@@ -1,7 +1,11 @@
 """Goal-oriented SAC with thinking (paper section II-B); the SAC fields are ``rl.config.SACConfig``'s.
 
 Defaults are sized for a 2-core CPU, where an episode is only ``sim.horizon`` = 8
-agent steps; ``recipes/paper.toml`` restores the paper's 250 / 500-step schedule.
+agent steps; ``recipes/paper.toml`` restores the paper's 250 / 500-step schedule and policy.
+The policy's defaults are the learning check's chosen combination (issue #35,
+docs/results/learn/README.md): the goal reader's parameters as the goal input and its program
+as the prior, under a zero-initialised residual of 0.1 held near it (prior_weight 0.4);
+``recipes/cpu-study.toml`` pins the first study's (E(g), the default program, residual 0.25).
 """
 from __future__ import annotations
 
@@ -57,7 +61,7 @@ class FinetuneConfig(SACConfig):
     each). Pooled is the default: with every node's embedding (2Kh + D + 1 ~ 1,930 inputs for a
     few hundred updates) the policy did not learn within 100 episodes, the pooled one did
     (docs/results/learning_check.md)."""
-    goal_input: str = "embedding"
+    goal_input: str = "reader"
     """What the actor, critics and reward model see of the goal (finetune/goal_input.py): "embedding"
     (the paper's E(g), viewed as policy_input says), "reader" (the goal's program parameters as a
     probe fitted on the run's training goals reads them from reader_input, in [-1, 1]), "moments"
@@ -68,17 +72,17 @@ class FinetuneConfig(SACConfig):
     reader_input: str = "moments"
     """The goal features the "reader" goal input reads the parameters from (a goal input other than
     "embedding" and "reader")."""
-    prior: str = "default"
+    prior: str = "reader"
     """The program under the residual (finetune/prior.py): "default" (the task's default program) or
     "reader" (the goal's own program as the goal reader reads it: needs goal_input = "reader"; the
     residual then learns corrections to the read program, whose own score evaluate reports as the
     reference "prior")."""
-    residual_init: str = "random"
+    residual_init: str = "zero"
     """How the actor's last layer starts: "random" (PyTorch's init, as SAC does) or "zero" (the policy's
     mean action starts at 0, so a residual policy starts as its prior, as residual RL does: Johannink
     et al. 2019). With the reader prior the program alone already scores near the ceiling on some
     tasks, and a random start moves the policy away from it."""
-    prior_weight: float = 0.0
+    prior_weight: float = 0.4
     """Weight of a penalty that keeps the policy's mean residual near 0, i.e. the policy near its prior:
     TD3+BC's cloning term (Fujimoto & Gu 2021) with the prior as the behaviour, scaled by the critic's
     mean |value| (TD3+BC's alpha = 2.5 is 0.4 here), so the actor leaves the prior only where the critic's
@@ -94,11 +98,12 @@ class FinetuneConfig(SACConfig):
     2017): each real episode is also stored round(relabel / (1 - relabel)) more times (carried over
     episodes), each row against a goal the episode reached later (a state t' > t of its own, the
     final one included), with the reward the env would have given for that goal. 0: none."""
-    residual: float = 0.25
+    residual: float = 0.1
     """s > 0: the policy learns a residual on the task's default program, the env getting
     clip(program_t + s a, -1, 1) (finetune/prior.py; residual policy learning, beyond the paper).
     0: the paper's policy, whose action goes to the env as it is (recipes/paper.toml). 0.25 was
-    the best of 0, 0.25 and 0.5 in benchmarks/learning_check.py (docs/results/learning_check.md)."""
+    the best of 0, 0.25 and 0.5 on the default program (docs/results/learning_check.md); on the
+    reader's program 0.1 keeps more of it (docs/results/learn/README.md)."""
     think_dropout: bool = True
     """Whether the world model thinks in train mode, drawing its dropout masks on every imagined
     step (as the cpu-study ran; the shipped model was trained with dropout 0.1), or in eval mode
@@ -139,7 +144,8 @@ class FinetuneConfig(SACConfig):
         if self.prior == "reader" and (self.goal_input != "reader" or self.relabel > 0):
             raise UserError("finetune.prior = 'reader' reads the program from the goal input: it needs "
                             "finetune.goal_input = 'reader' and no relabelling (finetune.relabel = 0: a relabelled "
-                            "goal would change the program under the stored actions)")
+                            "goal would change the program under the stored actions); with another goal input "
+                            "or relabelling, set finetune.prior = 'default'")
         if self.reader_input in ("embedding", "reader") or self.reader_input not in GOAL_INPUTS:
             raise UserError(f"finetune.reader_input must be one of "
                             f"{', '.join(k for k in GOAL_INPUTS if k != 'embedding')}, got {self.reader_input!r}")

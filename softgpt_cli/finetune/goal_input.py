@@ -190,6 +190,16 @@ def goal_surface(sim):
     return functools.partial(goal_cloud, sim_cfg=sim)
 
 
+def check_training_goals(ft, n: int) -> None:
+    """One UserError where the goal reader (``ft.goal_input`` = "reader") would be fitted on fewer
+    training goals (``n``) than its cross-validation needs."""
+    from softgpt_cli.finetune.reader import FOLDS
+    if ft.goal_input == "reader" and n < 2 * FOLDS:
+        raise UserError(f"finetune.goal_input = 'reader' is fitted on the run's training goals, which are {n}; "
+                        f"make a bank with at least {2 * FOLDS} (goals.train), or set finetune.goal_input = "
+                        f"'embedding' and finetune.prior = 'default'")
+
+
 def make_goal_input(ft, task: str, sim, train_goals: list, perceive, seed: int) -> GoalInput:
     """The goal input ``ft`` (a FinetuneConfig) asks for; "reader" is fitted on ``train_goals``
     (the run's training goals: their features against their own starts, and their parameters)."""
@@ -197,14 +207,12 @@ def make_goal_input(ft, task: str, sim, train_goals: list, perceive, seed: int) 
     kind = ft.goal_input
     if kind != "reader":
         return GoalInput(kind, ft.goal_cells, sim.grid, perceive, surface)
-    from softgpt_cli.finetune.reader import FOLDS, fit_reader
+    from softgpt_cli.finetune.reader import fit_reader
     from softgpt_cli.sim.programs import PARAM_RANGES
     from softgpt_cli.world import get_task
     ranges = PARAM_RANGES[get_task(task).name]
     goals = [g for g in train_goals if not g.imported]
-    if len(goals) < 2 * FOLDS:
-        raise UserError(f"finetune.goal_input = 'reader' is fitted on the run's training goals, which are "
-                        f"{len(goals)}; make a bank with at least {2 * FOLDS} (goals.train)")
+    check_training_goals(ft, len(goals))
     gi = GoalInput("reader", ft.goal_cells, sim.grid, perceive, surface, None, ft.reader_input, dict(ranges))
     X = np.stack([gi.features(g.particles, g.initial_particles) for g in goals])
     Y = np.array([[g.params[k] for k in ranges] for g in goals])

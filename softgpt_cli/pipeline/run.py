@@ -52,6 +52,9 @@ class Pipeline:
         if not recipe.run.data and not recipe.run.world_model:
             raise UserError("run.data = false runs no pretrain, so run.world_model must name the model to think "
                             "with (\"shipped\" or a path)")
+        if recipe.run.variants:  # the goal reader's bank: refused now, not after the stages before finetune
+            from softgpt_cli.finetune.goal_input import check_training_goals
+            check_training_goals(recipe.finetune, recipe.goals.train)
         for lever in recipe.run.levers:  # read by the report: a bad one fails now, not after the parts
             if not Path(lever).is_file():
                 raise UserError(f"run.levers: recipe file {lever!r} does not exist")

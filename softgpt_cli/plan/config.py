@@ -27,9 +27,10 @@ class PlanConfig:
     radius_weight: float = 1.0
     """Weight of the skeletal radii beside the positions in the goal distance (Chamfer over
     (x, y, z, w r) points of the decoded skeleton against the goal's)."""
-    seed_margin: float = 0.0
+    seed_margin: float = 0.6
     """With ``--policy`` only: act on the refitted plan only where its predicted goal distance is below
     the policy's own sequence's by more than this share of it, else act as the policy does. A policy
     trained on real rewards is worth more than the model's ranking of small differences (the model's
-    one-step distance error is about a third of a near-oracle plan's distance); 0 acts on any
-    predicted gain, 1 always acts as the policy."""
+    one-step distance error is about a third of a near-oracle plan's distance). 0 acts on any
+    predicted gain (0.810 against the policy's 0.887 on rolling, validation seed 1), 1 always acts as
+    the policy; 0.6 was the best of 0, 0.3, 0.45, 0.6 and 0.8 there (0.902; docs/results/plan/)."""

@@ -174,7 +174,9 @@ def particles_per_cell(cfg: SimConfig, shape: str) -> float:
 class GoalConfig:
     """The goal bank of each task (sim/goals.py), made at the recipe's sim settings."""
     RANGES = {"train": "[1, 99999]", "test": "[1, 99999]"}  # seeds.py: a goal index has 24 bits
-    train: int = 16
-    """Training goals per task (an episode starts from one drawn at random)."""
+    train: int = 96
+    """Training goals per task (an episode starts from one drawn at random; the goal reader is fitted
+    on them: on 16 it reads the goal's program worse, docs/results/learn/README.md). A goal costs one
+    program run: 96 take about 5 minutes per task on 2 cores."""
     test: int = 16
     """Test goals per task (evaluation cycles through them), from seeds disjoint from training's."""
