@@ -108,23 +108,31 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
     }
 
 
-def report(lines: list[dict], study: Path | None = None) -> str:
+def lines_tasks(lines: list[dict]) -> set:
+    return {(r["task"], r["lever"]) for r in lines}
+
+
+def report(lines: list[dict], studies=()) -> str:
     """Markdown: per task, each lever's test score (mean over the seeds it has, per seed in brackets)
     beside the references on the same goals and the share of the default-to-ceiling gap it captures;
-    ``study``: the cpu-study's parts folder, whose sac parts are today's default on the same test goals
-    (shown on the seeds the levers have measured, whose references they share)."""
+    ``studies``: study parts folders (docs/results/cpu-study/parts: the first study's policy; -2: the chosen
+    combination on the new model) whose sac parts are set beside, with their own references."""
     by: dict = {}
     for r in lines:
         for i, sd in enumerate(r["seeds"]):
             cell = by.setdefault((r["task"], r["lever"]), {})
             cell[sd] = {k: v["per_seed"][i] for k, v in r["norm_inc_iou"].items()}
-    if study is not None:  # the study's sac: the policy; its references from its own parts
-        for task in {t for t, _ in by}:
+    for study in studies:  # a study's sac: the policy; its references from its own parts
+        name = f"{study.parent.name} sac"
+        for task in {t for t, _ in lines_tasks(lines)}:
             for sd in range(3):
                 f = study / task / "sac" / f"seed{sd}" / "evaluation.json"
+                ref = study / task / "references" / f"seed{sd}" / "evaluation.json"
                 if f.is_file():
                     pol = json.loads(f.read_text())["results"]["policy"]["mean"]["norm_inc_iou"]
-                    by.setdefault((task, "cpu-study sac (default)"), {})[sd] = {"policy": pol}
+                    refs = json.loads(ref.read_text())["results"] if ref.is_file() else {}
+                    by.setdefault((task, name), {})[sd] = {
+                        "policy": pol, **{k: v["mean"]["norm_inc_iou"] for k, v in refs.items()}}
     out = ["| task | lever | seeds | policy | default | ceiling | oracle | read program alone | gap captured |",
            "|---|---|---|---|---|---|---|---|---|"]
     for task in sorted({t for t, _ in by}):
@@ -138,7 +146,7 @@ def report(lines: list[dict], study: Path | None = None) -> str:
         for (t, lever), cell in sorted(by.items(), key=lambda kv: kv[0][1]):
             if t != task:
                 continue
-            seeds = sorted(sd for sd in cell if sd in shared.get("ceiling", {}))  # the seeds a lever measured
+            seeds = sorted(cell)  # the study's sac lacks the default prior's ceiling beyond seed 0: gap "-"
             if not seeds:
                 continue
             own = lambda k: float(np.mean([cell[sd].get(k, shared.get(k, {}).get(sd, np.nan))  # noqa: E731
@@ -147,8 +155,9 @@ def report(lines: list[dict], study: Path | None = None) -> str:
             gap = (pol - d) / (c - d) if c - d > 1e-6 else float("nan")
             per = ", ".join(f"{cell[sd]['policy']:.3f}" for sd in seeds)
             prior = f"{own('prior'):.3f}" if all("prior" in cell[sd] for sd in seeds) else "-"
-            out.append(f"| {task} | {lever} | {','.join(map(str, seeds))} | {pol:.3f} ({per}) | {d:.3f} | {c:.3f} | "
-                       f"{own('oracle'):.3f} | {prior} | {gap:.2f} |")
+            f = lambda x, p=3: "-" if not np.isfinite(x) else f"{x:.{p}f}"  # noqa: E731
+            out.append(f"| {task} | {lever} | {','.join(map(str, seeds))} | {pol:.3f} ({per}) | {f(d)} | {f(c)} | "
+                       f"{f(own('oracle'))} | {prior} | {f(gap, 2)} |")
     return "\n".join(out)
 
 
@@ -175,7 +184,8 @@ def main() -> None:
     ap.add_argument("--set", dest="sets", action="append", default=[])
     ap.add_argument("--report", type=Path, help="Instead: print the markdown table of this JSONL file "
                                                  "(with --study PARTS: the cpu-study's sac beside).")
-    ap.add_argument("--study", type=Path, help="With --report: the cpu-study's parts folder.")
+    ap.add_argument("--study", type=Path, action="append", default=[],
+                    help="With --report: a study's parts folder, its sac parts beside (repeatable).")
     a = ap.parse_args()
     if a.report:
         print(report(read_lines(a.report), a.study))

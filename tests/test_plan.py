@@ -33,7 +33,7 @@ def test_one_short_planned_episode_beside_the_references(plan_inputs, tmp_path):
     assert res.exit_code == 0, res.output
     import json
     summary = json.loads((tmp_path / "cutting.json").read_text())
-    assert set(summary["results"]) == {"planner", "oracle", "default", "random", "ceiling"}
+    assert set(summary["results"]) == {"planner", "oracle", "default", "random", "ceiling", "prior"}  # the reader's
     p = summary["plan"]
     assert p["model"] == "SoftGPT" and p["real_steps"] == 8 and p["seconds_per_step"] > 0
     assert [r["imagined_steps"] for r in p["per_step"]] == [3, 3, 3, 3, 3, 3, 2, 1]  # cut at the episode's end
@@ -115,3 +115,19 @@ def test_planning_seeded_by_a_policy_at_margin_one_acts_as_the_policy(plan_input
         else:
             kept = [s["kept_start"] for s in p["per_step"]]
             assert kept == [not s["predicted_end"] < s["predicted_start"] for s in p["per_step"]]
+
+
+def test_references_alone_are_on_the_recipes_prior(plan_inputs, tmp_path):
+    """With no policy, the ceiling is on the recipe's prior: on the goal reader's program (the default)
+    the reader is fitted on the bank's training goals as finetune fits it, and "prior" (the read
+    program alone) is reported; on the default program neither reads the goal."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.evaluate.run import evaluate
+    _, _, goals = plan_inputs
+    read = evaluate("cutting", None, tmp_path / "r", load_recipe(None, SETS), 0, "cpu", 2, goals=goals / "cutting.h5")
+    assert read["ceiling_prior"] == "reader" and set(read["results"]) == {"oracle", "default", "random", "ceiling",
+                                                                          "prior"}
+    plain = evaluate("cutting", None, tmp_path / "d", load_recipe(None, (*SETS, "finetune.prior=default")), 0, "cpu",
+                     2, goals=goals / "cutting.h5")
+    assert plain["ceiling_prior"] == "default" and "prior" not in plain["results"]
+    assert read["results"]["oracle"] == plain["results"]["oracle"]  # the same seeded episodes

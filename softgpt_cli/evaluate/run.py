@@ -103,22 +103,22 @@ PROGRAM_REFERENCES = ("oracle", "ceiling")
 
 
 def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
-                       policy=None) -> dict[str, Callable[[object, int], Actor]]:
+                       goal_vector=None) -> dict[str, Callable[[object, int], Actor]]:
     """Per (goal, episode seed), an actor of each reference: the goal's own program, the default
     program, random actions (from the episode's own generator: scores do not depend on --envs),
     and the goal's program projected onto a policy on the action ``prior`` (finetune.prior; for a
-    ``policy`` whose prior reads its goal input, read from it, and then also "prior": that alone)."""
+    prior that reads the goal input, read by ``goal_vector(goal)``, and then also "prior": that alone)."""
     from softgpt_cli.sim.programs import scripted_actions, scripted_policy
 
     default = scripted_policy(task, sim_cfg)
-    read = policy is not None and prior.J is not None  # a goal-dependent prior (finetune.prior = "reader")
+    read = goal_vector is not None and prior.J is not None  # a goal-dependent prior (finetune.prior = "reader")
 
     def ceiling(goal, episode_seed: int) -> Actor:
-        env = prior.project(scripted_actions(task, sim_cfg, goal.params), policy.goal_vector(goal) if read else None)[1]
+        env = prior.project(scripted_actions(task, sim_cfg, goal.params), goal_vector(goal) if read else None)[1]
         return lambda obs, t: env[t].copy()  # (T, A): one row per step
 
     def prior_alone(goal, episode_seed: int) -> Actor:
-        table = prior.table_for(policy.goal_vector(goal))
+        table = prior.table_for(goal_vector(goal))
         return lambda obs, t: np.clip(table[t], -1, 1).astype(np.float32)
 
     def random(goal, episode_seed: int) -> Actor:
@@ -127,6 +127,20 @@ def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
     return {"oracle": lambda goal, s: scripted_policy(task, sim_cfg, goal.params).act,
             "default": lambda goal, s: default.act,
             "random": random, "ceiling": ceiling, **({"prior": prior_alone} if read else {})}
+
+
+def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
+    """(ActionPrior, goal_vector or None) of the recipe's policy, for references with no policy: on the
+    goal reader's program (finetune.prior = "reader") the reader is fitted on the bank's training
+    goals as finetune fits it, so the ceiling and "prior" are those of the policies the recipe trains."""
+    from softgpt_cli.finetune.prior import ActionPrior
+    ft = recipe.finetune
+    prior = ActionPrior(task, recipe.sim, ft.residual, ft.prior)
+    if prior.J is None:
+        return prior, None
+    from softgpt_cli.finetune.goal_input import make_goal_input
+    reader = make_goal_input(ft, task, recipe.sim, bank.split("train"), None, seed)
+    return prior, lambda goal: reader(goal.particles, goal.initial_particles)
 
 
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
@@ -197,10 +211,10 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     parents.append(bank.path)
     test_goals = [bank_goals[i % len(bank_goals)] for i in range(n)]
     if references or not policies:  # the ceiling on the policy's own prior, else the recipe's
-        from softgpt_cli.finetune.prior import ActionPrior
-        prior = policy.prior if policy is not None else ActionPrior(task, sim_cfg, recipe.finetune.residual)
+        prior, goal_vector = (policy.prior, policy.goal_vector) if policy is not None else \
+            recipe_prior(task, recipe, bank, seed)
         policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, prior,
-                                           policy))
+                                           goal_vector))
     out_dir.mkdir(parents=True, exist_ok=True)
     # the episodes filmed and shown: the planner's, else the policy's, else every reference's
     watched = ["planner"] if planner is not None else ["policy"] if "policy" in policies else list(policies)
@@ -232,7 +246,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
              f"{results['oracle']['mean']['norm_inc_iou']:.3f} normalized incremental IoU (< {ORACLE_MIN}); "
              f"the goals are not reproducible at these settings (sim.deterministic=true makes them so)")
     if "ceiling" in policies:
-        meta = {**meta, "ceiling_residual": prior.scale}
+        meta = {**meta, "ceiling_residual": prior.scale, "ceiling_prior": "reader" if prior.J is not None else "default"}
     summary = {"task": task, "policy": str(policy_path) if policy_path else None, **meta,
                "parents": fmt.parent_record(parents), "seeds": episode_seeds, "episodes": n,
                "goals": [g.label for g in test_goals],
