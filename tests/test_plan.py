@@ -131,3 +131,16 @@ def test_references_alone_are_on_the_recipes_prior(plan_inputs, tmp_path):
                      2, goals=goals / "cutting.h5")
     assert plain["ceiling_prior"] == "default" and "prior" not in plain["results"]
     assert read["results"]["oracle"] == plain["results"]["oracle"]  # the same seeded episodes
+
+
+def test_references_on_a_bank_too_small_to_read_fall_back_to_the_default_program(tmp_path):
+    """A bank of fewer training goals than the reader needs still gets its references: the ceiling is
+    then on the default program, with one warning, and the summary says which prior it is on."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.evaluate.run import evaluate
+    small = (*SETS[:4], "goals.train=2", "goals.test=1")
+    res = run("make-goals", "--task", "cutting", "-o", tmp_path / "g", "--envs", 1, "--quiet", *sets(small))
+    assert res.exit_code == 0, res.output
+    out = evaluate("cutting", None, tmp_path / "r", load_recipe(None, small), 0, "cpu", 1,
+                   goals=tmp_path / "g" / "cutting.h5")
+    assert out["ceiling_prior"] == "default" and "prior" not in out["results"] and "ceiling" in out["results"]

@@ -133,13 +133,18 @@ def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
     """(ActionPrior, goal_vector or None) of the recipe's policy, for references with no policy: on the
     goal reader's program (finetune.prior = "reader") the reader is fitted on the bank's training
     goals as finetune fits it, so the ceiling and "prior" are those of the policies the recipe trains."""
+    from softgpt_cli.errors import UserError
+    from softgpt_cli.finetune.goal_input import make_goal_input
     from softgpt_cli.finetune.prior import ActionPrior
     ft = recipe.finetune
     prior = ActionPrior(task, recipe.sim, ft.residual, ft.prior)
     if prior.J is None:
         return prior, None
-    from softgpt_cli.finetune.goal_input import make_goal_input
-    reader = make_goal_input(ft, task, recipe.sim, bank.split("train"), None, seed)
+    try:
+        reader = make_goal_input(ft, task, recipe.sim, bank.split("train"), None, seed)
+    except UserError as e:  # too few training goals to read: the references need no reader
+        warn(f"the ceiling is on the default program instead of the goal reader's: {e}")
+        return ActionPrior(task, recipe.sim, ft.residual), None
     return prior, lambda goal: reader(goal.particles, goal.initial_particles)
 
 
@@ -246,7 +251,8 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
              f"{results['oracle']['mean']['norm_inc_iou']:.3f} normalized incremental IoU (< {ORACLE_MIN}); "
              f"the goals are not reproducible at these settings (sim.deterministic=true makes them so)")
     if "ceiling" in policies:
-        meta = {**meta, "ceiling_residual": prior.scale, "ceiling_prior": "reader" if prior.J is not None else "default"}
+        meta = {**meta, "ceiling_residual": prior.scale,
+                "ceiling_prior": "reader" if prior.J is not None else "default"}
     summary = {"task": task, "policy": str(policy_path) if policy_path else None, **meta,
                "parents": fmt.parent_record(parents), "seeds": episode_seeds, "episodes": n,
                "goals": [g.label for g in test_goals],
