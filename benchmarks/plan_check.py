@@ -83,6 +83,7 @@ def main() -> None:
     Console.quiet = True
     recipe = load_recipe(a.recipe, a.sets)
     label = a.label or (a.policy_dir.name if a.policy_dir else a.model)
+    have = {(r["label"], r["task"], r["seed"]) for r in read_lines(a.out)} if a.out and a.out.exists() else set()
     for task in a.tasks.split(","):
         for s in (int(x) for x in a.seeds.split(",")):
             bank = a.banks / f"seed{s}" / f"{task}.h5"  # a bank there is used as it is (its test goals)
@@ -92,7 +93,10 @@ def main() -> None:
             done = out / f"{task}.json"
             policy = a.policy_dir / task / f"seed{s}" / "policy.pt" if a.policy_dir else None
             t0 = time.perf_counter()
-            if done.exists():
+            if done.exists() and (label, task, s) in have:
+                print(f"{label} {task} seed {s}: in {a.out} already")
+                continue
+            if done.exists():  # finished, but its line was not written
                 summary = json.loads(done.read_text())
             else:
                 summary = plan(task, out, recipe, s, "cpu", model=a.model, policy=policy, goals=bank,
