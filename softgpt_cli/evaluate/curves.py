@@ -134,7 +134,8 @@ def episodes_to_threshold(curves: list[Curve], threshold: float, window: int = W
             n = len(ep)
             aucs = [float(c.values[:n].mean()) for c in curves if c.task == task and c.variant == v]
             row[v] = {"episodes": int(ep[hit[0]]) if len(hit) else None, "stays_from": stays, "seeds": n_seeds,
-                      "final": float(mean[-1]), "max_episodes": int(ep[-1]), "window": window,
+                      "final": float(mean[-1]), "max_episodes": int(ep[-1]), "first_episode": int(ep[0]),
+                      "window": window,
                       "auc": float(np.mean(aucs)), "auc_seeds": [round(a, 4) for a in aucs]}
         base, base_auc = row.get("sac", {}).get("episodes"), row.get("sac", {}).get("auc")
         for v, r in row.items():

@@ -386,6 +386,10 @@ def _verdict(table: dict) -> str:
             word = "fewer" if fe < se else ("as many" if fe == se else "more")
             out.append(f"- {task}: SoftGPT-full reached the threshold after {fe} real episodes, SAC after {se}: "
                        f"{word} ({fe / se:.2f}x).")
+            if fe == se == full.get("first_episode"):  # both start above it: the crossing says nothing
+                out[-1] += (f" Both are above it from the first point of their curves (episode {fe}), so the "
+                            f"crossing cannot tell them apart; area under the curve, SoftGPT-full over SAC: "
+                            f"x{full['auc'] / sac['auc']:.2f}.")
         elif fe is not None:
             out.append(f"- {task}: SoftGPT-full reached the threshold after {fe} real episodes; SAC did not "
                        f"within {sac['max_episodes']}.")
