@@ -99,8 +99,9 @@ class FinetuneConfig(SACConfig):
     episodes), each row against a goal the episode reached later (a state t' > t of its own, the
     final one included), with the reward the env would have given for that goal. 0: none."""
     residual: float = 0.1
-    """s > 0: the policy learns a residual on the task's default program, the env getting
-    clip(program_t + s a, -1, 1) (finetune/prior.py; residual policy learning, beyond the paper).
+    """s > 0: the policy learns a residual on its prior's program (``prior``: the task's default one or
+    the goal reader's), the env getting clip(program_t + s a, -1, 1) (finetune/prior.py; residual
+    policy learning, beyond the paper).
     0: the paper's policy, whose action goes to the env as it is (recipes/paper.toml). 0.25 was
     the best of 0, 0.25 and 0.5 on the default program (docs/results/learning_check.md); on the
     reader's program 0.1 keeps more of it (docs/results/learn/README.md)."""
