@@ -188,9 +188,9 @@ def _sources(sources, scale: float) -> str:
 def _volume_note(scale: float) -> str:
     if scale >= 1:
         return ""
-    return ("Not the full volume (scale 1.0): a data run takes about an hour per 0.35 on this 2-core "
-            "machine, and the full one did not fit one working session; what the extra volume would buy "
-            "is not measured.")
+    return ("Not the full volume (scale 1.0): the explore of a data run at 0.35 took 32 min on this 2-core "
+            "machine (2026-12-24, beside another explorer), skeletonise and pretrain 20-25 min more; what the "
+            "extra volume would buy is not measured.")
 
 
 def _other_tests(tests: list[dict]) -> str:
