@@ -108,10 +108,6 @@ def check_task(task: str, recipe, seeds: list[int], episodes: int, test_goals: i
     }
 
 
-def lines_tasks(lines: list[dict]) -> set:
-    return {(r["task"], r["lever"]) for r in lines}
-
-
 def report(lines: list[dict], studies=()) -> str:
     """Markdown: per task, each lever's test score (mean over the seeds it has, per seed in brackets)
     beside the references on the same goals and the share of the default-to-ceiling gap it captures;
@@ -124,7 +120,7 @@ def report(lines: list[dict], studies=()) -> str:
             cell[sd] = {k: v["per_seed"][i] for k, v in r["norm_inc_iou"].items()}
     for study in studies:  # a study's sac: the policy; its references from its own parts
         name = f"{study.parent.name} sac"
-        for task in {t for t, _ in lines_tasks(lines)}:
+        for task in {r["task"] for r in lines}:
             for sd in range(3):
                 f = study / task / "sac" / f"seed{sd}" / "evaluation.json"
                 ref = study / task / "references" / f"seed{sd}" / "evaluation.json"
@@ -146,9 +142,7 @@ def report(lines: list[dict], studies=()) -> str:
         for (t, lever), cell in sorted(by.items(), key=lambda kv: kv[0][1]):
             if t != task:
                 continue
-            seeds = sorted(cell)  # the study's sac lacks the default prior's ceiling beyond seed 0: gap "-"
-            if not seeds:
-                continue
+            seeds = sorted(cell)  # the first study's sac lacks the default prior's ceiling beyond seed 0: gap "-"
             own = lambda k: float(np.mean([cell[sd].get(k, shared.get(k, {}).get(sd, np.nan))  # noqa: E731
                                            for sd in seeds]))
             pol, d, c = own("policy"), own("default"), own("ceiling")  # a reader prior's ceiling is its own
@@ -183,7 +177,7 @@ def main() -> None:
     ap.add_argument("--work", type=Path, help="Work folder (resumable) [default: a temporary one].")
     ap.add_argument("--set", dest="sets", action="append", default=[])
     ap.add_argument("--report", type=Path, help="Instead: print the markdown table of this JSONL file "
-                                                 "(with --study PARTS: the cpu-study's sac beside).")
+                                                 "(with --study PARTS: that study's sac beside).")
     ap.add_argument("--study", type=Path, action="append", default=[],
                     help="With --report: a study's parts folder, its sac parts beside (repeatable).")
     a = ap.parse_args()

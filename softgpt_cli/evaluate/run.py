@@ -134,17 +134,19 @@ def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
     goal reader's program (finetune.prior = "reader") the reader is fitted on the bank's training
     goals as finetune fits it, so the ceiling and "prior" are those of the policies the recipe trains."""
     from softgpt_cli.errors import UserError
-    from softgpt_cli.finetune.goal_input import make_goal_input
+    from softgpt_cli.finetune.goal_input import check_training_goals, make_goal_input
     from softgpt_cli.finetune.prior import ActionPrior
     ft = recipe.finetune
     prior = ActionPrior(task, recipe.sim, ft.residual, ft.prior)
     if prior.J is None:
         return prior, None
+    train = bank.split("train")
     try:
-        reader = make_goal_input(ft, task, recipe.sim, bank.split("train"), None, seed)
+        check_training_goals(ft, len(train))
     except UserError as e:  # too few training goals to read: the references need no reader
         warn(f"the ceiling is on the default program instead of the goal reader's: {e}")
         return ActionPrior(task, recipe.sim, ft.residual), None
+    reader = make_goal_input(ft, task, recipe.sim, train, None, seed)
     return prior, lambda goal: reader(goal.particles, goal.initial_particles)
 
 
