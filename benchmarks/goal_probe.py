@@ -6,6 +6,12 @@ linear probe (ridge) and a non-linear one (RBF kernel ridge; finetune/reader.py)
 regularisation (and bandwidth) chosen by 5-fold cross-validation on the training goals alone, to predict
 the goal's program parameters (sim/programs.py). Prints held-out R^2 per parameter.
 
+With ``--sensitivity 0.05,0.1,0.2``, how precisely a reader must read: each test goal's own
+program run with its parameters perturbed by Gaussian noise of that share of each range (all
+parameters at once per level, then each parameter alone at the middle level), clipped to the
+ranges, beside the references. Where the dough's response is chaotic in a parameter, a small
+reading error costs much of the score, which bounds what any goal input can be worth.
+
 With ``--worth``, the probe's worth in the metric's own units: each test goal's program
 run with the parameters the candidate's probe (the one cross-validation chose) reads from
 its goal input, scored like a policy (normalized incremental IoU of the final state, the
@@ -146,11 +152,49 @@ def probe_task(task, recipe, bank_path, perceive, worth: bool, envs: int, seed: 
     return result
 
 
+def sensitivity(task, recipe, bank_path, levels: list[float], envs: int, seed: int) -> dict:
+    """Worth of each test goal's own program under reading noise (module docstring), one JSON line."""
+    from softgpt_cli.sim.goals import read_bank
+    from softgpt_cli.sim.programs import PARAM_RANGES
+    from softgpt_cli.world import get_task
+
+    name = get_task(task).name
+    bank = read_bank(bank_path, name, recipe.sim)
+    test = [g for g in bank.split("test") if not g.imported]
+    ranges = PARAM_RANGES[name]
+    rng = np.random.default_rng(seed)
+
+    def noisy(level: float, only: str | None = None) -> list[dict]:
+        out = []
+        for g in test:
+            z = rng.standard_normal(len(ranges))
+            out.append({k: float(np.clip(g.params[k] + (level * (hi - lo) * z[j] if only in (None, k) else 0.0),
+                                         lo, hi)) for j, (k, (lo, hi)) in enumerate(ranges.items())})
+        return out
+
+    sets = {f"noise {lv:g}": noisy(lv) for lv in levels}
+    mid = levels[len(levels) // 2]
+    sets.update({f"noise {mid:g} on {k} alone": noisy(mid, k) for k in ranges})
+    t0 = time.perf_counter()
+    scores = run_programs(name, recipe.sim, bank_path, test, sets, recipe.finetune.residual, envs, seed)
+    return {"task": name, "test_goals": len(test), "bank": str(bank_path), "bank_seed": bank.settings["seed"],
+            "levels": levels, "sensitivity": {k: {"mean": round(float(np.mean(v)), 4), "std": round(float(np.std(v)), 4)}
+                                              for k, v in scores.items()},
+            "seconds": round(time.perf_counter() - t0, 1)}
+
+
 def report(lines: list[dict]) -> str:
     """Markdown tables of probe lines: held-out R^2 per parameter (the probe cross-validation chose), and
     the worth of each candidate beside the references, per task."""
     out = []
     for d in lines:
+        if "sensitivity" in d:
+            sens = d["sensitivity"]
+            out += [f"**{d['task']}** ({d['test_goals']} test goals, bank seed {d['bank_seed']}): the goal's own "
+                    "program with its parameters read with noise (sd as a share of each range)", "",
+                    "| parameters | worth |", "|---|---|"]
+            out += [f"| {k} | {v['mean']:.3f} +- {v['std']:.3f} |" for k, v in sens.items()] + [""]
+            continue
         keys = d["params"]
         out += [f"**{d['task']}** ({d['train_goals']} training and {d['test_goals']} test goals, bank seed "
                 f"{d['bank_seed']}): held-out R^2 per parameter",
@@ -176,6 +220,7 @@ def main() -> None:
     ap.add_argument("--tasks", default="rolling,cutting,gathering,shaping")
     ap.add_argument("--recipe", default="recipes/cpu-study.toml")
     ap.add_argument("--worth", action="store_true", help="Also run the programs with the probes' parameters.")
+    ap.add_argument("--sensitivity", default="", help="Instead of the probe: comma-separated noise levels.")
     ap.add_argument("--envs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0, help="Cross-validation folds and evaluation episode seeds.")
     ap.add_argument("--only", default="", help="Comma-separated candidate names [default: all of CANDIDATES].")
@@ -203,6 +248,10 @@ def main() -> None:
     perceive = Perception(load_skeleton_model(resolve_skeleton(model_path, ck, None), "cpu"), encoder, "cpu")
     init_taichi("cpu", recipe.sim.deterministic, recipe.sim.threads)
     for task in a.tasks.split(","):
+        if a.sensitivity:
+            levels = [float(x) for x in a.sensitivity.split(",")]
+            emit({**sensitivity(task, recipe, a.goals / f"{task}.h5", levels, a.envs, a.seed), **stamp()}, a.out)
+            continue
         res = probe_task(task, recipe, a.goals / f"{task}.h5", perceive, a.worth, a.envs, a.seed,
                          [c for c in a.only.split(",") if c])
         emit({**res, **stamp()}, a.out)

@@ -333,7 +333,7 @@ def _demos_study(recipe, curves: list, results: dict, references: dict) -> str:
                            f"at least 0.6 on {sum(x >= 0.6 for x in got.values())} (target: 0.8 on 3 of 4 with 5, "
                            f"0.6 on 2 of 4 with 1)")
         if "full" in learners and "sac" in learners:
-            fewer = []
+            fewer, tied = [], []  # tied: both above the threshold from their curves' first point
             for t in run.tasks:
                 g = {v: cv.group(curves, t, f"{v}+{k}demos") for v in ("full", "sac")}
                 if None in g.values():
@@ -341,9 +341,15 @@ def _demos_study(recipe, curves: list, results: dict, references: dict) -> str:
                 first = {v: next((int(e) for e, m in zip(g[v][0], g[v][1]) if m >= thr), None) for v in g}
                 if first["full"] is not None and (first["sac"] is None or first["full"] < first["sac"]):
                     fewer.append(t)
+                elif first["full"] == first["sac"] == int(g["full"][0][0]):
+                    auc = {v: float(np.mean(g[v][1])) for v in g}
+                    tied.append(f"{t} x{auc['full'] / auc['sac']:.2f}")
             out.append(f"- {k} demonstration{'s' * (k > 1)}: SoftGPT-full + demos reached {thr:g} in fewer real "
                        f"episodes than SAC + demos on {len(fewer)} task{'s' * (len(fewer) != 1)}"
-                       f"{' (' + ', '.join(fewer) + ')' if fewer else ''} (target: 2 of 4)")
+                       f"{' (' + ', '.join(fewer) + ')' if fewer else ''} (target: 2 of 4)"
+                       + (f"; both are above it from their curves' first point on {len(tied)}, where the crossing "
+                          f"cannot tell them apart (mean of the curve, full + demos over SAC + demos: "
+                          f"{', '.join(tied)})" if tied else ""))
     return "\n".join(out)
 
 
