@@ -125,3 +125,26 @@ def test_stays_above_from_is_after_the_last_dip(tmp_path):
     rows[-1]["norm_inc_iou"] = 0.0  # ends below: it never stays above
     (d / "policy.log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + "\n")
     assert cv.episodes_to_threshold(cv.collect([tmp_path]), 0.5, window=1)["rolling"]["sac"]["stays_from"] is None
+
+
+def test_the_demos_verdict_says_when_both_start_above_the_threshold(tmp_path):
+    """Issue #37's 'fewer real episodes' target: where full + demos and SAC + demos are both above the
+    threshold from their curves' first point, the report says the crossing cannot tell them apart and
+    gives the curves' means instead of counting a win."""
+    import dataclasses
+    from pathlib import Path
+
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.pipeline.report import _demos_study
+
+    recipe = load_recipe(Path(__file__).parent.parent / "recipes" / "demos-study.toml")
+    recipe = dataclasses.replace(recipe, run=dataclasses.replace(recipe.run, tasks=("rolling",), demos=(5,),
+                                                                 beside=""))
+    ep = np.arange(3, 51)
+    curves = [cv.Curve("rolling", "x", 0, ep, np.full(len(ep), level), f"parts/rolling/{v}+5demos/seed0/policy.log.jsonl")
+              for v, level in (("sac", 0.8), ("full", 0.88))]
+    results = {("rolling", f"{v}+5demos", 0): {"results": {"policy": {"mean": {"norm_inc_iou": 0.8}}}}
+               for v in ("bc", "sac", "full")}
+    text = _demos_study(recipe, curves, results, {})
+    line = next(x for x in text.splitlines() if "fewer real episodes" in x)
+    assert "on 0 tasks" in line and "from their curves' first point on 1" in line and "rolling x1.10" in line
