@@ -177,10 +177,9 @@ def sensitivity(task, recipe, bank_path, levels: list[float], envs: int, seed: i
     sets.update({f"noise {mid:g} on {k} alone": noisy(mid, k) for k in ranges})
     t0 = time.perf_counter()
     scores = run_programs(name, recipe.sim, bank_path, test, sets, recipe.finetune.residual, envs, seed)
+    worth = {k: {"mean": round(float(np.mean(v)), 4), "std": round(float(np.std(v)), 4)} for k, v in scores.items()}
     return {"task": name, "test_goals": len(test), "bank": str(bank_path), "bank_seed": bank.settings["seed"],
-            "levels": levels, "sensitivity": {k: {"mean": round(float(np.mean(v)), 4), "std": round(float(np.std(v)), 4)}
-                                              for k, v in scores.items()},
-            "seconds": round(time.perf_counter() - t0, 1)}
+            "levels": levels, "sensitivity": worth, "seconds": round(time.perf_counter() - t0, 1)}
 
 
 def report(lines: list[dict]) -> str:

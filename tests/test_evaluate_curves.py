@@ -141,7 +141,8 @@ def test_the_demos_verdict_says_when_both_start_above_the_threshold(tmp_path):
     recipe = dataclasses.replace(recipe, run=dataclasses.replace(recipe.run, tasks=("rolling",), demos=(5,),
                                                                  beside=""))
     ep = np.arange(3, 51)
-    curves = [cv.Curve("rolling", "x", 0, ep, np.full(len(ep), level), f"parts/rolling/{v}+5demos/seed0/policy.log.jsonl")
+    log = "parts/rolling/{}+5demos/seed0/policy.log.jsonl"  # a curve's part is its log's folder
+    curves = [cv.Curve("rolling", "x", 0, ep, np.full(len(ep), level), log.format(v))
               for v, level in (("sac", 0.8), ("full", 0.88))]
     results = {("rolling", f"{v}+5demos", 0): {"results": {"policy": {"mean": {"norm_inc_iou": 0.8}}}}
                for v in ("bc", "sac", "full")}
