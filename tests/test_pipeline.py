@@ -177,3 +177,18 @@ def test_bad_only_is_one_line(tmp_path, only, message):
     res = softgpt("run", str(TINY), "-o", str(out), "--only", only)
     assert res.returncode == 2 and message in res.stderr and res.stderr.count("\n") == 1, res.stderr
     assert not out.exists()
+
+
+def test_the_references_stage_is_made_again_on_another_prior():
+    """The references' ceiling and "prior" rows are on the recipe's prior (issue #35), so the stage's key
+    changes with the finetune settings that make it, and not with the others (more episodes)."""
+    import dataclasses
+
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.pipeline.run import references_settings
+    r = load_recipe(TINY)
+
+    def key(**ft):
+        return references_settings(dataclasses.replace(r, finetune=dataclasses.replace(r.finetune, **ft)))
+    assert key() == key(episodes=r.finetune.episodes + 5)
+    assert key() != key(residual=r.finetune.residual / 2) and key() != key(prior="reader", goal_input="reader")

@@ -38,6 +38,15 @@ from softgpt_cli.errors import UserError
 from softgpt_cli.world import cells, check_pair, get_task
 
 
+def references_settings(recipe) -> dict:
+    """What a references stage is made with: the sim and evaluate sections, and the finetune settings
+    that make the recipe's prior (evaluate.run.recipe_prior: the prior, its residual, the goal reader),
+    so a run on another prior makes its references again and one on more episodes does not."""
+    ft = recipe.finetune
+    return {"recipe": recipe.section_hash("sim", "evaluate"),
+            "prior": {k: getattr(ft, k) for k in ("prior", "residual", "goal_input", "reader_input", "goal_cells")}}
+
+
 class Pipeline:
     def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str, only: tuple[str, ...] = (),
                  report_only: bool = False):
@@ -169,12 +178,11 @@ class Pipeline:
         return bank
 
     def reference_stage(self, task: str, seed: int, bank: Path) -> Path:
-        """The oracle, default program, random actions and the in-class ceiling (on the recipe's
-        finetune.residual) on the seed's test goals (once per task and seed)."""
+        """The oracle, default program, random actions and the in-class ceiling (on the recipe's prior:
+        evaluate.run.recipe_prior) on the seed's test goals (once per task and seed)."""
         from softgpt_cli.evaluate.run import evaluate
         out = self.dir / "results" / task / f"references_seed{seed}"
-        self.stage(f"evaluate/{task}/references/seed{seed}", {"recipe": self.recipe.section_hash("sim", "evaluate"),
-                                                              "ceiling_residual": self.recipe.finetune.residual},
+        self.stage(f"evaluate/{task}/references/seed{seed}", references_settings(self.recipe),
                    [bank], [out / f"{task}.json"],
                    lambda: evaluate(task, None, out, self.recipe, seed, self.device, references=True, goals=bank,
                                     envs=self.envs))
