@@ -242,15 +242,16 @@ def main() -> None:
     Console.quiet = True
     torch.set_num_threads(1)
     recipe = load_recipe(a.recipe, [])
+    init_taichi("cpu", recipe.sim.deterministic, recipe.sim.threads)
+    if a.sensitivity:  # the programs alone: no goal input to perceive
+        levels = [float(x) for x in a.sensitivity.split(",")]
+        for task in a.tasks.split(","):
+            emit({**sensitivity(task, recipe, a.goals / f"{task}.h5", levels, a.envs, a.seed), **stamp()}, a.out)
+        return
     model_path = shipped_model()
     encoder, ck = load_softgpt(model_path, "cpu")
     perceive = Perception(load_skeleton_model(resolve_skeleton(model_path, ck, None), "cpu"), encoder, "cpu")
-    init_taichi("cpu", recipe.sim.deterministic, recipe.sim.threads)
     for task in a.tasks.split(","):
-        if a.sensitivity:
-            levels = [float(x) for x in a.sensitivity.split(",")]
-            emit({**sensitivity(task, recipe, a.goals / f"{task}.h5", levels, a.envs, a.seed), **stamp()}, a.out)
-            continue
         res = probe_task(task, recipe, a.goals / f"{task}.h5", perceive, a.worth, a.envs, a.seed,
                          [c for c in a.only.split(",") if c])
         emit({**res, **stamp()}, a.out)

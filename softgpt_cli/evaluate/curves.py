@@ -113,14 +113,16 @@ def group(curves: list[Curve], task: str, variant: str, window: int = WINDOW):
     return cs[0].episodes[:n], vals.mean(0), vals.min(0), vals.max(0), len(cs)
 
 
-def episodes_to_threshold(curves: list[Curve], threshold: float, window: int = WINDOW) -> dict:
+def episodes_to_threshold(curves: list[Curve], threshold: float, window: int = WINDOW,
+                          variants: tuple[str, ...] = VARIANTS) -> dict:
     """{task: {variant: {"episodes": first episode reaching it or None, "stays_from": the episode from which
-    it stays at or above it to the end (None: it ends below), "ratio_to_sac", "seeds", "final", "auc",
-    "auc_seeds" (each seed's), "auc_ratio_to_sac", "window"}}}."""
+    it stays at or above it to the end (None: it ends below), "ratio_to_sac", "seeds", "final",
+    "first_episode", "max_episodes", "auc", "auc_seeds" (each seed's), "auc_ratio_to_sac", "window"}}}
+    for the curves' ``variants`` (a demos study's parts are named, e.g. "full+5demos")."""
     table: dict = {}
     for task in sorted({c.task for c in curves}):
         row = {}
-        for v in VARIANTS:
+        for v in variants:
             g = group(curves, task, v, window)
             if g is None:
                 continue

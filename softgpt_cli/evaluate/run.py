@@ -129,6 +129,11 @@ def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
             "random": random, "ceiling": ceiling, **({"prior": prior_alone} if read else {})}
 
 
+PRIOR_SETTINGS = ("prior", "residual", "goal_input", "reader_input", "goal_cells")
+"""The finetune settings :func:`recipe_prior` reads (ActionPrior's and the goal reader's): what a
+references stage is made again on (pipeline.run.references_settings)."""
+
+
 def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
     """(ActionPrior, goal_vector or None) of the recipe's policy, for references with no policy: on the
     goal reader's program (finetune.prior = "reader") the reader is fitted on the bank's training

@@ -288,13 +288,15 @@ def _demos_study(recipe, curves: list, results: dict, references: dict) -> str:
             if ref in summ["results"]:
                 refs.setdefault((task, ref), []).append(summ["results"][ref]["mean"]["norm_inc_iou"])
 
-    def crossing(cs: list, task: str, part: str) -> str:
-        g = cv.group(cs, task, part)
-        if g is None:
+    parts = tuple(f"{v}+{k}demos" for k in run.demos for v in run.variants)
+    table = cv.episodes_to_threshold(curves, thr, variants=parts)
+    table_beside = cv.episodes_to_threshold(theirs, thr) if beside else {}
+
+    def crossing(tab: dict, task: str, part: str) -> str:
+        r = tab.get(task, {}).get(part)
+        if r is None:
             return "-"
-        ep, mean, _, _, n = g
-        hit = np.nonzero(mean >= thr)[0]
-        return str(int(ep[hit[0]])) if len(hit) else f"not within {int(ep[-1])}"
+        return str(r["episodes"]) if r["episodes"] is not None else f"not within {r['max_episodes']}"
 
     out = [f"Test score: normalized incremental IoU on each seed's test goals (oracle = 1), mean (per seed); "
            f"episodes: the first real episode at which the learning curve (centred mean of {cv.WINDOW}, over "
@@ -312,12 +314,12 @@ def _demos_study(recipe, curves: list, results: dict, references: dict) -> str:
                 label = "BC alone" if v == "bc" else f"{cv.LABELS.get(v, v)} + demos"
                 out.append(f"| {task} | {k} | {label} | {len(sc)} | {np.mean(sc):.3f} ("
                            f"{', '.join(f'{x:.3f}' for x in sc)}) | "
-                           f"{'0 (no real episode)' if v == 'bc' else crossing(curves, task, part)} |")
+                           f"{'0 (no real episode)' if v == 'bc' else crossing(table, task, part)} |")
         for v in run.variants:
             if (task, v) in beside:
                 sc = beside[(task, v)]
                 out.append(f"| {task} | 0 | {cv.LABELS.get(v, v)} (`{run.beside}`) | {len(sc)} | {np.mean(sc):.3f} "
-                           f"({', '.join(f'{x:.3f}' for x in sc)}) | {crossing(theirs, task, v)} |")
+                           f"({', '.join(f'{x:.3f}' for x in sc)}) | {crossing(table_beside, task, v)} |")
         for ref in ("random", "default", "prior", "ceiling", "oracle"):  # prior: the read program alone
             if (task, ref) in refs:
                 out.append(f"| {task} | - | {ref} (reference) | {len(refs[(task, ref)])} | "
@@ -335,20 +337,18 @@ def _demos_study(recipe, curves: list, results: dict, references: dict) -> str:
         if "full" in learners and "sac" in learners:
             fewer, tied = [], []  # tied: both above the threshold from their curves' first point
             for t in run.tasks:
-                g = {v: cv.group(curves, t, f"{v}+{k}demos") for v in ("full", "sac")}
-                if None in g.values():
+                full, sac = (table.get(t, {}).get(f"{v}+{k}demos") for v in ("full", "sac"))
+                if full is None or sac is None:
                     continue
-                first = {v: next((int(e) for e, m in zip(g[v][0], g[v][1]) if m >= thr), None) for v in g}
-                if first["full"] is not None and (first["sac"] is None or first["full"] < first["sac"]):
+                if full["episodes"] is not None and (sac["episodes"] is None or full["episodes"] < sac["episodes"]):
                     fewer.append(t)
-                elif first["full"] == first["sac"] == int(g["full"][0][0]):
-                    auc = {v: float(np.mean(g[v][1])) for v in g}
-                    tied.append(f"{t} x{auc['full'] / auc['sac']:.2f}")
+                elif _both_start_above(full, sac):
+                    tied.append(f"{t} x{full['auc'] / sac['auc']:.2f}")
             out.append(f"- {k} demonstration{'s' * (k > 1)}: SoftGPT-full + demos reached {thr:g} in fewer real "
                        f"episodes than SAC + demos on {len(fewer)} task{'s' * (len(fewer) != 1)}"
                        f"{' (' + ', '.join(fewer) + ')' if fewer else ''} (target: 2 of 4)"
                        + (f"; both are above it from their curves' first point on {len(tied)}, where the crossing "
-                          f"cannot tell them apart (mean of the curve, full + demos over SAC + demos: "
+                          f"cannot tell them apart (area under the curve, full + demos over SAC + demos: "
                           f"{', '.join(tied)})" if tied else ""))
     return "\n".join(out)
 
@@ -381,6 +381,12 @@ def _timing(pipe) -> list[str]:
     return rows
 
 
+def _both_start_above(a: dict, b: dict) -> bool:
+    """Two rows of curves.episodes_to_threshold that both reach the threshold at their curves' first
+    point: the crossing cannot tell them apart (their areas under the curve can)."""
+    return a["episodes"] is not None and a["episodes"] == b["episodes"] == a["first_episode"]
+
+
 def _verdict(table: dict) -> str:
     out = []
     for task, row in table.items():
@@ -392,7 +398,7 @@ def _verdict(table: dict) -> str:
             word = "fewer" if fe < se else ("as many" if fe == se else "more")
             out.append(f"- {task}: SoftGPT-full reached the threshold after {fe} real episodes, SAC after {se}: "
                        f"{word} ({fe / se:.2f}x).")
-            if fe == se == full.get("first_episode"):  # both start above it: the crossing says nothing
+            if _both_start_above(full, sac):
                 out[-1] += (f" Both are above it from the first point of their curves (episode {fe}), so the "
                             f"crossing cannot tell them apart; area under the curve, SoftGPT-full over SAC: "
                             f"x{full['auc'] / sac['auc']:.2f}.")

@@ -42,9 +42,9 @@ def references_settings(recipe) -> dict:
     """What a references stage is made with: the sim and evaluate sections, and the finetune settings
     that make the recipe's prior (evaluate.run.recipe_prior: the prior, its residual, the goal reader),
     so a run on another prior makes its references again and one on more episodes does not."""
-    ft = recipe.finetune
+    from softgpt_cli.evaluate.run import PRIOR_SETTINGS
     return {"recipe": recipe.section_hash("sim", "evaluate"),
-            "prior": {k: getattr(ft, k) for k in ("prior", "residual", "goal_input", "reader_input", "goal_cells")}}
+            "prior": {k: getattr(recipe.finetune, k) for k in PRIOR_SETTINGS}}
 
 
 class Pipeline:
