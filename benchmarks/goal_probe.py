@@ -213,13 +213,25 @@ def report(lines: list[dict]) -> str:
     return "\n".join(out)
 
 
+def noise_levels(text: str) -> list[float]:
+    """--sensitivity's value: comma-separated shares of each parameter's range, each in (0, 1]."""
+    try:
+        levels = [float(x) for x in text.split(",")]
+    except ValueError:
+        levels = []
+    if not levels or not all(0 < x <= 1 for x in levels):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of noise levels in (0, 1]")
+    return levels
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--goals", type=Path, help="Folder of the TASK.h5 goal banks.")
     ap.add_argument("--tasks", default="rolling,cutting,gathering,shaping")
     ap.add_argument("--recipe", default="recipes/cpu-study.toml")
     ap.add_argument("--worth", action="store_true", help="Also run the programs with the probes' parameters.")
-    ap.add_argument("--sensitivity", default="", help="Instead of the probe: comma-separated noise levels.")
+    ap.add_argument("--sensitivity", type=noise_levels, default=[],
+                    help="Instead of the probe: comma-separated noise levels, each in (0, 1].")
     ap.add_argument("--envs", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0, help="Cross-validation folds and evaluation episode seeds.")
     ap.add_argument("--only", default="", help="Comma-separated candidate names [default: all of CANDIDATES].")
@@ -244,9 +256,9 @@ def main() -> None:
     recipe = load_recipe(a.recipe, [])
     init_taichi("cpu", recipe.sim.deterministic, recipe.sim.threads)
     if a.sensitivity:  # the programs alone: no goal input to perceive
-        levels = [float(x) for x in a.sensitivity.split(",")]
         for task in a.tasks.split(","):
-            emit({**sensitivity(task, recipe, a.goals / f"{task}.h5", levels, a.envs, a.seed), **stamp()}, a.out)
+            emit({**sensitivity(task, recipe, a.goals / f"{task}.h5", a.sensitivity, a.envs, a.seed), **stamp()},
+                 a.out)
         return
     model_path = shipped_model()
     encoder, ck = load_softgpt(model_path, "cpu")

@@ -143,3 +143,15 @@ def test_the_reader_prior_is_the_goal_program_its_goal_input_reads():
     with pytest.raises(Exception, match="goal_input = 'reader'"):
         from softgpt_cli.config import load_recipe
         load_recipe(None, ["finetune.goal_input=embedding"])  # the default prior reads the goal reader
+
+
+@pytest.mark.parametrize("levels", ["x", "0.05,-1", "0", ""])
+def test_goal_probe_refuses_bad_noise_levels_in_one_line(levels):
+    """benchmarks/goal_probe.py --sensitivity takes shares of each parameter's range, in (0, 1]; anything
+    else is refused with exit 2 before any model or bank is read."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    script = Path(__file__).parent.parent / "benchmarks" / "goal_probe.py"
+    res = subprocess.run([sys.executable, str(script), "--sensitivity", levels], capture_output=True, text=True)
+    assert res.returncode == 2 and "noise levels in (0, 1]" in res.stderr, res.stderr
