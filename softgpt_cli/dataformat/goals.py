@@ -1,5 +1,5 @@
-"""Task goal banks (kind ``goals``, format 1.2; ``target`` in 1.1 files): per goal its start, program
-parameters and final state."""
+"""Task goal banks (kind ``goals``, format 1.5; ``target`` in 1.1 files): per goal its start, program
+parameters, what made it, the actions that made it (1.5) and its final state."""
 from __future__ import annotations
 
 import json
@@ -31,9 +31,10 @@ def write_bank(path: str | Path, task: str, settings: dict, goals: list[dict], r
             grp = f.create_group(f"{g['split']}/goal_{g['index']:06d}")
             grp.attrs["seed"] = int(g["seed"])
             grp.attrs["params"] = json.dumps(g["params"], sort_keys=True)
+            grp.attrs["made"] = g.get("made") or ("imported" if g.get("source") else "program")
             if g.get("source"):
                 grp.attrs["source"] = json.dumps(g["source"], sort_keys=True)
-            for name in GOAL_FIELDS:
+            for name in GOAL_FIELDS + (("actions",) if g.get("actions") is not None else ()):
                 grp.create_dataset(name, data=np.asarray(g[name], np.float32), **COMPRESSION)
     return path
 
@@ -49,11 +50,14 @@ def read_bank_record(path: str | Path) -> dict:
             for name, g in sorted(ds.f[split].items()) if split in ds.f else []:
                 try:
                     arrays = {k: g[k][()] for k in GOAL_FIELDS}
+                    actions = g["actions"][()] if "actions" in g else None  # 1.5: the actions that made it
                 except (OSError, KeyError) as e:
                     raise UserError(f"{str(path)!r}: goal {split}/{name} is corrupt or incomplete ({e})") from None
                 source = json.loads(g.attrs["source"]) if "source" in g.attrs else None
+                made = str(g.attrs.get("made", "imported" if source else "program"))  # before 1.5: by source
                 goals.append({"split": split, "index": int(name.split("_")[1]), "seed": int(g.attrs["seed"]),
-                              "params": json.loads(g.attrs["params"]), "source": source, **arrays})
+                              "params": json.loads(g.attrs["params"]), "source": source, "actions": actions,
+                              "made": made, **arrays})
         return {"task": str(ds.f.attrs["task"]), "settings": ds.settings(),
                 "complete": bool(ds.f.attrs.get("complete", False)), "goals": goals}
 
@@ -63,6 +67,8 @@ def validate_goals(ds: Dataset) -> list[str]:
         return ["no train goals (a single-target file of format 1.0? remake it with softgpt make-goals)"]
     problems = []
     names = [f"{sp}/{g}/{k}" for sp in ("train", "test") if sp in ds.f for g in ds.f[sp] for k in GOAL_FIELDS]
+    names += [f"{sp}/{g}/actions" for sp in ("train", "test") if sp in ds.f for g in ds.f[sp]
+              if "actions" in ds.f[sp][g]]
     for name in names:
         if name not in ds.f:
             problems.append(f"dataset {name!r} missing")

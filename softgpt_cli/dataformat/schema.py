@@ -13,7 +13,7 @@ import numpy as np
 from softgpt_cli import __version__
 
 FORMAT_NAME = "softgpt-dataset"
-FORMAT_VERSION = "1.4.0"
+FORMAT_VERSION = "1.5.0"
 SUPPORTED_MAJOR = 1
 COMPRESSION = dict(compression="gzip", compression_opts=4, shuffle=True, fletcher32=True)
 

@@ -310,9 +310,12 @@ def read_demos(path: Path, task: str, sim_cfg) -> list[dict]:
 
 
 def demo_goal(demo: dict, sim_cfg, index: int = 0):
-    """A demonstration as a goal (sim.goals.Goal): its start, its first pose and its final state, so a
-    policy can be run on it (``GoalEnv.reset(options={"goal": ...})``) and scored like on a bank goal."""
+    """A demonstration as a goal made by actions (sim.goals.Goal): its start, its first pose, its final
+    state and its actions (the goal's oracle is their replay), so a policy can be run on it
+    (``GoalEnv.reset(options={"goal": ...})``) and scored like on a bank goal; ``make-goals --demos``
+    adds such goals to a bank."""
     from softgpt_cli.sim.goals import Goal
     return Goal(split="demo", index=index, seed=int(demo["seed"]), params=dict(demo["source"].get("params", {})),
                 initial_particles=demo["particles"][0], initial_pose=demo["tool_pose"][0],
-                particles=demo["particles"][-1], grid=sim_cfg.grid)
+                particles=demo["particles"][-1], grid=sim_cfg.grid,
+                actions=np.asarray(demo["action"], np.float32), made="demo")

@@ -4,10 +4,11 @@ Every evaluation runs on the test goals of the task's goal bank (seeds disjoint
 from the training goals'), each episode from the goal's own start: the policy under
 test, conditioned on E(g), and three references on the same episodes:
 
-* ``oracle``: the goal's own program (its parameters), which reaches it by construction;
+* ``oracle``: the replay of the actions that made the goal (its own program, perturbed or not, or a
+  demonstration's: ``Goal.oracle_actions``), which reaches it by construction;
 * ``default``: the task's default program, not adapted to the goal;
 * ``random``: uniform random actions (the floor);
-* ``ceiling``: the goal's own program projected onto the policy's action parameterisation
+* ``ceiling``: the oracle's actions projected onto the policy's action parameterisation
   (``finetune.prior.ActionPrior.project``: what a policy on the residual could reach at best);
 * ``prior``: for a policy whose residual sits on the goal's program as its goal reader reads it
   (``finetune.prior = "reader"``), that program alone (the residual's starting point).
@@ -108,13 +109,16 @@ def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
     program, random actions (from the episode's own generator: scores do not depend on --envs),
     and the goal's program projected onto a policy on the action ``prior`` (finetune.prior; for a
     prior that reads the goal input, read by ``goal_vector(goal)``, and then also "prior": that alone)."""
-    from softgpt_cli.sim.programs import scripted_actions, scripted_policy
+    from softgpt_cli.sim.programs import ActionPolicy, scripted_policy
 
     default = scripted_policy(task, sim_cfg)
     read = goal_vector is not None and prior.J is not None  # a goal-dependent prior (finetune.prior = "reader")
 
+    def oracle(goal, episode_seed: int) -> Actor:
+        return ActionPolicy(goal.oracle_actions(task, sim_cfg), action_dim).act
+
     def ceiling(goal, episode_seed: int) -> Actor:
-        env = prior.project(scripted_actions(task, sim_cfg, goal.params), goal_vector(goal) if read else None)[1]
+        env = prior.project(goal.oracle_actions(task, sim_cfg), goal_vector(goal) if read else None)[1]
         return lambda obs, t: env[t].copy()  # (T, A): one row per step
 
     def prior_alone(goal, episode_seed: int) -> Actor:
@@ -124,7 +128,7 @@ def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
     def random(goal, episode_seed: int) -> Actor:
         rng = seeds.child(episode_seed, "actions")
         return lambda obs, t: rng.uniform(-1, 1, action_dim).astype(np.float32)
-    return {"oracle": lambda goal, s: scripted_policy(task, sim_cfg, goal.params).act,
+    return {"oracle": oracle,
             "default": lambda goal, s: default.act,
             "random": random, "ceiling": ceiling, **({"prior": prior_alone} if read else {})}
 

@@ -25,24 +25,33 @@ from softgpt_cli.tools.base import FLOOR_BOUND
 
 class GoalAttempt(Episode):
     """One attempt at a goal: a randomised start from the goal's seed, the program with parameters
-    drawn from the goal's own generator (after a blow-up the next attempt draws new ones)."""
+    drawn from the goal's own generator (after a blow-up the next attempt draws new ones), with
+    noise on its actions for goals.source = "perturbed" (from the same generator). The goal keeps
+    the actions it was made with."""
 
     reads = ("particles", "pose")
 
-    def __init__(self, task: str, sim_cfg, split: str, seed: int, index: int, rng: np.random.Generator):
-        from softgpt_cli.sim.programs import ScriptedPolicy, draw_params
+    def __init__(self, task: str, sim_cfg, split: str, seed: int, index: int, rng: np.random.Generator,
+                 goals: GoalConfig = GoalConfig()):
+        from softgpt_cli.sim.programs import ActionPolicy, draw_params, perturbed_actions, scripted_actions
 
         super().__init__(goal_seed(split, seed, index))
-        self.split, self.index, self.grid = split, index, sim_cfg.grid
+        self.split, self.index, self.grid, self.made = split, index, sim_cfg.grid, goals.source
         self.params = draw_params(task, rng)
-        self.policy = ScriptedPolicy(task, sim_cfg, self.params)
+        actions = scripted_actions(task, sim_cfg, self.params)
+        if goals.source == "perturbed":
+            actions = perturbed_actions(actions, rng, goals.noise, goals.noise_share)
+        self.policy = ActionPolicy(actions, world.get_tool(world.get_task(task).tool).action_dim)
         self.blown = False
 
     def start(self, obs, info, extra) -> None:
         self.frames = [(extra["particles"], np.asarray(extra["pose"], np.float32))]
+        self.actions = []
 
     def act(self, obs, t: int) -> np.ndarray:
-        return self.policy.act(obs, t)
+        a = self.policy.act(obs, t)
+        self.actions.append(a)
+        return a
 
     def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
         if info["blowup"]:
@@ -53,16 +62,18 @@ class GoalAttempt(Episode):
 
     def goal(self) -> Goal:
         (start, pose0), (final, _) = self.frames[0], self.frames[-1]
-        return Goal(self.split, self.index, self.seed, self.params, start, pose0, final, self.grid)
+        return Goal(self.split, self.index, self.seed, self.params, start, pose0, final, self.grid,
+                    actions=np.stack(self.actions).astype(np.float32), made=self.made)
 
 
 def run_goals(scenes: Scenes, task: str, sim_cfg, seed: int, todo: list[tuple[str, int]],
-              attempts: int = 3) -> list[tuple[Goal, list]]:
+              attempts: int = 3, goals: GoalConfig = GoalConfig()) -> list[tuple[Goal, list]]:
     """The goals ``todo`` ((split, index) pairs) on ``scenes``, in order: (goal, frames (particles, pose))."""
     rngs = {key: seeds.child(goal_seed(key[0], seed, key[1]), "params") for key in todo}
     done: dict = {}
     for _ in range(attempts):
-        tries = [GoalAttempt(task, sim_cfg, sp, seed, i, rngs[(sp, i)]) for sp, i in todo if (sp, i) not in done]
+        tries = [GoalAttempt(task, sim_cfg, sp, seed, i, rngs[(sp, i)], goals)
+                 for sp, i in todo if (sp, i) not in done]
         if not tries:
             break
         scenes.run(tries)
@@ -105,7 +116,7 @@ def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu",
         with Scenes((t.tool, t.shape), B, cfg, device) as scenes, Console.progress() as progress:
             bar = progress.add_task(f"goals {t.name}", total=len(want), completed=len(have))
             for k in range(0, len(todo), B):
-                made = run_goals(scenes, t.name, cfg, seed, todo[k:k + B])
+                made = run_goals(scenes, t.name, cfg, seed, todo[k:k + B], goals=recipe.goals)
                 first = first or made[0]
                 done += [goal for goal, _ in made]
                 fmt.write_bank(path, t.name, settings, [g.record() for g in done], recipe.to_json(), seed,
@@ -129,11 +140,16 @@ def make_id_env(task: str, sim=None, device: str = "cpu", goals=None, split: str
     return make_task_env(task, sim, device, default_bank(task, sim, device) if goals is None else goals, split, **kw)
 
 
+ID_GOALS = GoalConfig(train=8, test=4)
+"""The goal counts of a gymnasium id's own bank: made in seconds on first use (12 program runs, about
+15 s on 2 cores), where a recipe's default bank (96 + 16) takes minutes."""
+
+
 @dataclass(frozen=True)
 class BankRecipe:
     """What :func:`make_bank` reads of a recipe, for an env that has none: sim and goal settings."""
     sim: SimConfig
-    goals: GoalConfig = GoalConfig()
+    goals: GoalConfig = ID_GOALS
 
     def to_json(self) -> str:
         return json.dumps({"sim": asdict(self.sim), "goals": asdict(self.goals)}, sort_keys=True)
@@ -141,7 +157,7 @@ class BankRecipe:
 
 def default_bank(task: str, sim_cfg, device: str = "cpu") -> Path:
     """The bank an env uses when none is given: datasets/goals/TASK.h5 if it was made at these sim
-    settings, else one made for them on first use (the default goal counts, bank seed 0) and cached
+    settings, else one made for them on first use (ID_GOALS: 8 + 4 goals, bank seed 0) and cached
     under ``$SOFTGPT_CACHE`` (default ~/.cache/softgpt) by a hash of the settings."""
     import hashlib
 
@@ -209,7 +225,7 @@ def import_goals(path: Path, task: str, recipe, files: list[Path], align: bool =
     old = record["goals"] if record is not None else []
     cfg = task_sim(t.name, recipe.sim)
     tool = world.make_tool(t.tool, floor_y=FLOOR_BOUND / cfg.grid)
-    have = {(g["source"]["sha256"], g["source"]["normalisation"]["align"]) for g in old if g.get("source")}
+    have = {(g["source"]["sha256"], g["source"]["normalisation"]["align"]) for g in old if g["made"] == "imported"}
     index = max([-1 if finished else recipe.goals.test - 1] + [g["index"] for g in old if g["split"] == "test"]) + 1
     made = []
     for f in files:
@@ -226,26 +242,77 @@ def import_goals(path: Path, task: str, recipe, files: list[Path], align: bool =
         check_fit(particles, tool, str(f))
         source = {"file": Path(f).name, "path": str(f), "sha256": digest, "kind": solid.kind, "fill": solid.fill,
                   "normalisation": norm}
-        made.append(Goal("test", index, s, {}, start, np.zeros(0, np.float32), particles, cfg.grid, source))
+        made.append(Goal("test", index, s, {}, start, np.zeros(0, np.float32), particles, cfg.grid, source,
+                         made="imported"))
         have.add((digest, align))
         index += 1
     if not made:
         return []
-    if not finished:
-        make_bank(path, t.name, recipe, seed, device, picture=picture)  # made or finished first
-    goals = [Goal(grid=cfg.grid, **g) for g in fmt.read_bank_record(path)["goals"]]
-    from softgpt_cli.sim.env import DoughEnv
-    env = DoughEnv(t.tool, t.shape, cfg, target="initial", device=device)
-    try:
+
+    def settle(env):
         for g in made:  # the start as the env settles it, and the tool's pose there: what a GoalEnv starts from
             env.reset(seed=g.seed, options={"start_seed": g.seed})
             g.initial_particles, g.initial_pose = env.particles(), env.pose().astype(np.float32)
-    finally:
-        env.close()
+    return _add_test_goals(path, t.name, recipe, settings, seed, finished, made, device, picture, "imported", settle)
+
+
+def demo_goals(path: Path, task: str, recipe, demos: Path, seed: int = 0, device: str = "cpu",
+               picture: bool = True) -> list[Goal]:
+    """Add the final states of the demonstrations in ``demos`` (a demos file: ``demos record`` from a
+    person's poses, or ``demos make``) to the task's bank at ``path`` as test goals made by actions: each
+    keeps its demonstration's start seed, first pose and actions, so its oracle is their replay. As
+    :func:`import_goals`: the bank is made (finished) first if need be, rewritten once, and a
+    demonstration already added (same file sha256 and episode) is not added twice. Returns the goals added."""
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.demos.record import demo_goal, read_demos
+
+    t = world.get_task(task)
+    path = Path(path)
+    settings = bank_settings(t.name, recipe, seed)
+    record = _bank_for_import(path, settings)
+    finished = record is not None and record["complete"]
+    if finished:
+        settings, seed = record["settings"], record["settings"].get("seed", seed)
+    old = record["goals"] if record is not None else []
+    digest = fmt.file_sha256(demos) if Path(demos).is_file() else ""
+    have = {(g["source"]["sha256"], g["source"]["episode"]) for g in old if g["made"] == "demo"}
+    index = max([-1 if finished else recipe.goals.test - 1] + [g["index"] for g in old if g["split"] == "test"]) + 1
+    made = []
+    for d in read_demos(Path(demos), t.name, recipe.sim):  # a missing or foreign file: one line
+        if (digest, d["key"]) in have:
+            continue
+        g = demo_goal(d, recipe.sim)
+        g.split, g.index = "test", index
+        g.source = {"file": Path(demos).name, "path": str(demos), "sha256": digest, "episode": d["key"],
+                    "kind": d["source"].get("kind", "poses")}
+        made.append(g)
+        index += 1
+    return _add_test_goals(path, t.name, recipe, settings, seed, finished, made, device, picture, "demos")
+
+
+def _add_test_goals(path: Path, task: str, recipe, settings: dict, seed: int, finished: bool, made: list[Goal],
+                    device: str, picture: bool, what: str, settle=None) -> list[Goal]:
+    """Write ``made`` into the bank at ``path`` beside its goals, once, atomically (the bank made or
+    finished first if need be); ``settle(env)`` fills in the new goals' starts on the task's env."""
+    from softgpt_cli import dataformat as fmt
+    if not made:
+        return []
+    t = world.get_task(task)
+    cfg = task_sim(t.name, recipe.sim)
+    if not finished:
+        make_bank(path, t.name, recipe, seed, device, picture=picture)  # made or finished first
+    goals = [Goal(grid=cfg.grid, **g) for g in fmt.read_bank_record(path)["goals"]]
+    if settle is not None:
+        from softgpt_cli.sim.env import DoughEnv
+        env = DoughEnv(t.tool, t.shape, cfg, target="initial", device=device)
+        try:
+            settle(env)
+        finally:
+            env.close()
     fmt.write_bank(path, t.name, settings, [g.record() for g in goals + made], recipe.to_json(), seed, complete=True)
     if picture:
         from softgpt_cli.sim.render import render_sequence
-        render_sequence([(g.particles, None) for g in made[:5]], None, path.with_name(f"{path.stem}_imported.png"),
+        render_sequence([(g.particles, None) for g in made[:5]], None, path.with_name(f"{path.stem}_{what}.png"),
                         [f"{g.split}/{g.index}: {g.source['file']}" for g in made[:5]])
     return made
 

@@ -173,10 +173,26 @@ def particles_per_cell(cfg: SimConfig, shape: str) -> float:
 @dataclass(frozen=True)
 class GoalConfig:
     """The goal bank of each task (sim/goals.py), made at the recipe's sim settings."""
-    RANGES = {"train": "[1, 99999]", "test": "[1, 99999]"}  # seeds.py: a goal index has 24 bits
+    RANGES = {"train": "[1, 99999]", "test": "[1, 99999]",  # seeds.py: a goal index has 24 bits
+              "noise": "[0, 2]", "noise_share": "(0, 1]"}
+    SOURCES = ("program", "perturbed")
     train: int = 96
     """Training goals per task (an episode starts from one drawn at random; the goal reader is fitted
     on them: on 16 it reads the goal's program worse, docs/results/learn/README.md). A goal costs one
     program run: 96 take about 5 minutes per task on 2 cores."""
     test: int = 16
     """Test goals per task (evaluation cycles through them), from seeds disjoint from training's."""
+    source: str = "program"
+    """What makes each goal: "program" (the task's program with drawn parameters) or "perturbed" (that
+    program with Gaussian noise added to its actions step by step, clipped to [-1, 1]: a goal no program
+    makes, reachable by construction). Either way the goal stores the actions that made it, and their
+    replay from the goal's start is its oracle."""
+    noise: float = 0.3
+    """With source = "perturbed": the noise's standard deviation, in action units per step and dimension."""
+    noise_share: float = 1.0
+    """With source = "perturbed": the share of the program's steps that get noise (each step drawn
+    independently; 1: every step)."""
+
+    def __post_init__(self):
+        if self.source not in self.SOURCES:
+            raise UserError(f"goals.source must be one of {', '.join(self.SOURCES)}, got {self.source!r}")

@@ -27,6 +27,9 @@ from softgpt_cli.console import warn
 from softgpt_cli.errors import UserError
 
 SPLITS = ("train", "test")
+MADE = ("program", "perturbed", "demo", "imported")
+"""What made a goal: its program's actions, those actions with noise (goals.source = "perturbed"), a
+demonstration's actions (``make-goals --demos``), or nothing (a shape file: ``make-goals --from``)."""
 
 
 def goals_dir() -> Path:
@@ -92,8 +95,14 @@ class Goal:
     """The goal state: final particles of the program (an imported goal: its shape as particles)."""
     grid: int = 64
     source: dict | None = None
-    """An imported goal's origin (banks.import_goals): file name, sha256, how it was filled and normalised;
+    """The file a goal came from: an imported goal's shape file (banks.import_goals: file name, sha256, how
+    it was filled and normalised) or a demonstration's demos file (banks.demo_goals: file, sha256, episode);
     None for a program's goal. An imported goal has no program (``params`` is empty), hence no oracle."""
+    actions: np.ndarray | None = None
+    """(T, A) the env actions that made the goal from its start (format 1.5): their replay is its oracle.
+    None for an imported goal, and for a goal of an older bank (its oracle is then its program)."""
+    made: str = "program"
+    """What made it (MADE): the task's program, the program with noise, a demonstration, or a shape file."""
     _target: object = None
 
     @property
@@ -106,16 +115,27 @@ class Goal:
 
     @property
     def imported(self) -> bool:
-        return self.source is not None
+        """A shape file's goal: no actions made it, so it has no oracle."""
+        return self.made == "imported"
 
     @property
     def label(self) -> str:
-        """``split/index``, with the file name of an imported goal."""
-        return f"{self.split}/{self.index}" + (f" ({self.source['file']})" if self.imported else "")
+        """``split/index``, with the file name of a goal from a file (a shape, a demonstration)."""
+        return f"{self.split}/{self.index}" + (f" ({self.source['file']})" if self.source else "")
+
+    def oracle_actions(self, task: str, sim_cfg) -> list[np.ndarray] | None:
+        """The actions that reach the goal from its start (the oracle): the stored ones, else (a bank older
+        than 1.5) its program's; None for an imported goal."""
+        if self.actions is not None:
+            return [a.copy() for a in np.asarray(self.actions, np.float32)]
+        if self.imported or not self.params:
+            return None
+        from softgpt_cli.sim.programs import scripted_actions
+        return scripted_actions(task, sim_cfg, self.params)
 
     def record(self) -> dict:
         return {k: getattr(self, k) for k in ("split", "index", "seed", "params", "initial_particles",
-                                               "initial_pose", "particles", "source")}
+                                               "initial_pose", "particles", "source", "actions", "made")}
 
 
 @dataclass
@@ -144,9 +164,11 @@ class GoalBank:
 
 def bank_settings(task: str, recipe, seed: int) -> dict:
     from softgpt_cli.sim.programs import PROGRAM_VERSION
+    g = recipe.goals
+    source = {"source": g.source} | ({"noise": g.noise, "noise_share": g.noise_share} if g.source == "perturbed"
+                                     else {})
     return {"seeds": seeds.VERSION, "task": world.get_task(task).name, "sim": sim_settings(task, recipe.sim),
-            "train": recipe.goals.train, "test": recipe.goals.test, "seed": seed,
-            "program_version": PROGRAM_VERSION}
+            "train": g.train, "test": g.test, "seed": seed, "program_version": PROGRAM_VERSION, **source}
 
 
 # ---------------------------------------------------------------- reading a bank (making one: sim/banks.py)

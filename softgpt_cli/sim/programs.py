@@ -89,18 +89,39 @@ def scripted_actions(task: str, sim_cfg: SimConfig, params: dict | None = None) 
     return out
 
 
-class ScriptedPolicy:
-    """The target program as a policy: ``act(obs, t)`` ignores ``obs`` (open loop)."""
+def perturbed_actions(actions: list[np.ndarray], rng: np.random.Generator, noise: float,
+                      share: float = 1.0) -> list[np.ndarray]:
+    """``actions`` (a program's) with Gaussian noise of standard deviation ``noise`` added, step by step
+    and per dimension, on a ``share`` of the steps (each drawn independently), clipped to [-1, 1]: the
+    actions of a goal no program makes (goals.source = "perturbed")."""
+    out = []
+    for a in actions:
+        hit = rng.random() < share
+        z = rng.normal(0.0, noise, a.shape)  # drawn either way: a step's noise does not depend on the others'
+        out.append(np.clip(a + z * hit, -1, 1).astype(np.float32))
+    return out
 
-    def __init__(self, task: str, sim_cfg: SimConfig, params: dict | None = None):
-        self.task = task
-        self.actions = scripted_actions(task, sim_cfg, params)
-        self.action_dim = world.get_tool(world.get_task(task).tool).action_dim
+
+class ActionPolicy:
+    """A fixed action sequence as an open-loop policy: ``act(obs, t)`` is row t, a no-op after the end."""
+
+    def __init__(self, actions, action_dim: int):
+        self.actions = [np.asarray(a, np.float32) for a in actions]
+        self.action_dim = action_dim
 
     def act(self, obs, t: int) -> np.ndarray:
         if t < len(self.actions):
             return self.actions[t].copy()
         return np.zeros(self.action_dim, np.float32)
+
+
+class ScriptedPolicy(ActionPolicy):
+    """The target program as a policy: ``act(obs, t)`` ignores ``obs`` (open loop)."""
+
+    def __init__(self, task: str, sim_cfg: SimConfig, params: dict | None = None):
+        self.task = task
+        super().__init__(scripted_actions(task, sim_cfg, params),
+                         world.get_tool(world.get_task(task).tool).action_dim)
 
 
 def scripted_policy(task: str, sim_cfg: SimConfig, params: dict | None = None) -> ScriptedPolicy:
