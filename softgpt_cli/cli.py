@@ -273,7 +273,7 @@ def _register():
         cli.add_command(cmd)
 
 
-_ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "plan", "run", "dataset", "recipe",
+_ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "plan", "solve", "run", "dataset", "recipe",
           "make-goals", "demos", "export-model"]
 _COMMANDS = [
     ("softgpt_cli.explore.command", "explore"),
@@ -283,6 +283,7 @@ _COMMANDS = [
     ("softgpt_cli.finetune.command", "finetune"),
     ("softgpt_cli.evaluate.command", "evaluate"),
     ("softgpt_cli.plan.command", "plan"),
+    ("softgpt_cli.solve.command", "solve"),
     ("softgpt_cli.pipeline.command", "run"),
     ("softgpt_cli.sim.command", "make_goals"),
     ("softgpt_cli.demos.command", "demos"),

@@ -26,6 +26,7 @@ from softgpt_cli.pipeline.config import RunConfig
 from softgpt_cli.plan.config import PlanConfig
 from softgpt_cli.sim.config import GoalConfig, SimConfig
 from softgpt_cli.skeleton.config import SkeletonConfig
+from softgpt_cli.solve.config import SolveConfig
 from softgpt_cli.worldmodel.config import PretrainConfig
 
 
@@ -42,6 +43,7 @@ class Recipe:
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     run: RunConfig = field(default_factory=RunConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
+    solve: SolveConfig = field(default_factory=SolveConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -39,12 +39,13 @@ STREAMS: dict[str, tuple[int, tuple[tuple[str, int], ...]]] = {
     "finetune": (5, (("episode", 24), ("seed", SEED_BITS))),  # a real episode's (start, goal) draw
     "evaluate": (6, (("episode", 24), ("seed", SEED_BITS))),  # a test episode (policy and references)
     "demo": (7, (("index", 24), ("seed", SEED_BITS))),  # a demonstration's start and program (demos make/record)
+    "solve": (8, (("index", 24), ("seed", SEED_BITS))),  # a test goal's solver draws (softgpt solve)
 }
 
-CHILDREN = {"actions": 1, "params": 2, "import": 3, "relabel": 4}
+CHILDREN = {"actions": 1, "params": 2, "import": 3, "relabel": 4, "solve": 5}
 """Spawn keys of the streams drawn from one seed: an episode's random actions and action noise,
 a goal program's parameters, an imported goal's particles inside its shape, the hindsight goals
-a finetune episode is relabelled with."""
+a finetune episode is relabelled with, a solver's samples."""
 
 
 def seed(stream: str, **parts: int) -> int:

@@ -28,6 +28,7 @@ def reachable() -> dict[str, dict[str, range]]:
         "finetune": {"seed": range(RUN_SEEDS), "episode": range(EPISODES)},
         "evaluate": {"seed": range(RUN_SEEDS), "episode": range(EPISODES)},
         "demo": {"seed": range(RUN_SEEDS), "index": range(EPISODES)},
+        "solve": {"seed": range(RUN_SEEDS), "index": range(EPISODES)},
     }
 
 

@@ -161,12 +161,15 @@ def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
 
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
              device: str, episodes: int | None = None, references: bool = True, goals: Path | None = None,
-             envs: int = 1, imported: bool = False, video: int = 0, planner=None, only=None) -> dict:
+             envs: int = 1, imported: bool = False, video: int = 0, planner=None, only=None, actors=None,
+             extra: dict | None = None) -> dict:
     """Evaluate ``policy_path`` (and the references) on ``task``'s test goals; returns the summary.
 
     ``planner``: make_planner(policy or None) -> a ``plan.mppi.Planner`` evaluated as "planner"
     beside the policy and the references (``softgpt plan``), seeded by the policy when one is given;
     ``only``: the labels of the test goals to use (default: all of the kind ``imported`` picks).
+    ``actors``: more actors by name, each ``make(goal, episode_seed) -> act`` (``softgpt solve``'s
+    "solver"), watched like a planner; ``extra``: sections added to the summary.
     ``goals``: the goal bank (default: the one the policy was trained with, else the task's
     file in datasets/goals); its sim settings must be the policy's (or the recipe's).
     ``envs`` scenes run the (independent) test episodes in parallel; the results do not depend on it.
@@ -179,11 +182,11 @@ def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe,
 
     with torch_threads(recipe.finetune.threads):
         return _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs,
-                         imported, video, planner, only)
+                         imported, video, planner, only, actors or {}, extra or {})
 
 
 def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, references, goals, envs, imported,
-              video, planner=None, only=None) -> dict:
+              video, planner=None, only=None, actors=None, extra=None) -> dict:
     from softgpt_cli.sim.vec import check_envs
     from softgpt_cli.sim.goals import bank_or_default
     from softgpt_cli.sim.vec import Scenes
@@ -218,6 +221,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     if planner is not None:
         planner = planner(policy)  # after the policy and the bank: a wrong file is refused first
         policies["planner"] = planner.episode
+    policies.update(actors or {})
     if policy_path is not None:  # every input is good: warn of other physics than the world model's, once
         from softgpt_cli.worldmodel.shipped import check_sim
         check_sim(policy.model_sim, sim_cfg, policy.model_path)
@@ -233,7 +237,8 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
                                            goal_vector))
     out_dir.mkdir(parents=True, exist_ok=True)
     # the episodes filmed and shown: the planner's, else the policy's, else every reference's
-    watched = ["planner"] if planner is not None else ["policy"] if "policy" in policies else list(policies)
+    watched = ["planner"] if planner is not None else list(actors) if actors else \
+        ["policy"] if "policy" in policies else list(policies)
     # every (policy, test episode) is independent: one list, run B at a time; no oracle for an imported goal
     runs = []
     for name, make in policies.items():
@@ -270,6 +275,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
                "results": results, "absent": absent, "seconds": round(time.perf_counter() - t0, 2)}
     if planner is not None:
         summary["plan"] = planner.summary()
+    summary.update(extra or {})
     frames_by_policy = {k: v[0]["frames"] for k, v in all_eps.items()}
     snapshots = out_dir / f"{task}_snapshots.png"
     tool = get_task(task).tool

@@ -1,0 +1,44 @@
+"""The cross-entropy method on the simulator itself: the sampling baseline a gradient solver must beat.
+
+Each generation simulates ``samples`` open-loop action sequences (T, A) from the goal's own start,
+drawn around the mean with a per-entry spread and clipped to the action box; the mean and spread are
+refitted to the ``elites`` best by the final normalized incremental IoU (the score itself: sampling
+needs no differentiable stand-in). The first generation holds the start sequence itself, so the
+result is never below it. Costs ``iterations x samples`` simulated episodes (+ nothing: the best
+sequence was simulated already).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def cem(scenes, goal, start: np.ndarray, cfg, rng: np.random.Generator, on_generation=None) -> dict:
+    """Optimise ``start`` (T, A) toward ``goal`` on ``scenes`` (a task's Scenes on the goal's bank).
+    Returns {actions (T, A) of the best sequence, score, history: per generation best/mean score and
+    the episodes simulated so far}."""
+    from softgpt_cli.evaluate.run import TestEpisode
+    from softgpt_cli.sim.programs import ActionPolicy
+
+    T, A = start.shape
+    mean, sd = start.astype(np.float64), np.full((T, A), cfg.noise)
+    best, best_score, history, simulated = start.astype(np.float32), -np.inf, [], 0
+    for it in range(cfg.iterations):
+        draws = np.clip(mean + sd * rng.standard_normal((cfg.samples, T, A)), -1, 1).astype(np.float32)
+        if it == 0:
+            draws[0] = start
+        runs = [TestEpisode("cem", ActionPolicy(d, A).act, goal.seed, goal, False) for d in draws]
+        scenes.run(runs)
+        simulated += len(runs)
+        scores = np.array([float(r.result()["norm_inc_iou"][-1]) if len(r.rows) == T + 1 else -np.inf
+                           for r in runs])  # a blown-up episode ends early: never an elite
+        order = np.argsort(-scores)
+        if scores[order[0]] > best_score:
+            best, best_score = draws[order[0]].copy(), float(scores[order[0]])
+        elite = draws[order[:cfg.elites]].astype(np.float64)
+        mean, sd = elite.mean(0), np.maximum(elite.std(0), cfg.min_noise)
+        finite = scores[np.isfinite(scores)]
+        history.append({"iteration": it + 1, "best": best_score, "mean": float(finite.mean()) if len(finite) else None,
+                        "episodes": simulated})
+        if on_generation is not None:
+            on_generation(history[-1])
+    return {"actions": best, "score": best_score, "history": history, "episodes": simulated}

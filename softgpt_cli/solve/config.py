@@ -1,0 +1,54 @@
+"""Settings of the solver (``softgpt solve``): trajectory optimisation on the simulator toward a goal."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+METHODS = ("adam", "cem")
+INITS = ("default", "reader", "plan")
+
+
+@dataclass(frozen=True)
+class SolveConfig:
+    RANGES = {"iterations": "[1, 10000]", "lr": "(0, 10]", "density_weight": "[0, inf)", "sdf_weight": "[0, inf)",
+              "contact_weight": "[0, inf)", "samples": "[2, 65536]", "elites": "[1, 65536]", "noise": "(0, 2]",
+              "min_noise": "[0, 2]"}
+    method: str = "cem"
+    """How the action sequence is optimised: "adam" (gradients through the differentiable twin of the
+    simulator, sim/diff.py, PlasticineLab's solver) or "cem" (the cross-entropy method on the simulator
+    itself: sampling, no gradients)."""
+    init: str = "default"
+    """Where the optimisation starts: "default" (the task's default program), "reader" (the goal's program
+    as the goal reader reads it, fitted on the bank's training goals) or "plan" (the actions the zero-shot
+    planner takes toward the goal in the simulator)."""
+    iterations: int = 4
+    """Optimisation iterations per goal: Adam steps (one simulated episode forward and back each) or CEM
+    generations (``samples`` simulated episodes each)."""
+    lr: float = 0.1
+    """Adam's learning rate in action units (PlasticineLab's 0.1)."""
+    density_weight: float = 10.0
+    """Weight of the density loss (L1 of the mass grids) in the loss Adam descends (PlasticineLab's 10)."""
+    sdf_weight: float = 10.0
+    """Weight of the SDF loss (the goal's distance field weighted by mass; PlasticineLab's 10)."""
+    contact_weight: float = 1.0
+    """Weight of the contact loss (the tool's distance to the dough while it is not touching it; 1)."""
+    samples: int = 32
+    """CEM: action sequences simulated per generation (the first generation includes the start itself)."""
+    elites: int = 8
+    """CEM: the best sequences the mean and spread are refitted to."""
+    noise: float = 0.3
+    """CEM: the first generation's spread (sd) around the start, in action units."""
+    min_noise: float = 0.05
+    """CEM: the floor of the refitted spread."""
+
+    def __post_init__(self):
+        from softgpt_cli.errors import UserError
+        if self.method not in METHODS:
+            raise UserError(f"solve.method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.init not in INITS:
+            raise UserError(f"solve.init must be one of {', '.join(INITS)}, got {self.init!r}")
+        if self.elites > self.samples:
+            raise UserError(f"solve.elites = {self.elites} is more than solve.samples = {self.samples}")
+
+    def episodes_per_goal(self) -> int:
+        """Simulated episodes one goal costs (the unit gradients and sampling are compared in)."""
+        return self.iterations + 1 if self.method == "adam" else self.iterations * self.samples + 1
