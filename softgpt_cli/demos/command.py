@@ -71,13 +71,22 @@ def record(task, poses_path, args):
 @demos.command("make")
 @click.option("--task", required=True, help="rolling, cutting, gathering or shaping.")
 @click.option("-n", "count", type=int, default=5, show_default=True, help="Demonstrations in the file.")
+@click.option("--source", type=click.Choice(["program", "perturbed", "solver"]), default="program",
+              show_default=True, help="The task's program with drawn parameters, that program with noise on its "
+              "actions (goals.noise, goals.noise_share), or softgpt solve's solutions for --goals' training goals.")
+@click.option("--goals", "goals", type=click.Path(path_type=Path),
+              help="With --source solver: the goal bank whose first N training goals are solved "
+                   "[default: datasets/goals/TASK.h5].")
 @stage_options(default_output="demos.h5", seed_help="Seed of the starts and programs (disjoint from every "
                                                     "goal bank's: softgpt_cli/seeds.py, stream demo).")
-def make(task, count, args):
-    """Play the task's program with drawn parameters K times (a scripted demonstrator), e.g.
+def make(task, count, source, goals, args):
+    """Play the task's program with drawn parameters K times (a scripted demonstrator), with noise
+    on its actions (--source perturbed), or the solver's solutions for a bank's training goals
+    (--source solver, the recipe's [solve] settings), e.g.
 
     \b
       softgpt demos make --task rolling -n 5 --seed 0 -o demos.h5
+      softgpt demos make --task cutting -n 5 --source solver --goals datasets/goals/cutting.h5 -o demos.h5
 
     Resumable: a rerun adds the demonstrations that are missing.
     """
@@ -88,6 +97,9 @@ def make(task, count, args):
     if count < 1:
         raise UserError(f"-n must be at least 1, got {count}")
     _check_output(args.output)
-    out = make_demos(args.output, t.name, args.recipe(), args.seed, count, args.device, args.overwrite)
+    if goals is not None and source != "solver":
+        raise UserError("--goals goes with --source solver")
+    out = make_demos(args.output, t.name, args.recipe(), args.seed, count, args.device, args.overwrite, source,
+                     goals)
     click.echo(f"wrote {out} ({count} demonstrations)")
 

@@ -246,36 +246,76 @@ def demo_settings(task: str, sim_cfg) -> dict:
     return {"stage": "demos", "task": get_task(task).name, "seeds": seeds.VERSION, "sim": sim_settings(task, sim_cfg)}
 
 
-def open_writer(path: Path, task: str, recipe, seed: int, parents: list[dict], overwrite: bool):
+def open_writer(path: Path, task: str, recipe, seed: int, parents: list[dict], overwrite: bool, extra=None):
     from softgpt_cli import dataformat as fmt
-    return fmt.DatasetWriter(path, KIND, recipe.to_json(), seed, parents, demo_settings(task, recipe.sim),
+    return fmt.DatasetWriter(path, KIND, recipe.to_json(), seed, parents,
+                             {**demo_settings(task, recipe.sim), **(extra or {})},
                              overwrite=overwrite, valid_fraction=0.0)
 
 
+DEMO_SOURCES = ("program", "perturbed", "solver")
+"""What ``demos make`` demonstrates: the task's program with drawn parameters, that program with noise on
+its actions (goals.noise, goals.noise_share: goals no program makes), or ``softgpt solve``'s solutions
+for a bank's training goals."""
+
+
 def make_demos(path: Path, task: str, recipe, seed: int, count: int, device: str = "cpu",
-               overwrite: bool = False) -> Path:
-    """The scripted demonstrator (``softgpt demos make``): the task's program with drawn parameters,
-    ``count`` times from the demo seed stream of ``seed``; resumable (a rerun adds what is missing),
-    and demonstration i is the same in a file of any ``count`` > i."""
+               overwrite: bool = False, source: str = "program", goals: Path | None = None) -> Path:
+    """The scripted demonstrator (``softgpt demos make``): ``count`` demonstrations of ``source``
+    (DEMO_SOURCES), the programs from the demo seed stream of ``seed``, the solver's on the first
+    ``count`` training goals of the bank ``goals``; resumable (a rerun adds what is missing), and
+    demonstration i is the same in a file of any ``count`` > i."""
+    from softgpt_cli import dataformat as fmt
     from softgpt_cli.common import log
-    from softgpt_cli.sim.programs import draw_params, scripted_actions
+    from softgpt_cli.sim.programs import draw_params, perturbed_actions, scripted_actions
     from softgpt_cli.world import get_task
     task = get_task(task).name
+    if source not in DEMO_SOURCES:
+        raise UserError(f"--source must be one of {', '.join(DEMO_SOURCES)}, got {source!r}")
     scripted_actions(task, recipe.sim)  # a program longer than the horizon: refused before anything is written
-    writer = open_writer(path, task, recipe, seed, [], overwrite)
+    extra, parents, bank = {}, [], None
+    if source == "perturbed":
+        extra = {"source": source, "noise": recipe.goals.noise, "noise_share": recipe.goals.noise_share}
+    elif source == "solver":
+        from softgpt_cli.sim.goals import bank_or_default, read_bank
+        bank = read_bank(bank_or_default(task, goals), task, recipe.sim)
+        train = bank.split("train")
+        if len(train) < count:
+            raise UserError(f"{str(bank.path)!r} holds {len(train)} training goals, fewer than -n {count}")
+        parents = fmt.parent_record([bank.path])
+        extra = {"source": source, "bank": parents[0]["sha256"], "solve": recipe.section_hash("solve")}
+    writer = open_writer(path, task, recipe, seed, parents, overwrite, extra)
     try:
         done = len(writer.episodes())
         if done < count:
             from softgpt_cli.sim.engine import init_taichi
             init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
+            solved = {}
+            if bank is not None:
+                from softgpt_cli.solve.run import solutions
+                solved = solutions(task, recipe, bank, train[done:count], seed, device, 1,
+                                   Path(str(path) + ".solve"))
             env = demo_env(task, recipe.sim, device)
             for i in range(done, count):
-                start = start_seed(seed, i)
-                params = draw_params(task, seeds.child(start, "params"))
-                data = play(env, start, np.stack(scripted_actions(task, recipe.sim, params)))
-                source = {"kind": "program", "task": task, "params": params}
-                writer.write_episode(task, get_task(task).shape, data, {"seed": start, "source": json.dumps(source)})
-                log(f"demonstration {i + 1}/{count}: {task} program {params}")
+                if bank is not None:
+                    g = train[i]
+                    found = solved[g.label]
+                    start, pose = g.seed, g.initial_pose
+                    actions = np.asarray(found["actions"], np.float32)
+                    what = {"kind": "solver", "task": task, "goal": g.label, "method": found["method"],
+                            "params": g.params}
+                else:
+                    start, pose = start_seed(seed, i), None
+                    rng = seeds.child(start, "params")
+                    params = draw_params(task, rng)
+                    actions = np.stack(scripted_actions(task, recipe.sim, params))
+                    if source == "perturbed":
+                        actions = np.stack(perturbed_actions(list(actions), rng, recipe.goals.noise,
+                                                             recipe.goals.noise_share))
+                    what = {"kind": source, "task": task, "params": params}
+                data = play(env, start, actions, pose)
+                writer.write_episode(task, get_task(task).shape, data, {"seed": start, "source": json.dumps(what)})
+                log(f"demonstration {i + 1}/{count}: {task} {source} {what.get('goal', what['params'])}")
             env.close()
         return writer.finalize()
     finally:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -87,15 +88,10 @@ def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path 
           video: int = 0) -> dict:
     """Solve ``task``'s test goals (or the shape in ``goal_file``) and evaluate the solutions; the summary."""
     from softgpt_cli import dataformat as fmt
-    from softgpt_cli.checkpoint import atomic_write
-    from softgpt_cli.common import Console
     from softgpt_cli.evaluate.run import evaluate
     from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.goals import bank_or_default, read_bank
-    from softgpt_cli.sim.programs import ActionPolicy
-    from softgpt_cli.world import get_task, get_tool
 
-    t = get_task(task)
     src = bank_or_default(task, goals)
     bank = read_bank(src, task, recipe.sim)  # a missing bank, or one of other sim settings: one line
     only = None
@@ -121,19 +117,44 @@ def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path 
     n = min(episodes or len(chosen), len(chosen))
     chosen = chosen[:n]
     init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
-    starts = start_actions(task, recipe, bank, chosen, seed, device, envs)
-    folder = out_dir / "solve"
+    found = solutions(task, recipe, bank, chosen, seed, device, envs, out_dir / "solve")
+    cfg = recipe.solve
+    section = {"solve": {"config": dataclasses.asdict(cfg), "episodes_per_goal": cfg.episodes_per_goal(),
+                         "seconds_per_goal": round(float(np.mean([f["seconds"] for f in found.values()])), 2),
+                         "load": [round(x, 2) for x in os.getloadavg()], "goals": found}}
+    return evaluate(task, None, out_dir, recipe, seed, device, n, goals=bank.path, envs=envs, imported=imported,
+                    video=video, only={g.label for g in chosen}, actors={"solver": solver_actor(task, found)},
+                    extra=section)
+
+
+def solver_actor(task: str, found: dict[str, dict]):
+    """The "solver" actor of evaluate: each goal's solution replayed (make(goal, seed) -> act)."""
+    from softgpt_cli.sim.programs import ActionPolicy
+    from softgpt_cli.world import get_task, get_tool
+    A = get_tool(get_task(task).tool).action_dim
+    return lambda goal, s: ActionPolicy(np.asarray(found[goal.label]["actions"], np.float32), A).act
+
+
+def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs: int, folder: Path) -> dict:
+    """Each goal's solution {actions, history, seconds, ...} by label, found (or read back from
+    ``folder``, one JSON per goal, when found before with the same settings: a rerun continues)."""
+    from softgpt_cli.checkpoint import atomic_write
+    from softgpt_cli.common import Console
+    from softgpt_cli.world import get_task
+
+    name = get_task(task).name
+    starts = start_actions(task, recipe, bank, goals, seed, device, envs)
     folder.mkdir(parents=True, exist_ok=True)
     found: dict[str, dict] = {}
     cfg = recipe.solve
     with Console.progress() as progress:
-        bar = progress.add_task(f"solve {task}", total=n * cfg.iterations)
-        for g in chosen:
+        bar = progress.add_task(f"solve {task}", total=len(goals) * cfg.iterations)
+        for g in goals:
             key = solve_key(task, recipe, g, starts[g.label])
-            path = folder / f"{t.name}_{g.split}_{g.index:06d}.json"
+            path = folder / f"{name}_{g.split}_{g.index:06d}.json"
             if path.is_file():
                 old = json.loads(path.read_text())
-                if old.get("key") == key:  # done before with these settings: kept
+                if old.get("key") == key:  # found before with these settings: kept
                     found[g.label] = old
                     progress.advance(bar, cfg.iterations)
                     continue
@@ -149,14 +170,7 @@ def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path 
             res["seconds_per_iteration"] = round(res["seconds"] / cfg.iterations, 3)
             atomic_write(path, json.dumps(res))
             found[g.label] = res
-    A = get_tool(t.tool).action_dim
-    actors = {"solver": lambda goal, s: ActionPolicy(np.asarray(found[goal.label]["actions"], np.float32), A).act}
-    section = {"solve": {"config": dataclasses.asdict(cfg), "episodes_per_goal": cfg.episodes_per_goal(),
-                         "seconds_per_goal": round(float(np.mean([f["seconds"] for f in found.values()])), 2),
-                         "load": [round(x, 2) for x in __import__("os").getloadavg()],
-                         "goals": found}}
-    return evaluate(task, None, out_dir, recipe, seed, device, n, goals=bank.path, envs=envs, imported=imported,
-                    video=video, only={g.label for g in chosen}, actors=actors, extra=section)
+    return found
 
 
 def optimise(task: str, recipe, bank, goal, start: np.ndarray, seed: int, device: str, envs: int, report) -> dict:

@@ -1,0 +1,83 @@
+"""softgpt solve: trajectory optimisation on the simulator, scored beside the references, resumable."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.helpers import run_cli, set_options
+
+SETS = ("sim.n_particles=300", "sim.lqt_points=2", "sim.surface_points=64", "sim.horizon=8",
+        "goals.train=1", "goals.test=2", "solve.method=cem", "solve.iterations=2", "solve.samples=4",
+        "solve.elites=2")
+
+
+@pytest.fixture(scope="module")
+def bank(tmp_path_factory):
+    d = tmp_path_factory.mktemp("solve-goals")
+    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", d, "--quiet", *set_options(SETS))
+    assert res.exit_code == 0, res.output
+    return d / "cutting.h5"
+
+
+@pytest.fixture(scope="module")
+def solved(bank, tmp_path_factory):
+    out = tmp_path_factory.mktemp("solve")
+    res = run_cli("solve", "--task", "cutting", "--goals", bank, "-o", out, "--quiet", *set_options(SETS))
+    assert res.exit_code == 0, res.output
+    return out, json.loads((out / "cutting.json").read_text())
+
+
+def test_the_solver_is_scored_beside_the_references_and_never_below_its_start(solved):
+    out, summary = solved
+    res = summary["results"]
+    assert {"solver", "oracle", "default", "random"} <= set(res)
+    assert res["oracle"]["mean"]["norm_inc_iou"] > 0.999  # perturbed goals: the replay of their own actions
+    solver, default = (np.array(res[k]["per_episode"]["norm_inc_iou"]) for k in ("solver", "default"))
+    assert (solver >= default - 1e-6).all()  # CEM's first generation holds the start (the default program)
+    assert solver.mean() > default.mean() + 0.01  # and it finds better sequences
+    section = summary["solve"]
+    assert section["episodes_per_goal"] == 2 * 4 + 1 and section["config"]["method"] == "cem"
+    for label, goal in section["goals"].items():
+        assert np.asarray(goal["actions"]).shape == (8, 3) and np.abs(goal["actions"]).max() <= 1
+        assert [h["episodes"] for h in goal["history"]] == [4, 8]
+        assert goal["history"][-1]["best"] == pytest.approx(solver[summary["goals"].index(label)], abs=1e-5)
+
+
+def test_a_rerun_continues_from_the_goals_already_solved(solved, bank):
+    out, summary = solved
+    files = sorted((out / "solve").glob("*.json"))
+    assert len(files) == 2
+    stamps = [f.stat().st_mtime_ns for f in files]
+    res = run_cli("solve", "--task", "cutting", "--goals", bank, "-o", out, "--quiet", *set_options(SETS))
+    assert res.exit_code == 0, res.output
+    assert [f.stat().st_mtime_ns for f in files] == stamps  # nothing optimised again
+    again = json.loads((out / "cutting.json").read_text())
+    assert again["results"]["solver"]["per_episode"] == summary["results"]["solver"]["per_episode"]
+
+
+@pytest.mark.parametrize("args, match", [
+    (("--set", "solve.method=newton"), "solve.method must be one of adam, cem"),
+    (("--set", "solve.elites=9"), "solve.elites = 9 is more than solve.samples = 4"),
+    (("--set", "solve.lr=0"), "solve.lr"),
+    (("--episodes", "0"), "--episodes must be at least 1"),
+])
+def test_bad_settings_are_one_line_and_exit_2(bank, tmp_path, args, match):
+    res = run_cli("solve", "--task", "cutting", "--goals", bank, "-o", tmp_path / "out", *set_options(SETS), *args)
+    assert res.exit_code == 2 and match in res.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_solver_demonstrations_replay_the_solutions(bank, tmp_path):
+    """demos make --source solver: each training goal's solution, replayed from the goal's start."""
+    from softgpt_cli.demos.record import read_demos
+    from softgpt_cli.sim.config import SimConfig
+    out = tmp_path / "demos.h5"
+    res = run_cli("demos", "make", "--task", "cutting", "-n", "1", "--source", "solver", "--goals", bank, "-o", out,
+                  "--quiet", *set_options(SETS))
+    assert res.exit_code == 0, res.output
+    (demo,) = read_demos(out, "cutting", SimConfig(n_particles=300, lqt_points=2, surface_points=64, horizon=8))
+    assert demo["source"]["kind"] == "solver" and demo["source"]["goal"] == "train/0"
+    (found,) = [json.loads(p.read_text()) for p in (tmp_path / "demos.h5.solve").glob("*.json")]
+    np.testing.assert_allclose(demo["action"], np.asarray(found["actions"], np.float32), atol=1e-6)
