@@ -84,7 +84,8 @@ def _features(goals, kind: str, cells, sim, perceive) -> np.ndarray:
 def run_programs(task, sim, bank_path, test, params_by_name: dict, residual: float, envs: int, seed: int):
     """normalized incremental IoU of the final state per test goal, per named program set and reference."""
     from softgpt_cli import seeds
-    from softgpt_cli.evaluate.run import TestEpisode, reference_policies
+    from softgpt_cli.evaluate.episodes import TestEpisode
+    from softgpt_cli.evaluate.references import reference_policies
     from softgpt_cli.sim.programs import scripted_policy
     from softgpt_cli.sim.vec import Scenes
     from softgpt_cli.world import get_task, get_tool

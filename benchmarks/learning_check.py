@@ -39,7 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from jsonl import emit, read_lines, stamp  # noqa: E402
-from softgpt_cli.evaluate.run import REFERENCES  # noqa: E402 (light: no heavy import at module level)
+from softgpt_cli.evaluate.references import REFERENCES  # noqa: E402 (light: no heavy import at module level)
 
 
 def wait_for(bank: Path, task: str, recipe) -> Path:

@@ -26,7 +26,7 @@ def _commands(group=cli, path=()):
 def test_help_lists_the_stages_in_pipeline_order():
     out = CliRunner().invoke(cli, ["--help"]).output
     listed = [line.split()[0] for line in out.split("Commands:")[1].splitlines() if line.strip()]
-    assert listed[:7] == ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "plan", "run"]
+    assert listed[:8] == ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "plan", "solve", "run"]
 
 
 @pytest.mark.parametrize("path, cmd", list(_commands()), ids=lambda x: " ".join(x) if isinstance(x, tuple) else "")

@@ -53,7 +53,7 @@ def test_a_perturbed_goal_is_its_program_with_noise_and_keeps_its_actions(banks)
 @pytest.mark.parametrize("source", ["program", "perturbed"])
 def test_the_replay_of_a_goals_actions_reaches_it_exactly(banks, source):
     """The oracle of a goal made by actions is their replay: the goal itself, score 1."""
-    from softgpt_cli.evaluate.run import reference_policies
+    from softgpt_cli.evaluate.references import reference_policies
     from softgpt_cli.finetune.prior import ActionPrior
     from softgpt_cli.sim.goals import make_task_env
     env = make_task_env("cutting", SIM, goals=banks[source], split="test")

@@ -292,7 +292,7 @@ def make_demos(path: Path, task: str, recipe, seed: int, count: int, device: str
             init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
             solved = {}
             if bank is not None:
-                from softgpt_cli.solve.run import solutions
+                from softgpt_cli.solve.solutions import solutions
                 solved = solutions(task, recipe, bank, train[done:count], seed, device, 1,
                                    Path(str(path) + ".solve"))
             env = demo_env(task, recipe.sim, device)

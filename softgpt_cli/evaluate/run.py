@@ -8,6 +8,7 @@ test, conditioned on E(g), and three references on the same episodes:
   demonstration's: ``Goal.oracle_actions``), which reaches it by construction;
 * ``default``: the task's default program, not adapted to the goal;
 * ``random``: uniform random actions (the floor);
+* ``solver`` (with ``evaluate.solver``): ``softgpt solve``'s solution for the goal, replayed;
 * ``ceiling``: the oracle's actions projected onto the policy's action parameterisation
   (``finetune.prior.ActionPrior.project``: what a policy on the residual could reach at best);
 * ``prior``: for a policy whose residual sits on the goal's program as its goal reader reads it
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -36,8 +38,9 @@ from softgpt_cli.checkpoint import atomic_write
 from softgpt_cli.common import Console, evenly_spaced, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
+from softgpt_cli.evaluate.episodes import Actor, TestEpisode, summarise
+from softgpt_cli.evaluate.references import PROGRAM_REFERENCES, recipe_prior, reference_policies
 from softgpt_cli.sim.metrics import METRICS
-from softgpt_cli.sim.vec import Episode
 from softgpt_cli.world import get_task, get_tool
 
 SNAPSHOT_FRAMES = 5
@@ -45,118 +48,6 @@ SIDE_BY_SIDE = 4
 """Goals shown target beside achieved in TASK_goals.png (the first distinct ones)."""
 ORACLE_MIN = 0.9
 """The oracle must reach this normalized incremental IoU on average, or the goals are not reproducible."""
-
-Actor = Callable[[dict, int], np.ndarray]
-"""act(obs, t) -> action for one episode."""
-
-
-class TestEpisode(Episode):
-    """One test episode from its goal's own start: per-step metrics (T+1), rewards (T), frames."""
-
-    def __init__(self, name: str, act: Actor, seed: int, goal, keep_frames: bool, episode: int = 0,
-                 film: bool = False):
-        super().__init__(seed, {"goal": goal, "film": film})
-        self.name, self.policy, self.goal, self.episode = name, act, goal, episode
-        self.reads = ("particles",) if keep_frames or film else ()
-        if film:  # every LQT point of every step, for its video
-            self.reads += ("film_frames",)
-
-    def start(self, obs, info, extra) -> None:
-        self.rows, self.rewards = [info], []
-        self.frames = [(extra["particles"], obs["pose"])] if self.reads else []
-        self.film = list(self.frames) if "film_frames" in self.reads else []
-
-    def act(self, obs, t: int) -> np.ndarray:
-        return self.policy(obs, t)
-
-    def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
-        if info.get("blowup", False):
-            return True
-        self.rows.append(info)
-        self.rewards.append(reward)
-        if self.reads:
-            self.frames.append((extra["particles"], obs["pose"]))
-        if "film_frames" in extra:
-            self.film += extra["film_frames"]
-        return False
-
-    def result(self) -> dict:
-        out = {m: np.array([row[m] for row in self.rows], np.float32) for m in METRICS}
-        out["reward"] = np.array(self.rewards, np.float32)
-        out.update(frames=self.frames, film=self.film, seed=self.seed, goal=self.goal, episode=self.episode,
-                   name=self.name)
-        return out
-
-
-def summarise(episodes: list[dict]) -> dict:
-    """Final-state metrics per episode, with mean and standard deviation."""
-    final = {m: [float(e[m][-1]) for e in episodes] for m in METRICS}
-    final["return"] = [float(e["reward"].sum()) for e in episodes]
-    return {"per_episode": final,
-            "mean": {k: float(np.mean(v)) for k, v in final.items()},
-            "std": {k: float(np.std(v)) for k, v in final.items()}}
-
-
-REFERENCES = ("oracle", "default", "random", "ceiling")
-"""The reference policies evaluated beside a policy (the module's docstring says what each is)."""
-PROGRAM_REFERENCES = ("oracle", "ceiling")
-"""The references that run a goal's own program: absent for an imported goal."""
-
-
-def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
-                       goal_vector=None) -> dict[str, Callable[[object, int], Actor]]:
-    """Per (goal, episode seed), an actor of each reference: the goal's own program, the default
-    program, random actions (from the episode's own generator: scores do not depend on --envs),
-    and the goal's program projected onto a policy on the action ``prior`` (finetune.prior; for a
-    prior that reads the goal input, read by ``goal_vector(goal)``, and then also "prior": that alone)."""
-    from softgpt_cli.sim.programs import ActionPolicy, scripted_policy
-
-    default = scripted_policy(task, sim_cfg)
-    read = goal_vector is not None and prior.J is not None  # a goal-dependent prior (finetune.prior = "reader")
-
-    def oracle(goal, episode_seed: int) -> Actor:
-        return ActionPolicy(goal.oracle_actions(task, sim_cfg), action_dim).act
-
-    def ceiling(goal, episode_seed: int) -> Actor:
-        env = prior.project(goal.oracle_actions(task, sim_cfg), goal_vector(goal) if read else None)[1]
-        return lambda obs, t: env[t].copy()  # (T, A): one row per step
-
-    def prior_alone(goal, episode_seed: int) -> Actor:
-        table = prior.table_for(goal_vector(goal))
-        return lambda obs, t: np.clip(table[t], -1, 1).astype(np.float32)
-
-    def random(goal, episode_seed: int) -> Actor:
-        rng = seeds.child(episode_seed, "actions")
-        return lambda obs, t: rng.uniform(-1, 1, action_dim).astype(np.float32)
-    return {"oracle": oracle,
-            "default": lambda goal, s: default.act,
-            "random": random, "ceiling": ceiling, **({"prior": prior_alone} if read else {})}
-
-
-PRIOR_SETTINGS = ("prior", "residual", "goal_input", "reader_input", "goal_cells")
-"""The finetune settings :func:`recipe_prior` reads (ActionPrior's and the goal reader's): what a
-references stage is made again on (pipeline.run.references_settings)."""
-
-
-def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
-    """(ActionPrior, goal_vector or None) of the recipe's policy, for references with no policy: on the
-    goal reader's program (finetune.prior = "reader") the reader is fitted on the bank's training
-    goals as finetune fits it, so the ceiling and "prior" are those of the policies the recipe trains."""
-    from softgpt_cli.errors import UserError
-    from softgpt_cli.finetune.goal_input import check_training_goals, make_goal_input
-    from softgpt_cli.finetune.prior import ActionPrior
-    ft = recipe.finetune
-    prior = ActionPrior(task, recipe.sim, ft.residual, ft.prior)
-    if prior.J is None:
-        return prior, None
-    train = bank.split("train")
-    try:
-        check_training_goals(ft, len(train))
-    except UserError as e:  # too few training goals to read: the references need no reader
-        warn(f"the ceiling is on the default program instead of the goal reader's: {e}")
-        return ActionPrior(task, recipe.sim, ft.residual), None
-    reader = make_goal_input(ft, task, recipe.sim, train, None, seed)
-    return prior, lambda goal: reader(goal.particles, goal.initial_particles)
 
 
 def evaluate(task: str, policy_path: Path | None, out_dir: Path, recipe: Recipe, seed: int,
@@ -235,6 +126,13 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
             recipe_prior(task, recipe, bank, seed)
         policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, prior,
                                            goal_vector))
+        if recipe.evaluate.solver and "solver" not in policies:  # the physics' own answer (softgpt solve)
+            from softgpt_cli.solve.solutions import solutions, solve_section, solver_actor
+            distinct = list({g.label: g for g in test_goals}.values())
+            found = solutions(task, replace(recipe, sim=sim_cfg), bank, distinct, seed, device, envs,
+                              out_dir / "solve")
+            policies["solver"] = solver_actor(task, found)
+            extra = {**(extra or {}), **solve_section(recipe.solve, found)}
     out_dir.mkdir(parents=True, exist_ok=True)
     # the episodes filmed and shown: the planner's, else the policy's, else every reference's
     watched = ["planner"] if planner is not None else list(actors) if actors else \

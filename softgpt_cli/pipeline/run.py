@@ -40,11 +40,12 @@ from softgpt_cli.world import cells, check_pair, get_task
 
 def references_settings(recipe) -> dict:
     """What a references stage is made with: the sim and evaluate sections, and the finetune settings
-    that make the recipe's prior (evaluate.run.recipe_prior: the prior, its residual, the goal reader),
+    that make the recipe's prior (evaluate.references.recipe_prior: the prior, its residual, the goal reader),
     so a run on another prior makes its references again and one on more episodes does not."""
-    from softgpt_cli.evaluate.run import PRIOR_SETTINGS
+    from softgpt_cli.evaluate.references import PRIOR_SETTINGS
     return {"recipe": recipe.section_hash("sim", "evaluate"),
-            "prior": {k: getattr(recipe.finetune, k) for k in PRIOR_SETTINGS}}
+            "prior": {k: getattr(recipe.finetune, k) for k in PRIOR_SETTINGS},
+            **({"solve": recipe.section_hash("solve")} if recipe.evaluate.solver else {})}
 
 
 class Pipeline:
@@ -179,7 +180,7 @@ class Pipeline:
 
     def reference_stage(self, task: str, seed: int, bank: Path) -> Path:
         """The oracle, default program, random actions and the in-class ceiling (on the recipe's prior:
-        evaluate.run.recipe_prior) on the seed's test goals (once per task and seed)."""
+        evaluate.references.recipe_prior) on the seed's test goals (once per task and seed)."""
         from softgpt_cli.evaluate.run import evaluate
         out = self.dir / "results" / task / f"references_seed{seed}"
         self.stage(f"evaluate/{task}/references/seed{seed}", references_settings(self.recipe),

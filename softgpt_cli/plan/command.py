@@ -57,7 +57,7 @@ def plan(task, goals, goal_file, model, skeleton_model, policy_path, episodes, v
         raise UserError(f"goal file {str(goal_file)!r} does not exist")
     if policy_path is not None and not Path(policy_path).is_file():
         raise UserError(f"policy file {str(policy_path)!r} does not exist")
-    from softgpt_cli.plan.run import check_plan_config
+    from softgpt_cli.plan.mppi import check_plan_config
     check_plan_config(recipe.plan, recipe.sim)  # before anything loads
     from softgpt_cli.evaluate.run import print_table
     from softgpt_cli.plan.run import plan as run_plan

@@ -28,6 +28,7 @@ import time
 import numpy as np
 import torch
 
+from softgpt_cli.errors import UserError
 from softgpt_cli.plan.config import PlanConfig
 
 
@@ -228,3 +229,59 @@ class _Episode:
                       "predicted_start": start_cost, "kept_start": kept,
                       "best_sample": best_cost, "imagined_steps": H, "seconds": time.perf_counter() - t0})
         return np.clip(mean[0], -1, 1).astype(np.float32)
+
+
+# ---------------------------------------------------------------- making one
+PERSISTENCE = "persistence"
+"""The --model that predicts no change: the control a planner that uses its model must beat."""
+
+
+def check_plan_config(cfg, sim) -> None:
+    """One UserError for planner settings that cannot plan an episode of ``sim.horizon`` steps."""
+    if cfg.horizon > sim.horizon:
+        raise UserError(f"plan.horizon = {cfg.horizon} is longer than the episode (sim.horizon = {sim.horizon}); "
+                        f"give at most {sim.horizon}")
+    if cfg.samples < 1:
+        raise UserError(f"plan.samples must be at least 1, got {cfg.samples}")
+    if cfg.elites > cfg.samples:
+        raise UserError(f"plan.elites = {cfg.elites} is more than plan.samples = {cfg.samples}")
+
+
+def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path | None = None):
+    """make(policy or None) -> a Planner on ``model`` (a SoftGPT path, "shipped"/None, or "persistence")
+    for ``evaluate(planner=...)``; the models are loaded (and a wrong file refused) at once."""
+    from softgpt_cli.finetune.goal_input import goal_surface
+    from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics
+    from softgpt_cli.sim.programs import scripted_actions
+    from softgpt_cli.skeleton.train import load_skeleton_model
+    from softgpt_cli.tools.base import FLOOR_BOUND
+    from softgpt_cli.world import get_task, get_tool, make_tool
+    from softgpt_cli.worldmodel.model import load_softgpt, resolve_skeleton
+    from softgpt_cli.worldmodel.shipped import world_model_path
+
+    t = get_task(task)
+    check_plan_config(recipe.plan, recipe.sim)
+    persistence = str(model) == PERSISTENCE
+    path = world_model_path(None if persistence else model)  # persistence: the shipped model's perception
+    if not path.is_file():
+        raise UserError(f"world model {str(path)!r} does not exist; give --model shipped, persistence or a "
+                        f"softgpt pretrain checkpoint")
+    softgpt, ck = load_softgpt(path, device)
+    perceive = Perception(load_skeleton_model(resolve_skeleton(path, ck, skeleton), device), softgpt, device)
+    sim = recipe.sim
+    tool = make_tool(t.tool, floor_y=FLOOR_BOUND / sim.grid)  # the env's own tool (sim/engine.py)
+    pose_fn = tool.pose_fn(tool.action_scale(sim.move_scale, sim.rotate_scale, sim.gap_scale))
+    dynamics = Persistence(pose_fn) if persistence else SoftGPTDynamics(softgpt.eval(), t.tool, pose_fn)
+    import numpy as np
+    start = np.zeros((sim.horizon, get_tool(t.tool).action_dim), np.float32)
+    program = scripted_actions(t.name, sim)
+    start[:len(program)] = program
+    from softgpt_cli import dataformat as fmt
+    sha = fmt.file_sha256(path)
+
+    def make(policy):
+        if policy is not None and policy.model_sha256 not in (None, sha):
+            raise UserError(f"the policy was trained on another world model's perception than {str(path)!r}; "
+                            f"plan with the model it was trained with (--model {policy.model_path})")
+        return Planner(recipe.plan, sim.horizon, dynamics, perceive, softgpt, start, goal_surface(sim), policy)
+    return make

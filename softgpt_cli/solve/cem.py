@@ -16,7 +16,7 @@ def cem(scenes, goal, start: np.ndarray, cfg, rng: np.random.Generator, on_gener
     """Optimise ``start`` (T, A) toward ``goal`` on ``scenes`` (a task's Scenes on the goal's bank).
     Returns {actions (T, A) of the best sequence, score, history: per generation best/mean score and
     the episodes simulated so far}."""
-    from softgpt_cli.evaluate.run import TestEpisode
+    from softgpt_cli.evaluate.episodes import TestEpisode
     from softgpt_cli.sim.programs import ActionPolicy
 
     T, A = start.shape

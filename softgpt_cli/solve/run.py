@@ -1,86 +1,18 @@
 """``softgpt solve``: optimise each test goal's open-loop action sequence on the simulator, then score it.
 
-Per goal (a bank's test goals, its imported ones, or one shape file added to a copy of the bank, as
-``softgpt plan --goal`` does), from the goal's own start: the start sequence (``solve.init``: the
-default program, the goal reader's program, or the zero-shot planner's actions) is optimised by
-``solve.method`` (Adam through the differentiable twin, sim/diff.py, or CEM on the simulator,
-solve/cem.py). Each goal's result (actions, loss or score curve, seconds) is written to
-``OUT/solve/TASK_GOAL.json`` as soon as it is found, so a killed solve continues with the next goal.
-The sequences found are then replayed in the simulator as the actor "solver" of ``evaluate``, beside
-the references (oracle, ceiling, default program, random), into the same results files as evaluate
+The goals: a bank's test goals, its imported ones, or one shape file added to a copy of the bank, as
+``softgpt plan --goal`` does. Each goal's solution (solve/solutions.py) is kept in
+``OUT/solve/TASK_SPLIT_INDEX.json``, so a killed solve continues with the next goal. The
+sequences found are then replayed in the simulator as the actor "solver" of ``evaluate``, beside the
+references (oracle, ceiling, default program, random), into the same results files as evaluate
 (TASK.json with a "solve" section: settings, per goal the actions, curve and seconds).
 """
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import json
-import os
 import shutil
-import time
 from pathlib import Path
 
-import numpy as np
-
 from softgpt_cli.errors import UserError
-
-
-def solve_key(task: str, recipe, goal, init: np.ndarray) -> str:
-    """What a goal's solution depends on: the solver's and sim's settings, the goal and the start."""
-    blob = json.dumps({"task": task, "solve": dataclasses.asdict(recipe.solve), "sim": recipe.section_hash("sim"),
-                       "goal": hashlib.sha256(np.ascontiguousarray(goal.particles)).hexdigest(),
-                       "start": hashlib.sha256(np.ascontiguousarray(goal.initial_particles)).hexdigest(),
-                       "init": hashlib.sha256(np.ascontiguousarray(init, np.float32)).hexdigest()}, sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-def start_actions(task: str, recipe, bank, goals: list, seed: int, device: str, envs: int) -> dict[str, np.ndarray]:
-    """The sequence (T, A) each goal's optimisation starts from (``solve.init``), by goal label."""
-    from softgpt_cli.sim.programs import scripted_actions
-    from softgpt_cli.world import get_task, get_tool
-    sim = recipe.sim
-    A = get_tool(get_task(task).tool).action_dim
-    init = recipe.solve.init
-    if init == "default":
-        table = np.zeros((sim.horizon, A), np.float32)
-        program = scripted_actions(task, sim)
-        table[:len(program)] = program
-        return {g.label: table.copy() for g in goals}
-    if init == "reader":
-        from softgpt_cli.evaluate.run import recipe_prior
-        ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader", relabel=0.0,
-                                 residual=recipe.finetune.residual or 0.1)
-        prior, goal_vector = recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed)
-        if goal_vector is None:
-            raise UserError(f"solve.init = 'reader' fits the goal reader on the bank's training goals, and "
-                            f"{str(bank.path)!r} has too few; use solve.init = 'default'")
-        return {g.label: np.clip(prior.table_for(goal_vector(g))[:sim.horizon], -1, 1).astype(np.float32)
-                for g in goals}
-    return _planned(task, recipe, bank, goals, seed, device, envs)
-
-
-def _planned(task, recipe, bank, goals, seed, device, envs) -> dict[str, np.ndarray]:
-    """The actions the zero-shot planner (shipped model) takes toward each goal, in the simulator."""
-    from softgpt_cli import seeds
-    from softgpt_cli.evaluate.run import TestEpisode
-    from softgpt_cli.plan.run import make_planner
-    from softgpt_cli.sim.vec import Scenes
-    planner = make_planner(task, recipe, None, device)(None)
-    taken: dict[str, list] = {g.label: [] for g in goals}
-
-    def recorder(goal):
-        act = planner.episode(goal, seeds.seed("solve", seed=seed, index=goal.index))
-
-        def record(obs, t):
-            a = act(obs, t)
-            taken[goal.label].append(np.asarray(a, np.float32))
-            return a
-        return record
-    runs = [TestEpisode("plan", recorder(g), g.seed, g, False) for g in goals]
-    with Scenes(task, 1, recipe.sim, device, goals=bank.path, split="test") as scenes:  # the model: this process
-        scenes.run(runs)
-    T = recipe.sim.horizon
-    return {k: np.stack(v + [np.zeros_like(v[0])] * (T - len(v)))[:T] for k, v in taken.items()}
 
 
 def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path | None = None,
@@ -91,6 +23,7 @@ def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path 
     from softgpt_cli.evaluate.run import evaluate
     from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.goals import bank_or_default, read_bank
+    from softgpt_cli.solve.solutions import solutions, solve_section, solver_actor
 
     src = bank_or_default(task, goals)
     bank = read_bank(src, task, recipe.sim)  # a missing bank, or one of other sim settings: one line
@@ -118,70 +51,6 @@ def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path 
     chosen = chosen[:n]
     init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
     found = solutions(task, recipe, bank, chosen, seed, device, envs, out_dir / "solve")
-    cfg = recipe.solve
-    section = {"solve": {"config": dataclasses.asdict(cfg), "episodes_per_goal": cfg.episodes_per_goal(),
-                         "seconds_per_goal": round(float(np.mean([f["seconds"] for f in found.values()])), 2),
-                         "load": [round(x, 2) for x in os.getloadavg()], "goals": found}}
     return evaluate(task, None, out_dir, recipe, seed, device, n, goals=bank.path, envs=envs, imported=imported,
                     video=video, only={g.label for g in chosen}, actors={"solver": solver_actor(task, found)},
-                    extra=section)
-
-
-def solver_actor(task: str, found: dict[str, dict]):
-    """The "solver" actor of evaluate: each goal's solution replayed (make(goal, seed) -> act)."""
-    from softgpt_cli.sim.programs import ActionPolicy
-    from softgpt_cli.world import get_task, get_tool
-    A = get_tool(get_task(task).tool).action_dim
-    return lambda goal, s: ActionPolicy(np.asarray(found[goal.label]["actions"], np.float32), A).act
-
-
-def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs: int, folder: Path) -> dict:
-    """Each goal's solution {actions, history, seconds, ...} by label, found (or read back from
-    ``folder``, one JSON per goal, when found before with the same settings: a rerun continues)."""
-    from softgpt_cli.checkpoint import atomic_write
-    from softgpt_cli.common import Console
-    from softgpt_cli.world import get_task
-
-    name = get_task(task).name
-    starts = start_actions(task, recipe, bank, goals, seed, device, envs)
-    folder.mkdir(parents=True, exist_ok=True)
-    found: dict[str, dict] = {}
-    cfg = recipe.solve
-    with Console.progress() as progress:
-        bar = progress.add_task(f"solve {task}", total=len(goals) * cfg.iterations)
-        for g in goals:
-            key = solve_key(task, recipe, g, starts[g.label])
-            path = folder / f"{name}_{g.split}_{g.index:06d}.json"
-            if path.is_file():
-                old = json.loads(path.read_text())
-                if old.get("key") == key:  # found before with these settings: kept
-                    found[g.label] = old
-                    progress.advance(bar, cfg.iterations)
-                    continue
-            t0 = time.perf_counter()
-
-            def report(row, g=g):
-                what = f"loss {row['loss']:.4f}" if "loss" in row else f"best {row['best']:.3f}"
-                progress.update(bar, advance=1, description=f"solve {task} {g.label}: {what}")
-            res = optimise(task, recipe, bank, g, starts[g.label], seed, device, envs, report)
-            res = {"key": key, "goal": g.label, "method": cfg.method, "init": cfg.init,
-                   "actions": np.asarray(res.pop("actions"), np.float32).round(6).tolist(),
-                   "seconds": round(time.perf_counter() - t0, 2), **res}
-            res["seconds_per_iteration"] = round(res["seconds"] / cfg.iterations, 3)
-            atomic_write(path, json.dumps(res))
-            found[g.label] = res
-    return found
-
-
-def optimise(task: str, recipe, bank, goal, start: np.ndarray, seed: int, device: str, envs: int, report) -> dict:
-    """One goal's optimisation by ``recipe.solve.method``: {actions, history, ...}."""
-    from softgpt_cli import seeds
-    cfg = recipe.solve
-    if cfg.method == "cem":
-        from softgpt_cli.sim.vec import Scenes
-        from softgpt_cli.solve.cem import cem
-        with Scenes(task, envs, recipe.sim, device, goals=bank.path, split="test") as scenes:
-            return cem(scenes, goal, start, cfg, seeds.child(seeds.seed("solve", seed=seed, index=goal.index), "solve"),
-                       report)
-    from softgpt_cli.solve.grad import adam
-    return adam(task, recipe, goal, start, report)
+                    extra=solve_section(recipe.solve, found))
