@@ -38,7 +38,7 @@ def test_the_solver_is_scored_beside_the_references_and_never_below_its_start(so
     assert (solver >= default - 1e-6).all()  # CEM's first generation holds the start (the default program)
     assert solver.mean() > default.mean() + 0.01  # and it finds better sequences
     section = summary["solve"]
-    assert section["episodes_per_goal"] == 2 * 4 + 1 and section["config"]["method"] == "cem"
+    assert section["episodes_per_goal"] == 2 * 4 and section["config"]["method"] == "cem"
     for label, goal in section["goals"].items():
         assert np.asarray(goal["actions"]).shape == (8, 3) and np.abs(goal["actions"]).max() <= 1
         assert [h["episodes"] for h in goal["history"]] == [4, 8]

@@ -50,5 +50,6 @@ class SolveConfig:
             raise UserError(f"solve.elites = {self.elites} is more than solve.samples = {self.samples}")
 
     def episodes_per_goal(self) -> int:
-        """Simulated episodes one goal costs (the unit gradients and sampling are compared in)."""
-        return self.iterations + 1 if self.method == "adam" else self.iterations * self.samples + 1
+        """Simulated episodes one goal's optimisation costs (the unit gradients and sampling are compared
+        in): an Adam iteration simulates one (forward, then back), a CEM generation ``samples``."""
+        return self.iterations if self.method == "adam" else self.iterations * self.samples
