@@ -199,7 +199,8 @@ def report(lines: list[dict]) -> str:
     for d in lines:
         out += [f"**{d['task']}** ({d['train_goals']} training and {d['test_goals']} test goals, {d['source']} "
                 f"sigma {d['noise']}, bank seed {d['bank_seed']}): the oracle's next action from each input",
-                "", "| input | numbers | probe (by CV) | held-out R^2 of a_t | worth as a policy |", "|---|---|---|---|---|"]
+                "", "| input | numbers | probe (by CV) | held-out R^2 of a_t | worth as a policy |",
+                "|---|---|---|---|---|"]
         worth = d.get("worth", {})
         for cand, row in d["candidates"].items():
             w = worth.get(cand, {}).get("mean")
@@ -248,8 +249,8 @@ def main() -> None:
     perceive = Perception(load_skeleton_model(resolve_skeleton(model_path, ck, None), "cpu"), encoder, "cpu")
     for task in a.tasks.split(","):
         bank = a.goals / task / a.bank if a.bank else a.goals / f"{task}.h5"
-        emit({**probe_task(task, recipe, bank, perceive, a.envs, a.seed, a.worth, [c for c in a.only.split(",") if c]),
-              **stamp()}, a.out)
+        only = [c for c in a.only.split(",") if c]
+        emit({**probe_task(task, recipe, bank, perceive, a.envs, a.seed, a.worth, only), **stamp()}, a.out)
 
 
 if __name__ == "__main__":

@@ -81,3 +81,20 @@ def test_solver_demonstrations_replay_the_solutions(bank, tmp_path):
     assert demo["source"]["kind"] == "solver" and demo["source"]["goal"] == "train/0"
     (found,) = [json.loads(p.read_text()) for p in (tmp_path / "demos.h5.solve").glob("*.json")]
     np.testing.assert_allclose(demo["action"], np.asarray(found["actions"], np.float32), atol=1e-6)
+
+
+def test_adam_through_the_twin_improves_on_its_start_and_its_score_is_the_replays(bank, tmp_path):
+    """solve.method = adam: each iterate is simulated in the twin and scored; the best is kept, and its
+    replay in the engine scores what the twin said (the twin gives the engine's particles)."""
+    out = tmp_path / "adam"
+    res = run_cli("solve", "--task", "cutting", "--goals", bank, "--episodes", "1", "--method", "adam", "-o", out,
+                  "--quiet", *set_options(SETS), "--set", "solve.iterations=4")
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "cutting.json").read_text())
+    (goal,) = summary["solve"]["goals"].values()
+    history = goal["history"]
+    assert [h["episodes"] for h in history] == [1, 2, 3, 4] and all(h["grad_norm"] > 0 for h in history)
+    assert max(h["score"] for h in history[1:]) > history[0]["score"] + 0.01  # the gradient steps help
+    replayed = summary["results"]["solver"]["per_episode"]["norm_inc_iou"][0]
+    assert replayed == pytest.approx(goal["score"], abs=5e-3)
+    assert replayed >= summary["results"]["default"]["per_episode"]["norm_inc_iou"][0] - 5e-3
