@@ -72,7 +72,7 @@ def adam(task: str, recipe, goal, start: np.ndarray, report=None) -> dict:
         opt.step()
         with torch.no_grad():
             a.clamp_(-1, 1)
-        history.append({"iteration": it + 1, "loss": round(float(loss), 6), "score": round(float(score), 6),
+        history.append({"iteration": it + 1, "loss": round(float(loss.detach()), 6), "score": round(float(score), 6),
                         "best": round(best_score, 6), "grad_norm": round(grad_norm, 6), "episodes": it + 1})
         if report is not None:
             report(history[-1])
