@@ -19,25 +19,33 @@ PROGRAM_REFERENCES = ("oracle", "ceiling")
 
 
 def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
-                       goal_vector=None) -> dict[str, Callable[[object, int], Actor]]:
+                       goal_vector=None, perceive=None) -> dict[str, Callable[[object, int], Actor]]:
     """Per (goal, episode seed), an actor of each reference: the goal's own program, the default
     program, random actions (from the episode's own generator: scores do not depend on --envs),
     and the goal's program projected onto a policy on the action ``prior`` (finetune.prior; for a
-    prior that reads the goal input, read by ``goal_vector(goal)``, and then also "prior": that alone)."""
+    prior that reads the goal input, read by ``goal_vector(goal)``, and then also "prior": that alone;
+    for a closed-loop prior, "prior" is its action reader acting alone, on ``perceive``'s latents)."""
+    from softgpt_cli.finetune.prior import ActionPrior
     from softgpt_cli.sim.programs import ActionPolicy, scripted_policy
 
     default = scripted_policy(task, sim_cfg)
     read = goal_vector is not None and prior.J is not None  # a goal-dependent prior (finetune.prior = "reader")
+    closed = prior.closed_loop and prior.reader is not None and perceive is not None and goal_vector is not None
 
     def oracle(goal, episode_seed: int) -> Actor:
         return ActionPolicy(goal.oracle_actions(task, sim_cfg), action_dim).act
 
-    def ceiling(goal, episode_seed: int) -> Actor:
-        env = prior.project(goal.oracle_actions(task, sim_cfg), goal_vector(goal) if read else None)[1]
+    def ceiling(goal, episode_seed: int) -> Actor:  # a closed-loop prior's class has no table: on the default program
+        env = (ActionPrior(task, sim_cfg, prior.scale) if prior.closed_loop else prior).project(
+            goal.oracle_actions(task, sim_cfg), goal_vector(goal) if read else None)[1]
         return lambda obs, t: env[t].copy()  # (T, A): one row per step
 
     def prior_alone(goal, episode_seed: int) -> Actor:
-        table = prior.table_for(goal_vector(goal))
+        g = goal_vector(goal)
+        if closed:  # the action reader alone, reading the state at every step
+            return lambda obs, t: prior.env_action(t, np.zeros(action_dim, np.float32), g,
+                                                   perceive(obs["points"])["eps"], obs["pose"])
+        table = prior.table_for(g)
         return lambda obs, t: np.clip(table[t], -1, 1).astype(np.float32)
 
     def random(goal, episode_seed: int) -> Actor:
@@ -45,7 +53,7 @@ def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
         return lambda obs, t: rng.uniform(-1, 1, action_dim).astype(np.float32)
     return {"oracle": oracle,
             "default": lambda goal, s: default.act,
-            "random": random, "ceiling": ceiling, **({"prior": prior_alone} if read else {})}
+            "random": random, "ceiling": ceiling, **({"prior": prior_alone} if read or closed else {})}
 
 
 PRIOR_SETTINGS = ("prior", "residual", "goal_input", "reader_input", "goal_cells")
@@ -62,6 +70,8 @@ def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
     from softgpt_cli.finetune.prior import ActionPrior
     ft = recipe.finetune
     prior = ActionPrior(task, recipe.sim, ft.residual, ft.prior)
+    if prior.closed_loop:  # its reader is fitted by finetune: the references' ceiling is on the default program
+        return ActionPrior(task, recipe.sim, ft.residual), None
     if prior.J is None:
         return prior, None
     train = bank.split("train")

@@ -125,7 +125,7 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
         prior, goal_vector = (policy.prior, policy.goal_vector) if policy is not None else \
             recipe_prior(task, recipe, bank, seed)
         policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, prior,
-                                           goal_vector))
+                                           goal_vector, policy.perceive if policy is not None else None))
         if recipe.evaluate.solver and "solver" not in policies:  # the physics' own answer (softgpt solve)
             from softgpt_cli.solve.solutions import solutions, solve_section, solver_actor
             distinct = list({g.label: g for g in test_goals}.values())

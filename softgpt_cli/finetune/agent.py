@@ -269,7 +269,7 @@ class ThinkingSAC(SAC):
         eps, goal, pose, time = self.split(obs)
         a, memory, states, actions, logps = act, history, [], [], []
         for _ in range(H):
-            env_a = a if self.prior is None else self.prior.env_action_t(time, a, goal)
+            env_a = a if self.prior is None else self.prior.env_action_t(time, a, goal, eps, pose)
             pose = self.dynamics.next_pose(pose, env_a)  # p_{n+1} from p_n and a_n
             eps, memory = self.dynamics.imagine(eps, link, pose, memory)  # eps~_{n+1} = SoftGPT(eps~_n, p_{n+1})
             time = time + 1.0 / self.horizon

@@ -76,7 +76,9 @@ class FinetuneConfig(SACConfig):
     """The program under the residual (finetune/prior.py): "default" (the task's default program) or
     "reader" (the goal's own program as the goal reader reads it: needs goal_input = "reader"; the
     residual then learns corrections to the read program, whose own score evaluate reports as the
-    reference "prior")."""
+    reference "prior"), or "actions" (closed loop: the next action as the action reader reads it from
+    E(g) against the state's latent at every step, real or imagined, fitted on the training goals' own
+    paths, finetune/action_reader.py: for goals made by actions; needs goal_input = "embedding")."""
     residual_init: str = "zero"
     """How the actor's last layer starts: "random" (PyTorch's init, as SAC does) or "zero" (the policy's
     mean action starts at 0, so a residual policy starts as its prior, as residual RL does: Johannink
@@ -140,8 +142,12 @@ class FinetuneConfig(SACConfig):
                             f"got {self.goal_input!r}")
         if self.residual_init not in ("random", "zero"):
             raise UserError(f"finetune.residual_init must be 'random' or 'zero', got {self.residual_init!r}")
-        if self.prior not in ("default", "reader"):
-            raise UserError(f"finetune.prior must be 'default' or 'reader', got {self.prior!r}")
+        if self.prior not in ("default", "reader", "actions"):
+            raise UserError(f"finetune.prior must be 'default', 'reader' or 'actions', got {self.prior!r}")
+        if self.prior == "actions" and (self.goal_input != "embedding" or self.demos or self.residual <= 0):
+            raise UserError("finetune.prior = 'actions' reads the next action from E(g) against the state's "
+                            "latent: it needs finetune.goal_input = 'embedding', a finetune.residual above 0 "
+                            "and no finetune.demos (not yet supported with it)")
         if self.prior == "reader" and (self.goal_input != "reader" or self.relabel > 0):
             raise UserError("finetune.prior = 'reader' reads the program from the goal input: it needs "
                             "finetune.goal_input = 'reader' and no relabelling (finetune.relabel = 0: a relabelled "

@@ -60,6 +60,9 @@ class Policy:
         self.actor.eval()
         self.prior = ActionPrior(self.task, self.sim, recorded.get("residual", 0.0),  # before it: no prior
                                  recorded.get("prior", "default"))
+        if ck.get("action_reader") is not None:  # finetune.prior = "actions": the fitted reader, as data
+            from softgpt_cli.finetune.action_reader import ActionReader
+            self.prior.reader = ActionReader.from_record(ck["action_reader"])
         self.goals_path = ck["paths"].get("goals")
         self.model_path, self.model_sim = ck["paths"].get("model", "SoftGPT"), ck["encoder"].get("sim")
         self.model_sha256 = ck.get("hashes", {}).get("model_sha256")  # the world model it was trained on
@@ -85,7 +88,7 @@ class Policy:
             raise RuntimeError("set_goal(goal) before act(): the policy is goal-conditioned")
         eps = self.perceive(obs["points"])["eps"]
         a = self.actor.act(policy_obs(eps, goal, obs["pose"], t, self.sim.horizon), deterministic=True)
-        return self.prior.env_action(t, a, goal)
+        return self.prior.env_action(t, a, goal, eps, obs["pose"])
 
 
 def read_checkpoint(path: Path) -> dict:

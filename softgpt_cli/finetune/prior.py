@@ -41,11 +41,19 @@ class ActionPrior:
             table[:len(program)] = program
         self.table = table
         self.J = None  # reader prior: table(g) = table + sum_k p_k(g) J_k
+        self.reader = None  # actions prior: the action reader (finetune/action_reader.py), attached once fitted
         if self.program == "reader" and self.scale > 0:
             self._reader_program(task, sim_cfg)
-        elif self.program not in ("default", "reader"):
-            raise UserError(f"finetune.prior must be 'default' or 'reader', got {self.program!r}")
+        elif self.program == "actions":
+            self.table = np.zeros_like(self.table)  # the base is R(x_t), read at every step
+        elif self.program != "default":
+            raise UserError(f"finetune.prior must be 'default', 'reader' or 'actions', got {self.program!r}")
         self._torch = {}
+
+    @property
+    def closed_loop(self) -> bool:
+        """Whether the base depends on the state (finetune.prior = "actions"): the callers give eps and pose."""
+        return self.program == "actions" and self.scale > 0
 
     def _reader_program(self, task: str, sim_cfg) -> None:
         """base + J p: the program's table as an affine function of its parameters (checked at the corners)."""
@@ -79,17 +87,25 @@ class ActionPrior:
             return self.table
         return self.table + np.tensordot(self.params(goal), self.J, 1)
 
-    def env_action(self, t: int, a: np.ndarray, goal=None) -> np.ndarray:
-        """The env's action at step t for the policy's action a (A,) (``goal``: the episode's goal input)."""
+    def env_action(self, t: int, a: np.ndarray, goal=None, eps=None, pose=None) -> np.ndarray:
+        """The env's action at step t for the policy's action a (A,) (``goal``: the episode's goal input;
+        ``eps``, ``pose``: the state's latent and tool pose, which a closed-loop prior reads)."""
         if self.scale == 0:
             return a
+        if self.closed_loop:
+            base = self.reader(eps, goal, pose, t) if t < self.T else np.zeros_like(self.table[0])
+            return np.clip(base + self.scale * np.asarray(a, np.float32), -1, 1)
         return np.clip(self.table_for(goal)[min(int(t), self.T)] + self.scale * np.asarray(a, np.float32), -1, 1)
 
-    def env_action_t(self, time, a, goal=None):
-        """The same for a batch: time (B, 1) = t/T, a (B, A), goal (B, G) -> (B, A), differentiable in a."""
+    def env_action_t(self, time, a, goal=None, eps=None, pose=None):
+        """The same for a batch: time (B, 1) = t/T, a (B, A), goal (B, G) (eps (B, F), pose (B, D) for a
+        closed-loop prior) -> (B, A), differentiable in a."""
         if self.scale == 0:
             return a
         import torch
+        if self.closed_loop:
+            inside = (time < 1 - 0.5 / self.T).to(a.dtype)  # no base after the episode's last step
+            return (self.reader.torch(eps, goal, pose, time) * inside + self.scale * a).clamp(-1, 1)
         if a.device not in self._torch:
             self._torch[a.device] = (torch.as_tensor(self.table, device=a.device),
                                      None if self.J is None else torch.as_tensor(self.J, device=a.device))

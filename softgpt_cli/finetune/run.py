@@ -131,7 +131,7 @@ class RealEpisode(Episode):
     def act(self, obs, t: int) -> np.ndarray:
         self.o = self.obs_vector(self.frame, obs["pose"], t)
         self.a = self.policy(self.o, t)  # the policy's action: what the buffer keeps
-        return self.tuner.prior.env_action(t, self.a, self.goal_eps)
+        return self.tuner.prior.env_action(t, self.a, self.goal_eps, self.frame["eps"], obs["pose"])
 
     def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
         t = len(self.steps)
@@ -235,6 +235,23 @@ class Finetuner:
         self.demo_record = {"path": ft.demos, **gap, **bc}
         if self.world_model is not None:
             self.graph_episodes += graphs
+
+    def fit_prior(self, ck: dict | None = None) -> None:
+        """A closed-loop prior's action reader (finetune.prior = "actions"): the checkpoint's when resuming,
+        else fitted on the training goals' own paths (finetune/action_reader.py)."""
+        if not self.prior.closed_loop or self.prior.reader is not None:
+            return
+        from softgpt_cli.finetune.action_reader import ActionReader, fit_action_reader
+        if ck is not None and ck.get("action_reader") is not None:
+            self.prior.reader = ActionReader.from_record(ck["action_reader"])
+            return
+        t0 = time.perf_counter()
+        self.prior.reader = fit_action_reader(self.task, self.recipe.sim, list(self.goals.values()), self.scenes,
+                                              self.perceive, self.goal_embedding, self.seed)
+        fit = self.prior.reader.fit
+        log(f"action reader fitted on {fit['goals']} training goals' paths ({fit['rows']} steps, "
+            f"{time.perf_counter() - t0:.0f} s): cross-validated R^2 "
+            + ", ".join(f"{k} {v['cv_r2']:.2f}" for k, v in fit["cv"].items()))
 
     def goal_embedding(self, goal) -> np.ndarray:
         """The goal input of a bank goal (its particles against its own start), encoded once."""
@@ -353,6 +370,7 @@ class Finetuner:
                 "agent": self.agent.state_dict(), "acting": self.acting.state_dict(), "world_model": wm,
                 "relabel_credit": self.relabel_credit,
                 "demos": self.demo_record or None,
+                "action_reader": self.prior.reader.record() if self.prior.reader is not None else None,
                 "torch_version": torch.__version__}
 
     def restore(self, ck: dict) -> None:
@@ -434,6 +452,7 @@ def _finetune(task, variant, model_path, skeleton_path, output, recipe, seed, de
     output.parent.mkdir(parents=True, exist_ok=True)
     tuner = Finetuner(task, variant, models, recipe, seed, device, bank, prior, envs, demos)
     with tuner.scenes:
+        tuner.fit_prior(ck)
         if ck is not None:
             tuner.restore(ck)
             log(f"resuming {output} after {len(tuner.rows)} episodes")

@@ -1,0 +1,72 @@
+"""finetune.prior = "actions": a closed-loop prior that reads the next action from E(g) against the state now."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.helpers import finetune_inputs, run_cli, set_options
+
+SIM = ("sim.n_particles=300", "sim.horizon=8", "sim.lqt_points=2", "sim.surface_points=128")
+SETS = (*SIM, "goals.train=3", "goals.test=2",
+        "finetune.hidden=32", "finetune.batch_size=16", "finetune.update_every=4",
+        "finetune.updates_per_interval=2", "finetune.softgpt_every=4", "finetune.softgpt_updates=2",
+        "finetune.think_horizon=2", "finetune.goal_input=embedding", "finetune.prior=actions",
+        "finetune.residual=0.3", "finetune.residual_init=zero", "finetune.round_episodes=2")
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """Tiny untrained models, and a bank of goals made by actions at the same sim settings."""
+    d = tmp_path_factory.mktemp("action-prior")
+    model, skel, _ = finetune_inputs(d, SETS)
+    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", d / "goals", "--quiet",
+                  *set_options(SETS))
+    assert res.exit_code == 0, res.output
+    return model, skel, d / "goals" / "cutting.h5"
+
+
+def _finetune(inputs, out, *extra):
+    model, skel, bank = inputs
+    return run_cli("finetune", "--task", "cutting", "--model", model, "--skeleton-model", skel, "--goals", bank,
+                   "-o", out, "--quiet", *set_options(SETS), *extra)
+
+
+def test_the_action_reader_is_fitted_on_the_goals_paths_kept_and_acts_as_the_policy_before_updates(inputs,
+                                                                                                tmp_path):
+    import torch
+
+    from softgpt_cli.finetune.policy import load_policy
+    out = tmp_path / "policy.pt"
+    res = _finetune(inputs, out, "--variant", "sac", "--episodes", "2", "--set", "finetune.learning_starts=100")
+    assert res.exit_code == 0, res.output
+    ck = torch.load(out, weights_only=True)
+    fit = ck["action_reader"]["fit"]
+    assert fit["goals"] == 3 and fit["rows"] == 3 * 8  # every step of every training goal's own path
+    policy = load_policy(out)
+    assert policy.prior.closed_loop and policy.prior.reader is not None
+    res = run_cli("evaluate", "--task", "cutting", "--policy", out, "--episodes", "2", "-o", tmp_path / "eval",
+                  "--quiet", *set_options(SETS))
+    assert res.exit_code == 0, res.output
+    results = json.loads((tmp_path / "eval" / "cutting.json").read_text())["results"]
+    assert {"policy", "prior", "oracle", "default", "random"} <= set(results)
+    # no update yet and a zero-initialised residual: the policy is its prior, the reader alone, step by step
+    assert results["policy"]["per_episode"] == results["prior"]["per_episode"]
+    assert results["oracle"]["mean"]["norm_inc_iou"] > 0.999
+
+
+def test_thinking_reads_the_prior_on_imagined_latents(inputs, tmp_path):
+    """The full variant's rollouts map each imagined action through R(x) of the imagined state: it trains."""
+    from tests.helpers import read_log
+    out = tmp_path / "full.pt"
+    res = _finetune(inputs, out, "--variant", "full", "--episodes", "4", "--set", "finetune.learning_starts=8")
+    assert res.exit_code == 0, res.output
+    rows = read_log(out.with_suffix(".log.jsonl"))
+    assert len(rows) == 4 and rows[-1]["imagined_steps"] > 0
+    assert all(np.isfinite(r["return"]) for r in rows)
+
+
+def test_the_actions_prior_needs_the_goal_embedding(inputs, tmp_path):
+    res = _finetune(inputs, tmp_path / "p.pt", "--set", "finetune.goal_input=moments")
+    assert res.exit_code == 2 and "finetune.prior = 'actions'" in res.output
