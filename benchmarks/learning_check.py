@@ -188,12 +188,11 @@ def main() -> None:
     import torch
     from softgpt_cli.common import Console
     from softgpt_cli.config import load_recipe
-    from softgpt_cli.sim.config import GoalConfig
     from softgpt_cli.world import get_task
 
     Console.quiet = True
     recipe = load_recipe(a.recipe, a.sets)
-    recipe = replace(recipe, goals=GoalConfig(a.train_goals, a.test_goals))
+    recipe = replace(recipe, goals=replace(recipe.goals, train=a.train_goals, test=a.test_goals))  # its source too
     tasks = [get_task(t).name for t in a.tasks.split(",")]
     tmp = None
     work = a.work
