@@ -126,3 +126,12 @@ def test_demonstrations_become_test_goals_with_their_actions(banks, tmp_path):
     assert info["norm_inc_iou"] > 0.99
     res = _make_goals("--task", "cutting", "--demos", tmp_path / "missing.h5", "-o", tmp_path)
     assert res.exit_code == 2
+
+
+def test_a_finished_bank_of_the_other_source_is_never_overwritten(banks, tmp_path):
+    import shutil
+    shutil.copy(banks["program"], tmp_path / "cutting.h5")
+    before = (tmp_path / "cutting.h5").read_bytes()
+    res = _make_goals("--task", "cutting", "--source", "perturbed", "-o", tmp_path)
+    assert res.exit_code == 2 and "holds a finished bank of program goals" in res.output
+    assert (tmp_path / "cutting.h5").read_bytes() == before

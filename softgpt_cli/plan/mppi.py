@@ -155,7 +155,8 @@ class Planner:
         with torch.inference_mode():
             for h in range(H):
                 o = policy_obs(eps[0].numpy(), goal_vec, p[0].numpy(), t + h, self.T)
-                a = self.policy.prior.env_action(t + h, self.policy.actor.act(o, deterministic=True), goal_vec)
+                a = self.policy.prior.env_action(t + h, self.policy.actor.act(o, deterministic=True), goal_vec,
+                                                 eps[0].numpy(), p[0].numpy())
                 out.append(a)
                 p = self.dynamics.next_pose(p, torch.as_tensor(a)[None])
                 eps, mem = self.dynamics.imagine(eps, link, p, mem)

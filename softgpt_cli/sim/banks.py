@@ -106,6 +106,9 @@ def make_bank(path: Path, task: str, recipe, seed: int = 0, device: str = "cpu",
             if old["complete"]:
                 return path
             done = [Goal(grid=recipe.sim.grid, **g) for g in old["goals"]]
+        elif old is not None and old["complete"] and old["settings"].get("source", "program") != recipe.goals.source:
+            raise UserError(f"{str(path)!r} holds a finished bank of {old['settings'].get('source', 'program')} goals; "
+                            f"make the {recipe.goals.source} goals into another folder (-o), or delete it first")
     want = [(sp, i) for sp, n in (("train", recipe.goals.train), ("test", recipe.goals.test)) for i in range(n)]
     have = {(g.split, g.index) for g in done}
     todo = [key for key in want if key not in have]
