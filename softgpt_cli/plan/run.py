@@ -9,38 +9,22 @@ episode, and its one-step goal-distance error against persistence's.
 """
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
-from softgpt_cli.errors import UserError
 from softgpt_cli.plan.mppi import make_planner
 
 def plan(task: str, out_dir: Path, recipe, seed: int, device: str, model=None, policy: Path | None = None,
          goals: Path | None = None, goal_file: Path | None = None, episodes: int | None = None, envs: int = 1,
          video: int = 0, skeleton: Path | None = None) -> dict:
     """Plan toward ``task``'s test goals (or the shape in ``goal_file``) and evaluate it; the summary."""
-    from softgpt_cli import dataformat as fmt
     from softgpt_cli.evaluate.run import evaluate
-    from softgpt_cli.sim.goals import bank_or_default, read_bank
+    from softgpt_cli.sim.goals import bank_or_default
 
     make = make_planner(task, recipe, model, device, skeleton)
     only = None
     if goal_file is not None:  # the shape as a test goal of a copy of the bank, in the output folder
-        from softgpt_cli.sim.banks import import_goals
-        from softgpt_cli.sim.shape_files import read_solid
-        read_solid(Path(goal_file))  # a missing, empty or unreadable shape is refused before anything is written
-        src = bank_or_default(task, goals)
-        read_bank(src, task, recipe.sim)  # as is a missing bank or one of other sim settings
-        out_dir.mkdir(parents=True, exist_ok=True)
-        copy = out_dir / "goals.h5"
-        if not copy.exists():
-            tmp = copy.with_suffix(".h5.part")
-            shutil.copyfile(src, tmp)
-            tmp.replace(copy)
-        import_goals(copy, task, recipe, [goal_file], seed=seed, device=device, picture=False)
-        digest = fmt.file_sha256(goal_file)
-        only = {g.label for g in read_bank(copy, task).split("test")
-                if g.imported and g.source.get("sha256") == digest}
+        from softgpt_cli.sim.banks import shape_in_copy
+        copy, only = shape_in_copy(out_dir, task, recipe, bank_or_default(task, goals), goal_file, seed, device)
         goals, episodes = copy, episodes or 1
     return evaluate(task, policy, out_dir, recipe, seed, device, episodes, goals=goals, envs=envs,
                     imported=goal_file is not None, video=video, planner=make, only=only)

@@ -335,3 +335,28 @@ def _bank_for_import(path: Path, settings: dict) -> dict | None:
         raise UserError(f"{str(path)!r} was made with other settings ({', '.join(diff)}); import with the recipe "
                         f"{'' if old['complete'] else 'and --seed '}it was made with, or into another folder with -o")
     return old
+
+
+def shape_in_copy(out_dir: Path, task: str, recipe, bank: Path, goal_file: Path, seed: int = 0,
+                  device: str = "cpu") -> tuple[Path, set[str]]:
+    """One shape file as a test goal of a copy of ``bank`` in ``out_dir`` (``goals.h5``, made once), as
+    ``plan --goal`` and ``solve --goal`` take it: (the copy, the labels of that shape's goals). A missing,
+    empty or unreadable shape, and a missing bank or one of other sim settings, are refused before
+    anything is written."""
+    import shutil
+
+    from softgpt_cli import dataformat as fmt
+    from softgpt_cli.sim.goals import read_bank
+    from softgpt_cli.sim.shape_files import read_solid
+    read_solid(Path(goal_file))
+    read_bank(bank, task, recipe.sim)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    copy = out_dir / "goals.h5"
+    if not copy.exists():
+        tmp = copy.with_suffix(".h5.part")
+        shutil.copyfile(bank, tmp)
+        tmp.replace(copy)
+    import_goals(copy, task, recipe, [goal_file], seed=seed, device=device, picture=False)
+    digest = fmt.file_sha256(goal_file)
+    return copy, {g.label for g in read_bank(copy, task).split("test")
+                  if g.imported and g.source.get("sha256") == digest}

@@ -9,7 +9,6 @@ references (oracle, ceiling, default program, random), into the same results fil
 """
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 from softgpt_cli.errors import UserError
@@ -19,7 +18,6 @@ def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path 
           imported: bool = False, goal_file: Path | None = None, episodes: int | None = None, envs: int = 1,
           video: int = 0) -> dict:
     """Solve ``task``'s test goals (or the shape in ``goal_file``) and evaluate the solutions; the summary."""
-    from softgpt_cli import dataformat as fmt
     from softgpt_cli.evaluate.run import evaluate
     from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.goals import bank_or_default, read_bank
@@ -29,19 +27,9 @@ def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path 
     bank = read_bank(src, task, recipe.sim)  # a missing bank, or one of other sim settings: one line
     only = None
     if goal_file is not None:  # the shape as a test goal of a copy of the bank in the output folder
-        from softgpt_cli.sim.banks import import_goals
-        from softgpt_cli.sim.shape_files import read_solid
-        read_solid(Path(goal_file))
-        out_dir.mkdir(parents=True, exist_ok=True)
-        copy = out_dir / "goals.h5"
-        if not copy.exists():
-            tmp = copy.with_suffix(".h5.part")
-            shutil.copyfile(src, tmp)
-            tmp.replace(copy)
-        import_goals(copy, task, recipe, [goal_file], seed=seed, device=device, picture=False)
-        digest = fmt.file_sha256(goal_file)
+        from softgpt_cli.sim.banks import shape_in_copy
+        copy, only = shape_in_copy(out_dir, task, recipe, src, goal_file, seed, device)
         bank = read_bank(copy, task, recipe.sim)
-        only = {g.label for g in bank.split("test") if g.imported and g.source.get("sha256") == digest}
         imported = True
     chosen = [g for g in bank.split("test") if g.imported == imported and (only is None or g.label in only)]
     if not chosen:
