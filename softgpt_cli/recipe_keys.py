@@ -19,6 +19,7 @@ ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.vid
                                      "evaluate.solver": False,
                                      **{f"solve.{k}": v for k, v in (
                                          ("method", "cem"), ("init", "default"), ("iterations", 4), ("lr", 0.1),
+                                         ("backtrack", True),
                                          ("density_weight", 10.0), ("sdf_weight", 10.0), ("contact_weight", 1.0),
                                          ("samples", 32), ("elites", 8), ("noise", 0.3), ("min_noise", 0.05))}}
 """Recipe fields added after the hashed field set was fixed (tests/data/recipe_fields.json lists the

@@ -25,6 +25,9 @@ class SolveConfig:
     generations (``samples`` simulated episodes each)."""
     lr: float = 0.1
     """Adam's learning rate in action units (PlasticineLab's 0.1)."""
+    backtrack: bool = True
+    """Adam: take back a step that raised the loss and go on from the best point with half the learning rate
+    (plain Adam at 0.1 diverged on cutting: docs/results/solve/)."""
     density_weight: float = 10.0
     """Weight of the density loss (L1 of the mass grids) in the loss Adam descends (PlasticineLab's 10)."""
     sdf_weight: float = 10.0

@@ -6,8 +6,10 @@ solve.sdf_weight x SDF on the final state, + solve.contact_weight x the contact 
 the steps, which pulls the tool to the dough while it does not touch it), and steps Adam on the
 actions, projected back into [-1, 1]. The twin gives the engine's particles to 1e-4, so each
 iterate is also scored: the sequence kept is the one with the best normalized incremental IoU of
-its final state (the score the replay in the simulator then reports). One iteration costs one
-simulated episode forward and its backward pass.
+its final state (the score the replay in the simulator then reports). With ``solve.backtrack`` a step
+that raises the loss is taken back: the next step starts from the lowest-loss point again, with half
+the learning rate (on cutting, plain Adam at 0.1 climbed from loss 5.1 to 17 and lost the cut).
+One iteration costs one simulated episode forward and its backward pass.
 """
 from __future__ import annotations
 
@@ -54,8 +56,10 @@ def adam(task: str, recipe, goal, start: np.ndarray, report=None) -> dict:
         return tool.prim_poses(pose)[0], (lambda pts: tool.sdf(pose, pts))
     tracker = Tracker(goal.target, np.asarray(begin.x, np.float64), *tool_args(np.asarray(begin.pose)))
     a = torch.tensor(np.asarray(start, np.float64), requires_grad=True)
-    opt = torch.optim.Adam([a], lr=cfg.lr)
+    lr = cfg.lr
+    opt = torch.optim.Adam([a], lr=lr)
     best, best_score, history = a.detach().numpy().astype(np.float32), -np.inf, []
+    kept = None  # backtracking: (loss, actions, gradient) of the lowest loss so far
     for it in range(cfg.iterations):
         x, poses = episode(twin, begin, a)
         final = loss_fn.terms(x[-1])
@@ -70,11 +74,22 @@ def adam(task: str, recipe, goal, start: np.ndarray, report=None) -> dict:
         if score > best_score:  # the iterate just simulated (before this step)
             best, best_score = a.detach().numpy().astype(np.float32).copy(), float(score)
         grad_norm = float(a.grad.norm())
+        value, backtracked = float(loss.detach()), False
+        if cfg.backtrack:
+            if kept is None or value <= kept[0]:
+                kept = (value, a.detach().clone(), a.grad.detach().clone())
+            else:  # the step made the loss worse: from the best point again, with half the step
+                backtracked, lr = True, lr * 0.5
+                with torch.no_grad():
+                    a.copy_(kept[1])
+                opt = torch.optim.Adam([a], lr=lr)  # a fresh Adam: its moments were of the overshoot
+                a.grad = kept[2].clone()
         opt.step()
         with torch.no_grad():
             a.clamp_(-1, 1)
-        history.append({"iteration": it + 1, "loss": round(float(loss.detach()), 6), "score": round(float(score), 6),
-                        "best": round(best_score, 6), "grad_norm": round(grad_norm, 6), "episodes": it + 1})
+        history.append({"iteration": it + 1, "loss": round(value, 6), "score": round(float(score), 6),
+                        "best": round(best_score, 6), "grad_norm": round(grad_norm, 6), "lr": lr,
+                        "backtracked": backtracked, "episodes": it + 1})
         if report is not None:
             report(history[-1])
     return {"actions": best, "score": best_score, "history": history, "episodes": cfg.iterations}
