@@ -1,0 +1,42 @@
+"""The solver's results as markdown: per results folder (one per solver setting) and task, the solver's score
+beside the references on the same goals, its cost in simulated episodes and seconds, and the load.
+
+    .venv/bin/python benchmarks/solve_report.py docs/results/solve/perturbed [docs/results/solve/shapes ...]
+
+Reads each ``SETTING/TASK.json`` (or ``SETTING/SHAPE_TASK.json``) that ``softgpt solve`` wrote.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REFS = ("oracle", "ceiling", "default", "random")
+
+
+def rows(folder: Path) -> list[str]:
+    out = ["| setting | goals | solver | " + " | ".join(REFS) + " | episodes per goal | s per goal | s per iteration "
+           "| load |", "|---|---|---|" + "---|" * len(REFS) + "---|---|---|---|"]
+    for f in sorted(folder.glob("*/*.json")):
+        d = json.loads(f.read_text())
+        res, s = d["results"], d["solve"]
+        sol = res["solver"]["per_episode"]["norm_inc_iou"]
+        per_it = np.mean([g["seconds_per_iteration"] for g in s["goals"].values()])
+        refs = [f"{res[k]['mean']['norm_inc_iou']:.3f}" if k in res else "absent" for k in REFS]
+        out.append(f"| {f.parent.name} ({s['config']['method']} from {s['config']['init']}) | {f.stem}: "
+                   f"{len(sol)} | **{np.mean(sol):.3f}** ({', '.join(f'{x:.2f}' for x in sol)}) | "
+                   + " | ".join(refs) + f" | {s['episodes_per_goal']} | {s['seconds_per_goal']:.0f} | {per_it:.2f} | "
+                   f"{s['load'][0]:.1f} |")
+    return out
+
+
+def main() -> None:
+    for folder in map(Path, sys.argv[1:]):
+        print(f"**{folder}**\n")
+        print("\n".join(rows(folder)) + "\n")
+
+
+if __name__ == "__main__":
+    main()
