@@ -236,17 +236,13 @@ def main() -> None:
     from softgpt_cli.config import load_recipe
     from softgpt_cli.finetune.latent import Perception
     from softgpt_cli.sim.engine import init_taichi
-    from softgpt_cli.skeleton.train import load_skeleton_model
-    from softgpt_cli.worldmodel.model import load_softgpt, resolve_skeleton
     from softgpt_cli.worldmodel.shipped import shipped_model
 
     Console.quiet = True
     torch.set_num_threads(1)
     recipe = load_recipe(a.recipe, [])
     init_taichi("cpu", recipe.sim.deterministic, recipe.sim.threads)
-    model_path = shipped_model()
-    encoder, ck = load_softgpt(model_path, "cpu")
-    perceive = Perception(load_skeleton_model(resolve_skeleton(model_path, ck, None), "cpu"), encoder, "cpu")
+    perceive = Perception.of_model(shipped_model())[0]
     for task in a.tasks.split(","):
         bank = a.goals / task / a.bank if a.bank else a.goals / f"{task}.h5"
         only = [c for c in a.only.split(",") if c]

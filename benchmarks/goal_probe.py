@@ -248,8 +248,6 @@ def main() -> None:
     from softgpt_cli.config import load_recipe
     from softgpt_cli.finetune.latent import Perception
     from softgpt_cli.sim.engine import init_taichi
-    from softgpt_cli.skeleton.train import load_skeleton_model
-    from softgpt_cli.worldmodel.model import load_softgpt, resolve_skeleton
     from softgpt_cli.worldmodel.shipped import shipped_model
 
     Console.quiet = True
@@ -261,9 +259,7 @@ def main() -> None:
             emit({**sensitivity(task, recipe, a.goals / f"{task}.h5", a.sensitivity, a.envs, a.seed), **stamp()},
                  a.out)
         return
-    model_path = shipped_model()
-    encoder, ck = load_softgpt(model_path, "cpu")
-    perceive = Perception(load_skeleton_model(resolve_skeleton(model_path, ck, None), "cpu"), encoder, "cpu")
+    perceive = Perception.of_model(shipped_model())[0]
     for task in a.tasks.split(","):
         res = probe_task(task, recipe, a.goals / f"{task}.h5", perceive, a.worth, a.envs, a.seed,
                          [c for c in a.only.split(",") if c])

@@ -31,6 +31,15 @@ class Perception:
         self.latent_dim = encoder.latent_dim  # K object nodes x hidden, flat
         self.n_nodes = encoder.config.n_object_nodes
 
+    @classmethod
+    def of_model(cls, path, device="cpu", skeleton=None):
+        """(Perception, SoftGPT, its checkpoint) of a SoftGPT file and its skeleton model (``skeleton``, else
+        the one the model names: worldmodel.model.resolve_skeleton)."""
+        from softgpt_cli.skeleton.train import load_skeleton_model
+        from softgpt_cli.worldmodel.model import load_softgpt, resolve_skeleton
+        softgpt, ck = load_softgpt(path, device)
+        return cls(load_skeleton_model(resolve_skeleton(path, ck, skeleton), device), softgpt, device), softgpt, ck
+
     @torch.no_grad()
     def __call__(self, points: np.ndarray) -> dict[str, np.ndarray]:
         pts = torch.as_tensor(np.asarray(points, np.float32), device=self.device)[None]  # (1, P, 3)

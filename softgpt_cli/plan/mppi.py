@@ -254,10 +254,8 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
     from softgpt_cli.finetune.goal_input import goal_surface
     from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics
     from softgpt_cli.sim.programs import scripted_actions
-    from softgpt_cli.skeleton.train import load_skeleton_model
     from softgpt_cli.tools.base import FLOOR_BOUND
     from softgpt_cli.world import get_task, get_tool, make_tool
-    from softgpt_cli.worldmodel.model import load_softgpt, resolve_skeleton
     from softgpt_cli.worldmodel.shipped import world_model_path
 
     t = get_task(task)
@@ -267,8 +265,7 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
     if not path.is_file():
         raise UserError(f"world model {str(path)!r} does not exist; give --model shipped, persistence or a "
                         f"softgpt pretrain checkpoint")
-    softgpt, ck = load_softgpt(path, device)
-    perceive = Perception(load_skeleton_model(resolve_skeleton(path, ck, skeleton), device), softgpt, device)
+    perceive, softgpt, _ = Perception.of_model(path, device, skeleton)
     sim = recipe.sim
     tool = make_tool(t.tool, floor_y=FLOOR_BOUND / sim.grid)  # the env's own tool (sim/engine.py)
     pose_fn = tool.pose_fn(tool.action_scale(sim.move_scale, sim.rotate_scale, sim.gap_scale))
