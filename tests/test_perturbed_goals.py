@@ -135,3 +135,19 @@ def test_a_finished_bank_of_the_other_source_is_never_overwritten(banks, tmp_pat
     res = _make_goals("--task", "cutting", "--source", "perturbed", "-o", tmp_path)
     assert res.exit_code == 2 and "holds a finished bank of program goals" in res.output
     assert (tmp_path / "cutting.h5").read_bytes() == before
+
+
+def test_perturbed_demonstrations_are_their_programs_with_noise(tmp_path):
+    """demos make --source perturbed: a program's actions with the recipe's noise, replayed as a demonstration."""
+    from softgpt_cli.demos.record import read_demos
+    from softgpt_cli.sim.programs import scripted_actions
+    out = tmp_path / "demos.h5"
+    res = run_cli("demos", "make", "--task", "cutting", "-n", "1", "--source", "perturbed", "-o", out, "--quiet",
+                  *set_options(SETS))
+    assert res.exit_code == 0, res.output
+    (demo,) = read_demos(out, "cutting", SIM)
+    assert demo["source"]["kind"] == "perturbed"
+    program = np.stack(scripted_actions("cutting", SIM, demo["source"]["params"]))
+    assert np.abs(demo["action"] - program).max() > 0.05 and np.abs(demo["action"]).max() <= 1
+    res = run_cli("demos", "make", "--task", "cutting", "-n", "1", "-o", out, "--quiet", *set_options(SETS))
+    assert res.exit_code == 2  # a file of perturbed demonstrations is not continued as program ones
