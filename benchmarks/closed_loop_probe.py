@@ -44,6 +44,7 @@ def features(kind: tuple, goal, particles: np.ndarray, points: np.ndarray, pose:
              sim, perceive, cache: dict) -> np.ndarray:
     """A candidate's input at step t: the goal against ``particles`` (the start's or the state's), the
     step as one-hot, and (closed loop) the tool pose."""
+    from softgpt_cli.finetune.action_reader import pooled
     from softgpt_cli.finetune.goal_input import goal_features
     from softgpt_cli.sim.goals import goal_points
     against, inputs = kind
@@ -51,8 +52,8 @@ def features(kind: tuple, goal, particles: np.ndarray, points: np.ndarray, pose:
     for name in inputs:
         if name == "embedding":
             if goal.label not in cache:
-                cache[goal.label] = _pooled(perceive(goal_points(goal, sim))["eps"], perceive.n_nodes)
-            parts.append(cache[goal.label] - _pooled(perceive(points)["eps"], perceive.n_nodes))
+                cache[goal.label] = pooled(perceive(goal_points(goal, sim))["eps"], perceive.n_nodes)
+            parts.append(cache[goal.label] - pooled(perceive(points)["eps"], perceive.n_nodes))
         else:
             parts.append(goal_features(name, goal.particles, particles, sim.grid, CELLS))
     step = np.zeros(T, np.float32)
@@ -63,34 +64,11 @@ def features(kind: tuple, goal, particles: np.ndarray, points: np.ndarray, pose:
     return np.concatenate(parts).astype(np.float64)
 
 
-def _pooled(eps: np.ndarray, K: int) -> np.ndarray:
-    x = eps.reshape(K, -1)
-    return np.concatenate([x.mean(0), x.max(0)])
-
-
 def oracle_paths(task, sim, bank_path, goals, envs: int) -> list[list[dict]]:
     """Per goal, the state before each of its own actions: particles, surface points, tool pose."""
-    from softgpt_cli.sim.vec import Episode, Scenes
-
-    class Path_(Episode):
-        reads = ("particles",)
-
-        def __init__(self, goal):
-            super().__init__(goal.seed, {"goal": goal})
-            self.actions = goal.oracle_actions(task, sim)
-            self.states = []
-
-        def start(self, obs, info, extra):
-            self.now = {"particles": extra["particles"], "points": obs["points"], "pose": obs["pose"]}
-
-        def act(self, obs, t):
-            self.states.append(self.now)
-            return self.actions[t] if t < len(self.actions) else np.zeros_like(self.actions[0])
-
-        def record(self, obs, reward, terminated, truncated, info, extra):
-            self.now = {"particles": extra["particles"], "points": obs["points"], "pose": obs["pose"]}
-            return False
-    runs = [Path_(g) for g in goals]
+    from softgpt_cli.evaluate.episodes import OraclePath
+    from softgpt_cli.sim.vec import Scenes
+    runs = [OraclePath(task, sim, g, particles=True) for g in goals]
     with Scenes(task, min(envs, len(runs)), sim, "cpu", goals=bank_path, split="test") as scenes:
         scenes.run(runs)
     return [r.states for r in runs]
@@ -147,8 +125,7 @@ def probe_task(task, recipe, bank_path, perceive, envs: int, seed: int, worth: b
     t0 = time.perf_counter()
     paths = {"train": oracle_paths(name, sim, bank_path, train, envs), "test": oracle_paths(name, sim, bank_path,
                                                                                               test, envs)}
-    Y = {sp: np.concatenate([np.stack(g.oracle_actions(name, sim))[:T] for g in goals])
-         for sp, goals in (("train", train), ("test", test))}
+    Y = {sp: np.stack([s["action"] for path in paths[sp] for s in path]).astype(np.float64) for sp in paths}
     rng = np.random.default_rng(seed)
     res = {"task": name, "bank": str(bank_path), "bank_seed": bank.settings["seed"], "source":
            bank.settings.get("source"), "noise": bank.settings.get("noise"), "train_goals": len(train),

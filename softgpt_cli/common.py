@@ -83,6 +83,15 @@ def stage_options(default_output: str | None = None, output_help: str = "Output 
     return deco
 
 
+def check_episodes_video(episodes: int | None, video: int) -> None:
+    """--episodes (at least 1 when given) and --video (at least 0) of a command that runs test episodes."""
+    from softgpt_cli.errors import UserError
+    if episodes is not None and episodes < 1:
+        raise UserError(f"--episodes must be at least 1, got {episodes}")
+    if video < 0:
+        raise UserError(f"--video must be at least 0, got {video}")
+
+
 def default_envs() -> int:
     """Scenes in parallel when none are asked for: one per core."""
     import os

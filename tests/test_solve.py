@@ -98,3 +98,16 @@ def test_adam_through_the_twin_improves_on_its_start_and_its_score_is_the_replay
     replayed = summary["results"]["solver"]["per_episode"]["norm_inc_iou"][0]
     assert replayed == pytest.approx(goal["score"], abs=5e-3)
     assert replayed >= summary["results"]["default"]["per_episode"]["norm_inc_iou"][0] - 5e-3
+
+
+@pytest.mark.parametrize("args, match", [
+    (("--goals", "BANK"), "--goals goes with --source solver"),
+    (("--source", "solver", "--goals", "BANK", "-n", "2"), "holds 1 training goals, fewer than -n 2"),
+    (("--source", "solver", "--goals", "missing.h5"), "does not exist"),
+])
+def test_bad_solver_demonstrations_are_one_line_and_exit_2(bank, tmp_path, args, match):
+    args = [str(bank) if a == "BANK" else str(tmp_path / a) if a == "missing.h5" else a for a in args]
+    out = tmp_path / "demos.h5"
+    res = run_cli("demos", "make", "--task", "cutting", "-o", out, *args, *set_options(SETS))
+    assert res.exit_code == 2 and match in res.output
+    assert not out.exists()

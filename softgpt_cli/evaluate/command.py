@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 
 from softgpt_cli.checkpoint import atomic_write
-from softgpt_cli.common import envs_option, log, stage_options
+from softgpt_cli.common import check_episodes_video, envs_option, log, stage_options
 from softgpt_cli.errors import UserError
 
 
@@ -71,10 +71,7 @@ def evaluate(data, task, policy_path, episodes, goals, imported, video, compare,
     if skeleton_model is not None or split is not None:
         raise UserError(f"{'--skeleton-model' if skeleton_model is not None else '--split'} goes with "
                         f"--world-model MODEL DATA")
-    if episodes is not None and episodes < 1:
-        raise UserError(f"--episodes must be at least 1, got {episodes}")
-    if video < 0:
-        raise UserError(f"--video must be at least 0, got {video}")
+    check_episodes_video(episodes, video)
     if compare and (imported or video):
         raise UserError(f"{'--imported' if imported else '--video'} belongs to a policy evaluation, not to --compare")
     if compare:

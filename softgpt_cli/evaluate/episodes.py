@@ -1,4 +1,5 @@
-"""A test episode: one actor from a goal's own start, its per-step metrics, and their summary."""
+"""A test episode: one actor from a goal's own start, its per-step metrics, and their summary; a goal's
+oracle path (its own actions replayed, the state before each)."""
 from __future__ import annotations
 
 from typing import Callable
@@ -57,3 +58,31 @@ def summarise(episodes: list[dict]) -> dict:
     return {"per_episode": final,
             "mean": {k: float(np.mean(v)) for k, v in final.items()},
             "std": {k: float(np.std(v)) for k, v in final.items()}}
+
+
+class OraclePath(Episode):
+    """A goal's oracle replayed from the goal's start (``Goal.oracle_actions``, no-ops after their end),
+    keeping the state before each action: ``states[t]`` = {"points", "pose", "action"} and, with
+    ``particles``, "particles". What the closed-loop probe and the action reader learn from."""
+
+    def __init__(self, task: str, sim_cfg, goal, particles: bool = False):
+        super().__init__(goal.seed, {"goal": goal})
+        self.goal, self.actions, self.states = goal, goal.oracle_actions(task, sim_cfg), []
+        self.reads = ("particles",) if particles else ()
+        self.now: dict = {}
+
+    def _see(self, obs, extra) -> None:
+        self.now = {"points": obs["points"], "pose": obs["pose"], **({"particles": extra["particles"]}
+                                                                     if self.reads else {})}
+
+    def start(self, obs, info, extra) -> None:
+        self._see(obs, extra)
+
+    def act(self, obs, t: int) -> np.ndarray:
+        a = self.actions[t] if t < len(self.actions) else np.zeros_like(self.actions[0])
+        self.states.append({**self.now, "action": a})
+        return a
+
+    def record(self, obs, reward, terminated, truncated, info, extra) -> bool:
+        self._see(obs, extra)
+        return False

@@ -35,9 +35,11 @@ def reference_policies(action_dim: int, task: str, sim_cfg, seed: int, prior,
     def oracle(goal, episode_seed: int) -> Actor:
         return ActionPolicy(goal.oracle_actions(task, sim_cfg), action_dim).act
 
-    def ceiling(goal, episode_seed: int) -> Actor:  # a closed-loop prior's class has no table: on the default program
-        env = (ActionPrior(task, sim_cfg, prior.scale) if prior.closed_loop else prior).project(
-            goal.oracle_actions(task, sim_cfg), goal_vector(goal) if read else None)[1]
+    # a closed-loop prior's class has no table to project onto: its ceiling is on the default program
+    onto = ActionPrior(task, sim_cfg, prior.scale) if prior.closed_loop else prior
+
+    def ceiling(goal, episode_seed: int) -> Actor:
+        env = onto.project(goal.oracle_actions(task, sim_cfg), goal_vector(goal) if read else None)[1]
         return lambda obs, t: env[t].copy()  # (T, A): one row per step
 
     def prior_alone(goal, episode_seed: int) -> Actor:

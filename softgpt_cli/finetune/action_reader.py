@@ -85,23 +85,15 @@ class ActionReader:
 
 def fit_action_reader(task: str, sim, goals: list, scenes, perceive, goal_embedding, seed: int) -> ActionReader:
     """Fit R on ``goals`` (a bank's training goals, made by actions): each goal's oracle replayed on
-    ``scenes`` from its start, every step's state perceived; ``goal_embedding(goal)`` is E(g)."""
-    from softgpt_cli.sim.vec import Episode
+    ``scenes`` from its start (evaluate.episodes.OraclePath), every step's state perceived;
+    ``goal_embedding(goal)`` is E(g)."""
+    from softgpt_cli.evaluate.episodes import OraclePath
 
     T, K = sim.horizon, perceive.n_nodes
-
-    class OraclePath(Episode):
-        def __init__(self, goal):
-            super().__init__(goal.seed, {"goal": goal})
-            self.goal, self.actions, self.rows = goal, goal.oracle_actions(task, sim), []
-
-        def act(self, obs, t):
-            a = self.actions[t] if t < len(self.actions) else np.zeros_like(self.actions[0])
-            self.rows.append((perceive(obs["points"])["eps"], obs["pose"], t, a))
-            return a
-    paths = [OraclePath(g) for g in goals if g.oracle_actions(task, sim) is not None]
+    paths = [OraclePath(task, sim, g) for g in goals if g.oracle_actions(task, sim) is not None]
     scenes.run(paths)
-    X = np.stack([features(eps, goal_embedding(p.goal), pose, t, T, K) for p in paths for eps, pose, t, _ in p.rows])
-    Y = np.stack([a for p in paths for *_, a in p.rows]).astype(np.float64)
+    X = np.stack([features(perceive(s["points"])["eps"], goal_embedding(p.goal), s["pose"], t, T, K)
+                  for p in paths for t, s in enumerate(p.states)])
+    Y = np.stack([s["action"] for p in paths for s in p.states]).astype(np.float64)
     probe, found = fit_reader(X, Y, seed)
     return ActionReader(probe, T, K, {"goals": len(paths), "rows": int(len(X)), "cv": found})

@@ -28,17 +28,16 @@ class ActionPrior:
     """``env_action(t, a)`` (numpy) and ``env_action_t(time, a)`` (torch, time = t/T) of a policy action."""
 
     def __init__(self, task: str, sim_cfg, scale: float, program: str = "default"):
-        from softgpt_cli.sim.programs import scripted_actions
+        from softgpt_cli.sim.programs import program_table
         from softgpt_cli.world import get_task, get_tool
         self.scale, self.T, self.program = float(scale), int(sim_cfg.horizon), program
         table = np.zeros((self.T + 1, get_tool(get_task(task).tool).action_dim), np.float32)  # no-ops after it
         if self.scale > 0:
             try:
-                program = scripted_actions(task, sim_cfg)
+                table = program_table(task, sim_cfg, rows=self.T + 1)
             except UserError as e:
                 raise UserError(f"finetune.residual puts the policy on the task's default program, but {e}; "
                                 f"or set finetune.residual=0 (the paper's policy)") from None
-            table[:len(program)] = program
         self.table = table
         self.J = None  # reader prior: table(g) = table + sum_k p_k(g) J_k
         self.reader = None  # actions prior: the action reader (finetune/action_reader.py), attached once fitted
@@ -57,7 +56,7 @@ class ActionPrior:
 
     def _reader_program(self, task: str, sim_cfg) -> None:
         """base + J p: the program's table as an affine function of its parameters (checked at the corners)."""
-        from softgpt_cli.sim.programs import PARAM_RANGES, scripted_actions
+        from softgpt_cli.sim.programs import PARAM_RANGES, program_table
         from softgpt_cli.world import get_task
         name = get_task(task).name
         self.keys = list(PARAM_RANGES[name])
@@ -65,10 +64,7 @@ class ActionPrior:
         self.hi = np.array([PARAM_RANGES[name][k][1] for k in self.keys], np.float32)
 
         def table(p):
-            out = np.zeros_like(self.table)
-            acts = scripted_actions(name, sim_cfg, dict(zip(self.keys, map(float, p))))
-            out[:len(acts)] = acts
-            return out
+            return program_table(name, sim_cfg, dict(zip(self.keys, map(float, p))), rows=self.T + 1)
         base = table(np.zeros(len(self.keys)))
         J = np.stack([table(np.eye(len(self.keys))[k]) - base for k in range(len(self.keys))])  # (P, T+1, A)
         for p in (self.lo, self.hi, (self.lo + self.hi) / 2):

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from softgpt_cli.common import envs_option, stage_options
+from softgpt_cli.common import check_episodes_video, envs_option, stage_options
 from softgpt_cli.errors import UserError
 
 
@@ -49,10 +49,7 @@ def plan(task, goals, goal_file, model, skeleton_model, policy_path, episodes, v
     recipe = args.recipe()
     from softgpt_cli.world import get_task
     get_task(task)
-    if episodes is not None and episodes < 1:
-        raise UserError(f"--episodes must be at least 1, got {episodes}")
-    if video < 0:
-        raise UserError(f"--video must be at least 0, got {video}")
+    check_episodes_video(episodes, video)
     if goal_file is not None and not Path(goal_file).is_file():
         raise UserError(f"goal file {str(goal_file)!r} does not exist")
     if policy_path is not None and not Path(policy_path).is_file():

@@ -253,9 +253,9 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
     for ``evaluate(planner=...)``; the models are loaded (and a wrong file refused) at once."""
     from softgpt_cli.finetune.goal_input import goal_surface
     from softgpt_cli.finetune.latent import Perception, SoftGPTDynamics
-    from softgpt_cli.sim.programs import scripted_actions
+    from softgpt_cli.sim.programs import program_table
     from softgpt_cli.tools.base import FLOOR_BOUND
-    from softgpt_cli.world import get_task, get_tool, make_tool
+    from softgpt_cli.world import get_task, make_tool
     from softgpt_cli.worldmodel.shipped import world_model_path
 
     t = get_task(task)
@@ -270,10 +270,7 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
     tool = make_tool(t.tool, floor_y=FLOOR_BOUND / sim.grid)  # the env's own tool (sim/engine.py)
     pose_fn = tool.pose_fn(tool.action_scale(sim.move_scale, sim.rotate_scale, sim.gap_scale))
     dynamics = Persistence(pose_fn) if persistence else SoftGPTDynamics(softgpt.eval(), t.tool, pose_fn)
-    import numpy as np
-    start = np.zeros((sim.horizon, get_tool(t.tool).action_dim), np.float32)
-    program = scripted_actions(t.name, sim)
-    start[:len(program)] = program
+    start = program_table(t.name, sim)
     from softgpt_cli import dataformat as fmt
     sha = fmt.file_sha256(path)
 

@@ -220,16 +220,10 @@ def import_goals(path: Path, task: str, recipe, files: list[Path], align: bool =
 
     t = world.get_task(task)
     path = Path(path)
-    settings = bank_settings(t.name, recipe, seed)
-    record = _bank_for_import(path, settings)
-    finished = record is not None and record["complete"]
-    if finished:  # a finished bank keeps its own settings and seed
-        settings, seed = record["settings"], record["settings"].get("seed", seed)
-    old = record["goals"] if record is not None else []
+    settings, seed, finished, old, index = _adding_to(path, t.name, recipe, seed)
     cfg = task_sim(t.name, recipe.sim)
     tool = world.make_tool(t.tool, floor_y=FLOOR_BOUND / cfg.grid)
     have = {(g["source"]["sha256"], g["source"]["normalisation"]["align"]) for g in old if g["made"] == "imported"}
-    index = max([-1 if finished else recipe.goals.test - 1] + [g["index"] for g in old if g["split"] == "test"]) + 1
     made = []
     for f in files:
         digest = fmt.file_sha256(f) if Path(f).is_file() else ""
@@ -271,15 +265,9 @@ def demo_goals(path: Path, task: str, recipe, demos: Path, seed: int = 0, device
 
     t = world.get_task(task)
     path = Path(path)
-    settings = bank_settings(t.name, recipe, seed)
-    record = _bank_for_import(path, settings)
-    finished = record is not None and record["complete"]
-    if finished:
-        settings, seed = record["settings"], record["settings"].get("seed", seed)
-    old = record["goals"] if record is not None else []
+    settings, seed, finished, old, index = _adding_to(path, t.name, recipe, seed)
     digest = fmt.file_sha256(demos) if Path(demos).is_file() else ""
     have = {(g["source"]["sha256"], g["source"]["episode"]) for g in old if g["made"] == "demo"}
-    index = max([-1 if finished else recipe.goals.test - 1] + [g["index"] for g in old if g["split"] == "test"]) + 1
     made = []
     for d in read_demos(Path(demos), t.name, recipe.sim):  # a missing or foreign file: one line
         if (digest, d["key"]) in have:
@@ -318,6 +306,20 @@ def _add_test_goals(path: Path, task: str, recipe, settings: dict, seed: int, fi
         render_sequence([(g.particles, None) for g in made[:5]], None, path.with_name(f"{path.stem}_{what}.png"),
                         [f"{g.split}/{g.index}: {g.source['file']}" for g in made[:5]])
     return made
+
+
+def _adding_to(path: Path, task: str, recipe, seed: int) -> tuple[dict, int, bool, list[dict], int]:
+    """What test goals added to the bank at ``path`` go with: (its settings, its seed, whether it is
+    finished, its goal records, the next test index). A finished bank keeps its own settings and seed;
+    one not made yet (or unfinished) gets the recipe's, and the added goals come after its test goals."""
+    settings = bank_settings(task, recipe, seed)
+    record = _bank_for_import(path, settings)
+    finished = record is not None and record["complete"]
+    if finished:
+        settings, seed = record["settings"], record["settings"].get("seed", seed)
+    old = record["goals"] if record is not None else []
+    index = max([-1 if finished else recipe.goals.test - 1] + [g["index"] for g in old if g["split"] == "test"]) + 1
+    return settings, seed, finished, old, index
 
 
 def _bank_for_import(path: Path, settings: dict) -> dict | None:

@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from softgpt_cli.common import envs_option, stage_options
+from softgpt_cli.sim.config import GoalConfig
 from softgpt_cli.world import TASKS
 
 
@@ -20,7 +21,7 @@ from softgpt_cli.world import TASKS
                    "task's bank as a test goal (repeatable; needs one --task) [default: none].")
 @click.option("--align", is_flag=True, help="With --from: turn each shape's principal axes onto the world's "
               "(longest along x, shortest up) instead of keeping the file's orientation (y up).")
-@click.option("--source", type=click.Choice(["program", "perturbed"]), default=None,
+@click.option("--source", type=click.Choice(GoalConfig.SOURCES), default=None,
               help="What makes each goal: the task's program, or the program with noise on its actions "
                    "(goals.noise, goals.noise_share) [default: the recipe's goals.source, program].")
 @click.option("--demos", "demos", type=click.Path(path_type=Path), default=None,

@@ -71,13 +71,16 @@ class GoalLoss:
         m = mass_grid(x, self.grid)
         density = (m - self.mass).abs().sum()
         sdf = (self.sdf * m).sum()
-        contact = x.new_zeros(())
-        if pose is not None:
-            d = tool_sdf(self.tool, pose.to(torch.float64), x)  # (k, n)
-            contact = (d.min(1).values.clamp_min(0.0) ** 2).sum()
+        contact = self.contact(x, pose) if pose is not None else x.new_zeros(())
         w = self.weights
         loss = w["density"] * density + w["sdf"] * sdf + w["contact"] * contact
         return {"density_loss": density, "sdf_loss": sdf, "contact_loss": contact, "loss": loss}
+
+    def contact(self, particles: torch.Tensor, pose: torch.Tensor) -> torch.Tensor:
+        """The contact term: per primitive, the squared distance from the tool to the nearest particle (0 while
+        touching), summed."""
+        d = tool_sdf(self.tool, pose.to(torch.float64), particles.to(torch.float64))  # (k, n)
+        return (d.min(1).values.clamp_min(0.0) ** 2).sum()
 
     def __call__(self, particles: torch.Tensor, pose: torch.Tensor | None = None) -> torch.Tensor:
         return self.terms(particles, pose)["loss"]

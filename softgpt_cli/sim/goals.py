@@ -27,9 +27,6 @@ from softgpt_cli.console import warn
 from softgpt_cli.errors import UserError
 
 SPLITS = ("train", "test")
-MADE = ("program", "perturbed", "demo", "imported")
-"""What made a goal: its program's actions, those actions with noise (goals.source = "perturbed"), a
-demonstration's actions (``make-goals --demos``), or nothing (a shape file: ``make-goals --from``)."""
 
 
 def goals_dir() -> Path:
@@ -102,7 +99,8 @@ class Goal:
     """(T, A) the env actions that made the goal from its start (format 1.5): their replay is its oracle.
     None for an imported goal, and for a goal of an older bank (its oracle is then its program)."""
     made: str = "program"
-    """What made it (MADE): the task's program, the program with noise, a demonstration, or a shape file."""
+    """What made it: "program" (its program's actions), "perturbed" (those with noise, goals.source), "demo"
+    (a demonstration's actions, ``make-goals --demos``) or "imported" (a shape file: no actions)."""
     _target: object = None
 
     @property

@@ -89,6 +89,16 @@ def scripted_actions(task: str, sim_cfg: SimConfig, params: dict | None = None) 
     return out
 
 
+def program_table(task: str, sim_cfg: SimConfig, params: dict | None = None, rows: int | None = None) -> np.ndarray:
+    """The task's program (:func:`scripted_actions`) as a (rows, A) table, no-ops after its end
+    (rows: default ``sim_cfg.horizon``)."""
+    acts = scripted_actions(task, sim_cfg, params)
+    table = np.zeros((sim_cfg.horizon if rows is None else rows, world.get_tool(world.get_task(task).tool).action_dim),
+                     np.float32)
+    table[:len(acts)] = acts
+    return table
+
+
 def perturbed_actions(actions: list[np.ndarray], rng: np.random.Generator, noise: float,
                       share: float = 1.0) -> list[np.ndarray]:
     """``actions`` (a program's) with Gaussian noise of standard deviation ``noise`` added, step by step

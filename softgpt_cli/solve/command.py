@@ -5,8 +5,9 @@ from pathlib import Path
 
 import click
 
-from softgpt_cli.common import envs_option, stage_options
+from softgpt_cli.common import check_episodes_video, envs_option, stage_options
 from softgpt_cli.errors import UserError
+from softgpt_cli.solve.config import INITS, METHODS
 
 
 @click.command()
@@ -19,10 +20,10 @@ from softgpt_cli.errors import UserError
               help="Instead: one shape (mesh .ply .obj .stl, or point cloud .ply .pcd .xyz), added as a test goal "
                    "to a copy of the bank in OUTPUT, as plan --goal does [default: none].")
 @click.option("--episodes", type=int, help="Test goals to solve (the first N) [default: every one].")
-@click.option("--init", type=click.Choice(["default", "reader", "plan"]), default=None,
+@click.option("--init", type=click.Choice(INITS), default=None,
               help="Start from the default program, the goal reader's program or the zero-shot planner's actions "
                    "[default: the recipe's solve.init, default].")
-@click.option("--method", type=click.Choice(["adam", "cem"]), default=None,
+@click.option("--method", type=click.Choice(METHODS), default=None,
               help="Adam through the differentiable simulator, or CEM on the simulator [default: the recipe's "
                    "solve.method].")
 @click.option("--video", type=int, is_flag=False, flag_value=1, default=0, metavar="[N]",
@@ -45,10 +46,7 @@ def solve(task, goals, imported, goal_file, episodes, init, method, video, envs,
 
     from softgpt_cli.world import get_task
     get_task(task)
-    if episodes is not None and episodes < 1:
-        raise UserError(f"--episodes must be at least 1, got {episodes}")
-    if video < 0:
-        raise UserError(f"--video must be at least 0, got {video}")
+    check_episodes_video(episodes, video)
     if goal_file is not None and not Path(goal_file).is_file():
         raise UserError(f"goal file {str(goal_file)!r} does not exist")
     if goal_file is not None and imported:

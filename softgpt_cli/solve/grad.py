@@ -39,7 +39,7 @@ def adam(task: str, recipe, goal, start: np.ndarray, report=None) -> dict:
     import torch
 
     from softgpt_cli.sim.diff import episode, make_twin
-    from softgpt_cli.sim.diff_loss import GoalLoss, tool_sdf
+    from softgpt_cli.sim.diff_loss import GoalLoss
     from softgpt_cli.sim.goals import task_sim
     from softgpt_cli.sim.metrics import Tracker
     from softgpt_cli.world import get_task
@@ -62,11 +62,8 @@ def adam(task: str, recipe, goal, start: np.ndarray, report=None) -> dict:
     kept = None  # backtracking: (loss, actions, gradient) of the lowest loss so far
     for it in range(cfg.iterations):
         x, poses = episode(twin, begin, a)
-        final = loss_fn.terms(x[-1])
-        contact = torch.stack([(tool_sdf(tool, poses[k + 1], x[k]).min(1).values.clamp_min(0.0) ** 2).sum()
-                               for k in range(len(x))]).mean()  # the metric's contact term, at every step
-        loss = cfg.density_weight * final["density_loss"] + cfg.sdf_weight * final["sdf_loss"] \
-            + cfg.contact_weight * contact
+        contact = torch.stack([loss_fn.contact(x[k], poses[k + 1]) for k in range(len(x))]).mean()  # every step
+        loss = loss_fn.terms(x[-1])["loss"] + cfg.contact_weight * contact  # density and SDF: the final state
         opt.zero_grad()
         loss.backward()
         final_x, final_pose = x[-1].detach().numpy(), poses[-1].detach().numpy()

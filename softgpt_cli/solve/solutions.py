@@ -30,17 +30,13 @@ def solve_key(task: str, recipe, goal, init: np.ndarray) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def start_actions(task: str, recipe, bank, goals: list, seed: int, device: str, envs: int) -> dict[str, np.ndarray]:
+def start_actions(task: str, recipe, bank, goals: list, seed: int, device: str) -> dict[str, np.ndarray]:
     """The sequence (T, A) each goal's optimisation starts from (``solve.init``), by goal label."""
-    from softgpt_cli.sim.programs import scripted_actions
-    from softgpt_cli.world import get_task, get_tool
+    from softgpt_cli.sim.programs import program_table
     sim = recipe.sim
-    A = get_tool(get_task(task).tool).action_dim
     init = recipe.solve.init
     if init == "default":
-        table = np.zeros((sim.horizon, A), np.float32)
-        program = scripted_actions(task, sim)
-        table[:len(program)] = program
+        table = program_table(task, sim)
         return {g.label: table.copy() for g in goals}
     if init == "reader":
         from softgpt_cli.evaluate.references import recipe_prior
@@ -52,10 +48,10 @@ def start_actions(task: str, recipe, bank, goals: list, seed: int, device: str, 
                             f"{str(bank.path)!r} has too few; use solve.init = 'default'")
         return {g.label: np.clip(prior.table_for(goal_vector(g))[:sim.horizon], -1, 1).astype(np.float32)
                 for g in goals}
-    return _planned(task, recipe, bank, goals, seed, device, envs)
+    return _planned(task, recipe, bank, goals, seed, device)
 
 
-def _planned(task, recipe, bank, goals, seed, device, envs) -> dict[str, np.ndarray]:
+def _planned(task, recipe, bank, goals, seed, device) -> dict[str, np.ndarray]:
     """The actions the zero-shot planner (shipped model) takes toward each goal, in the simulator."""
     from softgpt_cli import seeds
     from softgpt_cli.evaluate.episodes import TestEpisode
@@ -95,7 +91,7 @@ def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs
     from softgpt_cli.world import get_task
 
     name = get_task(task).name
-    starts = start_actions(task, recipe, bank, goals, seed, device, envs)
+    starts = start_actions(task, recipe, bank, goals, seed, device)
     folder.mkdir(parents=True, exist_ok=True)
     found: dict[str, dict] = {}
     cfg = recipe.solve
