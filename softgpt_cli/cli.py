@@ -274,12 +274,13 @@ def _register():
 
 
 _ORDER = ["explore", "skeletonise", "pretrain", "finetune", "evaluate", "plan", "solve", "run", "dataset", "recipe",
-          "make-goals", "demos", "export-model"]
+          "make-goals", "demos", "export-model", "goal-head"]
 _COMMANDS = [
     ("softgpt_cli.explore.command", "explore"),
     ("softgpt_cli.skeleton.command", "skeletonise"),
     ("softgpt_cli.worldmodel.command", "pretrain"),
     ("softgpt_cli.worldmodel.command", "export_model"),
+    ("softgpt_cli.worldmodel.command", "goal_head"),
     ("softgpt_cli.finetune.command", "finetune"),
     ("softgpt_cli.evaluate.command", "evaluate"),
     ("softgpt_cli.plan.command", "plan"),

@@ -27,7 +27,7 @@ from softgpt_cli.plan.config import PlanConfig
 from softgpt_cli.sim.config import GoalConfig, SimConfig
 from softgpt_cli.skeleton.config import SkeletonConfig
 from softgpt_cli.solve.config import SolveConfig
-from softgpt_cli.worldmodel.config import PretrainConfig
+from softgpt_cli.worldmodel.config import GoalHeadConfig, PretrainConfig
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,7 @@ class Recipe:
     run: RunConfig = field(default_factory=RunConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
     solve: SolveConfig = field(default_factory=SolveConfig)
+    head: GoalHeadConfig = field(default_factory=GoalHeadConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -14,14 +14,19 @@ ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.vid
                                      **{f"plan.{k}": v for k, v in (
                                          ("samples", 64), ("iterations", 4), ("horizon", 8), ("elites", 8),
                                          ("temperature", 0.5), ("noise", 0.3), ("min_noise", 0.05),
-                                         ("radius_weight", 1.0), ("seed_margin", 0.0))},
+                                         ("radius_weight", 1.0), ("seed_margin", 0.0), ("distance", "skeleton"),
+                                         ("terms_weight", 0.5))},
                                      "goals.source": "program", "goals.noise": 0.3, "goals.noise_share": 1.0,
                                      "evaluate.solver": False,
                                      **{f"solve.{k}": v for k, v in (
                                          ("method", "cem"), ("init", "default"), ("iterations", 4), ("lr", 0.1),
                                          ("backtrack", True),
                                          ("density_weight", 10.0), ("sdf_weight", 10.0), ("contact_weight", 1.0),
-                                         ("samples", 32), ("elites", 8), ("noise", 0.3), ("min_noise", 0.05))}}
+                                         ("samples", 32), ("elites", 8), ("noise", 0.3), ("min_noise", 0.05))},
+                                     **{f"head.{k}": v for k, v in (
+                                         ("episodes", 160), ("noises", (0.0, 0.3, 0.6, 1.0)), ("cells", 8),
+                                         ("hidden", 256), ("steps", 4000), ("lr", 1e-3), ("batch_size", 256),
+                                         ("moments_weight", 1.0))}}
 """Recipe fields added after the hashed field set was fixed (tests/data/recipe_fields.json lists the
 fields there were then), each as "section.field" with the value it was added at. At that value a
 field is left out of :meth:`Recipe.section_hash`, so adding a knob changes no stage's settings and

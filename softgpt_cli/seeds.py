@@ -40,6 +40,7 @@ STREAMS: dict[str, tuple[int, tuple[tuple[str, int], ...]]] = {
     "evaluate": (6, (("episode", 24), ("seed", SEED_BITS))),  # a test episode (policy and references)
     "demo": (7, (("index", 24), ("seed", SEED_BITS))),  # a demonstration's start and program (demos make/record)
     "solve": (8, (("index", 24), ("seed", SEED_BITS))),  # a test goal's solver draws (softgpt solve)
+    "goal-head": (9, (("index", 24), ("seed", SEED_BITS))),  # a start of the goal head's data (softgpt goal-head)
 }
 
 CHILDREN = {"actions": 1, "params": 2, "import": 3, "relabel": 4, "solve": 5}
@@ -77,10 +78,12 @@ def parts_of(value: int) -> tuple[str, dict[str, int]]:
     raise ValueError(f"{value} is not a seed of any stream")
 
 
-def child(value: int, kind: str) -> np.random.Generator:
+def child(value: int, kind: str, k: int = 0) -> np.random.Generator:
     """The generator of ``kind`` (CHILDREN) drawn from seed ``value``: independent of the stream
-    ``default_rng(value)`` gives, and of every other kind."""
-    return np.random.default_rng(np.random.SeedSequence(int(value), spawn_key=(CHILDREN[kind],)))
+    ``default_rng(value)`` gives, and of every other kind; ``k`` > 0 numbers more of that kind (several
+    episodes from one start, each with its own draws)."""
+    key = (CHILDREN[kind],) if k == 0 else (CHILDREN[kind], int(k))
+    return np.random.default_rng(np.random.SeedSequence(int(value), spawn_key=key))
 
 
 def check_seed(value: int, option: str = "--seed") -> int:

@@ -70,3 +70,17 @@ def test_thinking_reads_the_prior_on_imagined_latents(inputs, tmp_path):
 def test_the_actions_prior_needs_the_goal_embedding(inputs, tmp_path):
     res = _finetune(inputs, tmp_path / "p.pt", "--set", "finetune.goal_input=moments")
     assert res.exit_code == 2 and "finetune.prior = 'actions'" in res.output
+
+
+def test_references_of_a_closed_loop_recipe_include_the_read_program(tmp_path):
+    """Beside a closed-loop prior, the open-loop program the goal reader reads is a reference ("program")."""
+    sets = set_options((*SETS, "goals.train=10"))
+    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", tmp_path / "goals", "--quiet", *sets)
+    assert res.exit_code == 0, res.output
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.evaluate.run import evaluate
+    recipe = load_recipe(None, (*SETS, "goals.train=10", "evaluate.episodes=2"))
+    evaluate("cutting", None, tmp_path / "eval", recipe, 0, "cpu", references=True, goals=tmp_path / "goals" / "cutting.h5")
+    results = json.loads((tmp_path / "eval" / "cutting.json").read_text())["results"]
+    assert {"program", "oracle", "default", "random", "ceiling"} == set(results)
+    assert results["program"]["per_episode"] != results["default"]["per_episode"]  # it reads each goal

@@ -29,6 +29,7 @@ def reachable() -> dict[str, dict[str, range]]:
         "evaluate": {"seed": range(RUN_SEEDS), "episode": range(EPISODES)},
         "demo": {"seed": range(RUN_SEEDS), "index": range(EPISODES)},
         "solve": {"seed": range(RUN_SEEDS), "index": range(EPISODES)},
+        "goal-head": {"seed": range(RUN_SEEDS), "index": range(EPISODES)},
     }
 
 

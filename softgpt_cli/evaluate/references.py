@@ -12,7 +12,7 @@ from softgpt_cli.evaluate.episodes import Actor
 if TYPE_CHECKING:
     from softgpt_cli.config import Recipe
 
-REFERENCES = ("oracle", "default", "random", "ceiling")  # + "solver" with evaluate.solver
+REFERENCES = ("oracle", "default", "random", "ceiling")  # + "solver" with evaluate.solver, "program" (below)
 """The reference policies evaluated beside a policy (the module's docstring says what each is)."""
 PROGRAM_REFERENCES = ("oracle", "ceiling")
 """The references that run a goal's own program: absent for an imported goal."""
@@ -84,3 +84,15 @@ def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
         return ActionPrior(task, recipe.sim, ft.residual), None
     reader = make_goal_input(ft, task, recipe.sim, train, None, seed)
     return prior, lambda goal: reader(goal.particles, goal.initial_particles)
+
+
+def read_program(task: str, recipe: Recipe, bank, seed: int, action_dim: int) -> Callable | None:
+    """The goal reader's program alone (finetune.prior = "reader", fitted on the bank's training goals as
+    cpu-study-2's policies fit it): the open-loop reference ("program") beside a closed-loop prior, whose
+    own "prior" is fitted by finetune. None where the bank is too small to read."""
+    import dataclasses
+    ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader")
+    prior, goal_vector = recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed)
+    if goal_vector is None:
+        return None
+    return reference_policies(action_dim, task, recipe.sim, seed, prior, goal_vector)["prior"]

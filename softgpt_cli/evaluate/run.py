@@ -39,7 +39,7 @@ from softgpt_cli.common import Console, evenly_spaced, warn
 from softgpt_cli.config import Recipe
 from softgpt_cli.errors import UserError
 from softgpt_cli.evaluate.episodes import Actor, TestEpisode, summarise
-from softgpt_cli.evaluate.references import PROGRAM_REFERENCES, recipe_prior, reference_policies
+from softgpt_cli.evaluate.references import PROGRAM_REFERENCES, read_program, recipe_prior, reference_policies
 from softgpt_cli.sim.metrics import METRICS
 from softgpt_cli.world import get_task, get_tool
 
@@ -124,8 +124,13 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
     if references or not policies:  # the ceiling on the policy's own prior, else the recipe's
         prior, goal_vector = (policy.prior, policy.goal_vector) if policy is not None else \
             recipe_prior(task, recipe, bank, seed)
-        policies.update(reference_policies(get_tool(get_task(task).tool).action_dim, task, sim_cfg, seed, prior,
-                                           goal_vector, policy.perceive if policy is not None else None))
+        action_dim = get_tool(get_task(task).tool).action_dim
+        policies.update(reference_policies(action_dim, task, sim_cfg, seed, prior, goal_vector,
+                                           policy.perceive if policy is not None else None))
+        if references and policy is None and recipe.finetune.prior == "actions":
+            program = read_program(task, replace(recipe, sim=sim_cfg), bank, seed, action_dim)
+            if program is not None:  # the open-loop program a closed-loop policy must beat
+                policies["program"] = program
         if recipe.evaluate.solver and "solver" not in policies:  # the physics' own answer (softgpt solve)
             from softgpt_cli.solve.solutions import solutions, solve_section, solver_actor
             distinct = list({g.label: g for g in test_goals}.values())

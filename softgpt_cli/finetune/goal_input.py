@@ -29,18 +29,10 @@ from __future__ import annotations
 import numpy as np
 
 from softgpt_cli.errors import UserError
+from softgpt_cli.sim.metrics import mass_views, pool_cells
 
 GOAL_INPUTS = ("embedding", "height", "height-diff", "views-diff", "moments", "profiles")
 """The goal inputs ``finetune.goal_input`` may name."""
-
-
-def _pool(a: np.ndarray, cells: int) -> np.ndarray:
-    """Average-pool the last two axes of a (..., g, g) array to (..., cells, cells)."""
-    g = a.shape[-1]
-    if g % cells:
-        raise UserError(f"finetune.goal_cells = {cells} must divide the sim grid ({g})")
-    k = g // cells
-    return a.reshape(*a.shape[:-2], cells, k, cells, k).mean((-3, -1))
 
 
 def height_map(particles: np.ndarray, grid: int) -> np.ndarray:
@@ -49,14 +41,6 @@ def height_map(particles: np.ndarray, grid: int) -> np.ndarray:
     occ = occupancy(mass_grid(particles, grid))  # (x, y, z)
     top = grid - np.argmax(occ[:, ::-1, :], axis=1)  # first occupied node from above, + 1
     return np.where(occ.any(1), top, 0).astype(np.float32) / grid
-
-
-def mass_views(particles: np.ndarray, grid: int) -> np.ndarray:
-    """(3, g, g) mass summed along y (from above), z (from the front) and x (from the side), as a
-    share of the dough's mass times g^2 (mass spread evenly over a view would read 1 everywhere)."""
-    from softgpt_cli.sim.metrics import mass_grid
-    m = mass_grid(particles, grid).astype(np.float64)
-    return (np.stack([m.sum(1), m.sum(2), m.sum(0)]) * grid ** 2 / m.sum()).astype(np.float32)
 
 
 _UPPER = np.triu_indices(3)
@@ -110,11 +94,11 @@ def goal_features(kind: str, goal: np.ndarray, start: np.ndarray, grid: int, cel
     """The grid goal input ``kind`` (not ``embedding``: that is the encoder's) of a goal's particles
     against the episode's start particles, flat float32."""
     if kind == "height":
-        out = _pool(height_map(goal, grid), cells)
+        out = pool_cells(height_map(goal, grid), cells)
     elif kind == "height-diff":
-        out = _pool(height_map(goal, grid) - height_map(start, grid), cells)
+        out = pool_cells(height_map(goal, grid) - height_map(start, grid), cells)
     elif kind == "views-diff":
-        out = _pool(mass_views(goal, grid) - mass_views(start, grid), cells)
+        out = pool_cells(mass_views(goal, grid) - mass_views(start, grid), cells)
     elif kind == "moments":
         out = moments(goal, start, grid)
     elif kind == "profiles":

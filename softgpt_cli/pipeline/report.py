@@ -284,7 +284,7 @@ def _demos_study(recipe, curves: list, results: dict, references: dict) -> str:
         theirs = [c for c in cv.collect([folder]) if c.seed in run.seeds] if beside else []
     refs: dict = {}
     for (task, _), summ in sorted(references.items()):
-        for ref in ("random", "default", "prior", "ceiling", "solver", "oracle"):  # prior: the read program alone
+        for ref in ("random", "default", "program", "prior", "ceiling", "solver", "oracle"):  # program, prior: below
             if ref in summ["results"]:
                 refs.setdefault((task, ref), []).append(summ["results"][ref]["mean"]["norm_inc_iou"])
 
@@ -320,7 +320,7 @@ def _demos_study(recipe, curves: list, results: dict, references: dict) -> str:
                 sc = beside[(task, v)]
                 out.append(f"| {task} | 0 | {cv.LABELS.get(v, v)} (`{run.beside}`) | {len(sc)} | {np.mean(sc):.3f} "
                            f"({', '.join(f'{x:.3f}' for x in sc)}) | {crossing(table_beside, task, v)} |")
-        for ref in ("random", "default", "prior", "ceiling", "solver", "oracle"):  # prior: the read program alone
+        for ref in ("random", "default", "program", "prior", "ceiling", "solver", "oracle"):  # program, prior: below
             if (task, ref) in refs:
                 out.append(f"| {task} | - | {ref} (reference) | {len(refs[(task, ref)])} | "
                            f"{np.mean(refs[(task, ref)]):.3f} | - |")

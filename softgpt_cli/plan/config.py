@@ -3,12 +3,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+DISTANCES = ("both", "terms", "skeleton")
+
 
 @dataclass(frozen=True)
 class PlanConfig:
     RANGES = {"samples": "[1, 65536]", "iterations": "[1, 100]", "horizon": "[1, 1000]", "elites": "[1, 65536]",
               "temperature": "(0, inf)", "noise": "(0, 2]", "min_noise": "[0, 2]", "radius_weight": "[0, inf)",
-              "seed_margin": "[0, 1]"}
+              "seed_margin": "[0, 1]", "terms_weight": "[0, 1]"}
+    distance: str = "both"
+    """The goal distance samples are scored by: "terms" (the goal head's mass views and moments of the last
+    imagined latent against the goal's own, worldmodel/goal_head.py; the head ships beside the model),
+    "skeleton" (the Chamfer distance of the decoded skeleton with radii to the goal's) or "both" (their
+    sum, each relative to its value at the episode's real start, weighted by ``terms_weight``)."""
+    terms_weight: float = 0.5
+    """With ``distance = "both"``: the terms' share of the distance (the skeleton's is 1 minus it)."""
     samples: int = 64
     """Action sequences drawn per iteration (MPPI's population)."""
     iterations: int = 4
@@ -34,3 +43,8 @@ class PlanConfig:
     one-step distance error is about a third of a near-oracle plan's distance). 0 acts on any
     predicted gain (0.810 against the policy's 0.887 on rolling, validation seed 1), 1 always acts as
     the policy; 0.6 was the best of 0, 0.3, 0.45, 0.6 and 0.8 there (0.902; docs/results/plan/)."""
+
+    def __post_init__(self):
+        from softgpt_cli.errors import UserError
+        if self.distance not in DISTANCES:
+            raise UserError(f"plan.distance must be one of {', '.join(DISTANCES)}, got {self.distance!r}")

@@ -9,8 +9,10 @@ At every real step t the planner (after TD-MPC2's MPPI, Hansen et al. 2024):
 3. imagines each with SoftGPT from the real history, as thinking does (eps~_{k+1} =
    SoftGPT(eps~_k, p_{k+1}), p_{k+1} from p_k and a_k as the env maps them), batched over the
    samples, and decodes the last imagined latent into a skeleton with radii;
-4. scores each by the Chamfer distance of that skeleton to the goal's (points (x, y, z, w r)),
-   and refits the mean and spread to the best ``elites`` (weights exp(-cost / temperature));
+4. scores each by the goal distance of the last imagined latent: the goal head's mass views and
+   moments of it against the goal's own (``plan.distance = "terms"``, worldmodel/goal_head.py), or
+   the Chamfer distance of its decoded skeleton to the goal's (points (x, y, z, w r)), or both
+   (``"both"``), and refits the mean and spread to the best ``elites`` (weights exp(-cost / temperature));
    where the model scores the elites alike, the mean is kept;
 5. after ``iterations``, acts with the first action of the mean (seeded by a policy: only where
    the mean is predicted better than the policy's own sequence by ``seed_margin``, else as the
@@ -23,6 +25,7 @@ falls back to its starting mean.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -35,8 +38,8 @@ from softgpt_cli.plan.config import PlanConfig
 def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Symmetric Chamfer distance of point sets a (N, K, C) and b (N or 1, M, C) -> (N,): the mean
     squared distance of each point to the nearest of the other set, both ways."""
-    d = torch.cdist(a, b.expand(a.shape[0], -1, -1)) ** 2  # (N, K, M)
-    return d.min(2).values.mean(1) + d.min(1).values.mean(1)
+    from softgpt_cli.worldmodel.model import chamfer as node_chamfer
+    return node_chamfer(a, b.expand(a.shape[0], -1, -1), squared=True)
 
 
 class Persistence(torch.nn.Module):
@@ -76,23 +79,57 @@ class Planner:
     """
 
     def __init__(self, cfg: PlanConfig, horizon: int, dynamics, perceive, model, start: np.ndarray,
-                 goal_surface, policy=None):
+                 goal_surface, policy=None, head=None, grid: int | None = None):
         self.cfg, self.T = cfg, int(horizon)
         self.dynamics, self.perceive, self.model, self.policy = dynamics, perceive, model, policy
         self.start = np.asarray(start, np.float32)  # (T, A)
         self.goal_surface = goal_surface
+        self.head, self.grid = head, grid  # the goal head (plan.distance "terms") and the metric's grid
         self.A = self.start.shape[1]
         self.log: list[dict] = []  # per real step: goal distances, real and predicted, seconds
         self.episodes = 0
         self.model_name = "persistence" if isinstance(dynamics, Persistence) else "SoftGPT"
 
-    def goal_points(self, goal) -> torch.Tensor:
-        """The goal's skeleton with weighted radii, (1, K, 4)."""
-        f = self.perceive(self.goal_surface(goal.particles))
-        return self._points(torch.as_tensor(f["skeleton"])[None], torch.as_tensor(f["radius"])[None])
+    def goal_target(self, goal) -> dict[str, torch.Tensor]:
+        """What each distance compares with: the goal's own terms (1, D) (its particles' mass views and
+        moments), and its skeleton with weighted radii (1, K, 4)."""
+        out = {}
+        if self.head is not None:
+            from softgpt_cli.worldmodel.goal_head import state_terms
+            out["terms"] = torch.as_tensor(state_terms(goal.particles, self.grid, self.head.cells))[None]
+        if self.cfg.distance != "terms":
+            f = self.perceive(self.goal_surface(goal.particles))
+            out["skeleton"] = self._points(torch.as_tensor(f["skeleton"])[None], torch.as_tensor(f["radius"])[None])
+        return out
 
     def _points(self, skeleton, radius):
         return torch.cat([skeleton, self.cfg.radius_weight * radius.unsqueeze(-1)], -1)
+
+    def distances(self, eps: torch.Tensor, frame: dict, target: dict, real: bool = False) -> dict[str, torch.Tensor]:
+        """Each goal distance (N,) of latents ``eps`` (N, F) imagined from the real state ``frame`` (``real``:
+        eps is the frame's own, whose skeleton is the perceived one)."""
+        out = {}
+        if "terms" in target:
+            out["terms"] = self.head.distance(self.head(eps), target["terms"])
+        if "skeleton" in target:
+            N = eps.shape[0]
+            skel = torch.as_tensor(frame["skeleton"])[None]
+            rad = torch.as_tensor(frame["radius"])[None]
+            if real or isinstance(self.dynamics, Persistence):
+                s, r = skel.expand(N, -1, -1), rad.expand(N, -1)
+            else:
+                s, r = self.model.decode_prediction(eps, torch.as_tensor(frame["eps"])[None], skel, rad)
+            out["skeleton"] = chamfer(self._points(s, r), target["skeleton"])
+        return out
+
+    def cost(self, parts: dict[str, torch.Tensor], scale: dict[str, float]) -> torch.Tensor:
+        """The distance the samples are ranked by: the one the recipe names, or with plan.distance "both"
+        terms_weight x the terms' plus the rest x the skeleton's, each relative to the episode's real start."""
+        if len(parts) == 1:
+            return next(iter(parts.values()))
+        w = self.cfg.terms_weight
+        return (w * parts["terms"] / max(scale["terms"], 1e-12)
+                + (1 - w) * parts["skeleton"] / max(scale["skeleton"], 1e-12))
 
     def episode(self, goal, seed: int):
         """The planner acting on one episode toward ``goal`` (noise from the episode's ``seed``)."""
@@ -126,7 +163,8 @@ class Planner:
                 "per_step": rows}
 
     @torch.inference_mode()
-    def rollout_cost(self, frame: dict, pose: np.ndarray, memory, actions: torch.Tensor, target) -> torch.Tensor:
+    def rollout_cost(self, frame: dict, pose: np.ndarray, memory, actions: torch.Tensor, target: dict,
+                     scale: dict) -> torch.Tensor:
         """Cost (N,) of action sequences (N, H, A) imagined from the real state ``frame`` at ``pose``."""
         N = actions.shape[0]
         eps = torch.as_tensor(frame["eps"])[None].expand(N, -1)
@@ -136,14 +174,7 @@ class Planner:
         for h in range(actions.shape[1]):
             p = self.dynamics.next_pose(p, actions[:, h])
             eps, mem = self.dynamics.imagine(eps, link, p, mem)
-        skel = torch.as_tensor(frame["skeleton"])[None]
-        rad = torch.as_tensor(frame["radius"])[None]
-        if isinstance(self.dynamics, Persistence):
-            s, r = skel.expand(N, -1, -1), rad.expand(N, -1)
-        else:
-            e0 = torch.as_tensor(frame["eps"])[None]
-            s, r = self.model.decode_prediction(eps, e0, skel, rad)
-        return chamfer(self._points(s, r), target)
+        return self.cost(self.distances(eps, frame, target), scale)
 
     def policy_mean(self, frame, pose, memory, t: int, H: int, goal_vec) -> np.ndarray:
         """The policy's deterministic actions (H, A) along its own imagined rollout, through its prior."""
@@ -168,10 +199,11 @@ class _Episode:
 
     def __init__(self, planner: Planner, goal, rng: np.random.Generator, index: int):
         self.p, self.goal, self.rng, self.index = planner, goal, rng, index
-        self.target = planner.goal_points(goal)
+        self.target = planner.goal_target(goal)
         self.goal_vec = planner.policy.goal_vector(goal) if planner.policy is not None else None
         self.eps, self.links, self.poses = [], [], []  # real eps_k, links_k, and poses p_k
         self.plan: np.ndarray | None = None  # the last plan's actions after the one acted on
+        self.scale: dict | None = None  # each distance of the real start (plan.distance "both")
 
     def memory(self):
         """The world model's memory of the real steps before now: eps_k, links_k, p_{k+1}, k < t."""
@@ -197,13 +229,18 @@ class _Episode:
             if self.plan is not None:  # warm start: the rest of the last plan, the program after it
                 k = min(len(self.plan), H)
                 mean[:k] = self.plan[:k]
+        with torch.inference_mode():
+            now_parts = p.distances(torch.as_tensor(frame["eps"])[None], frame, self.target, real=True)
+        if self.scale is None:  # the start's distances: the units of "both" for the whole episode
+            self.scale = {k: float(v[0]) for k, v in now_parts.items()}
+        scale = self.scale
         sd = np.full_like(mean, cfg.noise)
         start, start_cost, best_cost = mean.copy(), None, None
         for _ in range(cfg.iterations):
             noise = self.rng.standard_normal((cfg.samples, H, p.A)).astype(np.float32)
             acts = np.clip(mean[None] + sd[None] * noise, -1, 1)
             acts[0] = mean  # the mean is always a candidate
-            cost = p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(acts), self.target).numpy()
+            cost = p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(acts), self.target, scale).numpy()
             order = np.argsort(cost, kind="stable")[:cfg.elites]
             c = cost[order]
             span = float(c[-1] - c[0])
@@ -217,14 +254,13 @@ class _Episode:
             new_mean = (w[:, None, None] * elite).sum(0)
             sd = np.clip(np.sqrt((w[:, None, None] * (elite - new_mean) ** 2).sum(0)), cfg.min_noise, cfg.noise)
             mean, best_cost = new_mean.astype(np.float32), min(best_cost, float(c[0]))
-        acted = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None]), self.target)[0])
+        acted = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None]), self.target, scale)[0])
         kept = p.policy is not None and not acted < (1.0 - cfg.seed_margin) * start_cost
         if kept:  # the refit is not predicted better than the policy by the margin: act as the policy
             mean, acted = start, start_cost
         self.plan = mean[1:]
-        nxt = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None, :1]), self.target)[0])
-        now = float(chamfer(p._points(torch.as_tensor(frame["skeleton"])[None],
-                                      torch.as_tensor(frame["radius"])[None]), self.target)[0])
+        nxt = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None, :1]), self.target, scale)[0])
+        now = float(p.cost(now_parts, scale)[0])
         p.log.append({"goal": self.goal.label, "episode": self.index, "t": t, "distance_now": now,
                       "predicted_next": nxt, "predicted_end": acted,
                       "predicted_start": start_cost, "kept_start": kept,
@@ -271,6 +307,20 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
     pose_fn = tool.pose_fn(tool.action_scale(sim.move_scale, sim.rotate_scale, sim.gap_scale))
     dynamics = Persistence(pose_fn) if persistence else SoftGPTDynamics(softgpt.eval(), t.tool, pose_fn)
     start = program_table(t.name, sim)
+    head, cfg = None, recipe.plan
+    if cfg.distance != "skeleton":
+        from softgpt_cli.worldmodel.goal_head import HEAD_FILE, load_goal_head
+        if cfg.distance == "both" and not (path.parent / HEAD_FILE).is_file():
+            from softgpt_cli.common import log
+            log(f"no goal head beside {str(path)!r}: planning on the skeleton distance alone (softgpt goal-head "
+                 f"--model {path} makes one)")
+            cfg = dataclasses.replace(cfg, distance="skeleton")
+        else:
+            head, meta = load_goal_head(path)
+            if meta["grid"] != sim.grid:
+                raise UserError(f"the goal head beside {str(path)!r} reads a {meta['grid']}^3 mass grid, the recipe's "
+                                f"sim has {sim.grid}^3; fit one at this grid (softgpt goal-head) or plan with "
+                                f"plan.distance = \"skeleton\"")
     from softgpt_cli import dataformat as fmt
     sha = fmt.file_sha256(path)
 
@@ -278,5 +328,5 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
         if policy is not None and policy.model_sha256 not in (None, sha):
             raise UserError(f"the policy was trained on another world model's perception than {str(path)!r}; "
                             f"plan with the model it was trained with (--model {policy.model_path})")
-        return Planner(recipe.plan, sim.horizon, dynamics, perceive, softgpt, start, goal_surface(sim), policy)
+        return Planner(cfg, sim.horizon, dynamics, perceive, softgpt, start, goal_surface(sim), policy, head, sim.grid)
     return make

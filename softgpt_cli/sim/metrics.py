@@ -19,6 +19,8 @@ from typing import Callable
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
+from softgpt_cli.errors import UserError
+
 METRICS = ("iou", "norm_inc_iou", "sdf_loss", "density_loss")
 """What the env reports against the goal each step (its info), finetune logs and evaluate scores."""
 LOSS_WEIGHTS = {"density": 10.0, "sdf": 10.0, "contact": 1.0}
@@ -57,6 +59,22 @@ def occupancy(mass: np.ndarray) -> np.ndarray:
     if nz.size == 0:
         return np.zeros(mass.shape, dtype=bool)
     return mass >= OCCUPIED_FRACTION * np.percentile(nz, 90)
+
+
+def mass_views(particles: np.ndarray, grid: int) -> np.ndarray:
+    """(3, g, g) mass summed along y (from above), z (from the front) and x (from the side), as a
+    share of the dough's mass times g^2 (mass spread evenly over a view would read 1 everywhere)."""
+    m = mass_grid(particles, grid).astype(np.float64)
+    return (np.stack([m.sum(1), m.sum(2), m.sum(0)]) * grid ** 2 / m.sum()).astype(np.float32)
+
+
+def pool_cells(a: np.ndarray, cells: int) -> np.ndarray:
+    """Average-pool the last two axes of a (..., g, g) array to (..., cells, cells)."""
+    g = a.shape[-1]
+    if g % cells:
+        raise UserError(f"{cells} cells must divide the sim grid ({g})")
+    k = g // cells
+    return a.reshape(*a.shape[:-2], cells, k, cells, k).mean((-3, -1))
 
 
 def soft_iou(a: np.ndarray, b: np.ndarray) -> float:

@@ -139,3 +139,43 @@ def export_model(model, skeleton_path, fresh, args):
         for rep in [meta["evaluation"]["test"], *fresh_reports(meta["evaluation"])]:
             print_table(rep)
     click.echo(f"wrote {args.output}/softgpt.safetensors, skeleton.safetensors (+ .json) and README.md")
+
+
+@click.command("goal-head")
+@click.option("--model", "model", default="shipped", show_default=True,
+              help="The SoftGPT whose latents the head reads (a softgpt pretrain checkpoint or \"shipped\"); the head "
+                   "is written beside it (goal_head.safetensors + .json, and its card goal_head.md).")
+@click.option("--task", "tasks", multiple=True,
+              help="A task whose states the head learns (repeatable) [default: rolling, cutting, gathering, shaping].")
+@click.option("--skeleton-model", "skeleton_path", type=click.Path(path_type=Path),
+              help="The Point2Skeleton the model's graphs were made with [default: the one the model names].")
+@click.option("--envs", type=click.IntRange(1, 64), default=1, show_default=True,
+              help="Scenes simulated side by side.")
+@stage_options(default_output="runs/goal-head", output_help="Work folder: each task's simulated states (TASK.npz), "
+               "reused by a rerun with the same settings.")
+def goal_head(model, tasks, skeleton_path, envs, args):
+    """Fit the goal head: from SoftGPT's latent to the metric's terms of a state.
+
+    Simulates each task's states (its program with noise, from many starts),
+    fits an MLP from the model's latent of each state to its mass views and
+    moments, measures it on starts it never saw beside the skeleton's distance,
+    and writes it beside the model with its card. softgpt plan scores its
+    samples with it (plan.distance = "terms").
+    """
+    from softgpt_cli.world import TASKS, get_task
+    from softgpt_cli.worldmodel.shipped import world_model_path
+
+    recipe = args.recipe()
+    for t in tasks:
+        get_task(t)
+    path = world_model_path(model)
+    if not path.is_file():
+        raise UserError(f"world model {str(path)!r} does not exist; give --model shipped or a softgpt pretrain "
+                        f"checkpoint")
+    from softgpt_cli.worldmodel.goal_head_fit import fit_goal_head
+    meta = fit_goal_head(path, args.output, recipe, tasks or tuple(TASKS), args.seed, args.device,
+                         args.overwrite, envs, skeleton_path)
+    for task, f in meta["figures"].items():
+        log(f"{task}: R^2 views {f['r2_views']:.3f}, moments {f['r2_moments']:.3f}; ranking head "
+            f"{f['ranking']['head']:.3f}, skeleton {f['ranking']['skeleton']:.3f}")
+    click.echo(f"wrote {path.parent}/goal_head.safetensors, goal_head.json and goal_head.md")

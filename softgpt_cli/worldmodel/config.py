@@ -126,3 +126,31 @@ class PretrainConfig:
         from softgpt_cli.errors import UserError
         if self.augment not in AUGMENTATIONS:
             raise UserError(f"pretrain.augment must be one of {', '.join(AUGMENTATIONS)}, got {self.augment!r}")
+
+
+@dataclass(frozen=True)
+class GoalHeadConfig:
+    RANGES = {"episodes": "[10, 1000000]", "cells": "[1, 1024]", "hidden": "[1, 65536]", "steps": "[1, 10000000]",
+              "lr": "(0, 1]", "batch_size": "[1, 1000000]", "moments_weight": "[0, inf)",
+              "noises": "[0, 2]"}
+    episodes: int = 160
+    """Episodes simulated per task for the head's data (``softgpt goal-head``): each from its own start,
+    the task's program with its parameters drawn and Gaussian noise of one of ``noises`` on every step;
+    every frame is a state. Split by episode: 70% training, 15% validation (the kept step), 15% test."""
+    noises: tuple[float, ...] = (0.0, 0.3, 0.6, 1.0)
+    """The action noise (sd, action units) of the episodes, in turn: the program's own states and states
+    far from any program."""
+    cells: int = 8
+    """The mass views' resolution: each of the three views (sums along y, z and x of the metric's mass
+    grid) is average-pooled to cells x cells."""
+    hidden: int = 256
+    """Width of the head's two hidden layers."""
+    steps: int = 4000
+    """Adam steps (the validation step with the lowest error is kept)."""
+    lr: float = 1e-3
+    """Adam's learning rate."""
+    batch_size: int = 256
+    """States per step."""
+    moments_weight: float = 1.0
+    """Weight of the moments (centroid and covariance) beside the views in the goal distance, each
+    block the mean of its terms' squared differences in units of the terms' spread over the data."""
