@@ -124,3 +124,12 @@ def test_the_planner_scores_with_the_head(head_inputs, tmp_path, distance):
     assert p["config"]["distance"] == distance and p["real_steps"] == 8
     now = [r["distance_now"] for r in p["per_step"]]
     assert all(np.isfinite(now)) and (distance != "both" or abs(now[0] - 1.0) < 1e-5)  # both: the start's units
+
+
+def test_the_shipped_head_is_the_shipped_models_and_the_card_shows_it():
+    from softgpt_cli.worldmodel.shipped import models_dir, shipped_model
+    head, meta = gh.load_goal_head(shipped_model())  # refused if it were fitted on another model
+    assert meta["grid"] == 32 and set(meta["figures"]) == {"rolling", "cutting", "gathering", "shaping"}
+    assert "[goal_head.md](goal_head.md)" in (models_dir() / "README.md").read_text()
+    for f in meta["figures"].values():  # on its test starts, beside the skeleton it ranks as well or better
+        assert f["ranking"]["both"] >= f["ranking"]["skeleton"] - 0.02

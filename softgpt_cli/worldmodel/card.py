@@ -118,7 +118,7 @@ them runs no code. No optimiser state. This card is written by `softgpt export-m
 files themselves.
 
 {_files_table(out_dir, ["softgpt.safetensors", "softgpt.json", "skeleton.safetensors", "skeleton.json"], params)}
-
+{goal_head_section(out_dir)}
 ## How it was made
 
 - Recipe `{r.name}` (`recipes/{r.name}.toml`), seed {meta.get('run_config', {}).get('seed', '?')}, softgpt
@@ -174,6 +174,44 @@ other seeds, and exports both models with this card (`softgpt export-model CHECK
 - real dough: it has only seen MLS-MPM dough.
 """
     return atomic_write(Path(out_dir) / "README.md", text)
+
+
+GOAL_HEAD_BEGIN, GOAL_HEAD_END = "<!-- goal head -->", "<!-- /goal head -->"
+
+
+def goal_head_section(out_dir: Path) -> str:
+    """The card's note on the goal head beside the model (from goal_head.json; empty when there is none),
+    between markers, so that ``softgpt goal-head`` can write it again (:func:`update_goal_head_section`)."""
+    import json
+    path = Path(out_dir) / "goal_head.json"
+    if not path.is_file():
+        return ""
+    meta = json.loads(path.read_text())
+    rank = {t: f["ranking"] for t, f in meta["figures"].items()}
+    cells = ", ".join(f"{t} {r['both']:.2f} / {r['skeleton']:.2f}" for t, r in rank.items())
+    return f"""{GOAL_HEAD_BEGIN}
+Beside them, `goal_head.safetensors` + `goal_head.json`: the goal head (issue #47), an MLP from this
+model's latent to the metric's terms of a state (mass views and moments), which `softgpt plan` scores
+its samples with. Its card is [goal_head.md](goal_head.md). How well the planner's distance ranks the
+states reached from one start as the score does (Spearman, test starts), with the head beside the
+skeleton against the skeleton alone: {cells}.
+{GOAL_HEAD_END}
+"""
+
+
+def update_goal_head_section(out_dir: Path) -> None:
+    """Write the goal head's note into an existing card (README.md), in place of the last one."""
+    from softgpt_cli.checkpoint import atomic_write
+    card = Path(out_dir) / "README.md"
+    if not card.is_file():
+        return
+    text = card.read_text()
+    if GOAL_HEAD_BEGIN in text:
+        a, b = text.index(GOAL_HEAD_BEGIN), text.index(GOAL_HEAD_END) + len(GOAL_HEAD_END) + 1
+        text = text[:a] + goal_head_section(out_dir) + text[b:]
+    elif "\n## How it was made" in text:
+        text = text.replace("\n## How it was made", "\n" + goal_head_section(out_dir) + "\n## How it was made", 1)
+    atomic_write(card, text)
 
 
 def _sources(sources, scale: float) -> str:

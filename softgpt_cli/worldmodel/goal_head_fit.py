@@ -178,5 +178,9 @@ state's own terms, the best the head could do.
 
 
 def write_card(folder: Path, meta: dict) -> Path:
+    """goal_head.md, and the head's note in the model's own card (README.md) where there is one."""
     from softgpt_cli.checkpoint import atomic_write
-    return atomic_write(Path(folder) / "goal_head.md", card_text(meta))
+    from softgpt_cli.worldmodel.card import update_goal_head_section
+    out = atomic_write(Path(folder) / "goal_head.md", card_text(meta))
+    update_goal_head_section(folder)
+    return out
