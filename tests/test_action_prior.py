@@ -75,12 +75,44 @@ def test_the_actions_prior_needs_the_goal_embedding(inputs, tmp_path):
 def test_references_of_a_closed_loop_recipe_include_the_read_program(tmp_path):
     """Beside a closed-loop prior, the open-loop program the goal reader reads is a reference ("program")."""
     sets = set_options((*SETS, "goals.train=10"))
-    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", tmp_path / "goals", "--quiet", *sets)
+    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", tmp_path / "goals", "--quiet",
+                  *sets)
     assert res.exit_code == 0, res.output
     from softgpt_cli.config import load_recipe
     from softgpt_cli.evaluate.run import evaluate
     recipe = load_recipe(None, (*SETS, "goals.train=10", "evaluate.episodes=2"))
-    evaluate("cutting", None, tmp_path / "eval", recipe, 0, "cpu", references=True, goals=tmp_path / "goals" / "cutting.h5")
+    evaluate("cutting", None, tmp_path / "eval", recipe, 0, "cpu", references=True,
+             goals=tmp_path / "goals" / "cutting.h5")
     results = json.loads((tmp_path / "eval" / "cutting.json").read_text())["results"]
     assert {"program", "oracle", "default", "random", "ceiling"} == set(results)
     assert results["program"]["per_episode"] != results["default"]["per_episode"]  # it reads each goal
+
+
+def test_a_relabelled_row_keeps_the_env_action_under_the_new_goals_base():
+    """Hindsight relabelling under a closed-loop prior: the stored action is re-expressed on the new goal's
+    base R(x), so the env action of every kept row is the one the env took; the unreachable are left out."""
+    from softgpt_cli.finetune.prior import ActionPrior
+    from softgpt_cli.finetune.relabel import Relabeller
+    from softgpt_cli.config import load_recipe
+
+    sim = load_recipe(None, SIM).sim
+    prior = ActionPrior("cutting", sim, 0.3, "actions")
+    W = np.random.default_rng(0).normal(size=(4, prior.table.shape[1])).astype(np.float32)
+    prior.reader = lambda eps, goal, pose, t: np.tanh(np.asarray(goal, np.float32)[:4] @ W)  # a goal-dependent base
+    F, G, D = 5, 4, 3
+    rl = Relabeller(None, F, G, sim, prior)
+    rng = np.random.default_rng(1)
+    kept = dropped = 0
+    for t in range(50):
+        o = np.concatenate([rng.normal(size=F + G + D), [0.5]]).astype(np.float32)
+        a = rng.uniform(-1, 1, prior.table.shape[1]).astype(np.float32)
+        g = rng.normal(size=G).astype(np.float32)
+        a2 = rl._action(o, a, g, 3)
+        if a2 is None:
+            dropped += 1
+            continue
+        kept += 1
+        eps, pose = o[:F], o[F + G:-1]
+        assert np.allclose(prior.env_action(3, a2, g, eps, pose), prior.env_action(3, a, o[F:F + G], eps, pose),
+                           atol=1e-5)
+    assert kept > 0 and dropped > 0

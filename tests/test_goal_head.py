@@ -87,6 +87,7 @@ def test_goal_head_writes_its_files_and_card_from_its_own_test_starts(head_input
     assert f["test_starts"] == 3 and f["test_states"] == 3 * 2 * 9  # starts 0-2 of 20, two noises, 9 frames
     assert set(f["ranking"]) == {"head", "skeleton", "both", "terms"}
     assert all(-1 <= v <= 1 for v in f["ranking"].values())
+    assert set(f["imagined"]["ranking"]) == {"head", "skeleton", "both"}  # on the model's own imagination
     assert "| cutting | 3 |" in (model.parent / "goal_head.md").read_text()
     head, _ = gh.load_goal_head(model)
     assert head.cells == 8 and head.n_views == 192

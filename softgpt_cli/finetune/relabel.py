@@ -10,6 +10,11 @@ not depend on the goal, so r' = r - (drop of the shape loss against the real goa
 drop against the new one), the shape loss computed from the states' particles exactly as
 the env computes it. The goal input of a new goal is the run's own (finetune/goal_input.py)
 of s_t' against the episode's start, as for a bank goal.
+
+Under a closed-loop prior (finetune.prior = "actions") the env's action is R(x_t) + s a, and R reads
+the goal: a row relabelled to another goal keeps the env's action, so its stored action becomes
+(env action - R(x_t for the new goal)) / s. Where that leaves [-1, 1] (the policy could not have
+taken that env action under the new goal) the row is left out of the copy.
 """
 from __future__ import annotations
 
@@ -36,8 +41,24 @@ class Relabeller:
     ``goal_input(goal_particles, start_particles)`` encodes a goal; the observation's goal part
     lies at ``[latent_dim, latent_dim + goal_dim)``."""
 
-    def __init__(self, goal_input, latent_dim: int, goal_dim: int, sim):
+    def __init__(self, goal_input, latent_dim: int, goal_dim: int, sim, prior=None):
         self.goal_input, self.F, self.G, self.sim = goal_input, latent_dim, goal_dim, sim
+        self.prior = prior if prior is not None and prior.closed_loop else None  # finetune.prior.ActionPrior
+        self.dropped = 0  # rows of the last episode a closed-loop prior could not take under their new goal
+
+    def _action(self, o: np.ndarray, a: np.ndarray, g: np.ndarray, t: int):
+        """The stored action of row (o, a) under the new goal input ``g``: the same env action (None where
+        the policy's range cannot reach it)."""
+        if self.prior is None:
+            return a
+        F, G = self.F, self.G
+        eps, old, pose = o[:F], o[F:F + G], o[F + G:-1]
+        env = self.prior.env_action(t, a, old, eps, pose)
+        base = self.prior.env_action(t, np.zeros_like(a), g, eps, pose)
+        new = (env - base) / self.prior.scale
+        if np.abs(new).max() > 1 + 1e-4:
+            return None
+        return np.clip(new, -1, 1).astype(np.float32)
 
     def _with_goal(self, o: np.ndarray, g: np.ndarray) -> np.ndarray:
         out = o.copy()
@@ -49,6 +70,7 @@ class Relabeller:
         """``copies`` relabelled copies of ``steps`` (the episode's replay rows (o, a, r, o2, done, link,
         link2, t), s_0..s_n in ``particles``), each a list of rows in step order."""
         n = len(steps)
+        self.dropped = 0
         if n == 0 or copies == 0:
             return []
         masses = [mass_grid(p, self.sim.grid) for p in particles]  # as the env splats them
@@ -65,7 +87,11 @@ class Relabeller:
                     losses[k] = [shape_loss(m, targets[k]) for m in masses]
                 new = losses[k]
                 r2 = r - (old[t] - old[t + 1]) + (new[t] - new[t + 1])
-                rows.append((self._with_goal(o, goals[k]), a, float(r2), self._with_goal(o2, goals[k]), done,
+                a2 = self._action(o, a, goals[k], t)
+                if a2 is None:
+                    self.dropped += 1
+                    continue
+                rows.append((self._with_goal(o, goals[k]), a2, float(r2), self._with_goal(o2, goals[k]), done,
                              link, link2, t))
             out.append(rows)
         return out

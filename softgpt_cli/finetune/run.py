@@ -210,7 +210,8 @@ class Finetuner:
         self.relabeller, self.relabel_credit = None, 0.0
         if ft.relabel > 0:
             from softgpt_cli.finetune.relabel import Relabeller
-            self.relabeller = Relabeller(self.goal_input, self.perceive.latent_dim, self.agent.goal_dim, recipe.sim)
+            self.relabeller = Relabeller(self.goal_input, self.perceive.latent_dim, self.agent.goal_dim, recipe.sim,
+                                         self.prior)
         self.acting = Acting(ft.round_episodes)
         # the variants that do not think are ~10x cheaper per update: give them more of them
         self.updates_per_interval = ft.updates_per_interval if self.variant.thinking \
@@ -309,7 +310,8 @@ class Finetuner:
                **{m: float(ep.info.get(m, float("nan"))) for m in METRICS},
                "steps": len(ep.contacts), "env_steps": agent.global_step, "imagined_steps": agent.imagined_steps,
                "updates": agent.n_updates, "wall_time": round(self.wall, 3),
-               **({"relabelled_rows": relabelled} if self.relabeller is not None else {}),
+               **({"relabelled_rows": relabelled, "relabel_dropped": self.relabeller.dropped}
+                  if self.relabeller is not None else {}),
                **({"demo_share": round(agent.buffer.demo_share, 6)} if agent.buffer.pinned else {})}
         return row | wm_row | {k: round(v, 6) for k, v in stats.items() if k != "charts/imagined_steps"}
 

@@ -32,7 +32,7 @@ from torch import nn
 from softgpt_cli.errors import UserError
 
 HEAD_FILE, HEAD_META = "goal_head.safetensors", "goal_head.json"
-FORMAT = "softgpt-goal-head/1"
+FORMAT = "softgpt-goal-head/2"
 MOMENTS = 9
 """Centroid (3) and covariance (6) after the views."""
 SPLIT_EVERY, TEST_STARTS, VALID_STARTS = 20, (0, 1, 2), (3, 4, 5)
@@ -91,7 +91,9 @@ class GoalHead(nn.Module):
 
 # ---------------------------------------------------------------- fitting and measuring
 def _splits(data: dict[str, dict]) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
-    """{"train"|"valid"|"test": (eps, terms)} over every task's frames, split by start."""
+    """{"train"|"valid"|"test": (eps, terms)} over every task's frames, split by start: the perceived
+    latents of the real states and, where ``data`` has them ("im_eps"), the model's imagined latents of
+    the same states (each with the real state's terms)."""
     out: dict[str, list] = {"train": [], "valid": [], "test": []}
     for d in data.values():
         which = np.array([split_of(int(s)) for s in d["start"]])
@@ -99,6 +101,9 @@ def _splits(data: dict[str, dict]) -> dict[str, tuple[torch.Tensor, torch.Tensor
             m = which == name
             eps, terms = d["eps"][m], d["terms"][m]
             out[name].append((eps.reshape(-1, eps.shape[-1]), terms.reshape(-1, terms.shape[-1])))
+            if "im_eps" in d:
+                im, im_terms = d["im_eps"][m], terms[:, d["im_frame"]]
+                out[name].append((im.reshape(-1, im.shape[-1]), im_terms.reshape(-1, im_terms.shape[-1])))
     return {k: (torch.as_tensor(np.concatenate([a for a, _ in v])), torch.as_tensor(np.concatenate([b for _, b in v])))
             for k, v in out.items()}
 
@@ -186,6 +191,57 @@ def measure(head: GoalHead, data: dict, radius_weight: float = 1.0, terms_weight
                 ranks[name].append(_spearman(-dist.numpy(), iou))
     out["ranking"] = {k: round(float(np.mean(r)), 4) for k, r in ranks.items()}
     out["goals"] = len(ranks["head"])
+    return out
+
+
+@torch.no_grad()
+def measure_imagined(head: GoalHead, softgpt, data: dict, radius_weight: float = 1.0,
+                     terms_weight: float = 0.5) -> dict:
+    """As :func:`measure`, on what the planner scores: the model's imagined latents of the test starts'
+    episodes, rolled out from the start (real step 0) along each episode's real actions. R^2 of the head
+    on them against the real states' terms; the ranking of those imagined states by each distance against
+    the score of the real states they stand for (the goal's own imagined path included: the planner may
+    find it), the skeleton decoded as the planner decodes it."""
+    from softgpt_cli.sim.metrics import soft_iou
+    from softgpt_cli.worldmodel.model import chamfer
+    test = np.flatnonzero([split_of(int(s)) == "test" for s in data["start"]])
+    frames, froms = data["im_frame"], data["im_from"]
+    terms = torch.as_tensor(data["terms"][test])
+    im = torch.as_tensor(data["im_eps"][test])  # (E, M, F)
+    E, M = im.shape[:2]
+    pred = head(im.reshape(E * M, -1)).reshape(E, M, -1)
+    v = head.n_views
+    true = terms[:, frames]
+    out = {"r2_views": round(_r2(pred[..., :v].reshape(-1, v).numpy(), true[..., :v].reshape(-1, v).numpy()), 4),
+           "r2_moments": round(_r2(pred[..., v:].reshape(-1, MOMENTS).numpy(),
+                                   true[..., v:].reshape(-1, MOMENTS).numpy()), 4)}
+    first = np.flatnonzero(froms == 0)  # rolled out from the start
+    eps0 = torch.as_tensor(data["eps"][test][:, 0])
+    skel0, rad0 = torch.as_tensor(data["skeleton"][test][:, 0]), torch.as_tensor(data["radius"][test][:, 0])
+    s, r = softgpt.decode_prediction(im[:, first], eps0[:, None], skel0[:, None], rad0[:, None])  # (E, M0, K, .)
+    pts = torch.cat([s, radius_weight * r.unsqueeze(-1)], -1)
+    real_pts = torch.as_tensor(np.concatenate([data["skeleton"][test], radius_weight * data["radius"][test][..., None]],
+                                              -1))
+    mass = data["mass"][test].astype(np.float32)
+    starts = data["start"][test]
+    T = terms.shape[1] - 1
+    ranks: dict[str, list] = {"head": [], "skeleton": [], "both": []}
+    for st in sorted(set(starts.tolist())):
+        eis = np.flatnonzero(starts == st)
+        cand = [(e, j) for e in eis for j in range(len(first))]
+        for g in eis:
+            iou = np.array([soft_iou(mass[e, frames[first[j]]], mass[g, T]) for e, j in cand])
+            goal_t, goal_s = terms[g, T][None], real_pts[g, T]
+            P = torch.stack([pred[e, first[j]] for e, j in cand])
+            S = torch.stack([pts[e, j] for e, j in cand])
+            dh = head.distance(P, goal_t)
+            ds = chamfer(S, goal_s[None].expand(len(S), -1, -1), squared=True)
+            dh0 = float(head.distance(head(eps0[g][None]), goal_t)[0])
+            ds0 = float(chamfer(real_pts[g, :1], goal_s[None], squared=True)[0])
+            both = terms_weight * dh / max(dh0, 1e-12) + (1 - terms_weight) * ds / max(ds0, 1e-12)
+            for name, dist in (("head", dh), ("skeleton", ds), ("both", both)):
+                ranks[name].append(_spearman(-dist.numpy(), iou))
+    out["ranking"] = {k: round(float(np.mean(x)), 4) for k, x in ranks.items()}
     return out
 
 

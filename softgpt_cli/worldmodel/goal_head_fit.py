@@ -7,14 +7,14 @@ from pathlib import Path
 
 import numpy as np
 
-from softgpt_cli.worldmodel.goal_head import FORMAT, fit, measure, save, state_terms
+from softgpt_cli.worldmodel.goal_head import FORMAT, fit, measure, measure_imagined, save, state_terms
 
 
 def collect(task: str, recipe, seed: int, perceive, device: str = "cpu", envs: int = 1, progress=None) -> dict:
     """Simulate ``head.episodes`` episodes of ``task`` (several per start: one per ``head.noises``) and
-    perceive every frame: {"start", "noise", "eps", "terms", "skeleton", "radius", "mass"} per frame
-    ((E, T+1, ...) arrays), "mass" the metric's grid (for the ranking figure). Blown-up episodes are
-    left out."""
+    perceive every frame: {"start", "noise", "eps", "terms", "skeleton", "radius", "link", "pose", "mass"}
+    per frame ((E, T+1, ...) arrays), "mass" the metric's grid (for the ranking figure). Blown-up episodes
+    are left out."""
     import dataclasses
 
     from softgpt_cli import seeds, world
@@ -51,7 +51,8 @@ def collect(task: str, recipe, seed: int, perceive, device: str = "cpu", envs: i
 
     starts = -(-cfg.episodes // len(noises))
     todo = [(s, k) for s in range(starts) for k in range(len(noises))][:cfg.episodes]
-    rows: dict[str, list] = {k: [] for k in ("start", "noise", "eps", "terms", "skeleton", "radius", "mass")}
+    rows: dict[str, list] = {k: [] for k in ("start", "noise", "eps", "terms", "skeleton", "radius", "link", "pose",
+                                            "mass")}
     B = max(1, min(envs, len(todo)))
     bar = progress.add_task(f"head data {task}", total=len(todo)) if progress is not None else None
     with Scenes((t.tool, t.shape), B, sim, device) as scenes:
@@ -66,6 +67,8 @@ def collect(task: str, recipe, seed: int, perceive, device: str = "cpu", envs: i
                 rows["eps"].append(np.stack([f["eps"] for f in frames]))
                 rows["skeleton"].append(np.stack([f["skeleton"] for f in frames]))
                 rows["radius"].append(np.stack([f["radius"] for f in frames]))
+                rows["link"].append(np.stack([f["link"] for f in frames]))
+                rows["pose"].append(np.stack([np.asarray(q, np.float32) for _, q in ep.frames]))
                 rows["terms"].append(np.stack([state_terms(p, sim.grid, cfg.cells) for p, _ in ep.frames]))
                 rows["mass"].append(np.stack([mass_grid(p, sim.grid) for p, _ in ep.frames]).astype(np.float16))
             if bar is not None:
@@ -73,6 +76,32 @@ def collect(task: str, recipe, seed: int, perceive, device: str = "cpu", envs: i
     if not rows["eps"]:
         raise RuntimeError(f"every {task} episode of the goal head's data blew the simulation up")
     return {k: np.asarray(v) for k, v in rows.items()}
+
+
+IMAGINED_FROM = (0, 4)
+"""The real steps the head's imagined states are rolled out from (with the real steps before as memory)."""
+
+
+def imagine(softgpt, tool: str, d: dict) -> dict:
+    """SoftGPT's imagined latents of every episode of ``d``, rolled out from each real step of
+    IMAGINED_FROM along the episode's real tool poses, as the planner imagines: {"im_eps" (E, M, F),
+    "im_frame" (M,) the frame each stands for, "im_from" (M,) the real step it was rolled out from}."""
+    import torch
+
+    from softgpt_cli.finetune.latent import SoftGPTDynamics
+    dyn = SoftGPTDynamics(softgpt.eval(), tool, None)
+    eps, link, pose = (torch.as_tensor(d[k]) for k in ("eps", "link", "pose"))
+    link = link.long()
+    T = eps.shape[1] - 1
+    out, frame, start = [], [], []
+    with torch.inference_mode():
+        for t0 in (t for t in IMAGINED_FROM if t < T):
+            mem = dyn.history(eps[:, :t0], link[:, :t0], pose[:, 1:t0 + 1]) if t0 else None
+            e = eps[:, t0]
+            for t in range(t0, T):
+                e, mem = dyn.imagine(e, link[:, t0], pose[:, t + 1], mem)
+                out.append(e.numpy().copy()), frame.append(t + 1), start.append(t0)
+    return {"im_eps": np.stack(out, 1), "im_frame": np.array(frame), "im_from": np.array(start)}
 
 
 def _cache_key(task: str, recipe, seed: int, model_sha: str) -> str:
@@ -96,7 +125,7 @@ def fit_goal_head(model_path: Path, work: Path, recipe, tasks, seed: int = 0, de
     from softgpt_cli.finetune.latent import Perception
 
     model_path, work = Path(model_path), Path(work)
-    perceive, _, _ = Perception.of_model(model_path, device, skeleton)
+    perceive, softgpt, _ = Perception.of_model(model_path, device, skeleton)
     sha = fmt.file_sha256(model_path)
     work.mkdir(parents=True, exist_ok=True)
     data, seconds = {}, {}
@@ -114,17 +143,21 @@ def fit_goal_head(model_path: Path, work: Path, recipe, tasks, seed: int = 0, de
             seconds[task] = round(time.perf_counter() - t0, 1)
             atomic_write(path, lambda tmp, d=d: _save_npz(tmp, key, d))
             data[task] = d
+    from softgpt_cli.world import get_task
+    for task, d in data.items():  # the model's own imagination of each episode: what the planner scores
+        d.update(imagine(softgpt, get_task(task).tool, d))
     t0 = time.perf_counter()
     head, fitted = fit(data, recipe.head, seed)
     fit_s = round(time.perf_counter() - t0, 1)
-    figures = {task: measure(head, d) for task, d in data.items()}
+    figures = {task: {**measure(head, d), "imagined": measure_imagined(head, softgpt, d)} for task, d in data.items()}
     meta = {"format": FORMAT, "softgpt_version": __version__, "model": model_path.name, "model_sha256": sha,
             "latent_dim": int(head.x_mean.numel()), "n_terms": int(head.y_mean.numel()), "grid": recipe.sim.grid,
             "config": {k: getattr(recipe.head, k) for k in ("cells", "hidden", "moments_weight", "episodes",
                                                              "noises", "steps", "lr", "batch_size")},
             "seed": seed, "tasks": list(tasks), "sim": recipe.section_hash("sim"),
             "states": {t: int(d["eps"].shape[0] * d["eps"].shape[1]) for t, d in data.items()},
-            "fit": fitted, "figures": figures, "seconds": {"data": seconds, "fit": fit_s},
+            "imagined_from": list(IMAGINED_FROM), "fit": fitted, "figures": figures,
+            "seconds": {"data": seconds, "fit": fit_s},
             "date": time.strftime("%Y-%m-%d")}
     save(head, model_path.parent, meta)
     write_card(model_path.parent, meta)
@@ -144,6 +177,10 @@ def card_text(meta: dict) -> str:
         f"{f['ranking']['head']:.3f} | {f['ranking']['skeleton']:.3f} | {f['ranking']['both']:.3f} | "
         f"{f['ranking']['terms']:.3f} |"
         for t, f in meta["figures"].items())
+    imagined = "\n".join(
+        f"| {t} | {i['r2_views']:.3f} | {i['r2_moments']:.3f} | {i['ranking']['head']:.3f} | "
+        f"{i['ranking']['skeleton']:.3f} | {i['ranking']['both']:.3f} |"
+        for t, f in meta["figures"].items() if (i := f.get("imagined")))
     return f"""# The goal head (model card)
 
 `goal_head.safetensors` + `goal_head.json`, beside `{meta['model']}` (sha256 `{meta['model_sha256'][:12]}`): an MLP
@@ -159,7 +196,10 @@ terms of the state: its three mass views pooled to {c['cells']} x {c['cells']} a
 of sd {', '.join(str(n) for n in c['noises'])} on every step), every frame perceived as the camera sees it:
 {sum(meta['states'].values()):,} states. Split by start: 70% training, 15% validation (kept step
 {meta['fit']['best_step']} of {c['steps']}, validation error {meta['fit']['valid_error']} in the terms' own
-units), 15% test, never trained on nor used to choose.
+units), 15% test, never trained on nor used to choose. The head learns from both kinds of latent of each
+state: the one perceived from its surface, and the ones SoftGPT imagines for it when rolled out from real
+steps {', '.join(str(t) for t in meta.get('imagined_from', []))} along the episode's real actions (what the
+planner scores).
 
 ## Held-out figures (test starts)
 
@@ -174,6 +214,15 @@ state's own terms, the best the head could do.
 | task | test starts | states | R^2 views | R^2 moments | ranking: head | skeleton | both | true terms |
 |---|---|---|---|---|---|---|---|---|
 {rows}
+
+On the model's imagination (what the planner scores): the test episodes' latents imagined from their start
+along their own actions. R^2 against the real states' terms; ranking: the imagined states of one start's
+episodes by each distance (the skeleton decoded from the imagined latent, as the planner decodes it)
+against the soft IoU of the real states they stand for with each goal.
+
+| task | R^2 views | R^2 moments | ranking: head | skeleton | both |
+|---|---|---|---|---|---|
+{imagined}
 """
 
 
