@@ -36,7 +36,10 @@ CANDIDATES = {  # name -> (what the goal is compared with, the goal inputs joine
     "closed loop: views-diff 8x8 vs now": ("now", ("views-diff",)),
     "closed loop: moments + views-diff 8x8 vs now": ("now", ("moments", "views-diff")),
     "closed loop: E(g) - E(s) pooled": ("now", ("embedding",)),
+    "closed loop: goal head: head(E(g)) - head(E(s))": ("now", ("head",)),
+    "closed loop: goal head + E(g) - E(s) pooled": ("now", ("head", "embedding")),
 }
+"""The goal head's candidates (models/goal_head.md) read the metric's terms from latents alone, as thinking can."""
 CELLS = 8
 
 
@@ -50,7 +53,15 @@ def features(kind: tuple, goal, particles: np.ndarray, points: np.ndarray, pose:
     against, inputs = kind
     parts = []
     for name in inputs:
-        if name == "embedding":
+        if name == "head":  # the goal head's terms of the goal's latent against the state's
+            import torch
+            key = ("head", goal.label)
+            if key not in cache:
+                cache[key] = perceive(goal_points(goal, sim))["eps"]
+            with torch.no_grad():
+                h = perceive.head(torch.as_tensor(np.stack([cache[key], perceive(points)["eps"]]))).numpy()
+            parts.append((h[0] - h[1]) / perceive.head.y_std.numpy())  # in the terms' spread
+        elif name == "embedding":
             if goal.label not in cache:
                 cache[goal.label] = pooled(perceive(goal_points(goal, sim))["eps"], perceive.n_nodes)
             parts.append(cache[goal.label] - pooled(perceive(points)["eps"], perceive.n_nodes))
@@ -220,6 +231,8 @@ def main() -> None:
     recipe = load_recipe(a.recipe, [])
     init_taichi("cpu", recipe.sim.deterministic, recipe.sim.threads)
     perceive = Perception.of_model(shipped_model())[0]
+    from softgpt_cli.worldmodel.goal_head import load_goal_head
+    perceive.head = load_goal_head(shipped_model())[0]
     for task in a.tasks.split(","):
         bank = a.goals / task / a.bank if a.bank else a.goals / f"{task}.h5"
         only = [c for c in a.only.split(",") if c]
