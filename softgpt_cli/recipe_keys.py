@@ -15,7 +15,7 @@ ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.vid
                                          ("samples", 64), ("iterations", 4), ("horizon", 8), ("elites", 8),
                                          ("temperature", 0.5), ("noise", 0.3), ("min_noise", 0.05),
                                          ("radius_weight", 1.0), ("seed_margin", 0.0), ("distance", "skeleton"),
-                                         ("terms_weight", 0.5))},
+                                         ("terms_weight", 0.5), ("margin", "fixed"))},
                                      "goals.source": "program", "goals.noise": 0.3, "goals.noise_share": 1.0,
                                      "evaluate.solver": False,
                                      **{f"solve.{k}": v for k, v in (

@@ -134,3 +134,18 @@ def test_the_shipped_head_is_the_shipped_models_and_the_card_shows_it():
     assert "[goal_head.md](goal_head.md)" in (models_dir() / "README.md").read_text()
     for f in meta["figures"].values():  # on its test starts, beside the skeleton it ranks as well or better
         assert f["ranking"]["both"] >= f["ranking"]["skeleton"] - 0.02
+
+
+def test_the_error_margin_needs_the_both_distance_and_a_measured_error(head_inputs, tmp_path):
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.plan.mppi import make_planner
+    model, skel, d = head_inputs
+    with pytest.raises(UserError, match="needs plan.distance = 'both'"):
+        load_recipe(None, ("plan.margin=error", "plan.distance=skeleton"))
+    meta = json.loads((model.parent / gh.HEAD_META).read_text())
+    err = meta["figures"]["cutting"]["imagined"]["end_error"]
+    assert err["pairs"] == 3 * 2 * 2 and err["model"] >= 0 and err["persistence"] >= 0  # 3 starts, 2 x 2 pairs
+    planner = make_planner("cutting", load_recipe(None, (*SETS, "plan.margin=error")), model, skeleton=skel)(None)
+    assert planner.error == pytest.approx(err["model"])
+    with pytest.raises(UserError, match="no measured error for rolling"):
+        make_planner("rolling", load_recipe(None, (*SETS, "plan.margin=error")), model, skeleton=skel)

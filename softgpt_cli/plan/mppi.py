@@ -15,7 +15,8 @@ At every real step t the planner (after TD-MPC2's MPPI, Hansen et al. 2024):
    (``"both"``), and refits the mean and spread to the best ``elites`` (weights exp(-cost / temperature));
    where the model scores the elites alike, the mean is kept;
 5. after ``iterations``, acts with the first action of the mean (seeded by a policy: only where
-   the mean is predicted better than the policy's own sequence by ``seed_margin``, else as the
+   the mean is predicted better than the policy's own sequence by ``seed_margin`` of it, or with
+   ``plan.margin = "error"`` by the model's own measured error of that prediction, else as the
    policy does), then replans from the next real observation.
 
 The mean of each iteration is always among the samples, so the plan is never predicted to do
@@ -79,12 +80,13 @@ class Planner:
     """
 
     def __init__(self, cfg: PlanConfig, horizon: int, dynamics, perceive, model, start: np.ndarray,
-                 goal_surface, policy=None, head=None, grid: int | None = None):
+                 goal_surface, policy=None, head=None, grid: int | None = None, error: float | None = None):
         self.cfg, self.T = cfg, int(horizon)
         self.dynamics, self.perceive, self.model, self.policy = dynamics, perceive, model, policy
         self.start = np.asarray(start, np.float32)  # (T, A)
         self.goal_surface = goal_surface
         self.head, self.grid = head, grid  # the goal head (plan.distance "terms") and the metric's grid
+        self.error = error  # plan.margin "error": the model's measured end-distance error, in start units
         self.A = self.start.shape[1]
         self.log: list[dict] = []  # per real step: goal distances, real and predicted, seconds
         self.episodes = 0
@@ -255,7 +257,8 @@ class _Episode:
             sd = np.clip(np.sqrt((w[:, None, None] * (elite - new_mean) ** 2).sum(0)), cfg.min_noise, cfg.noise)
             mean, best_cost = new_mean.astype(np.float32), min(best_cost, float(c[0]))
         acted = float(p.rollout_cost(frame, obs["pose"], memory, torch.as_tensor(mean[None]), self.target, scale)[0])
-        kept = p.policy is not None and not acted < (1.0 - cfg.seed_margin) * start_cost
+        margin = p.error if p.error is not None else cfg.seed_margin * start_cost
+        kept = p.policy is not None and not acted < start_cost - margin
         if kept:  # the refit is not predicted better than the policy by the margin: act as the policy
             mean, acted = start, start_cost
         self.plan = mean[1:]
@@ -307,7 +310,7 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
     pose_fn = tool.pose_fn(tool.action_scale(sim.move_scale, sim.rotate_scale, sim.gap_scale))
     dynamics = Persistence(pose_fn) if persistence else SoftGPTDynamics(softgpt.eval(), t.tool, pose_fn)
     start = program_table(t.name, sim)
-    head, cfg = None, recipe.plan
+    head, cfg, error = None, recipe.plan, None
     if cfg.distance != "skeleton":
         from softgpt_cli.worldmodel.goal_head import HEAD_FILE, load_goal_head
         if cfg.distance == "both" and not (path.parent / HEAD_FILE).is_file():
@@ -317,6 +320,12 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
             cfg = dataclasses.replace(cfg, distance="skeleton")
         else:
             head, meta = load_goal_head(path)
+            if cfg.margin == "error":
+                fig = meta["figures"].get(t.name, {}).get("imagined", {}).get("end_error")
+                if fig is None:
+                    raise UserError(f"the goal head beside {str(path)!r} has no measured error for {t.name}; fit it "
+                                    f"with --task {t.name}, or plan with plan.margin = \"fixed\"")
+                error = float(fig["model"])
             if meta["grid"] != sim.grid:
                 raise UserError(f"the goal head beside {str(path)!r} reads a {meta['grid']}^3 mass grid, the recipe's "
                                 f"sim has {sim.grid}^3; fit one at this grid (softgpt goal-head) or plan with "
@@ -328,5 +337,6 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
         if policy is not None and policy.model_sha256 not in (None, sha):
             raise UserError(f"the policy was trained on another world model's perception than {str(path)!r}; "
                             f"plan with the model it was trained with (--model {policy.model_path})")
-        return Planner(cfg, sim.horizon, dynamics, perceive, softgpt, start, goal_surface(sim), policy, head, sim.grid)
+        return Planner(cfg, sim.horizon, dynamics, perceive, softgpt, start, goal_surface(sim), policy, head, sim.grid,
+                       error)
     return make

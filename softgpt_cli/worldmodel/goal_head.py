@@ -242,7 +242,33 @@ def measure_imagined(head: GoalHead, softgpt, data: dict, radius_weight: float =
             for name, dist in (("head", dh), ("skeleton", ds), ("both", both)):
                 ranks[name].append(_spearman(-dist.numpy(), iou))
     out["ranking"] = {k: round(float(np.mean(x)), 4) for k, x in ranks.items()}
+    out["end_error"] = _end_error(head, softgpt, data, test, pred, first, pts, real_pts, terms, terms_weight)
     return out
+
+
+def _end_error(head, softgpt, data, test, pred, first, pts, real_pts, terms, terms_weight) -> dict:
+    """The error of the "both" distance the planner predicts for an episode's end (imagined from the start
+    along its actions) against the real end's, for every goal of the episode's start, in units of the
+    start's distance (plan.distance "both"): the model's, and persistence's (the start's own, 1)."""
+    from softgpt_cli.worldmodel.model import chamfer
+    starts, T = data["start"][test], terms.shape[1] - 1
+    end = int(np.flatnonzero(data["im_frame"][first] == T)[0])  # the imagined end among the rolled-out frames
+    eps0 = torch.as_tensor(data["eps"][test][:, 0])
+    model, pers = [], []
+    for g in range(len(starts)):
+        goal_t, goal_s = terms[g, T][None], real_pts[g, T]
+        dh0 = float(head.distance(head(eps0[g][None]), goal_t)[0])
+        ds0 = float(chamfer(real_pts[g, :1], goal_s[None], squared=True)[0])
+        for e in np.flatnonzero(starts == starts[g]):
+            def both(terms_pred, skel):
+                dh = float(head.distance(terms_pred[None], goal_t)[0])
+                ds = float(chamfer(skel[None], goal_s[None], squared=True)[0])
+                return terms_weight * dh / max(dh0, 1e-12) + (1 - terms_weight) * ds / max(ds0, 1e-12)
+            real_end = both(head(torch.as_tensor(data["eps"][test][e, T])[None])[0], real_pts[e, T])
+            model.append(abs(both(pred[e, first[end]], pts[e, end]) - real_end))
+            pers.append(abs(1.0 - real_end))
+    return {"model": round(float(np.mean(model)), 4), "persistence": round(float(np.mean(pers)), 4),
+            "pairs": len(model)}
 
 
 # ---------------------------------------------------------------- files
