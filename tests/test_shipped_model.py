@@ -183,11 +183,16 @@ def test_the_report_shows_both_models_held_out_figures(tmp_path):
     figures = {"frames/1step": 900, "latent/1step_gain": 0.3, "latent/4step_gain": 0.55,
                "skeleton/1step_gain": 0.24, "skeleton/4step_gain": 0.3}
     (tmp_path / "shipped.json").write_text(json.dumps({"evaluation": {
-        "test": {"episodes": 700, "overall": figures}, "fresh": {"episodes": 200, "overall": figures}}}))
+        "test": {"episodes": 700, "overall": figures},
+        "fresh": [{"episodes": 200, "overall": figures, "data": "runs/fresh/s2_250.h5", "data_recipe_seed": [2]},
+                  {"episodes": 60, "overall": figures, "data": "runs/fresh/s3_60.h5", "data_recipe_seed": [3]}]}}))
     text = _world_model(tmp_path / "softgpt.pt", tmp_path / "shipped.safetensors")
-    head = text.splitlines()[0]
+    assert text.splitlines()[0].startswith("shipped.safetensors is the model finetune thinks with")
+    head = next(line for line in text.splitlines() if line.startswith("| gain over persistence"))
     assert "this run's model (its test split, 7 episodes)" in head
-    assert "shipped.safetensors, which finetune thinks with (its test split, 700 episodes)" in head
-    assert "fresh data it never saw, 200 episodes" in head
-    assert "| latent/1step_gain | +1.0% | +30.0% | +30.0% |" in text
+    assert "shipped.safetensors: its test split, 700 episodes" in head
+    cols = head.split(" | ")
+    assert len(cols) == len(set(cols))  # each fresh set named by its seed and file: no two headers alike
+    assert "fresh, explore seed 2 (s2_250.h5), 200 episodes" in head and "explore seed 3 (s3_60.h5)" in head
+    assert "| latent/1step_gain | +1.0% | +30.0% | +30.0% | +30.0% |" in text
     assert _world_model(tmp_path / "softgpt.pt").startswith("| metric | value |")  # thinking with its own

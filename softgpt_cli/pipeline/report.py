@@ -82,13 +82,16 @@ def _side_by_side(own: dict | None, think: Path) -> str:
         tm = Path(think).with_suffix(".metrics.json")
         ev = {"test": json.loads(tm.read_text())} if tm.exists() else {}
     from softgpt_cli.worldmodel.card import fresh_reports
-    reports = [("its test split", ev["test"])] if "test" in ev else []
-    reports += [("fresh data it never saw", rep) for rep in fresh_reports(ev)]
+    name = Path(think).name
+    reports = [(f"{name}: its test split", ev["test"])] if "test" in ev else []
+    for rep in fresh_reports(ev):  # fresh explorers: named by their seed and file, so no two columns read alike
+        seeds = ",".join(str(x) for x in rep.get("data_recipe_seed") or []) or "?"
+        reports.append((f"{name}: fresh, explore seed {seeds} ({Path(str(rep.get('data', '?'))).name})", rep))
     for label, rep in reports:
         n = rep.get("episodes", rep.get("split/test_episodes", "?"))
-        columns.append((f"{Path(think).name}, which finetune thinks with ({label}, {n} episodes)",
-                        rep.get("overall", rep)))
-    lines = ["| gain over persistence | " + " | ".join(c for c, _ in columns) + " |",
+        columns.append((f"{label}, {n} episodes", rep.get("overall", rep)))
+    lines = [f"{name} is the model finetune thinks with; fresh data is explored anew, never trained on.", "",
+             "| gain over persistence | " + " | ".join(c for c, _ in columns) + " |",
              "|---" * (len(columns) + 1) + "|"]
     for k in KEYS:
         cells = [str(f.get(k)) if k.startswith("frames") or f.get(k) is None else f"{100 * f[k]:+.1f}%"
@@ -524,16 +527,9 @@ def _videos(results: dict, d: Path) -> str:
     return "Videos (dough, tool, the goal as a ghost): " + ", ".join(links) if links else ""
 
 
-def write_report(path: Path, pipe, data: Path | None, graphs: Path | None, model: Path | None, results: dict,
-                 think: Path | None = None, references: dict | None = None) -> Path:
-    """Assemble report.md and its figures from the run's files (data, graphs, model None: a run
-    without its own data stages, run.data = false); with run.parts, from the parts there."""
-    d = path.parent
-    figs = d / "figures"
-    figs.mkdir(exist_ok=True)
-    r = pipe.recipe
-    thr = r.evaluate.threshold
-    table = {}
+def _learning(r, d: Path, figs: Path, results: dict, references: dict | None) -> tuple[str, list, dict]:
+    """Section 4 (learning curves, episodes to the threshold, the verdict), its curves and its table."""
+    thr, table, curves = r.evaluate.threshold, {}, []
     if r.run.tasks and r.run.demos:  # a demos study (issue #37): its own table, no Fig. 3 claims
         curves = cv.collect([Path(r.run.parts) if r.run.parts else d / "finetune"])
         learning = _demos_study(r, curves, results, references or {})
@@ -554,6 +550,11 @@ How the crossing moves with the centred window (the table uses {cv.WINDOW}):
 {_window_sensitivity(curves, thr)}"""
     else:
         learning = "(none: this recipe's run.tasks is empty, so nothing was finetuned)"
+    return learning, curves, table
+
+
+def _best_snapshots(r, results: dict, figs: Path) -> list[Path]:
+    """Copy the snapshots shown into figs/ (in a study: each task's best policy, Fig. 4) and drop older ones."""
     snaps = []
     shown = results
     if r.run.parts:  # a study: each task's best policy (Fig. 4), from its committed copy (write_part)
@@ -572,6 +573,20 @@ How the crossing moves with the centred window (the table uses {cv.WINDOW}):
     for old in figs.glob("snapshots_*"):  # an earlier report's best policy that is no longer shown
         if old not in snaps:
             old.unlink()
+    return snaps
+
+
+def write_report(path: Path, pipe, data: Path | None, graphs: Path | None, model: Path | None, results: dict,
+                 think: Path | None = None, references: dict | None = None) -> Path:
+    """Assemble report.md and its figures from the run's files (data, graphs, model None: a run
+    without its own data stages, run.data = false); with run.parts, from the parts there."""
+    d = path.parent
+    figs = d / "figures"
+    figs.mkdir(exist_ok=True)
+    r = pipe.recipe
+    thr = r.evaluate.threshold
+    learning, curves, table = _learning(r, d, figs, results, references)
+    snaps = _best_snapshots(r, results, figs)
     timing = _timing(pipe)
     logs = Path(r.run.parts) if r.run.parts else d / "finetune"
     sums = policy_sums(logs) if r.run.tasks and not r.run.demos else {}
