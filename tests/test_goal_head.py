@@ -149,3 +149,14 @@ def test_the_error_margin_needs_the_both_distance_and_a_measured_error(head_inpu
     assert planner.error == pytest.approx(err["model"])
     with pytest.raises(UserError, match="no measured error for rolling"):
         make_planner("rolling", load_recipe(None, (*SETS, "plan.margin=error")), model, skeleton=skel)
+
+
+def test_bad_goal_head_and_plan_inputs_are_refused_in_one_line(tmp_path):
+    from tests.helpers import one_error
+    out = tmp_path / "out"
+    for args, msg in ((("goal-head", "--task", "kneading"), "unknown task 'kneading'"),
+                      (("goal-head", "--model", tmp_path / "none.pt"), "does not exist"),
+                      (("goal-head", "--set", "head.cells=0"), "head.cells"),
+                      (("plan", "--task", "rolling", "--set", "plan.distance=euclid"), "plan.distance must be one of"),
+                      (("plan", "--task", "rolling", "--set", "plan.margin=huge"), "plan.margin must be one of")):
+        one_error(run(*args, "-o", out), out, msg)

@@ -34,13 +34,7 @@ import torch
 
 from softgpt_cli.errors import UserError
 from softgpt_cli.plan.config import PlanConfig
-
-
-def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Symmetric Chamfer distance of point sets a (N, K, C) and b (N or 1, M, C) -> (N,): the mean
-    squared distance of each point to the nearest of the other set, both ways."""
-    from softgpt_cli.worldmodel.model import chamfer as node_chamfer
-    return node_chamfer(a, b.expand(a.shape[0], -1, -1), squared=True)
+from softgpt_cli.worldmodel.model import chamfer
 
 
 class Persistence(torch.nn.Module):
@@ -121,7 +115,7 @@ class Planner:
                 s, r = skel.expand(N, -1, -1), rad.expand(N, -1)
             else:
                 s, r = self.model.decode_prediction(eps, torch.as_tensor(frame["eps"])[None], skel, rad)
-            out["skeleton"] = chamfer(self._points(s, r), target["skeleton"])
+            out["skeleton"] = chamfer(self._points(s, r), target["skeleton"], squared=True)
         return out
 
     def cost(self, parts: dict[str, torch.Tensor], scale: dict[str, float]) -> torch.Tensor:
@@ -129,9 +123,8 @@ class Planner:
         terms_weight x the terms' plus the rest x the skeleton's, each relative to the episode's real start."""
         if len(parts) == 1:
             return next(iter(parts.values()))
-        w = self.cfg.terms_weight
-        return (w * parts["terms"] / max(scale["terms"], 1e-12)
-                + (1 - w) * parts["skeleton"] / max(scale["skeleton"], 1e-12))
+        from softgpt_cli.worldmodel.goal_head import both
+        return both(parts["terms"], parts["skeleton"], scale["terms"], scale["skeleton"], self.cfg.terms_weight)
 
     def episode(self, goal, seed: int):
         """The planner acting on one episode toward ``goal`` (noise from the episode's ``seed``)."""

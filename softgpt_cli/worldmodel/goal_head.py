@@ -152,6 +152,18 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
+def both(dh, ds, dh0, ds0, terms_weight: float = 0.5):
+    """plan.distance "both": ``terms_weight`` x the head's distance dh plus the rest x the skeleton's ds,
+    each in units of its value at the episode's start (dh0, ds0)."""
+    return terms_weight * dh / max(dh0, 1e-12) + (1 - terms_weight) * ds / max(ds0, 1e-12)
+
+
+def _points(data: dict, rows, radius_weight: float) -> torch.Tensor:
+    """The perceived skeletons with weighted radii (..., K, 4) of ``data``'s episodes ``rows``."""
+    return torch.as_tensor(np.concatenate([data["skeleton"][rows], radius_weight * data["radius"][rows][..., None]],
+                                          -1))
+
+
 @torch.no_grad()
 def measure(head: GoalHead, data: dict, radius_weight: float = 1.0, terms_weight: float = 0.5) -> dict:
     """The head on one task's test starts: R^2 of its views and moments, and how each goal distance ranks
@@ -164,17 +176,10 @@ def measure(head: GoalHead, data: dict, radius_weight: float = 1.0, terms_weight
     eps, terms = data["eps"][test], torch.as_tensor(data["terms"][test])
     E, F = eps.shape[:2]
     pred = head(torch.as_tensor(eps.reshape(E * F, -1))).reshape(E, F, -1)
-    v = head.n_views
     out = {"test_starts": int(len(set(data["start"][test].tolist()))), "test_states": int(E * F),
-           "r2_views": round(_r2(pred[..., :v].reshape(-1, v).numpy(), terms[..., :v].reshape(-1, v).numpy()), 4),
-           "r2_moments": round(_r2(pred[..., v:].reshape(-1, MOMENTS).numpy(),
-                                   terms[..., v:].reshape(-1, MOMENTS).numpy()), 4)}
+           **_r2_blocks(head, pred, terms)}
     starts, mass = data["start"][test], data["mass"][test].astype(np.float32)
-    pts = torch.as_tensor(np.concatenate([data["skeleton"][test], radius_weight * data["radius"][test][..., None]], -1))
-
-    def skeleton_d(a, goal):
-        return chamfer(a, goal[None].expand(len(a), -1, -1), squared=True)
-
+    pts = _points(data, test, radius_weight)
     ranks: dict[str, list] = {"head": [], "skeleton": [], "both": [], "terms": []}
     for s in sorted(set(starts.tolist())):
         eis = np.flatnonzero(starts == s)
@@ -182,16 +187,24 @@ def measure(head: GoalHead, data: dict, radius_weight: float = 1.0, terms_weight
             others = [(ce, cf) for ce in eis for cf in range(F) if (ce, cf) != (e, F - 1)]
             iou = np.array([soft_iou(mass[ce, cf], mass[e, F - 1]) for ce, cf in others])
             ix = (torch.as_tensor([c[0] for c in others]), torch.as_tensor([c[1] for c in others]))
-            goal_t, goal_s = terms[e, F - 1][None], pts[e, F - 1]
-            dh, ds = head.distance(pred[ix], goal_t), skeleton_d(pts[ix], goal_s)
-            dh0, ds0 = float(head.distance(pred[e, :1], goal_t)[0]), float(skeleton_d(pts[e, :1], goal_s)[0])
-            both = terms_weight * dh / max(dh0, 1e-12) + (1 - terms_weight) * ds / max(ds0, 1e-12)
+            goal_t, goal_s = terms[e, F - 1][None], pts[e, F - 1][None]
+            dh, ds = head.distance(pred[ix], goal_t), chamfer(pts[ix], goal_s, squared=True)
+            dh0, ds0 = float(head.distance(pred[e, :1], goal_t)[0]), float(chamfer(pts[e, :1], goal_s, squared=True)[0])
             true = head.distance(terms[ix], goal_t)
-            for name, dist in (("head", dh), ("skeleton", ds), ("both", both), ("terms", true)):
+            for name, dist in (("head", dh), ("skeleton", ds), ("both", both(dh, ds, dh0, ds0, terms_weight)),
+                               ("terms", true)):
                 ranks[name].append(_spearman(-dist.numpy(), iou))
     out["ranking"] = {k: round(float(np.mean(r)), 4) for k, r in ranks.items()}
     out["goals"] = len(ranks["head"])
     return out
+
+
+def _r2_blocks(head: GoalHead, pred: torch.Tensor, true: torch.Tensor) -> dict:
+    """R^2 of the views and of the moments of predicted terms (..., D) against the true ones."""
+    v = head.n_views
+    return {"r2_views": round(_r2(pred[..., :v].reshape(-1, v).numpy(), true[..., :v].reshape(-1, v).numpy()), 4),
+            "r2_moments": round(_r2(pred[..., v:].reshape(-1, MOMENTS).numpy(),
+                                    true[..., v:].reshape(-1, MOMENTS).numpy()), 4)}
 
 
 @torch.no_grad()
@@ -201,7 +214,10 @@ def measure_imagined(head: GoalHead, softgpt, data: dict, radius_weight: float =
     episodes, rolled out from the start (real step 0) along each episode's real actions. R^2 of the head
     on them against the real states' terms; the ranking of those imagined states by each distance against
     the score of the real states they stand for (the goal's own imagined path included: the planner may
-    find it), the skeleton decoded as the planner decodes it."""
+    find it), the skeleton decoded as the planner decodes it; and "end_error": how far the "both" distance
+    predicted for each episode's end is from its real end's, for every goal of its start, in the start's
+    units (what plan.margin = "error" asks the planner's gain to exceed), beside persistence's (the
+    start's own distance, 1)."""
     from softgpt_cli.sim.metrics import soft_iou
     from softgpt_cli.worldmodel.model import chamfer
     test = np.flatnonzero([split_of(int(s)) == "test" for s in data["start"]])
@@ -210,65 +226,42 @@ def measure_imagined(head: GoalHead, softgpt, data: dict, radius_weight: float =
     im = torch.as_tensor(data["im_eps"][test])  # (E, M, F)
     E, M = im.shape[:2]
     pred = head(im.reshape(E * M, -1)).reshape(E, M, -1)
-    v = head.n_views
-    true = terms[:, frames]
-    out = {"r2_views": round(_r2(pred[..., :v].reshape(-1, v).numpy(), true[..., :v].reshape(-1, v).numpy()), 4),
-           "r2_moments": round(_r2(pred[..., v:].reshape(-1, MOMENTS).numpy(),
-                                   true[..., v:].reshape(-1, MOMENTS).numpy()), 4)}
+    out = _r2_blocks(head, pred, terms[:, frames])
     first = np.flatnonzero(froms == 0)  # rolled out from the start
-    eps0 = torch.as_tensor(data["eps"][test][:, 0])
-    skel0, rad0 = torch.as_tensor(data["skeleton"][test][:, 0]), torch.as_tensor(data["radius"][test][:, 0])
-    s, r = softgpt.decode_prediction(im[:, first], eps0[:, None], skel0[:, None], rad0[:, None])  # (E, M0, K, .)
+    T = terms.shape[1] - 1
+    end = int(np.flatnonzero(frames[first] == T)[0])  # the imagined end among them
+    eps = torch.as_tensor(data["eps"][test])
+    real_pts = _points(data, test, radius_weight)
+    s, r = softgpt.decode_prediction(im[:, first], eps[:, :1], real_pts[:, :1, :, :3],
+                                     torch.as_tensor(data["radius"][test][:, :1]))  # (E, M0, K, .)
     pts = torch.cat([s, radius_weight * r.unsqueeze(-1)], -1)
-    real_pts = torch.as_tensor(np.concatenate([data["skeleton"][test], radius_weight * data["radius"][test][..., None]],
-                                              -1))
+    start_terms, real_end_terms = head(eps[:, 0]), head(eps[:, T])
     mass = data["mass"][test].astype(np.float32)
     starts = data["start"][test]
-    T = terms.shape[1] - 1
     ranks: dict[str, list] = {"head": [], "skeleton": [], "both": []}
+    errors: dict[str, list] = {"model": [], "persistence": []}
     for st in sorted(set(starts.tolist())):
         eis = np.flatnonzero(starts == st)
         cand = [(e, j) for e in eis for j in range(len(first))]
+        ix = (torch.as_tensor([c[0] for c in cand]), torch.as_tensor([c[1] for c in cand]))
         for g in eis:
             iou = np.array([soft_iou(mass[e, frames[first[j]]], mass[g, T]) for e, j in cand])
-            goal_t, goal_s = terms[g, T][None], real_pts[g, T]
-            P = torch.stack([pred[e, first[j]] for e, j in cand])
-            S = torch.stack([pts[e, j] for e, j in cand])
-            dh = head.distance(P, goal_t)
-            ds = chamfer(S, goal_s[None].expand(len(S), -1, -1), squared=True)
-            dh0 = float(head.distance(head(eps0[g][None]), goal_t)[0])
-            ds0 = float(chamfer(real_pts[g, :1], goal_s[None], squared=True)[0])
-            both = terms_weight * dh / max(dh0, 1e-12) + (1 - terms_weight) * ds / max(ds0, 1e-12)
-            for name, dist in (("head", dh), ("skeleton", ds), ("both", both)):
+            goal_t, goal_s = terms[g, T][None], real_pts[g, T][None]
+            dh0 = float(head.distance(start_terms[g][None], goal_t)[0])
+            ds0 = float(chamfer(real_pts[g, :1], goal_s, squared=True)[0])
+            dh = head.distance(pred[ix[0], torch.as_tensor(first)[ix[1]]], goal_t)
+            ds = chamfer(pts[ix], goal_s, squared=True)
+            predicted = both(dh, ds, dh0, ds0, terms_weight)
+            for name, dist in (("head", dh), ("skeleton", ds), ("both", predicted)):
                 ranks[name].append(_spearman(-dist.numpy(), iou))
+            real = both(head.distance(real_end_terms[eis], goal_t), chamfer(real_pts[eis, T], goal_s, squared=True),
+                        dh0, ds0, terms_weight)  # the real ends of the start's episodes
+            imagined = predicted.view(len(eis), len(first))[:, end]
+            errors["model"] += (imagined - real).abs().tolist()
+            errors["persistence"] += (1.0 - real).abs().tolist()
     out["ranking"] = {k: round(float(np.mean(x)), 4) for k, x in ranks.items()}
-    out["end_error"] = _end_error(head, softgpt, data, test, pred, first, pts, real_pts, terms, terms_weight)
+    out["end_error"] = {k: round(float(np.mean(v)), 4) for k, v in errors.items()} | {"pairs": len(errors["model"])}
     return out
-
-
-def _end_error(head, softgpt, data, test, pred, first, pts, real_pts, terms, terms_weight) -> dict:
-    """The error of the "both" distance the planner predicts for an episode's end (imagined from the start
-    along its actions) against the real end's, for every goal of the episode's start, in units of the
-    start's distance (plan.distance "both"): the model's, and persistence's (the start's own, 1)."""
-    from softgpt_cli.worldmodel.model import chamfer
-    starts, T = data["start"][test], terms.shape[1] - 1
-    end = int(np.flatnonzero(data["im_frame"][first] == T)[0])  # the imagined end among the rolled-out frames
-    eps0 = torch.as_tensor(data["eps"][test][:, 0])
-    model, pers = [], []
-    for g in range(len(starts)):
-        goal_t, goal_s = terms[g, T][None], real_pts[g, T]
-        dh0 = float(head.distance(head(eps0[g][None]), goal_t)[0])
-        ds0 = float(chamfer(real_pts[g, :1], goal_s[None], squared=True)[0])
-        for e in np.flatnonzero(starts == starts[g]):
-            def both(terms_pred, skel):
-                dh = float(head.distance(terms_pred[None], goal_t)[0])
-                ds = float(chamfer(skel[None], goal_s[None], squared=True)[0])
-                return terms_weight * dh / max(dh0, 1e-12) + (1 - terms_weight) * ds / max(ds0, 1e-12)
-            real_end = both(head(torch.as_tensor(data["eps"][test][e, T])[None])[0], real_pts[e, T])
-            model.append(abs(both(pred[e, first[end]], pts[e, end]) - real_end))
-            pers.append(abs(1.0 - real_end))
-    return {"model": round(float(np.mean(model)), 4), "persistence": round(float(np.mean(pers)), 4),
-            "pairs": len(model)}
 
 
 # ---------------------------------------------------------------- files

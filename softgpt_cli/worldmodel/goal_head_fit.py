@@ -35,9 +35,10 @@ def collect(task: str, recipe, seed: int, perceive, device: str = "cpu", envs: i
             sigma = noises[k]
             goals = dataclasses.replace(recipe.goals, source="perturbed" if sigma > 0 else "program",
                                         noise=sigma if sigma > 0 else recipe.goals.noise, noise_share=1.0)
-            value = seeds.seed("goal-head", seed=seed, index=start)
-            super().__init__(task, sim, "head", seed, start, seeds.child(value, "params", k), goals)
-            self.seed, self.start_index, self.noise = value, start, sigma
+            # split "head": the start's seed is the "goal-head" stream's (sim.goals.goal_seed), shared by its episodes
+            rng = seeds.child(seeds.seed("goal-head", seed=seed, index=start), "params", k)
+            super().__init__(task, sim, "head", seed, start, rng, goals)
+            self.start_index, self.noise = start, sigma
 
         def start(self, obs, info, extra):
             super().start(obs, info, extra)

@@ -136,12 +136,14 @@ class Block(nn.Module):
 
 
 def chamfer(a: torch.Tensor, b: torch.Tensor, squared: bool = False) -> torch.Tensor:
-    """Symmetric Chamfer distance between node sets a (..., K, F) and b (..., K', F) -> (...).
+    """Symmetric Chamfer distance between node sets a (..., K, F) and b (..., K', F) -> (...); b's
+    leading dims broadcast to a's (one goal against many samples).
 
     Mean nearest-neighbour distance both ways; ``squared`` uses squared distances (the
     smooth training loss), otherwise L2 distances (the metric, in the inputs' units).
     """
     lead, (K, C), K2 = a.shape[:-2], a.shape[-2:], b.shape[-2]
+    b = b.expand(*lead, K2, C)
     a, b = a.reshape(-1, K, C), b.reshape(-1, K2, C)  # (N, K, C), (N, K', C)
     sq = a.pow(2).sum(-1, keepdim=True) + b.pow(2).sum(-1).unsqueeze(-2)  # (N, K, K')
     d = torch.baddbmm(sq, a, b.transpose(-1, -2), alpha=-2).view(*lead, K, K2)  # |a|^2 + |b|^2 - 2ab
