@@ -116,3 +116,57 @@ def test_a_relabelled_row_keeps_the_env_action_under_the_new_goals_base():
         assert np.allclose(prior.env_action(3, a2, g, eps, pose), prior.env_action(3, a, o[F:F + G], eps, pose),
                            atol=1e-5)
     assert kept > 0 and dropped > 0
+
+
+def test_a_demonstration_under_the_closed_loop_prior_is_stored_on_its_own_goals_base():
+    """``finetune --demos`` with finetune.prior = "actions": each demonstration step's stored residual is its env
+    action against R(x_t) for the demonstration's own goal and state, so the env takes the demonstration's
+    action wherever the residual's range reaches it; the other steps are counted as out of reach."""
+    from types import SimpleNamespace
+
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.demos import demo_rows
+    from softgpt_cli.finetune.prior import ActionPrior
+
+    sim = load_recipe(None, SIM).sim
+    prior = ActionPrior("cutting", sim, 0.3, "actions")
+    A, F, D, T = prior.table.shape[1], 5, 3, sim.horizon
+    W = np.random.default_rng(0).normal(size=(F, A)).astype(np.float32)
+    prior.reader = lambda eps, goal, pose, t: np.tanh(np.asarray(eps, np.float32) @ W + goal[0])  # state-dependent
+    rng = np.random.default_rng(2)
+    points = [rng.normal(size=(4, 3)) for _ in range(T + 1)]
+    eps = [rng.normal(size=F).astype(np.float32) for _ in range(T + 1)]  # each cloud's latent, as perceived
+    goal = np.array([0.2, -0.1], np.float32)
+    pose = rng.normal(size=(T + 1, D)).astype(np.float32)
+    base = np.stack([prior.reader(eps[t], goal, pose[t], t) for t in range(T)])
+    action = np.clip(base + rng.uniform(-0.25, 0.25, (T, A)), -1, 1)  # within the residual's reach ...
+    action[-2:] = rng.uniform(-1, 1, (2, A))  # ... but for the last two steps
+    demo = {"particles": [rng.normal(size=(10, 3)) for _ in range(T + 1)], "points": points, "tool_pose": pose,
+            "action": action.astype(np.float32), "reward": np.zeros(T, np.float32), "contact": np.zeros(T, bool)}
+    tuner = SimpleNamespace(recipe=SimpleNamespace(sim=sim), prior=prior, goal_input=lambda g, s: goal,
+                            perceive=lambda p: {"eps": eps[next(i for i, q in enumerate(points) if q is p)],
+                                                "link": None})
+    (rows,), graphs, gap = demo_rows([demo], tuner, "demos.h5")
+    assert len(rows) == T and graphs == [] and gap["demo_steps"] == T
+    reached = 0
+    for t, (o, a, *_rest) in enumerate(rows):
+        assert np.array_equal(o[:F], eps[t]) and np.array_equal(o[F:F + 2], goal)
+        env = prior.env_action(t, a, o[F:F + 2], o[:F], o[F + 2:-1])
+        reached += bool(np.allclose(env, action[t], atol=1e-4))
+    assert reached == T - gap["demo_steps_out_of_reach"] == T - 2
+
+
+def test_finetune_clones_demonstrations_of_goals_made_by_actions_under_the_closed_loop_prior(inputs, tmp_path):
+    """``demos make --source perturbed`` then ``finetune --demos --episodes 0``: the cloned policy, on the actions
+    prior, is written with what cloning gave."""
+    import torch
+    demos = tmp_path / "demos.h5"
+    res = run_cli("demos", "make", "--task", "cutting", "-n", "2", "--source", "perturbed", "-o", demos, "--quiet",
+                  *set_options(SETS))
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "bc.pt"
+    res = _finetune(inputs, out, "--variant", "sac", "--episodes", "0", "--demos", demos,
+                    "--set", "finetune.bc_steps=50")
+    assert res.exit_code == 0, res.output
+    record = torch.load(out, weights_only=True)["demos"]
+    assert record["demo_steps"] == 2 * 8 and np.isfinite(record["bc/mse"])

@@ -144,11 +144,9 @@ class FinetuneConfig(SACConfig):
             raise UserError(f"finetune.residual_init must be 'random' or 'zero', got {self.residual_init!r}")
         if self.prior not in ("default", "reader", "actions"):
             raise UserError(f"finetune.prior must be 'default', 'reader' or 'actions', got {self.prior!r}")
-        if self.prior == "actions" and (self.goal_input != "embedding" or self.demos or self.residual <= 0):
+        if self.prior == "actions" and (self.goal_input != "embedding" or self.residual <= 0):
             raise UserError("finetune.prior = 'actions' reads the next action from E(g) against the state's "
-                            "latent: it needs finetune.goal_input = 'embedding', a finetune.residual above 0, "
-                            "and no finetune.demos (a demonstration's base depends on its own goal; not yet "
-                            "supported with it)")
+                            "latent: it needs finetune.goal_input = 'embedding' and a finetune.residual above 0")
         if self.prior == "reader" and (self.goal_input != "reader" or self.relabel > 0):
             raise UserError("finetune.prior = 'reader' reads the program from the goal input: it needs "
                             "finetune.goal_input = 'reader' and no relabelling (finetune.relabel = 0: a relabelled "

@@ -7,8 +7,10 @@ rewards against its own final state. The trainer turns them into the policy's ow
   own final state against its start, the pose, t/T), so each demonstration is goal-conditioned on
   what it reached;
 * the action is the residual the policy would take for the demonstration's env action at that step
-  (finetune/prior.py: a = (action - program_t) / s); where that leaves [-1, 1] the policy cannot act
-  as the demonstration did, which :func:`demo_rows` says in one line with how far off it is;
+  (finetune/prior.py: a = (action - base_t) / s, the base the program's step or, under the closed-loop
+  prior, the action reader's R(x_t) for the demonstration's own goal and state); where that leaves
+  [-1, 1] the policy cannot act as the demonstration did, which :func:`demo_rows` says in one line
+  with how far off it is;
 * the reward is the demonstration's own.
 
 Then (``Finetuner``): behaviour cloning of the actor on those rows (``finetune.bc_steps``), the rows
@@ -41,9 +43,11 @@ def demo_rows(demos: list[dict], tuner, where: str) -> tuple[list[list[tuple]], 
         n = len(d["action"])
         for t in range(n):
             a_env = np.asarray(d["action"][t], np.float32)
-            a = a_env if prior.scale == 0 else (a_env - prior.table_for(goal)[min(t, prior.T)]) / prior.scale
+            eps, pose = frames[t]["eps"], poses[t]
+            base = prior.env_action(t, np.zeros_like(a_env), goal, eps, pose)  # the program's step, or R(x_t)
+            a = a_env if prior.scale == 0 else (a_env - base) / prior.scale
             clipped = np.clip(a, -1, 1).astype(np.float32)
-            off = float(np.abs(prior.env_action(t, clipped, goal) - a_env).max())
+            off = float(np.abs(prior.env_action(t, clipped, goal, eps, pose) - a_env).max())
             short += off > 1e-4
             worst, steps = max(worst, off), steps + 1
             o = policy_obs(frames[t]["eps"], goal, poses[t], t, T)
