@@ -17,7 +17,7 @@ ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.vid
                                          ("radius_weight", 1.0), ("seed_margin", 0.0), ("distance", "skeleton"),
                                          ("terms_weight", 0.5), ("margin", "fixed"))},
                                      "goals.source": "program", "goals.noise": 0.3, "goals.noise_share": 1.0,
-                                     "evaluate.solver": False,
+                                     "evaluate.solver": False, "run.planner": False,
                                      **{f"solve.{k}": v for k, v in (
                                          ("method", "cem"), ("init", "default"), ("iterations", 4), ("lr", 0.1),
                                          ("backtrack", True),

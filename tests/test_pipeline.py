@@ -132,13 +132,17 @@ def test_parts_are_kept_and_a_fresh_run_folder_runs_only_the_missing_ones(run_di
     assert "stage explore" not in res.stderr  # run.data = false: no data stages
     part = json.loads((sac / "part.json").read_text())
     assert part["stage_seconds"]["finetune/rolling/sac/seed0"] > 0 and part["git_commit"] is not None
-    res = softgpt("run", str(TINY), "-o", str(tmp_path / "b"), *sets)
+    res = softgpt("run", str(TINY), "-o", str(tmp_path / "b"), *sets, "--set", "run.planner=true")
     assert res.returncode == 0, res.stderr
     assert "rolling/sac/seed0: committed part" in res.stderr and "stage finetune/rolling/sac" not in res.stderr
     assert "rolling/references/seed0: committed part" in res.stderr
     assert (parts / "rolling" / "full" / "seed0" / "part.json").is_file()
     report = (tmp_path / "study" / "report.md").read_text()
     assert "SoftGPT-full" in report and "SAC" in report and "oracle (reference)" in report
+    # run.planner: the zero-shot planner on the same test goals, one part more, a row beside the references
+    planned = json.loads((parts / "rolling" / "planner" / "seed0" / "evaluation.json").read_text())
+    assert set(planned["results"]) == {"planner"} and planned["goals"] == study_goals(parts)
+    assert "| rolling | planner (reference) | 1 |" in report
     assert "rolling/sac/seed0" in report  # its time, as committed
     (tmp_path / "study" / "report.md").unlink()
     res = softgpt("run", str(TINY), "-o", str(tmp_path / "c"), *sets, "--report")  # from the parts alone
@@ -166,6 +170,10 @@ def test_parts_are_kept_and_a_fresh_run_folder_runs_only_the_missing_ones(run_di
     score = [x["results"]["policy"]["mean"]["norm_inc_iou"] for x in (study, gated)]
     assert f"{score[0]:.3f}, {score[1]:.3f}" in row
     assert row.rstrip(" |").split("| ")[-1] != "-"  # the gate's horizons, counted over its episodes
+
+
+def study_goals(parts: Path) -> list:
+    return json.loads((parts / "rolling" / "references" / "seed0" / "evaluation.json").read_text())["goals"]
 
 
 @pytest.mark.parametrize("only, message", [("baking", "not one of this recipe's run.tasks"),

@@ -43,6 +43,10 @@ class RunConfig:
     beside: str = ""
     """With run.demos: a committed parts folder of the same tasks without demonstrations (e.g.
     docs/results/cpu-study/parts) whose sac and full rows the report sets beside ("": none)."""
+    planner: bool = False
+    """Also run the zero-shot planner (softgpt plan, the recipe's [plan] settings, with the world model
+    the finetunes think with and its goal head) on each seed's test goals: one more part per task and
+    seed, "planner", whose row the report sets beside the references' (issue #45 item 4)."""
     envs: int = 0
     """Scenes simulated in parallel by explore, make-goals, finetune and evaluate (--envs; 0: the
     number of cores). The results do not depend on it, so it is not part of any stage's key."""

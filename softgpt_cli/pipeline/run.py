@@ -109,7 +109,7 @@ class Pipeline:
 
     def n_stages(self) -> int:
         r = self.recipe.run
-        return 3 * r.data + len(r.tasks) * len(r.seeds) * (2 + 2 * len(policy_parts(r)) + len(r.demos))
+        return 3 * r.data + len(r.tasks) * len(r.seeds) * (2 + r.planner + 2 * len(policy_parts(r)) + len(r.demos))
 
     # ------------------------------------------------------------ the stages
     def run(self) -> Path:
@@ -120,8 +120,9 @@ class Pipeline:
         if r.run.data and not self.report_only:
             self.data_stages(data, graphs, skel, model)
         think, think_skel = self.world_model(model, skel)
+        self.think = think
         self.think_sha = fmt.file_sha256(think) if think.is_file() else None  # in every part's key
-        results, references = {}, {}
+        results, references, planners = {}, {}, {}
         for task in r.run.tasks:
             for s in r.run.seeds:
                 jobs = [(task, p, s) for p in policy_parts(r.run) if self.chosen(task, p[0], s)]
@@ -129,17 +130,26 @@ class Pipeline:
                     continue
                 if self.report_only:  # only what is committed: nothing runs
                     references[(task, s)] = self.part(task, "references", s, None)
+                    if r.run.planner:
+                        planners[(task, s)] = self.part(task, "planner", s, None)
                     for _, (name, _, _), _ in jobs:
                         results[(task, name, s)] = self.part(task, name, s, None)
                     continue
                 bank = self.bank_stage(task, s)
                 references[(task, s)] = self.part(task, "references", s, lambda: self.reference_stage(
                     task, s, bank))
+                if r.run.planner and self.chosen(task, "planner", s):
+                    planners[(task, s)] = self.part(task, "planner", s, lambda: self.planner_stage(
+                        task, s, bank, think, think_skel))
                 for _, p, _ in jobs:
                     results[(task, p[0], s)] = self.part(task, p[0], s, lambda p=p: self.policy_stages(
                         task, p, s, bank, think, think_skel))
         results = {k: v for k, v in results.items() if v is not None}
         references = {k: v for k, v in references.items() if v is not None}
+        for k, plan in planners.items():  # the planner's row beside the references' (the report's "reference" rows)
+            if plan is not None:
+                ref = references.get(k, {"results": {}})
+                references[k] = {**ref, "results": {**ref["results"], "planner": plan["results"]["planner"]}}
         if self.only:
             log(f"ran the parts chosen by --only ({', '.join(self.only)}); the report needs them all")
             return self.manifest_path
@@ -188,6 +198,24 @@ class Pipeline:
                    lambda: evaluate(task, None, out, self.recipe, seed, self.device, references=True, goals=bank,
                                     envs=self.envs))
         return out
+
+    def planner_stage(self, task: str, seed: int, bank: Path, think: Path, think_skel: Path) -> Path:
+        """The zero-shot planner (softgpt plan, no policy) on the seed's test goals, with the world model
+        the finetunes think with (and the goal head beside it, if any): run.planner."""
+        from softgpt_cli.plan.run import plan
+        out = self.dir / "results" / task / f"planner_seed{seed}"
+        self.stage(f"evaluate/{task}/planner/seed{seed}", self.planner_settings(think),
+                   [bank, think], [out / f"{task}.json"],
+                   lambda: plan(task, out, self.recipe, seed, self.device, model=think, goals=bank, envs=self.envs,
+                                skeleton=think_skel, references=False))
+        return out
+
+    def planner_settings(self, think: Path) -> dict:
+        """What the planner part is made with beyond a part's key: the plan section and the goal head's file."""
+        from softgpt_cli.worldmodel.goal_head import HEAD_FILE
+        head = Path(think).parent / HEAD_FILE
+        return {"recipe": self.recipe.section_hash("sim", "evaluate", "plan"),
+                "head": fmt.file_sha256(head) if head.is_file() else None}
 
     def demos_stage(self, task: str, seed: int, count: int) -> Path:
         """The scripted demonstrator's first ``count`` demonstrations of ``seed`` (run.demos)."""
@@ -243,9 +271,10 @@ class Pipeline:
         that shape it, the part, and the world model it thought with (not file hashes of made files,
         which differ from machine to machine in float rounding)."""
         from softgpt_cli import seeds
+        extra = {"planner": self.planner_settings(self.think)} if name == "planner" else {}
         blob = json.dumps({"recipe": self.recipe.section_hash("sim", "goals", "finetune", "evaluate"),
                            "task": task, "part": name, "seed": seed, "seeds": seeds.VERSION,
-                           "world_model": self.think_sha}, sort_keys=True)
+                           "world_model": self.think_sha, **extra}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
 
     def part(self, task: str, name: str, seed: int, run: Callable[[], Path] | None) -> dict | None:
@@ -355,8 +384,9 @@ def _check_only(spec: str, run) -> None:
     if parts[0] not in run.tasks:
         raise UserError(f"--only {spec!r}: {parts[0]!r} is not one of this recipe's run.tasks ({', '.join(run.tasks)})")
     names = [p[0] for p in policy_parts(run)]
-    if len(parts) > 1 and parts[1] not in (*names, "references"):
+    extra = ("references", "planner") if run.planner else ("references",)
+    if len(parts) > 1 and parts[1] not in (*names, *extra):
         raise UserError(f"--only {spec!r}: {parts[1]!r} is not one of this recipe's parts ({', '.join(names)}) "
-                        f"or references")
+                        f"or {' or '.join(extra)}")
     if len(parts) > 2 and parts[2] not in {str(s) for s in run.seeds}:
         raise UserError(f"--only {spec!r}: seed {parts[2]} is not one of run.seeds ({run.seeds})")

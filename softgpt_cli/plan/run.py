@@ -15,8 +15,9 @@ from softgpt_cli.plan.mppi import make_planner
 
 def plan(task: str, out_dir: Path, recipe, seed: int, device: str, model=None, policy: Path | None = None,
          goals: Path | None = None, goal_file: Path | None = None, episodes: int | None = None, envs: int = 1,
-         video: int = 0, skeleton: Path | None = None) -> dict:
-    """Plan toward ``task``'s test goals (or the shape in ``goal_file``) and evaluate it; the summary."""
+         video: int = 0, skeleton: Path | None = None, references: bool = True) -> dict:
+    """Plan toward ``task``'s test goals (or the shape in ``goal_file``) and evaluate it (beside the references
+    unless ``references`` is False); the summary."""
     from softgpt_cli.evaluate.run import evaluate
     from softgpt_cli.sim.goals import bank_or_default
 
@@ -26,5 +27,5 @@ def plan(task: str, out_dir: Path, recipe, seed: int, device: str, model=None, p
         from softgpt_cli.sim.banks import shape_in_copy
         copy, only = shape_in_copy(out_dir, task, recipe, bank_or_default(task, goals), goal_file, seed, device)
         goals, episodes = copy, episodes or 1
-    return evaluate(task, policy, out_dir, recipe, seed, device, episodes, goals=goals, envs=envs,
+    return evaluate(task, policy, out_dir, recipe, seed, device, episodes, references, goals=goals, envs=envs,
                     imported=goal_file is not None, video=video, planner=make, only=only)
