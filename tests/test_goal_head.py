@@ -136,19 +136,21 @@ def test_the_shipped_head_is_the_shipped_models_and_the_card_shows_it():
         assert f["ranking"]["both"] >= f["ranking"]["skeleton"] - 0.02
 
 
-def test_the_error_margin_needs_the_both_distance_and_a_measured_error(head_inputs, tmp_path):
+def test_the_error_margin_is_the_heads_measured_error_else_the_fixed_one(head_inputs, tmp_path):
+    """plan.margin = "error" (the default) takes the card's end-distance error of the task; with another
+    distance, or no error measured for the task, it is the fixed margin (plan.seed_margin)."""
     from softgpt_cli.config import load_recipe
     from softgpt_cli.plan.mppi import make_planner
     model, skel, d = head_inputs
-    with pytest.raises(UserError, match="needs plan.distance = 'both'"):
-        load_recipe(None, ("plan.margin=error", "plan.distance=skeleton"))
+    assert load_recipe(None, ()).plan.margin == "error"
     meta = json.loads((model.parent / gh.HEAD_META).read_text())
     err = meta["figures"]["cutting"]["imagined"]["end_error"]
     assert err["pairs"] == 3 * 2 * 2 and err["model"] >= 0 and err["persistence"] >= 0  # 3 starts, 2 x 2 pairs
-    planner = make_planner("cutting", load_recipe(None, (*SETS, "plan.margin=error")), model, skeleton=skel)(None)
+    planner = make_planner("cutting", load_recipe(None, SETS), model, skeleton=skel)(None)
     assert planner.error == pytest.approx(err["model"])
-    with pytest.raises(UserError, match="no measured error for rolling"):
-        make_planner("rolling", load_recipe(None, (*SETS, "plan.margin=error")), model, skeleton=skel)
+    for task, sets in (("rolling", SETS), ("cutting", (*SETS, "plan.distance=skeleton")),
+                       ("cutting", (*SETS, "plan.margin=fixed"))):
+        assert make_planner(task, load_recipe(None, sets), model, skeleton=skel)(None).error is None
 
 
 def test_bad_goal_head_and_plan_inputs_are_refused_in_one_line(tmp_path):

@@ -103,7 +103,7 @@ def test_planning_seeded_by_a_policy_at_margin_one_acts_as_the_policy(plan_input
         out = tmp_path / f"m{margin}"
         res = run("plan", "--task", "cutting", "--model", model, "--skeleton-model", skel, "--goals",
                   goals / "cutting.h5", "--policy", pol, "--episodes", 1, "--envs", 1, "-o", out, "--quiet",
-                  *sets((*SETS, f"plan.seed_margin={margin}")))
+                  *sets((*SETS, f"plan.seed_margin={margin}", "plan.margin=fixed")))
         assert res.exit_code == 0, res.output
         summary = json.loads((out / "cutting.json").read_text())
         r, p = summary["results"], summary["plan"]

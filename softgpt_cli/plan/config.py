@@ -45,18 +45,18 @@ class PlanConfig:
     predicted gain (0.810 against the policy's 0.887 on rolling, validation seed 1), 1 always acts as
     the policy; 0.6 was the best of 0, 0.3, 0.45, 0.6 and 0.8 there (0.902; docs/results/plan/)."""
 
-    margin: str = "fixed"
+    margin: str = "error"
     """With ``--policy`` only, how much better the refit must be predicted than the policy's own sequence to be
-    acted on: "fixed" (by ``seed_margin`` of the policy's predicted distance) or "error" (by the model's own
-    measured error of the predicted end distance on the goal head's test starts, models/goal_head.md: a
-    task whose model is wrong by more needs a larger predicted gain; needs ``distance = "both"``)."""
+    acted on: "error" (by the model's own measured error of the predicted end distance on the goal head's test
+    starts, models/goal_head.md: a task whose model is wrong by more needs a larger predicted gain) or "fixed"
+    (by ``seed_margin`` of the policy's predicted distance). Where the error is not known (a distance other
+    than "both", no goal head beside the model, or none measured for the task) "error" is the fixed margin,
+    with a log line. "error" was at least the policy alone on all four tasks where "fixed" lost 0.01 on
+    cutting (cpu-study-3's sac, perturbed goals, seed 0; docs/results/plan/)."""
 
     def __post_init__(self):
         from softgpt_cli.errors import UserError
         if self.margin not in MARGINS:
             raise UserError(f"plan.margin must be one of {', '.join(MARGINS)}, got {self.margin!r}")
-        if self.margin == "error" and self.distance != "both":
-            raise UserError("plan.margin = 'error' is the model's measured error of the 'both' distance: it needs "
-                            "plan.distance = 'both'")
         if self.distance not in DISTANCES:
             raise UserError(f"plan.distance must be one of {', '.join(DISTANCES)}, got {self.distance!r}")

@@ -303,21 +303,18 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
     pose_fn = tool.pose_fn(tool.action_scale(sim.move_scale, sim.rotate_scale, sim.gap_scale))
     dynamics = Persistence(pose_fn) if persistence else SoftGPTDynamics(softgpt.eval(), t.tool, pose_fn)
     start = program_table(t.name, sim)
+    from softgpt_cli.common import log
     head, cfg, error = None, recipe.plan, None
     if cfg.distance != "skeleton":
         from softgpt_cli.worldmodel.goal_head import HEAD_FILE, load_goal_head
         if cfg.distance == "both" and not (path.parent / HEAD_FILE).is_file():
-            from softgpt_cli.common import log
             log(f"no goal head beside {str(path)!r}: planning on the skeleton distance alone (softgpt goal-head "
                  f"--model {path} makes one)")
             cfg = dataclasses.replace(cfg, distance="skeleton")
         else:
             head, meta = load_goal_head(path)
-            if cfg.margin == "error":
-                fig = meta["figures"].get(t.name, {}).get("imagined", {}).get("end_error")
-                if fig is None:
-                    raise UserError(f"the goal head beside {str(path)!r} has no measured error for {t.name}; fit it "
-                                    f"with --task {t.name}, or plan with plan.margin = \"fixed\"")
+            fig = meta["figures"].get(t.name, {}).get("imagined", {}).get("end_error")
+            if cfg.margin == "error" and cfg.distance == "both" and fig is not None:
                 error = float(fig["model"])
             if meta["grid"] != sim.grid:
                 raise UserError(f"the goal head beside {str(path)!r} reads a {meta['grid']}^3 mass grid, the recipe's "
@@ -330,6 +327,9 @@ def make_planner(task: str, recipe, model, device: str = "cpu", skeleton: Path |
         if policy is not None and policy.model_sha256 not in (None, sha):
             raise UserError(f"the policy was trained on another world model's perception than {str(path)!r}; "
                             f"plan with the model it was trained with (--model {policy.model_path})")
+        if policy is not None and cfg.margin == "error" and error is None:
+            log(f"plan.margin = \"error\": no measured error of the \"both\" distance for {t.name} beside "
+                f"{str(path)!r}; the fixed margin (plan.seed_margin {cfg.seed_margin}) instead")
         return Planner(cfg, sim.horizon, dynamics, perceive, softgpt, start, goal_surface(sim), policy, head, sim.grid,
                        error)
     return make
