@@ -38,15 +38,19 @@ CANDIDATES = {  # name -> (what the goal is compared with, the goal inputs joine
     "closed loop: E(g) - E(s) pooled": ("now", ("embedding",)),
     "closed loop: goal head: head(E(g)) - head(E(s))": ("now", ("head",)),
     "closed loop: goal head + E(g) - E(s) pooled": ("now", ("head", "embedding")),
+    "closed loop: read program's a_t + E(g) - E(s) pooled": ("now", ("program", "embedding")),
 }
-"""The goal head's candidates (models/goal_head.md) read the metric's terms from latents alone, as thinking can."""
+"""The goal head's candidates (models/goal_head.md) read the metric's terms from latents alone, as thinking can.
+"program" is the goal reader's program (read once per episode from the goal's mass moments against the
+start, fitted on the training goals' parameters: evaluate.references.read_program's) at step t: a probe on
+it can keep the program where a goal is a program's and correct it from the state where it is not."""
 CELLS = 8
 
 
 def features(kind: tuple, goal, particles: np.ndarray, points: np.ndarray, pose: np.ndarray, t: int, T: int,
-             sim, perceive, cache: dict) -> np.ndarray:
+             sim, perceive, cache: dict, program=None) -> np.ndarray:
     """A candidate's input at step t: the goal against ``particles`` (the start's or the state's), the
-    step as one-hot, and (closed loop) the tool pose."""
+    step as one-hot, and (closed loop) the tool pose. ``program(goal)``: the read program's table (T + 1, A)."""
     from softgpt_cli.finetune.action_reader import pooled
     from softgpt_cli.finetune.goal_input import goal_features
     from softgpt_cli.sim.goals import goal_points
@@ -65,6 +69,11 @@ def features(kind: tuple, goal, particles: np.ndarray, points: np.ndarray, pose:
             if goal.label not in cache:
                 cache[goal.label] = pooled(perceive(goal_points(goal, sim))["eps"], perceive.n_nodes)
             parts.append(cache[goal.label] - pooled(perceive(points)["eps"], perceive.n_nodes))
+        elif name == "program":
+            key = ("program", goal.label)
+            if key not in cache:
+                cache[key] = program(goal)
+            parts.append(cache[key][min(t, T)])
         else:
             parts.append(goal_features(name, goal.particles, particles, sim.grid, CELLS))
     step = np.zeros(T, np.float32)
@@ -85,7 +94,7 @@ def oracle_paths(task, sim, bank_path, goals, envs: int) -> list[list[dict]]:
     return [r.states for r in runs]
 
 
-def act_with(task, sim, bank_path, goals, probes: dict, envs: int, perceive) -> dict[str, list[float]]:
+def act_with(task, sim, bank_path, goals, probes: dict, envs: int, perceive, program=None) -> dict[str, list[float]]:
     """Each probe as a policy on ``goals``, its input read from the real state at every step (closed
     loop) or from the start (open loop): the final normalized incremental IoU per goal."""
     from softgpt_cli.sim.vec import Episode, Scenes
@@ -104,7 +113,7 @@ def act_with(task, sim, bank_path, goals, probes: dict, envs: int, perceive) -> 
         def act(self, obs, t):
             particles, points = self.now if self.kind[0] == "now" else self.first
             x = features(self.kind, self.goal, particles, points, obs["pose"], t, sim.horizon, sim, perceive,
-                         self.cache)
+                         self.cache, program)
             return np.clip(self.probe.predict(x[None])[0], -1, 1).astype(np.float32)
 
         def record(self, obs, reward, terminated, truncated, info, extra):
@@ -119,9 +128,17 @@ def act_with(task, sim, bank_path, goals, probes: dict, envs: int, perceive) -> 
     return out
 
 
+def read_table(task, recipe, bank, seed: int):
+    """goal -> the goal reader's program table (T + 1, A) (evaluate.references.reader_prior); None where
+    the bank is too small to read."""
+    from softgpt_cli.evaluate.references import reader_prior
+    prior, goal_vector = reader_prior(task, recipe, bank, seed)
+    return None if goal_vector is None else (lambda goal: prior.table_for(goal_vector(goal)))
+
+
 def probe_task(task, recipe, bank_path, perceive, envs: int, seed: int, worth: bool, only=()) -> dict:
     from softgpt_cli.evaluate.episodes import TestEpisode
-    from softgpt_cli.evaluate.references import reference_policies
+    from softgpt_cli.evaluate.references import read_program, reference_policies
     from softgpt_cli.finetune.prior import ActionPrior
     from softgpt_cli.finetune.reader import Probe, cross_validated, r2
     from softgpt_cli.sim.goals import read_bank
@@ -141,16 +158,18 @@ def probe_task(task, recipe, bank_path, perceive, envs: int, seed: int, worth: b
     res = {"task": name, "bank": str(bank_path), "bank_seed": bank.settings["seed"], "source":
            bank.settings.get("source"), "noise": bank.settings.get("noise"), "train_goals": len(train),
            "test_goals": len(test), "candidates": {}}
-    probes = {}
+    probes, program = {}, read_table(name, recipe, bank, seed)
     for cand, kind in CANDIDATES.items():
         if only and cand not in only:
+            continue
+        if "program" in kind[1] and program is None:
             continue
         X = {}
         for sp, goals in (("train", train), ("test", test)):
             cache: dict = {}
             X[sp] = np.stack([features(kind, g, (path[0] if kind[0] == "start" else s)["particles"],
                                        (path[0] if kind[0] == "start" else s)["points"], s["pose"], t, T, sim,
-                                       perceive, cache)
+                                       perceive, cache, program)
                               for g, path in zip(goals, paths[sp]) for t, s in enumerate(path)])
         row, best = {"dim": int(X["train"].shape[1])}, None
         for kindname in ("linear", "kernel"):
@@ -167,11 +186,14 @@ def probe_task(task, recipe, bank_path, perceive, envs: int, seed: int, worth: b
     res["probe_seconds"] = round(time.perf_counter() - t0, 1)
     if worth:
         t0 = time.perf_counter()
-        scores = act_with(name, sim, bank_path, test, probes, envs, perceive)
-        refs = reference_policies(get_tool(get_task(name).tool).action_dim, name, sim, seed,
-                                  ActionPrior(name, sim, 0.0))
+        scores = act_with(name, sim, bank_path, test, probes, envs, perceive, program)
+        A = get_tool(get_task(name).tool).action_dim
+        refs = reference_policies(A, name, sim, seed, ActionPrior(name, sim, 0.0))
+        read = read_program(name, recipe, bank, seed, A)
+        if read is not None:
+            refs["program"] = read
         runs = [TestEpisode(k, refs[k](g, g.seed), g.seed, g, False, episode=i)
-                for k in ("oracle", "default", "random") for i, g in enumerate(test)]
+                for k in refs if k in ("oracle", "default", "random", "program") for i, g in enumerate(test)]
         with Scenes(name, min(envs, len(runs)), sim, "cpu", goals=bank_path, split="test") as scenes:
             scenes.run(runs)
         for r in runs:
@@ -196,7 +218,8 @@ def report(lines: list[dict]) -> str:
                        f"{'-' if w is None else f'{w:.3f}'} |")
         if worth:
             out += ["", "References on the same test goals: " + ", ".join(
-                f"{k} {worth[k]['mean']:.3f}" for k in ("oracle", "default", "random") if k in worth) + "."]
+                f"{k} {worth[k]['mean']:.3f}" for k in ("oracle", "program", "default", "random") if k in worth)
+                + " (program: the goal reader's program alone)."]
         out.append("")
     return "\n".join(out)
 

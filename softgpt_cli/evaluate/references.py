@@ -86,13 +86,19 @@ def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
     return prior, lambda goal: reader(goal.particles, goal.initial_particles)
 
 
-def read_program(task: str, recipe: Recipe, bank, seed: int, action_dim: int) -> Callable | None:
-    """The goal reader's program alone (finetune.prior = "reader", fitted on the bank's training goals as
-    cpu-study-2's policies fit it): the open-loop reference ("program") beside a closed-loop prior, whose
-    own "prior" is fitted by finetune. None where the bank is too small to read."""
+def reader_prior(task: str, recipe: Recipe, bank, seed: int):
+    """(ActionPrior, goal_vector or None) of the goal reader's program (finetune.prior = "reader"),
+    fitted on the bank's training goals as cpu-study-2's policies fit it: prior.table_for(goal_vector(g))
+    is goal g's read program."""
     import dataclasses
     ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader")
-    prior, goal_vector = recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed)
+    return recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed)
+
+
+def read_program(task: str, recipe: Recipe, bank, seed: int, action_dim: int) -> Callable | None:
+    """The goal reader's program alone (:func:`reader_prior`): the open-loop reference ("program") beside
+    a closed-loop prior, whose own "prior" is fitted by finetune. None where the bank is too small to read."""
+    prior, goal_vector = reader_prior(task, recipe, bank, seed)
     if goal_vector is None:
         return None
     return reference_policies(action_dim, task, recipe.sim, seed, prior, goal_vector)["prior"]
