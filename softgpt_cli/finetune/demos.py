@@ -50,7 +50,7 @@ def demo_rows(demos: list[dict], tuner, where: str) -> tuple[list[list[tuple]], 
             off = float(np.abs(prior.env_action(t, clipped, goal, eps, pose) - a_env).max())
             short += off > 1e-4
             worst, steps = max(worst, off), steps + 1
-            o = policy_obs(frames[t]["eps"], goal, poses[t], t, T)
+            o = policy_obs(eps, goal, pose, t, T)
             o2 = policy_obs(frames[t + 1]["eps"], goal, poses[t + 1], t + 1, T)
             ep.append((o, clipped, float(d["reward"][t]), o2, float(t == n - 1 or t + 1 >= T),
                        frames[t]["link"], frames[t + 1]["link"], t))

@@ -34,6 +34,7 @@ import torch
 
 from softgpt_cli.errors import UserError
 from softgpt_cli.plan.config import PlanConfig
+from softgpt_cli.worldmodel.goal_head import both
 from softgpt_cli.worldmodel.model import chamfer
 
 
@@ -123,7 +124,6 @@ class Planner:
         terms_weight x the terms' plus the rest x the skeleton's, each relative to the episode's real start."""
         if len(parts) == 1:
             return next(iter(parts.values()))
-        from softgpt_cli.worldmodel.goal_head import both
         return both(parts["terms"], parts["skeleton"], scale["terms"], scale["skeleton"], self.cfg.terms_weight)
 
     def episode(self, goal, seed: int):
