@@ -10,7 +10,7 @@ ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.vid
                                      "pretrain.augment": "none", "finetune.demos": "", "finetune.bc_steps": 1000,
                                      "finetune.demo_ratio": 0.5, "finetune.demo_decay": 0.97, "run.demos": (),
                                      "run.beside": "", "finetune.prior_weight": 0.0,
-                                     "finetune.critic_dropout": 0.0,
+                                     "finetune.critic_dropout": 0.0, "finetune.action_input": "embedding",
                                      **{f"plan.{k}": v for k, v in (
                                          ("samples", 64), ("iterations", 4), ("horizon", 8), ("elites", 8),
                                          ("temperature", 0.5), ("noise", 0.3), ("min_noise", 0.05),

@@ -170,3 +170,89 @@ def test_finetune_clones_demonstrations_of_goals_made_by_actions_under_the_close
     assert res.exit_code == 0, res.output
     record = torch.load(out, weights_only=True)["demos"]
     assert record["demo_steps"] == 2 * 8 and np.isfinite(record["bc/mse"])
+
+
+def test_the_joined_readers_numpy_and_torch_features_agree_and_carry_the_read_program_at_each_step():
+    """action_input = "program+embedding": x_t holds the read program's step t for the goal input's tail
+    q in [-1, 1], in numpy and in torch (thinking's batches) alike; the reader's record loads as data."""
+    import torch
+
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.action_reader import ActionReader, features, program_record, read_step
+    from softgpt_cli.finetune.prior import ActionPrior
+    from softgpt_cli.finetune.reader import Probe
+
+    sim = load_recipe(None, SIM).sim
+    program = program_record("cutting", sim)
+    reader_prior = ActionPrior("cutting", sim, 0.1, "reader")  # the open-loop reader prior's own table
+    P, T, K, h, D = len(program["keys"]), sim.horizon, 3, 4, 7
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-1, 1, P)
+    for t in range(T):  # the same program as the reader prior's table for these parameters
+        assert np.allclose(read_step(program, q, t), reader_prior.table_for(q.astype(np.float32))[t], atol=1e-5)
+    n = 40
+    eps = rng.normal(size=(n, K * h))
+    goal = np.concatenate([rng.normal(size=(n, K * h)), rng.uniform(-1, 1, (n, P))], 1)
+    pose, steps = rng.normal(size=(n, D)), rng.integers(0, T, n)
+    X = np.stack([features(eps[i], goal[i], pose[i], steps[i], T, K, program) for i in range(n)])
+    A = len(program["base"][0])
+    assert X.shape[1] == 2 * h + A + T + D
+    assert np.allclose(X[:, 2 * h:2 * h + A], [read_step(program, goal[i, K * h:], steps[i]) for i in range(n)])
+    for kind in ("linear", "kernel"):
+        probe = Probe(kind, X, rng.uniform(-0.5, 0.5, (n, A)), alpha=0.1)
+        reader = ActionReader.from_record(ActionReader(probe, T, K, {}, program).record())
+        got = reader.torch(*(torch.as_tensor(x, dtype=torch.float32) for x in (eps, goal, pose)),
+                           torch.as_tensor(steps[:, None] / T, dtype=torch.float32)).numpy()
+        want = np.stack([reader(eps[i], goal[i], pose[i], steps[i]) for i in range(n)])
+        assert np.allclose(got, want, atol=1e-4)
+
+
+def test_a_policy_on_the_joined_reader_sees_e_g_and_the_read_parameters_and_acts_as_its_prior(tmp_path):
+    """finetune with action_input = "program+embedding": the goal input is E(g) joined with the goal reader's
+    parameters (fitted on the training goals, as the reference "program" reads them), the action reader
+    reads that program at every step, and before any update the policy acts exactly as that prior."""
+    import torch
+
+    from softgpt_cli.finetune.action_reader import read_step
+    from softgpt_cli.finetune.policy import load_policy
+    sets = (*SETS, "goals.train=10", "finetune.action_input=program+embedding")
+    model, skel, _ = finetune_inputs(tmp_path, SETS)
+    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", tmp_path / "goals", "--quiet",
+                  *set_options(sets))
+    assert res.exit_code == 0, res.output
+    bank, out = tmp_path / "goals" / "cutting.h5", tmp_path / "policy.pt"
+    res = run_cli("finetune", "--task", "cutting", "--model", model, "--skeleton-model", skel, "--goals", bank,
+                  "-o", out, "--quiet", "--variant", "sac", "--episodes", "2", *set_options(sets),
+                  "--set", "finetune.learning_starts=100")
+    assert res.exit_code == 0, res.output
+    ck = torch.load(out, weights_only=True)
+    assert ck["action_reader"]["program"] is not None and ck["goal_input"]["joined"]["kind"] == "reader"
+    policy = load_policy(out)
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.evaluate.references import reader_prior
+    from softgpt_cli.sim.goals import read_bank
+    recipe = load_recipe(None, sets)
+    goals = read_bank(bank, "cutting", recipe.sim)
+    read, vector = reader_prior("cutting", recipe, goals, 0)
+    F = policy.perceive.latent_dim
+    for g in goals.split("test"):
+        v = policy.goal_vector(g)
+        assert v.shape == (F + len(read.keys),)
+        for t in range(recipe.sim.horizon):  # the joined reader's program is the reference "program"'s
+            assert np.allclose(read_step(policy.prior.reader.program, v[F:], t), read.table_for(vector(g))[t],
+                               atol=1e-5)
+    res = run_cli("evaluate", "--task", "cutting", "--policy", out, "--episodes", "2", "-o", tmp_path / "eval",
+                  "--quiet", *set_options(sets))
+    assert res.exit_code == 0, res.output
+    results = json.loads((tmp_path / "eval" / "cutting.json").read_text())["results"]
+    assert results["policy"]["per_episode"] == results["prior"]["per_episode"]
+
+
+def test_action_input_is_refused_without_the_actions_prior(inputs, tmp_path):
+    res = _finetune(inputs, tmp_path / "p.pt", "--set", "finetune.action_input=program+embedding",
+                    "--set", "finetune.prior=default")
+    assert res.exit_code == 2 and "finetune.action_input" in res.output
+    res = _finetune(inputs, tmp_path / "p.pt", "--set", "finetune.action_input=program")
+    assert res.exit_code == 2 and "'embedding' or 'program+embedding'" in res.output
+    res = _finetune(inputs, tmp_path / "p.pt", "--set", "finetune.action_input=program+embedding")  # 3 goals
+    assert res.exit_code == 2 and "at least 10" in res.output and not (tmp_path / "p.pt").exists()

@@ -91,7 +91,7 @@ def reader_prior(task: str, recipe: Recipe, bank, seed: int):
     fitted on the bank's training goals as cpu-study-2's policies fit it: prior.table_for(goal_vector(g))
     is goal g's read program."""
     import dataclasses
-    ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader")
+    ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader", action_input="embedding")
     return recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed)
 
 

@@ -53,9 +53,10 @@ class LatentDynamics(Protocol):
         ...
 
 
-def obs_dim_of(latent_dim: int, pose_dim: int, goal_dim: int | None = None) -> int:
-    """Size of the policy's observation [eps, g, pose, t/T] (``goal_dim`` None: g is E(g), F numbers)."""
-    return latent_dim + (latent_dim if goal_dim is None else goal_dim) + pose_dim + 1
+def obs_dim_of(latent_dim: int, pose_dim: int, goal_dim: int | None = None, goal_extra: int = 0) -> int:
+    """Size of the policy's observation [eps, g, pose, t/T] (``goal_dim`` None: g is E(g), F numbers,
+    and ``goal_extra`` after it: finetune/goal_input.py's joined reader)."""
+    return latent_dim + (latent_dim + goal_extra if goal_dim is None else goal_dim) + pose_dim + 1
 
 
 def policy_obs(eps, goal, pose, t: int, horizon: int) -> np.ndarray:
@@ -81,12 +82,15 @@ class NodePool(nn.Module):
 
 class PooledObs(nn.Module):
     """The policy and critics' view of [eps, g, pose, t/T]: eps node-pooled, and g too when it is
-    E(g) (``goal_dim`` None); another goal input (G numbers) is seen as it is."""
+    E(g) (``goal_dim`` None; ``goal_extra`` numbers after it seen as they are); another goal input
+    (G numbers) is seen as it is."""
 
-    def __init__(self, latent_dim: int, n_nodes: int, pose_dim: int, goal_dim: int | None = None):
+    def __init__(self, latent_dim: int, n_nodes: int, pose_dim: int, goal_dim: int | None = None,
+                 goal_extra: int = 0):
         super().__init__()
         self.pool, self.latent_dim, self.goal_dim = NodePool(latent_dim, n_nodes), latent_dim, goal_dim
-        self.out_dim = self.pool.out_dim + (self.pool.out_dim if goal_dim is None else goal_dim) + pose_dim + 1
+        self.out_dim = self.pool.out_dim + (self.pool.out_dim + goal_extra if goal_dim is None else goal_dim) \
+            + pose_dim + 1
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         F_ = self.latent_dim
@@ -97,17 +101,20 @@ class PooledObs(nn.Module):
 
 class RewardModel(nn.Module):
     """eta(eps | g): the latent goal-oriented reward, an MLP on [eps, g] (node-pooled with ``pool``;
-    g too when it is E(g), ``goal_dim`` None)."""
+    g too when it is E(g), ``goal_dim`` None, with ``goal_extra`` numbers after it seen as they are)."""
 
-    def __init__(self, latent_dim: int, hidden: int, pool: NodePool | None = None, goal_dim: int | None = None):
+    def __init__(self, latent_dim: int, hidden: int, pool: NodePool | None = None, goal_dim: int | None = None,
+                 goal_extra: int = 0):
         super().__init__()
         self.pool = pool or nn.Identity()
-        self.goal_view = self.pool if goal_dim is None else nn.Identity()
+        self.pooled_goal, self.latent_dim = goal_dim is None, latent_dim
         seen = pool.out_dim if pool is not None else latent_dim
-        self.net = mlp(seen + (seen if goal_dim is None else goal_dim), 1, hidden)
+        self.net = mlp(seen + (seen + goal_extra if goal_dim is None else goal_dim), 1, hidden)
 
     def forward(self, eps: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([self.pool(eps), self.goal_view(goal)], -1)).squeeze(-1)  # (...,)
+        if self.pooled_goal:
+            goal = torch.cat([self.pool(goal[..., :self.latent_dim]), goal[..., self.latent_dim:]], -1)
+        return self.net(torch.cat([self.pool(eps), goal], -1)).squeeze(-1)  # (...,)
 
 
 class LatentReplayBuffer(ReplayBuffer):
@@ -207,16 +214,18 @@ class ThinkingSAC(SAC):
                  dynamics: LatentDynamics | None = None, seed: int = 0, device: str = "cpu",
                  horizon: int = 8, alpha0: float = 1.0, target_entropy: float | None = None,
                  pooled: bool = False, prior=None, think_dropout: bool = True, goal_dim: int | None = None,
-                 zero_init: bool = False, prior_weight: float = 0.0, critic_dropout: float = 0.0):
-        """``goal_dim``: the goal input's size, None for E(g) (the latent's size, pooled like eps);
+                 zero_init: bool = False, prior_weight: float = 0.0, critic_dropout: float = 0.0,
+                 goal_extra: int = 0):
+        """``goal_dim``: the goal input's size, None for E(g) (the latent's size, pooled like eps;
+        ``goal_extra``: numbers joined after it, finetune/goal_input.py);
         ``zero_init``: the actor's last layer starts at zero (mean action 0: a residual policy starts
         as its prior); ``prior_weight``: finetune.prior_weight (the actor's pull towards its prior);
         ``critic_dropout``: finetune.critic_dropout (DroQ's critics)."""
         self.variant = VARIANTS[variant]
         if self.variant.thinking and dynamics is None:
             raise ValueError(f"variant {variant!r} thinks and needs a world model")
-        obs_dim = obs_dim_of(latent_dim, pose_dim, goal_dim)
-        view = PooledObs(latent_dim, n_nodes, pose_dim, goal_dim) if pooled else None
+        obs_dim = obs_dim_of(latent_dim, pose_dim, goal_dim, goal_extra)
+        view = PooledObs(latent_dim, n_nodes, pose_dim, goal_dim, goal_extra) if pooled else None
         super().__init__(obs_dim, act_dim, hidden, lr, gamma, tau, buffer_size=1, seed=seed, device=device,
                          alpha0=alpha0, target_entropy=target_entropy, view=view, critic_dropout=critic_dropout)
         self.horizon = horizon  # T: an imagined step advances t/T by 1/T
@@ -225,12 +234,13 @@ class ThinkingSAC(SAC):
             with torch.no_grad():
                 self.actor.trunk[-1].weight.zero_(), self.actor.trunk[-1].bias.zero_()
         self.latent_dim, self.pose_dim = latent_dim, pose_dim
-        self.goal_dim = latent_dim if goal_dim is None else goal_dim
+        self.goal_dim = latent_dim + goal_extra if goal_dim is None else goal_dim
         self.H, self.lam = think_horizon, lam
         self.dynamics = dynamics if self.variant.thinking else None
         self.reward_model = self.r_optimizer = None
         if self.variant.reward_model:
-            self.reward_model = RewardModel(latent_dim, hidden, view.pool if pooled else None, goal_dim).to(self.device)
+            self.reward_model = RewardModel(latent_dim, hidden, view.pool if pooled else None, goal_dim,
+                                            goal_extra).to(self.device)
             self.r_optimizer = torch.optim.Adam(self.reward_model.parameters(), lr=lr)
         self.imagined_steps = 0
         self.prior = prior  # finetune/prior.py: the policy's action -> the env's (None: the same)

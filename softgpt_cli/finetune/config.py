@@ -79,6 +79,12 @@ class FinetuneConfig(SACConfig):
     reference "prior"), or "actions" (closed loop: the next action as the action reader reads it from
     E(g) against the state's latent at every step, real or imagined, fitted on the training goals' own
     paths, finetune/action_reader.py: for goals made by actions; needs goal_input = "embedding")."""
+    action_input: str = "embedding"
+    """What the action reader of prior "actions" reads the next action from (finetune/action_reader.py):
+    "embedding" (E(g) against the state's latent, the tool pose and the step) or "program+embedding"
+    (the same with the goal reader's program at that step: the goal input becomes E(g) joined with the
+    read program's parameters, fitted on the run's training goals as goal_input "reader" is). Chosen by
+    benchmarks/closed_loop_probe.py (docs/results/anygoal/)."""
     residual_init: str = "zero"
     """How the actor's last layer starts: "random" (PyTorch's init, as SAC does) or "zero" (the policy's
     mean action starts at 0, so a residual policy starts as its prior, as residual RL does: Johannink
@@ -147,6 +153,12 @@ class FinetuneConfig(SACConfig):
         if self.prior == "actions" and (self.goal_input != "embedding" or self.residual <= 0):
             raise UserError("finetune.prior = 'actions' reads the next action from E(g) against the state's "
                             "latent: it needs finetune.goal_input = 'embedding' and a finetune.residual above 0")
+        if self.action_input not in ("embedding", "program+embedding"):
+            raise UserError(f"finetune.action_input must be 'embedding' or 'program+embedding', "
+                            f"got {self.action_input!r}")
+        if self.action_input != "embedding" and self.prior != "actions":
+            raise UserError("finetune.action_input is what the action reader reads: it needs finetune.prior = "
+                            "'actions'")
         if self.prior == "reader" and (self.goal_input != "reader" or self.relabel > 0):
             raise UserError("finetune.prior = 'reader' reads the program from the goal input: it needs "
                             "finetune.goal_input = 'reader' and no relabelling (finetune.relabel = 0: a relabelled "

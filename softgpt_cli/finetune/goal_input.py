@@ -121,11 +121,15 @@ class GoalInput:
     ``kind`` "embedding" encodes the goal's surface cloud with ``perceive`` (E(g)); "reader" reads
     the goal's program parameters from its ``reader_input`` features with a fitted
     ``finetune.reader.Probe`` and gives them scaled to [-1, 1] over their ranges (``ranges``); the
-    others are :func:`goal_features`. :meth:`record` and :meth:`from_record` keep it as arrays.
+    others are :func:`goal_features`. ``joined`` (a "reader" GoalInput, with "embedding") appends the
+    read parameters to E(g): the action reader's "program+embedding" input (finetune/action_reader.py),
+    ``extra`` numbers after E(g) that the networks see as they are. :meth:`record` and
+    :meth:`from_record` keep it as arrays.
     """
 
     def __init__(self, kind: str, cells: int, grid: int, perceive=None, surface=None, reader=None,
-                 reader_input: str = "moments", ranges: dict | None = None, reader_info: dict | None = None):
+                 reader_input: str = "moments", ranges: dict | None = None, reader_info: dict | None = None,
+                 joined: "GoalInput | None" = None):
         if kind not in GOAL_INPUTS + ("reader",):
             raise UserError(f"finetune.goal_input must be one of {', '.join(GOAL_INPUTS + ('reader',))}, got {kind!r}")
         self.kind, self.cells, self.grid = kind, int(cells), int(grid)
@@ -136,6 +140,9 @@ class GoalInput:
             self.dim = len(self.ranges)
         else:
             self.dim = feature_dim(kind, self.cells, perceive.latent_dim if perceive is not None else 0)
+        self.joined = joined
+        self.extra = 0 if joined is None else joined.dim
+        self.dim += self.extra
 
     @property
     def is_embedding(self) -> bool:
@@ -146,6 +153,8 @@ class GoalInput:
         return goal_features(self.reader_input, goal, start, self.grid, self.cells)
 
     def __call__(self, goal: np.ndarray, start: np.ndarray) -> np.ndarray:
+        if self.joined is not None:
+            return np.concatenate([self.perceive(self.surface(goal))["eps"], self.joined(goal, start)])
         if self.kind == "embedding":
             return self.perceive(self.surface(goal))["eps"]
         if self.kind == "reader":
@@ -157,14 +166,16 @@ class GoalInput:
     def record(self) -> dict:
         return {"kind": self.kind, "cells": self.cells, "grid": self.grid, "reader_input": self.reader_input,
                 "ranges": {k: list(v) for k, v in self.ranges.items()}, "reader_info": self.reader_info,
-                "reader": None if self.reader is None else self.reader.state_dict()}
+                "reader": None if self.reader is None else self.reader.state_dict(),
+                "joined": None if self.joined is None else self.joined.record()}
 
     @classmethod
     def from_record(cls, d: dict, perceive=None, surface=None) -> "GoalInput":
         from softgpt_cli.finetune.reader import Probe
         reader = None if d.get("reader") is None else Probe.from_state(d["reader"])
+        joined = None if d.get("joined") is None else cls.from_record(d["joined"], perceive, surface)
         return cls(d["kind"], d["cells"], d["grid"], perceive, surface, reader, d.get("reader_input", "moments"),
-                   {k: tuple(v) for k, v in d.get("ranges", {}).items()}, d.get("reader_info"))
+                   {k: tuple(v) for k, v in d.get("ranges", {}).items()}, d.get("reader_info"), joined)
 
 
 def goal_surface(sim):
@@ -174,23 +185,30 @@ def goal_surface(sim):
     return functools.partial(goal_cloud, sim_cfg=sim)
 
 
+def reads_program(ft) -> bool:
+    """Whether ``ft`` (a FinetuneConfig) fits the goal reader: as the goal input, or joined to E(g) for
+    the action reader (finetune.action_input = "program+embedding")."""
+    return ft.goal_input == "reader" or (ft.prior == "actions" and ft.action_input == "program+embedding")
+
+
 def check_training_goals(ft, n: int) -> None:
-    """One UserError where the goal reader (``ft.goal_input`` = "reader") would be fitted on fewer
+    """One UserError where the goal reader (:func:`reads_program`) would be fitted on fewer
     training goals (``n``) than its cross-validation needs."""
     from softgpt_cli.finetune.reader import FOLDS
-    if ft.goal_input == "reader" and n < 2 * FOLDS:
-        raise UserError(f"finetune.goal_input = 'reader' is fitted on the run's training goals, which are {n}; "
+    if reads_program(ft) and n < 2 * FOLDS:
+        key = "goal_input = 'reader'" if ft.goal_input == "reader" else "action_input = 'program+embedding'"
+        raise UserError(f"finetune.{key} fits the goal reader on the run's training goals, which are {n}; "
                         f"make a bank with at least {2 * FOLDS} (goals.train), or set finetune.goal_input = "
                         f"'embedding' and finetune.prior = 'default'")
 
 
 def make_goal_input(ft, task: str, sim, train_goals: list, perceive, seed: int) -> GoalInput:
-    """The goal input ``ft`` (a FinetuneConfig) asks for; "reader" is fitted on ``train_goals``
-    (the run's training goals: their features against their own starts, and their parameters)."""
+    """The goal input ``ft`` (a FinetuneConfig) asks for; the goal reader ("reader", or joined to E(g)
+    with finetune.action_input = "program+embedding") is fitted on ``train_goals`` (the run's training
+    goals: their features against their own starts, and their parameters)."""
     surface = goal_surface(sim)
-    kind = ft.goal_input
-    if kind != "reader":
-        return GoalInput(kind, ft.goal_cells, sim.grid, perceive, surface)
+    if not reads_program(ft):
+        return GoalInput(ft.goal_input, ft.goal_cells, sim.grid, perceive, surface)
     from softgpt_cli.finetune.reader import fit_reader
     from softgpt_cli.sim.programs import PARAM_RANGES
     from softgpt_cli.world import get_task
@@ -202,4 +220,6 @@ def make_goal_input(ft, task: str, sim, train_goals: list, perceive, seed: int) 
     Y = np.array([[g.params[k] for k in ranges] for g in goals])
     gi.reader, found = fit_reader(X, Y, seed)
     gi.reader_info = {"goals": len(goals), "chosen": gi.reader.kind, **found}
-    return gi
+    if ft.goal_input == "reader":
+        return gi
+    return GoalInput("embedding", ft.goal_cells, sim.grid, perceive, surface, joined=gi)

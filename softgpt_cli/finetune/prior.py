@@ -24,6 +24,28 @@ import numpy as np
 from softgpt_cli.errors import UserError
 
 
+def program_affine(task: str, sim_cfg, T: int):
+    """The task's program as an affine function of its parameters p (sim.programs.PARAM_RANGES):
+    (keys, lo (P,), hi (P,), base (T + 1, A), J (P, T + 1, A)), its table being base + sum_k p_k J_k;
+    J is None where the program is not affine at these settings (checked at the corners: an action
+    scale that splits a step)."""
+    from softgpt_cli.sim.programs import PARAM_RANGES, program_table
+    from softgpt_cli.world import get_task
+    name = get_task(task).name
+    keys = list(PARAM_RANGES[name])
+    lo = np.array([PARAM_RANGES[name][k][0] for k in keys], np.float32)
+    hi = np.array([PARAM_RANGES[name][k][1] for k in keys], np.float32)
+
+    def table(p):
+        return program_table(name, sim_cfg, dict(zip(keys, map(float, p))), rows=T + 1)
+    base = table(np.zeros(len(keys)))
+    J = np.stack([table(np.eye(len(keys))[k]) - base for k in range(len(keys))])  # (P, T+1, A)
+    for p in (lo, hi, (lo + hi) / 2):
+        if not np.allclose(table(p), base + np.tensordot(p, J, 1), atol=1e-5):
+            return keys, lo, hi, base.astype(np.float32), None
+    return keys, lo, hi, base.astype(np.float32), J.astype(np.float32)
+
+
 class ActionPrior:
     """``env_action(t, a)`` (numpy) and ``env_action_t(time, a)`` (torch, time = t/T) of a policy action."""
 
@@ -55,23 +77,10 @@ class ActionPrior:
         return self.program == "actions" and self.scale > 0
 
     def _reader_program(self, task: str, sim_cfg) -> None:
-        """base + J p: the program's table as an affine function of its parameters (checked at the corners)."""
-        from softgpt_cli.sim.programs import PARAM_RANGES, program_table
-        from softgpt_cli.world import get_task
-        name = get_task(task).name
-        self.keys = list(PARAM_RANGES[name])
-        self.lo = np.array([PARAM_RANGES[name][k][0] for k in self.keys], np.float32)
-        self.hi = np.array([PARAM_RANGES[name][k][1] for k in self.keys], np.float32)
-
-        def table(p):
-            return program_table(name, sim_cfg, dict(zip(self.keys, map(float, p))), rows=self.T + 1)
-        base = table(np.zeros(len(self.keys)))
-        J = np.stack([table(np.eye(len(self.keys))[k]) - base for k in range(len(self.keys))])  # (P, T+1, A)
-        for p in (self.lo, self.hi, (self.lo + self.hi) / 2):
-            if not np.allclose(table(p), base + np.tensordot(p, J, 1), atol=1e-5):
-                raise UserError(f"finetune.prior = 'reader' needs the {name} program to take one action per step "
-                                f"at these sim settings (its action scales split some steps); use prior 'default'")
-        self.table, self.J = base.astype(np.float32), J.astype(np.float32)
+        self.keys, self.lo, self.hi, self.table, self.J = program_affine(task, sim_cfg, self.T)
+        if self.J is None:
+            raise UserError(f"finetune.prior = 'reader' needs the {task} program to take one action per step "
+                            f"at these sim settings (its action scales split some steps); use prior 'default'")
 
     def params(self, goal: np.ndarray) -> np.ndarray:
         """The program parameters (P,) a reader goal input g in [-1, 1] stands for."""
