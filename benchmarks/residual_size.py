@@ -22,11 +22,11 @@ def residual_size(path: Path) -> dict:
     import numpy as np
     import torch
 
-    from softgpt_cli.finetune.policy import load_policy, read_checkpoint
-    ck = read_checkpoint(path)
+    from softgpt_cli.finetune.policy import Policy, read_checkpoint
+    ck = read_checkpoint(path)  # read once: the policy and its buffer
     buf = ck["agent"]["buffer"]
     obs = torch.as_tensor(np.asarray(buf["obs"])[: int(buf["size"])], dtype=torch.float32)
-    policy = load_policy(path)
+    policy = Policy(ck)
     with torch.no_grad():
         mean = policy.actor.sample(obs)[2].abs()
     ft = ck["recipe"]["finetune"]

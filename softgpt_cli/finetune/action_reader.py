@@ -38,8 +38,8 @@ def pooled(eps: np.ndarray, K: int) -> np.ndarray:
 def read_step(program: dict, q: np.ndarray, t: int) -> np.ndarray:
     """The read program's action at step t (A,) for its parameters q in [-1, 1] (``program``: from
     :func:`program_record`)."""
-    p = program["lo"] + (np.asarray(q, np.float64) + 1) / 2 * (program["hi"] - program["lo"])
-    return program["base"][t] + np.tensordot(p, program["J"][:, t], 1)
+    from softgpt_cli.finetune.prior import program_rows
+    return program_rows(program["lo"], program["hi"], program["base"], program["J"], np.asarray(q, np.float64), t)
 
 
 def features(eps: np.ndarray, goal: np.ndarray, pose: np.ndarray, t: int, T: int, K: int,
@@ -68,8 +68,8 @@ def features_t(eps, goal, pose, time, T: int, K: int, program: dict | None = Non
     step = torch.nn.functional.one_hot(idx, T).to(eps.dtype)
     parts = [pool(goal[:, :F]) - pool(eps)]
     if program is not None:
-        p = program["lo"] + (goal[:, F:] + 1) / 2 * (program["hi"] - program["lo"])  # (B, P)
-        parts.append(program["base"][idx] + torch.einsum("bp,pba->ba", p, program["J"][:, idx]))
+        from softgpt_cli.finetune.prior import program_rows
+        parts.append(program_rows(program["lo"], program["hi"], program["base"], program["J"], goal[:, F:], idx))
     return torch.cat(parts + [step, pose], 1)
 
 

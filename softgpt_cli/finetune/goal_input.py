@@ -152,9 +152,17 @@ class GoalInput:
         """The reader's input features of a goal against its start."""
         return goal_features(self.reader_input, goal, start, self.grid, self.cells)
 
+    @property
+    def layout(self) -> tuple[int | None, int]:
+        """(goal_dim, goal_extra) as the networks take them (finetune/agent.py): goal_dim None for E(g),
+        which they pool like eps, with ``extra`` numbers after it; else all ``dim`` numbers as they are."""
+        return (None if self.is_embedding else self.dim), self.extra
+
     def __call__(self, goal: np.ndarray, start: np.ndarray) -> np.ndarray:
-        if self.joined is not None:
-            return np.concatenate([self.perceive(self.surface(goal))["eps"], self.joined(goal, start)])
+        out = self._own(goal, start)
+        return out if self.joined is None else np.concatenate([out, self.joined(goal, start)])
+
+    def _own(self, goal: np.ndarray, start: np.ndarray) -> np.ndarray:
         if self.kind == "embedding":
             return self.perceive(self.surface(goal))["eps"]
         if self.kind == "reader":
@@ -188,7 +196,7 @@ def goal_surface(sim):
 def reads_program(ft) -> bool:
     """Whether ``ft`` (a FinetuneConfig) fits the goal reader: as the goal input, or joined to E(g) for
     the action reader (finetune.action_input = "program+embedding")."""
-    return ft.goal_input == "reader" or (ft.prior == "actions" and ft.action_input == "program+embedding")
+    return ft.goal_input == "reader" or ft.action_input == "program+embedding"  # the latter only with prior "actions"
 
 
 def check_training_goals(ft, n: int) -> None:

@@ -52,7 +52,7 @@ class Policy:
             self.goal_input = GoalInput.from_record(ck["goal_input"], self.perceive, goal_surface(self.sim))
         else:  # a checkpoint from before finetune.goal_input: E(g)
             self.goal_input = GoalInput("embedding", 1, self.sim.grid, self.perceive, goal_surface(self.sim))
-        goal_dim, extra = None if self.goal_input.is_embedding else self.goal_input.dim, self.goal_input.extra
+        goal_dim, extra = self.goal_input.layout
         view = PooledObs(latent, self.perceive.n_nodes, tool.pose_dim, goal_dim, extra) if pooled else None
         self.actor = Actor(obs_dim_of(latent, tool.pose_dim, goal_dim, extra), tool.action_dim,
                            self.recipe.finetune.hidden, view).to(device)

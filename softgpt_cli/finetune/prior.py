@@ -46,6 +46,14 @@ def program_affine(task: str, sim_cfg, T: int):
     return keys, lo, hi, base.astype(np.float32), J.astype(np.float32)
 
 
+def program_rows(lo, hi, base, J, q, idx):
+    """Rows ``idx`` of the program's table for parameters q in [-1, 1] over [lo, hi] (:func:`program_affine`'s
+    arrays), in numpy or torch alike: base[idx] + sum_k p_k J_k[idx], p = lo + (q + 1) / 2 (hi - lo).
+    q (P,) with an int or a slice, or a batch q (B, P) with idx (B,)."""
+    p = lo + (q + 1) / 2 * (hi - lo)
+    return base[idx] + (p[..., :, None] * J[:, idx].swapaxes(0, -2)).sum(-2)
+
+
 class ActionPrior:
     """``env_action(t, a)`` (numpy) and ``env_action_t(time, a)`` (torch, time = t/T) of a policy action."""
 
@@ -61,7 +69,7 @@ class ActionPrior:
                 raise UserError(f"finetune.residual puts the policy on the task's default program, but {e}; "
                                 f"or set finetune.residual=0 (the paper's policy)") from None
         self.table = table
-        self.J = None  # reader prior: table(g) = table + sum_k p_k(g) J_k
+        self.J = self.lo = self.hi = None  # reader prior: table(g) = table + sum_k p_k(g) J_k, p in [lo, hi]
         self.reader = None  # actions prior: the action reader (finetune/action_reader.py), attached once fitted
         if self.program == "reader" and self.scale > 0:
             self._reader_program(task, sim_cfg)
@@ -82,15 +90,12 @@ class ActionPrior:
             raise UserError(f"finetune.prior = 'reader' needs the {task} program to take one action per step "
                             f"at these sim settings (its action scales split some steps); use prior 'default'")
 
-    def params(self, goal: np.ndarray) -> np.ndarray:
-        """The program parameters (P,) a reader goal input g in [-1, 1] stands for."""
-        return self.lo + (np.asarray(goal, np.float32)[..., :len(self.keys)] + 1) / 2 * (self.hi - self.lo)
-
     def table_for(self, goal=None) -> np.ndarray:
         """(T + 1, A) the program under the residual, for the episode's goal input (the reader prior's)."""
         if self.J is None:
             return self.table
-        return self.table + np.tensordot(self.params(goal), self.J, 1)
+        q = np.asarray(goal, np.float32)[:len(self.keys)]
+        return program_rows(self.lo, self.hi, self.table, self.J, q, slice(None))
 
     def env_action(self, t: int, a: np.ndarray, goal=None, eps=None, pose=None) -> np.ndarray:
         """The env's action at step t for the policy's action a (A,) (``goal``: the episode's goal input;
@@ -112,15 +117,11 @@ class ActionPrior:
             inside = (time < 1 - 0.5 / self.T).to(a.dtype)  # no base after the episode's last step
             return (self.reader.torch(eps, goal, pose, time) * inside + self.scale * a).clamp(-1, 1)
         if a.device not in self._torch:
-            self._torch[a.device] = (torch.as_tensor(self.table, device=a.device),
-                                     None if self.J is None else torch.as_tensor(self.J, device=a.device))
-        table, J = self._torch[a.device]
+            self._torch[a.device] = [None if x is None else torch.as_tensor(x, device=a.device)
+                                     for x in (self.table, self.J, self.lo, self.hi)]
+        table, J, lo, hi = self._torch[a.device]
         idx = (time.squeeze(-1) * self.T).round().long().clamp(0, self.T)
-        base = table[idx]  # (B, A)
-        if J is not None:
-            lo, hi = (torch.as_tensor(x, device=a.device) for x in (self.lo, self.hi))
-            p = lo + (goal[..., :len(self.keys)] + 1) / 2 * (hi - lo)  # (B, P)
-            base = base + torch.einsum("bp,bpa->ba", p, J[:, idx].transpose(0, 1))
+        base = table[idx] if J is None else program_rows(lo, hi, table, J, goal[..., :len(self.keys)], idx)
         return (base + self.scale * a).clamp(-1, 1)
 
     def project(self, program: list[np.ndarray], goal=None) -> tuple[np.ndarray, np.ndarray]:

@@ -202,9 +202,9 @@ class Finetuner:
                                  alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim,
                                  pooled=ft.policy_input == "pooled", prior=self.prior,
                                  think_dropout=ft.think_dropout,
-                                 goal_dim=None if self.goal_input.is_embedding else self.goal_input.dim,
+                                 goal_dim=self.goal_input.layout[0], goal_extra=self.goal_input.layout[1],
                                  zero_init=ft.residual_init == "zero", prior_weight=ft.prior_weight,
-                                 critic_dropout=ft.critic_dropout, goal_extra=self.goal_input.extra)
+                                 critic_dropout=ft.critic_dropout)
         self.demos = demos  # finetune.demos's demonstrations (demos/record.py read_demos), or None
         self.demo_record = {}  # what seeding with them gave (finetune/demos.py), kept in the checkpoint
         self.relabeller, self.relabel_credit = None, 0.0
@@ -249,7 +249,7 @@ class Finetuner:
         t0 = time.perf_counter()
         self.prior.reader = fit_action_reader(self.task, self.recipe.sim, list(self.goals.values()), self.scenes,
                                               self.perceive, self.goal_embedding, self.seed,
-                                              program=self.recipe.finetune.action_input == "program+embedding")
+                                              program=self.goal_input.joined is not None)
         fit = self.prior.reader.fit
         log(f"action reader fitted on {fit['goals']} training goals' paths ({fit['rows']} steps, "
             f"{time.perf_counter() - t0:.0f} s): cross-validated R^2 "
