@@ -36,9 +36,9 @@ def test_the_front_page_and_package_readmes_stay_short():
 
 def test_the_readme_states_the_paper_table_the_committed_report_has():
     """The README's "paper against here" table is the study report's, as built from the committed parts
-    (issue #28 item 6; since issue #35 the second study's): rebuild the report with
-    `softgpt run recipes/cpu-study-2.toml --report` and copy it."""
-    report = (ROOT / "docs/results/cpu-study-2/report.md").read_text()
+    (issue #28 item 6; since issue #45 the third study's, on goals no program made): rebuild the report
+    and copy it with `bash scripts/paper-table.sh`."""
+    report = (ROOT / "docs/results/cpu-study-3/report.md").read_text()
     start = report.index("| the paper | measured here | holds? |")
     table = report[start:report.index("\n\n", start)]
     assert table in (ROOT / "README.md").read_text()
