@@ -256,3 +256,21 @@ def test_action_input_is_refused_without_the_actions_prior(inputs, tmp_path):
     assert res.exit_code == 2 and "'embedding' or 'program+embedding'" in res.output
     res = _finetune(inputs, tmp_path / "p.pt", "--set", "finetune.action_input=program+embedding")  # 3 goals
     assert res.exit_code == 2 and "at least 10" in res.output and not (tmp_path / "p.pt").exists()
+
+
+def test_full_thinks_through_the_joined_reader(inputs, tmp_path):
+    """cpu-study-4's policy at test size: variant full on the joined reader (prior_weight 4) imagines steps,
+    whose actions are the joined prior's in torch plus the residual, and logs what thinking measured."""
+    sets = (*SETS, "goals.train=10", "finetune.action_input=program+embedding", "finetune.prior_weight=4")
+    model, skel, _ = inputs
+    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", tmp_path / "goals", "--quiet",
+                  *set_options(sets))
+    assert res.exit_code == 0, res.output
+    out = tmp_path / "full.pt"
+    res = run_cli("finetune", "--task", "cutting", "--model", model, "--skeleton-model", skel, "--goals",
+                  tmp_path / "goals" / "cutting.h5", "-o", out, "--quiet", "--variant", "full", "--episodes", "3",
+                  *set_options(sets), "--set", "finetune.learning_starts=8", "--set", "finetune.softgpt_every=1")
+    assert res.exit_code == 0, res.output
+    rows = [json.loads(line) for line in (tmp_path / "full.log.jsonl").read_text().splitlines()]
+    assert rows[-1]["imagined_steps"] > 0
+    assert rows[-1]["think/starts"] > 0 and np.isfinite(rows[-1]["think/imagined_sum"])
