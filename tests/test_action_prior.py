@@ -27,6 +27,19 @@ def inputs(tmp_path_factory):
     return model, skel, d / "goals" / "cutting.h5"
 
 
+JOINED = (*SETS, "goals.train=10", "finetune.action_input=program+embedding")  # the goal reader needs 10
+
+
+@pytest.fixture(scope="module")
+def joined_inputs(inputs, tmp_path_factory):
+    """The tiny models, and a bank with enough training goals for the joined reader's goal reader."""
+    d = tmp_path_factory.mktemp("joined")
+    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", d / "goals", "--quiet",
+                  *set_options(JOINED))
+    assert res.exit_code == 0, res.output
+    return inputs[0], inputs[1], d / "goals" / "cutting.h5"
+
+
 def _finetune(inputs, out, *extra):
     model, skel, bank = inputs
     return run_cli("finetune", "--task", "cutting", "--model", model, "--skeleton-model", skel, "--goals", bank,
@@ -72,17 +85,13 @@ def test_the_actions_prior_needs_the_goal_embedding(inputs, tmp_path):
     assert res.exit_code == 2 and "finetune.prior = 'actions'" in res.output
 
 
-def test_references_of_a_closed_loop_recipe_include_the_read_program(tmp_path):
+def test_references_of_a_closed_loop_recipe_include_the_read_program(joined_inputs, tmp_path):
     """Beside a closed-loop prior, the open-loop program the goal reader reads is a reference ("program")."""
-    sets = set_options((*SETS, "goals.train=10"))
-    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", tmp_path / "goals", "--quiet",
-                  *sets)
-    assert res.exit_code == 0, res.output
     from softgpt_cli.config import load_recipe
     from softgpt_cli.evaluate.run import evaluate
     recipe = load_recipe(None, (*SETS, "goals.train=10", "evaluate.episodes=2"))
     evaluate("cutting", None, tmp_path / "eval", recipe, 0, "cpu", references=True,
-             goals=tmp_path / "goals" / "cutting.h5")
+             goals=joined_inputs[2])
     results = json.loads((tmp_path / "eval" / "cutting.json").read_text())["results"]
     assert {"program", "oracle", "default", "random", "ceiling"} == set(results)
     assert results["program"]["per_episode"] != results["default"]["per_episode"]  # it reads each goal
@@ -207,7 +216,8 @@ def test_the_joined_readers_numpy_and_torch_features_agree_and_carry_the_read_pr
         assert np.allclose(got, want, atol=1e-4)
 
 
-def test_a_policy_on_the_joined_reader_sees_e_g_and_the_read_parameters_and_acts_as_its_prior(tmp_path):
+def test_a_policy_on_the_joined_reader_sees_e_g_and_the_read_parameters_and_acts_as_its_prior(joined_inputs,
+                                                                                                tmp_path):
     """finetune with action_input = "program+embedding": the goal input is E(g) joined with the goal reader's
     parameters (fitted on the training goals, as the reference "program" reads them), the action reader
     reads that program at every step, and before any update the policy acts exactly as that prior."""
@@ -215,14 +225,10 @@ def test_a_policy_on_the_joined_reader_sees_e_g_and_the_read_parameters_and_acts
 
     from softgpt_cli.finetune.action_reader import read_step
     from softgpt_cli.finetune.policy import load_policy
-    sets = (*SETS, "goals.train=10", "finetune.action_input=program+embedding")
-    model, skel, _ = finetune_inputs(tmp_path, SETS)
-    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", tmp_path / "goals", "--quiet",
-                  *set_options(sets))
-    assert res.exit_code == 0, res.output
-    bank, out = tmp_path / "goals" / "cutting.h5", tmp_path / "policy.pt"
+    model, skel, bank = joined_inputs
+    out = tmp_path / "policy.pt"
     res = run_cli("finetune", "--task", "cutting", "--model", model, "--skeleton-model", skel, "--goals", bank,
-                  "-o", out, "--quiet", "--variant", "sac", "--episodes", "2", *set_options(sets),
+                  "-o", out, "--quiet", "--variant", "sac", "--episodes", "2", *set_options(JOINED),
                   "--set", "finetune.learning_starts=100")
     assert res.exit_code == 0, res.output
     ck = torch.load(out, weights_only=True)
@@ -231,7 +237,7 @@ def test_a_policy_on_the_joined_reader_sees_e_g_and_the_read_parameters_and_acts
     from softgpt_cli.config import load_recipe
     from softgpt_cli.evaluate.references import reader_prior
     from softgpt_cli.sim.goals import read_bank
-    recipe = load_recipe(None, sets)
+    recipe = load_recipe(None, JOINED)
     goals = read_bank(bank, "cutting", recipe.sim)
     read, vector = reader_prior("cutting", recipe, goals, 0)
     F = policy.perceive.latent_dim
@@ -242,7 +248,7 @@ def test_a_policy_on_the_joined_reader_sees_e_g_and_the_read_parameters_and_acts
             assert np.allclose(read_step(policy.prior.reader.program, v[F:], t), read.table_for(vector(g))[t],
                                atol=1e-5)
     res = run_cli("evaluate", "--task", "cutting", "--policy", out, "--episodes", "2", "-o", tmp_path / "eval",
-                  "--quiet", *set_options(sets))
+                  "--quiet", *set_options(JOINED))
     assert res.exit_code == 0, res.output
     results = json.loads((tmp_path / "eval" / "cutting.json").read_text())["results"]
     assert results["policy"]["per_episode"] == results["prior"]["per_episode"]
@@ -258,18 +264,14 @@ def test_action_input_is_refused_without_the_actions_prior(inputs, tmp_path):
     assert res.exit_code == 2 and "at least 10" in res.output and not (tmp_path / "p.pt").exists()
 
 
-def test_full_thinks_through_the_joined_reader(inputs, tmp_path):
+def test_full_thinks_through_the_joined_reader(joined_inputs, tmp_path):
     """cpu-study-4's policy at test size: variant full on the joined reader (prior_weight 4) imagines steps,
     whose actions are the joined prior's in torch plus the residual, and logs what thinking measured."""
-    sets = (*SETS, "goals.train=10", "finetune.action_input=program+embedding", "finetune.prior_weight=4")
-    model, skel, _ = inputs
-    res = run_cli("make-goals", "--task", "cutting", "--source", "perturbed", "-o", tmp_path / "goals", "--quiet",
-                  *set_options(sets))
-    assert res.exit_code == 0, res.output
-    out = tmp_path / "full.pt"
-    res = run_cli("finetune", "--task", "cutting", "--model", model, "--skeleton-model", skel, "--goals",
-                  tmp_path / "goals" / "cutting.h5", "-o", out, "--quiet", "--variant", "full", "--episodes", "3",
-                  *set_options(sets), "--set", "finetune.learning_starts=8", "--set", "finetune.softgpt_every=1")
+    model, skel, bank = joined_inputs
+    res = run_cli("finetune", "--task", "cutting", "--model", model, "--skeleton-model", skel, "--goals", bank,
+                  "-o", tmp_path / "full.pt", "--quiet", "--variant", "full", "--episodes", "3",
+                  *set_options(JOINED), "--set", "finetune.prior_weight=4", "--set", "finetune.learning_starts=8",
+                  "--set", "finetune.softgpt_every=1")
     assert res.exit_code == 0, res.output
     rows = [json.loads(line) for line in (tmp_path / "full.log.jsonl").read_text().splitlines()]
     assert rows[-1]["imagined_steps"] > 0

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from softgpt_cli.finetune.prior import program_rows
 from softgpt_cli.finetune.reader import Probe, fit_reader
 
 
@@ -38,7 +39,6 @@ def pooled(eps: np.ndarray, K: int) -> np.ndarray:
 def read_step(program: dict, q: np.ndarray, t: int) -> np.ndarray:
     """The read program's action at step t (A,) for its parameters q in [-1, 1] (``program``: from
     :func:`program_record`)."""
-    from softgpt_cli.finetune.prior import program_rows
     return program_rows(program["lo"], program["hi"], program["base"], program["J"], np.asarray(q, np.float64), t)
 
 
@@ -68,7 +68,6 @@ def features_t(eps, goal, pose, time, T: int, K: int, program: dict | None = Non
     step = torch.nn.functional.one_hot(idx, T).to(eps.dtype)
     parts = [pool(goal[:, :F]) - pool(eps)]
     if program is not None:
-        from softgpt_cli.finetune.prior import program_rows
         parts.append(program_rows(program["lo"], program["hi"], program["base"], program["J"], goal[:, F:], idx))
     return torch.cat(parts + [step, pose], 1)
 

@@ -196,13 +196,14 @@ class Finetuner:
             params = [p for p in self.world_model.parameters() if p.requires_grad]
             self.wm_optimizer = torch.optim.Adam(params, lr=ft.softgpt_lr)
             dynamics = SoftGPTDynamics(self.world_model, self.tool, pose_fn(self.scenes))
+        goal_dim, goal_extra = self.goal_input.layout
         self.agent = ThinkingSAC(self.perceive.latent_dim, spec.pose_dim, spec.action_dim, self.perceive.n_nodes,
                                  variant, ft.hidden, ft.lr, ft.gamma, ft.tau, ft.buffer_size, ft.think_horizon,
                                  ft.lam, dynamics, seed=seed, device=device, horizon=recipe.sim.horizon,
                                  alpha0=ft.alpha0, target_entropy=ft.target_entropy * spec.action_dim,
                                  pooled=ft.policy_input == "pooled", prior=self.prior,
                                  think_dropout=ft.think_dropout,
-                                 goal_dim=self.goal_input.layout[0], goal_extra=self.goal_input.layout[1],
+                                 goal_dim=goal_dim, goal_extra=goal_extra,
                                  zero_init=ft.residual_init == "zero", prior_weight=ft.prior_weight,
                                  critic_dropout=ft.critic_dropout)
         self.demos = demos  # finetune.demos's demonstrations (demos/record.py read_demos), or None
