@@ -2,16 +2,19 @@
 # The solver against sampling at equal cost (issue #46 item 5), on cpu-study-3's perturbed goals (bank
 # seed 0, the first N test goals per task): Adam through the twin and CEM on the simulator at the
 # same simulated episodes per goal, and CEM at the issue's 32 x 4. Resumable (softgpt solve keeps
-# each goal's solution); results copied to docs/results/solve/perturbed/. Usage:
-#   bash scripts/solve-study.sh [N=4] [TASKS="rolling cutting gathering shaping"]
+# each goal's solution); results copied to docs/results/solve/perturbed/. Last, CEM 32 x 4 from the goal
+# reader's program at the narrower spread (solve.noise 0.1) that won on program goals. Usage:
+#   [RUNS="adam24 cem24 cem128 cem128-reader-noise0.1"] bash scripts/solve-study.sh [N=4] [TASKS="rolling ..."]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 N=${1:-4}
 TASKS=${TASKS:-rolling cutting gathering shaping}
+RUNS=${RUNS:-adam24 cem24 cem128 cem128-reader-noise0.1}
 S=.venv/bin/softgpt
 R=recipes/cpu-study-3.toml
 run() {  # NAME then --set options
   local name=$1; shift
+  case " $RUNS " in *" $name "*) ;; *) return 0 ;; esac
   for t in $TASKS; do
     bank=runs/cpu-study-3/goals/$t/seed0.h5
     [ -f "$bank" ] || $S run $R --only "$t/references/0" -o runs/cpu-study-3 --quiet
@@ -23,3 +26,5 @@ run() {  # NAME then --set options
 run adam24 --set solve.method=adam --set solve.iterations=24 --set solve.lr=0.1
 run cem24 --set solve.method=cem --set solve.iterations=3 --set solve.samples=8 --set solve.elites=3
 run cem128 --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 --set solve.elites=8
+run cem128-reader-noise0.1 --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 --set solve.elites=8 \
+  --init reader --set solve.noise=0.1

@@ -132,6 +132,11 @@ def test_parts_are_kept_and_a_fresh_run_folder_runs_only_the_missing_ones(run_di
     assert "stage explore" not in res.stderr  # run.data = false: no data stages
     part = json.loads((sac / "part.json").read_text())
     assert part["stage_seconds"]["finetune/rolling/sac/seed0"] > 0 and part["git_commit"] is not None
+    res = softgpt("run", str(TINY), "-o", str(tmp_path / "a"), *sets, "--check")  # runs nothing
+    assert res.returncode == 0 and "stage " not in res.stderr, res.stderr
+    assert "rolling/sac/seed0\tcommitted" in res.stdout and "rolling/full/seed0\tmissing" in res.stdout
+    res = softgpt("run", str(TINY), "-o", str(tmp_path / "a"), *sets, "--set", "finetune.think_gate=true", "--check")
+    assert res.returncode == 0 and "rolling/sac/seed0\tstale" in res.stdout, res.stderr
     res = softgpt("run", str(TINY), "-o", str(tmp_path / "b"), *sets, "--set", "run.planner=true")
     assert res.returncode == 0, res.stderr
     assert "rolling/sac/seed0: committed part" in res.stderr and "stage finetune/rolling/sac" not in res.stderr

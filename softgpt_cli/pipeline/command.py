@@ -16,8 +16,11 @@ from softgpt_cli.errors import UserError
                    "report waits for a run without --only [default: every part].")
 @click.option("--report", "report_only", is_flag=True,
               help="Run nothing: write the report from the parts committed in run.parts [default: off].")
+@click.option("--check", "check_only", is_flag=True,
+              help="Run nothing: list each part as committed, stale (made with other settings: a run makes it "
+                   "again) or missing in run.parts [default: off].")
 @stage_options(output_help="Run folder [default: runs/RECIPE_NAME].", recipe_option=False, resume_option=False)
-def run(recipe_path, only, report_only, args):
+def run(recipe_path, only, report_only, check_only, args):
     """Explore -> skeletonise -> pretrain -> finetune -> evaluate -> report.md.
 
     Each stage is skipped when its output exists and was made from the same inputs
@@ -31,5 +34,14 @@ def run(recipe_path, only, report_only, args):
     from softgpt_cli.pipeline.run import Pipeline
 
     run_dir = args.output or Path("runs") / recipe.name
+    if check_only:
+        if report_only:
+            raise UserError("give --check or --report, not both")
+        rows = Pipeline(recipe, run_dir, args.seed, args.device, only).check()
+        for name, state in rows:
+            click.echo(f"{name}\t{state}")
+        counts = {k: sum(st == k for _, st in rows) for k in ("committed", "stale", "missing")}
+        click.echo(", ".join(f"{n} {k}" for k, n in counts.items()) + f" of {len(rows)} parts")
+        return
     report = Pipeline(recipe, run_dir, args.seed, args.device, only, report_only).run()
     click.echo(f"wrote {report}")

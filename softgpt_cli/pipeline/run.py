@@ -255,6 +255,32 @@ class Pipeline:
                                     envs=self.envs, video=r.evaluate.videos))
         return out
 
+    def check(self) -> list[tuple[str, str]]:
+        """(TASK/PART/seedS, state) of each part the recipe asks for (or --only chooses), read from run.parts
+        without running anything: "committed" (made with this run's key: a run reads it), "stale"
+        (committed with another key, e.g. a setting changed since: a run makes it again) or "missing"."""
+        r = self.recipe
+        if not r.run.parts:
+            raise UserError("--check reads run.parts; this recipe keeps no parts (run.parts = \"\")")
+        self.think, _ = self.world_model(self.dir / "models" / "softgpt.pt", self.dir / "data" / "graphs.skel.pt")
+        self.think_sha = fmt.file_sha256(self.think) if self.think.is_file() else None
+        if self.think_sha is None:
+            log(f"the world model {self.think} is not made yet: every part counts as stale or missing")
+        rows = []
+        for task in r.run.tasks:
+            for s in r.run.seeds:
+                names = ["references", *(["planner"] if r.run.planner else []), *(p[0] for p in policy_parts(r.run))]
+                for name in names:
+                    if not self.chosen(task, None if name == "references" else name, s):
+                        continue
+                    done = Path(r.run.parts) / task / name / f"seed{s}" / "part.json"
+                    state = "missing"
+                    if done.is_file():
+                        key = json.loads(done.read_text()).get("key")
+                        state = "committed" if key == self.part_key(task, name, s) else "stale"
+                    rows.append((f"{task}/{name}/seed{s}", state))
+        return rows
+
     # ------------------------------------------------------------ parts (run.parts, --only)
     def chosen(self, task: str, variant: str | None, seed: int) -> bool:
         """Whether --only asks for this part (no --only: every part). ``variant`` None: any of the task's."""
