@@ -39,14 +39,16 @@ def by_task(folder: Path) -> list[str]:
     found = {}
     for f in sorted(folder.glob("seed*/*.json")):
         found.setdefault(f.stem, []).append((f.parent.name, json.loads(f.read_text())["results"]))
-    out = ["| task | bank seeds | goals | solver | " + " | ".join(REFS) + " |", "|---|---|---|---|" + "---|" * len(REFS)]
+    out = ["| task | bank seeds | goals | solver | " + " | ".join(REFS) + " |",
+           "|---|---|---|---|" + "---|" * len(REFS)]
     for task, runs in sorted(found.items()):
         per = [np.mean(r["solver"]["per_episode"]["norm_inc_iou"]) for _, r in runs]
         refs = [f"{np.mean([r[k]['mean']['norm_inc_iou'] for _, r in runs]):.3f}" if all(k in r for _, r in runs)
                 else "absent" for k in REFS]
         goals = sum(len(r["solver"]["per_episode"]["norm_inc_iou"]) for _, r in runs)
-        out.append(f"| {task} | {', '.join(s.removeprefix('seed') for s, _ in runs)} | {goals} | **{np.mean(per):.3f}** "
-                   f"({', '.join(f'{x:.3f}' for x in per)}) | " + " | ".join(refs) + " |")
+        seeds = ", ".join(s.removeprefix("seed") for s, _ in runs)
+        out.append(f"| {task} | {seeds} | {goals} | **{np.mean(per):.3f}** ({', '.join(f'{x:.3f}' for x in per)}) | "
+                   + " | ".join(refs) + " |")
     return out
 
 

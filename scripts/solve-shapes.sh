@@ -16,9 +16,9 @@ SHAPES="star cross column"
 bank=runs/cpu-study-3/goals/$TASK/seed0.h5
 [ -f "$bank" ] || $S run $R --only "$TASK/references/0" -o runs/cpu-study-3 --quiet
 for shape in $SHAPES; do
-  for m in "adam24 --set solve.method=adam --set solve.iterations=24" \
-           "cem24 --set solve.method=cem --set solve.iterations=3 --set solve.samples=8 --set solve.elites=3" \
-           "cem128 --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 --set solve.elites=8" \
+  for m in "adam24 --init default --set solve.method=adam --set solve.iterations=24" \
+           "cem24 --init default --set solve.method=cem --set solve.iterations=3 --set solve.samples=8 --set solve.elites=3" \
+           "cem128 --init default --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 --set solve.elites=8" \
            "cem128-plan --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 --set solve.elites=8 \
               --init plan"; do
     name=${m%% *}; sets=${m#* }

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The solver against sampling at equal cost (issue #46 item 5), on cpu-study-3's perturbed goals (bank
 # seed 0, the first N test goals per task): Adam through the twin and CEM on the simulator at the
-# same simulated episodes per goal, and CEM at the issue's 32 x 4. Resumable (softgpt solve keeps
+# same simulated episodes per goal, and CEM at the issue's 32 x 4, all from the default program. Resumable (softgpt solve keeps
 # each goal's solution); results copied to docs/results/solve/perturbed/. Last, CEM 32 x 4 from the goal
 # reader's program at the narrower spread (solve.noise 0.1) that won on program goals. Usage:
 #   [RUNS="adam24 cem24 cem128 cem128-reader-noise0.1"] bash scripts/solve-study.sh [N=4] [TASKS="rolling ..."]
@@ -23,8 +23,8 @@ run() {  # NAME then --set options
     cp "runs/solve/$name/$t/$t.json" "docs/results/solve/perturbed/$name/$t.json"
   done
 }
-run adam24 --set solve.method=adam --set solve.iterations=24 --set solve.lr=0.1
-run cem24 --set solve.method=cem --set solve.iterations=3 --set solve.samples=8 --set solve.elites=3
-run cem128 --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 --set solve.elites=8
+run adam24 --init default --set solve.method=adam --set solve.iterations=24 --set solve.lr=0.1
+run cem24 --init default --set solve.method=cem --set solve.iterations=3 --set solve.samples=8 --set solve.elites=3
+run cem128 --init default --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 --set solve.elites=8
 run cem128-reader-noise0.1 --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 --set solve.elites=8 \
   --init reader --set solve.noise=0.1

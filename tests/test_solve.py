@@ -39,10 +39,36 @@ def test_the_solver_is_scored_beside_the_references_and_never_below_its_start(so
     assert solver.mean() > default.mean() + 0.01  # and it finds better sequences
     section = summary["solve"]
     assert section["episodes_per_goal"] == 2 * 4 and section["config"]["method"] == "cem"
+    assert section["config"]["init"] == "default"  # solve.init "auto" on a bank of 1 training goal: the program
     for label, goal in section["goals"].items():
         assert np.asarray(goal["actions"]).shape == (8, 3) and np.abs(goal["actions"]).max() <= 1
         assert [h["episodes"] for h in goal["history"]] == [4, 8]
         assert goal["history"][-1]["best"] == pytest.approx(solver[summary["goals"].index(label)], abs=1e-5)
+
+
+def test_auto_init_starts_from_the_reader_where_the_bank_can_fit_it():
+    """solve.init "auto": the goal reader's program where the bank holds the reader's cross-validation's training
+    goals, with CEM's narrow spread around it; else the default program with the wide one."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.finetune.reader import FOLDS
+    from softgpt_cli.solve.solutions import resolved
+
+    class Bank:
+        path = "bank.h5"
+
+        def __init__(self, n):
+            self.n = n
+
+        def split(self, name):
+            return [None] * self.n if name == "train" else []
+    recipe = load_recipe(None)
+    assert recipe.solve.init == "auto"
+    fits, short = resolved(recipe, Bank(2 * FOLDS)).solve, resolved(recipe, Bank(2 * FOLDS - 1)).solve
+    assert (fits.init, fits.first_spread()) == ("reader", recipe.solve.noise)
+    assert (short.init, short.first_spread()) == ("default", recipe.solve.default_noise)
+    assert recipe.solve.noise < recipe.solve.default_noise
+    chosen = load_recipe(None, ["solve.init=plan"])
+    assert resolved(chosen, Bank(0)) is chosen  # an init given is kept
 
 
 def test_a_rerun_continues_from_the_goals_already_solved(solved, bank):

@@ -132,12 +132,12 @@ def _evaluate(task, policy_path, out_dir, recipe, seed, device, episodes, refere
             if program is not None:  # the open-loop program a closed-loop policy must beat
                 policies["program"] = program
         if recipe.evaluate.solver and "solver" not in policies:  # the physics' own answer (softgpt solve)
-            from softgpt_cli.solve.solutions import solutions, solve_section, solver_actor
+            from softgpt_cli.solve.solutions import resolved, solutions, solve_section, solver_actor
             distinct = list({g.label: g for g in test_goals}.values())
-            found = solutions(task, replace(recipe, sim=sim_cfg), bank, distinct, seed, device, envs,
-                              out_dir / "solve")
+            solving = resolved(replace(recipe, sim=sim_cfg), bank)  # solve.init "auto": this bank's
+            found = solutions(task, solving, bank, distinct, seed, device, envs, out_dir / "solve")
             policies["solver"] = solver_actor(task, found)
-            extra = {**(extra or {}), **solve_section(recipe.solve, found)}
+            extra = {**(extra or {}), **solve_section(solving.solve, found)}
     out_dir.mkdir(parents=True, exist_ok=True)
     # the episodes filmed and shown: the planner's, else the policy's, else every reference's
     watched = ["planner"] if planner is not None else list(actors) if actors else \

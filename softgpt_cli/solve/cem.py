@@ -20,7 +20,7 @@ def cem(scenes, goal, start: np.ndarray, cfg, rng: np.random.Generator, on_gener
     from softgpt_cli.sim.programs import ActionPolicy
 
     T, A = start.shape
-    mean, sd = start.astype(np.float64), np.full((T, A), cfg.noise)
+    mean, sd = start.astype(np.float64), np.full((T, A), cfg.first_spread())
     best, best_score, history, simulated = start.astype(np.float32), -np.inf, [], 0
     for it in range(cfg.iterations):
         draws = np.clip(mean + sd * rng.standard_normal((cfg.samples, T, A)), -1, 1).astype(np.float32)

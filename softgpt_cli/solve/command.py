@@ -21,8 +21,9 @@ from softgpt_cli.solve.config import INITS, METHODS
                    "to a copy of the bank in OUTPUT, as plan --goal does [default: none].")
 @click.option("--episodes", type=int, help="Test goals to solve (the first N) [default: every one].")
 @click.option("--init", type=click.Choice(INITS), default=None,
-              help="Start from the default program, the goal reader's program or the zero-shot planner's actions "
-                   "[default: the recipe's solve.init, default].")
+              help="Start from the default program, the goal reader's program, the zero-shot planner's actions, "
+                   "or auto: the reader where the bank holds enough training goals, else the default program "
+                   "[default: the recipe's solve.init, auto].")
 @click.option("--method", type=click.Choice(METHODS), default=None,
               help="Adam through the differentiable simulator, or CEM on the simulator [default: the recipe's "
                    "solve.method].")

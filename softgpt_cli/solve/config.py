@@ -4,22 +4,26 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 METHODS = ("adam", "cem")
-INITS = ("default", "reader", "plan")
+INITS = ("auto", "default", "reader", "plan")
 
 
 @dataclass(frozen=True)
 class SolveConfig:
     RANGES = {"iterations": "[1, 10000]", "lr": "(0, 10]", "density_weight": "[0, inf)", "sdf_weight": "[0, inf)",
               "contact_weight": "[0, inf)", "samples": "[2, 65536]", "elites": "[1, 65536]", "noise": "(0, 2]",
-              "min_noise": "[0, 2]"}
+              "default_noise": "(0, 2]", "min_noise": "[0, 2]"}
     method: str = "cem"
     """How the action sequence is optimised: "adam" (gradients through the differentiable twin of the
     simulator, sim/diff.py, PlasticineLab's solver) or "cem" (the cross-entropy method on the simulator
     itself: sampling, no gradients)."""
-    init: str = "default"
+    init: str = "auto"
     """Where the optimisation starts: "default" (the task's default program), "reader" (the goal's program
-    as the goal reader reads it, fitted on the bank's training goals) or "plan" (the actions the zero-shot
-    planner takes toward the goal in the simulator)."""
+    as the goal reader reads it, fitted on the bank's training goals), "plan" (the actions the zero-shot
+    planner takes toward the goal in the simulator) or "auto" (the reader where the bank holds enough
+    training goals to fit it, else the default program). From the reader CEM scored above the default
+    program on every task and bank seed measured (program goals: rolling 0.998 against 0.960, cutting 0.967
+    against 0.882, gathering 0.904 against 0.735, shaping 0.996 against 0.913 on bank seed 0;
+    docs/results/solve/)."""
     iterations: int = 4
     """Optimisation iterations per goal: Adam steps (one simulated episode forward and back each) or CEM
     generations (``samples`` simulated episodes each)."""
@@ -38,8 +42,14 @@ class SolveConfig:
     """CEM: action sequences simulated per generation (the first generation includes the start itself)."""
     elites: int = 8
     """CEM: the best sequences the mean and spread are refitted to."""
-    noise: float = 0.3
-    """CEM: the first generation's spread (sd) around the start, in action units."""
+    noise: float = 0.1
+    """CEM: the first generation's spread (sd) around a goal's own start (the reader's program or the
+    planner's actions), in action units. 0.1 scored above 0.3 on all four tasks from the reader (cutting,
+    validation bank seed 1: 0.973 against 0.931); at 0.3 most of the first generations fell far from a start
+    that is already near the goal."""
+    default_noise: float = 0.3
+    """CEM: the first generation's spread around the default program, which is the same for every goal and
+    so far from most of them (0.3: docs/results/solve/)."""
     min_noise: float = 0.05
     """CEM: the floor of the refitted spread."""
 
@@ -51,6 +61,10 @@ class SolveConfig:
             raise UserError(f"solve.init must be one of {', '.join(INITS)}, got {self.init!r}")
         if self.elites > self.samples:
             raise UserError(f"solve.elites = {self.elites} is more than solve.samples = {self.samples}")
+
+    def first_spread(self) -> float:
+        """CEM's first spread around the start: ``default_noise`` from the default program, else ``noise``."""
+        return self.default_noise if self.init == "default" else self.noise
 
     def episodes_per_goal(self) -> int:
         """Simulated episodes one goal's optimisation costs (the unit gradients and sampling are compared

@@ -21,7 +21,7 @@ def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path 
     from softgpt_cli.evaluate.run import evaluate
     from softgpt_cli.sim.engine import init_taichi
     from softgpt_cli.sim.goals import bank_or_default, read_bank
-    from softgpt_cli.solve.solutions import solutions, solve_section, solver_actor
+    from softgpt_cli.solve.solutions import resolved, solutions, solve_section, solver_actor
 
     src = bank_or_default(task, goals)
     bank = read_bank(src, task, recipe.sim)  # a missing bank, or one of other sim settings: one line
@@ -38,6 +38,7 @@ def solve(task: str, out_dir: Path, recipe, seed: int, device: str, goals: Path 
     n = min(episodes or len(chosen), len(chosen))
     chosen = chosen[:n]
     init_taichi(device, recipe.sim.deterministic, recipe.sim.threads)
+    recipe = resolved(recipe, bank)  # solve.init "auto": the init this bank gets, in the results' settings
     found = solutions(task, recipe, bank, chosen, seed, device, envs, out_dir / "solve")
     return evaluate(task, None, out_dir, recipe, seed, device, n, goals=bank.path, envs=envs, imported=imported,
                     video=video, only={g.label for g in chosen}, actors={"solver": solver_actor(task, found)},

@@ -2,7 +2,8 @@
 "solver" reference of ``evaluate`` with ``evaluate.solver``).
 
 Per goal, from the goal's own start, the start sequence (``solve.init``: the default program, the
-goal reader's program, or the zero-shot planner's actions) is optimised by ``solve.method`` (Adam
+goal reader's program, or the zero-shot planner's actions; "auto" is made one of the first two for the
+bank by :func:`resolved`) is optimised by ``solve.method`` (Adam
 through the differentiable twin, solve/grad.py, or CEM on the simulator, solve/cem.py). Each goal's
 result (actions, loss or score curve, seconds) is written to one JSON per goal as soon as it is
 found, so a killed solve continues with the next goal.
@@ -28,6 +29,22 @@ def solve_key(task: str, recipe, goal, init: np.ndarray) -> str:
                        "start": hashlib.sha256(np.ascontiguousarray(goal.initial_particles)).hexdigest(),
                        "init": hashlib.sha256(np.ascontiguousarray(init, np.float32)).hexdigest()}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def resolved(recipe, bank):
+    """The recipe with ``solve.init = "auto"`` made concrete for ``bank``: "reader" where the bank holds
+    enough training goals to fit the goal reader (its cross-validation's), else "default", with a log line.
+    Any other init is kept as it is."""
+    if recipe.solve.init != "auto":
+        return recipe
+    from softgpt_cli.common import log
+    from softgpt_cli.finetune.reader import FOLDS
+    n = len(bank.split("train"))
+    init = "reader" if n >= 2 * FOLDS else "default"
+    if init == "default":
+        log(f"solve.init = 'auto': {str(bank.path)!r} holds {n} training goals, fewer than the goal reader needs "
+            f"({2 * FOLDS}), so the solver starts from the default program")
+    return dataclasses.replace(recipe, solve=dataclasses.replace(recipe.solve, init=init))
 
 
 def start_actions(task: str, recipe, bank, goals: list, seed: int, device: str) -> dict[str, np.ndarray]:
@@ -91,6 +108,7 @@ def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs
     from softgpt_cli.world import get_task
 
     name = get_task(task).name
+    recipe = resolved(recipe, bank)
     starts = start_actions(task, recipe, bank, goals, seed, device)
     folder.mkdir(parents=True, exist_ok=True)
     found: dict[str, dict] = {}
