@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from tests.helpers import run_cli, set_options
 SETS = ("sim.n_particles=300", "sim.lqt_points=2", "sim.surface_points=64", "sim.horizon=8",
         "goals.train=1", "goals.test=2", "solve.method=cem", "solve.iterations=2", "solve.samples=4",
         "solve.elites=2")
+STAR = Path(__file__).parents[1] / "datasets" / "shapes" / "star.obj"
 
 
 @pytest.fixture(scope="module")
@@ -137,3 +139,19 @@ def test_bad_solver_demonstrations_are_one_line_and_exit_2(bank, tmp_path, args,
     res = run_cli("demos", "make", "--task", "cutting", "-o", out, *args, *set_options(SETS))
     assert res.exit_code == 2 and match in res.output
     assert not out.exists()
+
+
+def test_a_shape_has_the_solver_as_its_reference(bank, tmp_path):
+    """solve --goal MESH: the shape joins a copy of the bank as an imported goal, which no program made: no
+    oracle, and the solver (from the default program: the copy has 1 training goal) never below that program."""
+    out = tmp_path / "star"
+    res = run_cli("solve", "--task", "cutting", "--goals", bank, "--goal", STAR, "-o", out,
+                  "--quiet", *set_options(SETS))
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "cutting.json").read_text())
+    results = summary["results"]
+    assert "oracle" not in results and "oracle" in summary["absent"]
+    solver, default = (results[k]["per_episode"]["norm_inc_iou"] for k in ("solver", "default"))
+    assert len(solver) == 1 and solver[0] >= default[0] - 1e-6
+    (goal,) = summary["solve"]["goals"].values()
+    assert summary["solve"]["config"]["init"] == "default" and len(goal["history"]) == 2
