@@ -5,13 +5,13 @@
 # random actions; results copied to docs/results/solve/shapes/. Then what the solver must beat on the same
 # shapes (BESIDE=1): the zero-shot planner and cpu-study-3's rolling policies (those runs/cpu-study-3 keeps),
 # into docs/results/solve/shapes-beside/. Resumable. Usage:
-#   [RUNS="adam24 cem24 cem128 cem128-plan"] [BESIDE=1] bash scripts/solve-shapes.sh
+#   [RUNS="adam24 cem24 cem128 cem128-plan" (RUNS="" runs none)] [BESIDE=1] bash scripts/solve-shapes.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 S=.venv/bin/softgpt
 R=recipes/cpu-study-3.toml
 TASK=${TASK:-rolling}
-RUNS=${RUNS:-adam24 cem24 cem128 cem128-plan}
+RUNS=${RUNS-adam24 cem24 cem128 cem128-plan}
 SHAPES="star cross column"
 bank=runs/cpu-study-3/goals/$TASK/seed0.h5
 [ -f "$bank" ] || $S run $R --only "$TASK/references/0" -o runs/cpu-study-3 --quiet
