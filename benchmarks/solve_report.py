@@ -5,6 +5,8 @@ beside the references on the same goals, its cost in simulated episodes and seco
 
 Reads each ``SETTING/TASK.json`` (or ``SETTING/SHAPE_TASK.json``) that ``softgpt solve`` wrote. A folder of
 bank seeds (``seedS/TASK.json``, scripts/solve-program.sh) gets a second table: per task, the mean over its seeds.
+A folder of evaluate's or plan's results on imported shapes (``ROW/*.json``, scripts/solve-shapes.sh with
+BESIDE=1) gets one table: per row (the planner, a policy) and shape, its mean over the episodes on that shape.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 REFS = ("oracle", "ceiling", "default", "random")
+NAMES = {"program": "read program", "prior": "prior (each policy's action reader alone)"}
 
 
 def rows(folder: Path) -> list[str]:
@@ -52,9 +55,32 @@ def by_task(folder: Path) -> list[str]:
     return out
 
 
+def beside(folder: Path) -> list[str]:
+    """Per row (the sub-folder and file: the planner, each policy) and imported shape, the mean normalized
+    incremental IoU of its episodes on that shape, and of the references that ran beside it."""
+    table: dict[str, dict[str, list]] = {}
+    for f in sorted(folder.glob("*/*.json")):
+        d = json.loads(f.read_text())
+        shapes = [g.split("(")[-1].rstrip(")").removesuffix(".obj") for g in d["goals"]]
+        row = f.parent.name if f.parent.name == "planner" else f"{f.parent.name} {f.stem.rsplit('_', 1)[0]}"
+        for actor, res in d["results"].items():
+            name = row if actor in ("planner", "policy") else NAMES.get(actor, actor)
+            for shape, x in zip(shapes, res["per_episode"]["norm_inc_iou"]):
+                table.setdefault(name, {}).setdefault(shape, []).append(x)
+    shapes = sorted({k for r in table.values() for k in r})
+    out = ["| row | " + " | ".join(shapes) + " | episodes |", "|---|" + "---|" * (len(shapes) + 1)]
+    for name, r in table.items():
+        cells = [f"{np.mean(r[k]):.3f}" if k in r else "-" for k in shapes]
+        out.append(f"| {name} | " + " | ".join(cells) + f" | {sum(len(v) for v in r.values())} |")
+    return out
+
+
 def main() -> None:
     for folder in map(Path, sys.argv[1:]):
         print(f"**{folder}**\n")
+        if folder.name.endswith("-beside"):
+            print("\n".join(beside(folder)) + "\n")
+            continue
         print("\n".join(rows(folder)) + "\n")
         if any(folder.glob("seed*/*.json")):
             print("\n".join(by_task(folder)) + "\n")
