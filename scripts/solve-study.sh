@@ -1,15 +1,16 @@
 #!/usr/bin/env bash
 # The solver against sampling at equal cost (issue #46 item 5), on cpu-study-3's perturbed goals (bank
 # seed 0, the first N test goals per task): Adam through the twin and CEM on the simulator at the
-# same simulated episodes per goal, and CEM at the issue's 32 x 4, all from the default program. Resumable (softgpt solve keeps
-# each goal's solution); results copied to docs/results/solve/perturbed/. Last, CEM 32 x 4 from the goal
-# reader's program at the narrower spread (solve.noise 0.1) that won on program goals. Usage:
+# same simulated episodes per goal, and CEM at the issue's 32 x 4, all from the default program; last,
+# CEM 32 x 4 from the goal reader's program at the narrower spread (solve.noise 0.1) that won on program
+# goals. Resumable (softgpt solve keeps each goal's solution); results copied to
+# docs/results/solve/perturbed/. Usage (RUNS="" runs none):
 #   [RUNS="adam24 cem24 cem128 cem128-reader-noise0.1"] bash scripts/solve-study.sh [N=4] [TASKS="rolling ..."]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 N=${1:-4}
 TASKS=${TASKS:-rolling cutting gathering shaping}
-RUNS=${RUNS:-adam24 cem24 cem128 cem128-reader-noise0.1}
+RUNS=${RUNS-adam24 cem24 cem128 cem128-reader-noise0.1}
 S=.venv/bin/softgpt
 R=recipes/cpu-study-3.toml
 run() {  # NAME then --set options

@@ -155,6 +155,10 @@ def test_parts_are_kept_and_a_fresh_run_folder_runs_only_the_missing_ones(run_di
     assert (tmp_path / "study" / "report.md").read_text().count("SoftGPT-full") >= 2
     res = softgpt("run", str(TINY), "-o", str(tmp_path / "d"), "--report")
     assert res.returncode == 2 and "keeps no parts" in res.stderr and res.stderr.count("\n") == 1
+    for bad, message in (((), "keeps no parts"), ((*sets, "--report"), "not both")):  # --check: one line, no folder
+        res = softgpt("run", str(TINY), "-o", str(tmp_path / "g"), *bad, "--check")
+        assert res.returncode == 2 and message in res.stderr and res.stderr.count("\n") == 1, res.stderr
+        assert not (tmp_path / "g").exists()
     # a lever (issue #28 item 5): the same study with one finetune setting changed, in its own parts,
     # which the study's report sets beside its own on the same seeds
     lever, lever_parts = tmp_path / "lever.toml", tmp_path / "lever" / "parts"

@@ -52,7 +52,7 @@ def test_auto_init_starts_from_the_reader_where_the_bank_can_fit_it():
     """solve.init "auto": the goal reader's program where the bank holds the reader's cross-validation's training
     goals, with CEM's narrow spread around it; else the default program with the wide one."""
     from softgpt_cli.config import load_recipe
-    from softgpt_cli.finetune.reader import FOLDS
+    from softgpt_cli.finetune.reader import MIN_GOALS
     from softgpt_cli.solve.solutions import resolved
 
     class Bank:
@@ -65,7 +65,7 @@ def test_auto_init_starts_from_the_reader_where_the_bank_can_fit_it():
             return [None] * self.n if name == "train" else []
     recipe = load_recipe(None)
     assert recipe.solve.init == "auto"
-    fits, short = resolved(recipe, Bank(2 * FOLDS)).solve, resolved(recipe, Bank(2 * FOLDS - 1)).solve
+    fits, short = resolved(recipe, Bank(MIN_GOALS)).solve, resolved(recipe, Bank(MIN_GOALS - 1)).solve
     assert (fits.init, fits.first_spread()) == ("reader", recipe.solve.noise)
     assert (short.init, short.first_spread()) == ("default", recipe.solve.default_noise)
     assert recipe.solve.noise < recipe.solve.default_noise

@@ -202,11 +202,11 @@ def reads_program(ft) -> bool:
 def check_training_goals(ft, n: int) -> None:
     """One UserError where the goal reader (:func:`reads_program`) would be fitted on fewer
     training goals (``n``) than its cross-validation needs."""
-    from softgpt_cli.finetune.reader import FOLDS
-    if reads_program(ft) and n < 2 * FOLDS:
+    from softgpt_cli.finetune.reader import MIN_GOALS
+    if reads_program(ft) and n < MIN_GOALS:
         key = "goal_input = 'reader'" if ft.goal_input == "reader" else "action_input = 'program+embedding'"
         raise UserError(f"finetune.{key} fits the goal reader on the run's training goals, which are {n}; "
-                        f"make a bank with at least {2 * FOLDS} (goals.train), or set finetune.goal_input = "
+                        f"make a bank with at least {MIN_GOALS} (goals.train), or set finetune.goal_input = "
                         f"'embedding' and finetune.prior = 'default'")
 
 

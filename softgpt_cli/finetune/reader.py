@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 FOLDS = 5
+MIN_GOALS = 2 * FOLDS
+"""Training goals the reader's cross-validation needs at the least (two per fold)."""
 GRIDS = {
     "linear": [{"alpha": a} for a in (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)],
     "kernel": [{"alpha": a, "width": w} for a in (1e-3, 1e-2, 1e-1, 1.0) for w in (0.25, 0.5, 1.0, 2.0, 4.0)],

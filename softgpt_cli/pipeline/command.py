@@ -35,9 +35,7 @@ def run(recipe_path, only, report_only, check_only, args):
 
     run_dir = args.output or Path("runs") / recipe.name
     if check_only:
-        if report_only:
-            raise UserError("give --check or --report, not both")
-        rows = Pipeline(recipe, run_dir, args.seed, args.device, only).check()
+        rows = Pipeline(recipe, run_dir, args.seed, args.device, only, report_only, check_only=True).check()
         for name, state in rows:
             click.echo(f"{name}\t{state}")
         counts = {k: sum(st == k for _, st in rows) for k in ("committed", "stale", "missing")}

@@ -50,11 +50,14 @@ def references_settings(recipe) -> dict:
 
 class Pipeline:
     def __init__(self, recipe: Recipe, run_dir: Path, seed: int, device: str, only: tuple[str, ...] = (),
-                 report_only: bool = False):
+                 report_only: bool = False, check_only: bool = False):
         self.recipe, self.dir, self.seed, self.device = recipe, run_dir, seed, device
         self.only, self.report_only = tuple(only), report_only
         if report_only and not recipe.run.parts:
             raise UserError("--report builds the report from run.parts; this recipe keeps no parts (run.parts = \"\")")
+        if check_only and (report_only or not recipe.run.parts):
+            raise UserError("give --check or --report, not both" if report_only else
+                            "--check reads run.parts; this recipe keeps no parts (run.parts = \"\")")
         if report_only and only:
             raise UserError("--report builds the report from every committed part; give it without --only")
         for spec in self.only:
@@ -120,8 +123,6 @@ class Pipeline:
         if r.run.data and not self.report_only:
             self.data_stages(data, graphs, skel, model)
         think, think_skel = self.world_model(model, skel)
-        self.think = think
-        self.think_sha = fmt.file_sha256(think) if think.is_file() else None  # in every part's key
         results, references, planners = {}, {}, {}
         for task in r.run.tasks:
             for s in r.run.seeds:
@@ -260,10 +261,7 @@ class Pipeline:
         without running anything: "committed" (made with this run's key: a run reads it), "stale"
         (committed with another key, e.g. a setting changed since: a run makes it again) or "missing"."""
         r = self.recipe
-        if not r.run.parts:
-            raise UserError("--check reads run.parts; this recipe keeps no parts (run.parts = \"\")")
-        self.think, _ = self.world_model(self.dir / "models" / "softgpt.pt", self.dir / "data" / "graphs.skel.pt")
-        self.think_sha = fmt.file_sha256(self.think) if self.think.is_file() else None
+        self.world_model(self.dir / "models" / "softgpt.pt", self.dir / "data" / "graphs.skel.pt")
         if self.think_sha is None:
             log(f"the world model {self.think} is not made yet: every part counts as stale or missing")
         rows = []
@@ -273,11 +271,7 @@ class Pipeline:
                 for name in names:
                     if not self.chosen(task, None if name == "references" else name, s):
                         continue
-                    done = Path(r.run.parts) / task / name / f"seed{s}" / "part.json"
-                    state = "missing"
-                    if done.is_file():
-                        key = json.loads(done.read_text()).get("key")
-                        state = "committed" if key == self.part_key(task, name, s) else "stale"
+                    state = self.part_state(self.part_folder(task, name, s), self.part_key(task, name, s))
                     rows.append((f"{task}/{name}/seed{s}", state))
         return rows
 
@@ -308,14 +302,11 @@ class Pipeline:
         when a part made with the same key is there (committed by an earlier session), else run and,
         with run.parts, copy its small results there (log, evaluation, timings). ``run`` None
         (--report): None for a part not committed."""
-        r = self.recipe
         key = self.part_key(task, name, seed)
-        folder = Path(r.run.parts) / task / name / f"seed{seed}" if r.run.parts else None
-        if folder is not None and (folder / "part.json").is_file():
-            done = json.loads((folder / "part.json").read_text())
-            if done.get("key") == key:
-                log(f"[dim]{task}/{name}/seed{seed}: committed part in {folder}, not run again[/dim]")
-                return json.loads((folder / "evaluation.json").read_text())
+        folder = self.part_folder(task, name, seed)
+        if self.part_state(folder, key) == "committed":
+            log(f"[dim]{task}/{name}/seed{seed}: committed part in {folder}, not run again[/dim]")
+            return json.loads((folder / "evaluation.json").read_text())
         if run is None:
             return None
         t0 = time.perf_counter()
@@ -324,6 +315,18 @@ class Pipeline:
         if folder is not None:
             self.write_part(folder, task, name, seed, key, out, summary, time.perf_counter() - t0)
         return summary
+
+    def part_folder(self, task: str, name: str, seed: int) -> Path | None:
+        """Where run.parts keeps a part (None: the recipe keeps no parts)."""
+        parts = self.recipe.run.parts
+        return Path(parts) / task / name / f"seed{seed}" if parts else None
+
+    @staticmethod
+    def part_state(folder: Path | None, key: str) -> str:
+        """"committed" (the part in ``folder`` was made with ``key``), "stale" (with another) or "missing"."""
+        if folder is None or not (folder / "part.json").is_file():
+            return "missing"
+        return "committed" if json.loads((folder / "part.json").read_text()).get("key") == key else "stale"
 
     def write_part(self, folder: Path, task: str, name: str, seed: int, key: str, out: Path, summary: dict,
                    seconds: float) -> None:
@@ -354,19 +357,21 @@ class Pipeline:
             "softgpt_version": __version__, "git_commit": fmt.git_commit()}, indent=1))
 
     def world_model(self, own: Path, own_skeleton: Path) -> tuple[Path, Path]:
-        """(SoftGPT, skeleton model) the finetune stages think with (``run.world_model``)."""
-        if not self.recipe.run.world_model:
-            return own, own_skeleton
-        from softgpt_cli.worldmodel.model import resolve_skeleton
-        from softgpt_cli.worldmodel.model import load_softgpt
-        from softgpt_cli.worldmodel.shipped import world_model_path
-        path = world_model_path(self.recipe.run.world_model)
-        if not path.is_file():
-            raise UserError(f"run.world_model {str(path)!r} does not exist; give \"shipped\", \"\" (the run's own "
-                            f"pretrain) or the path of a SoftGPT checkpoint")
-        if self.recipe.run.data:
-            log(f"finetune thinks with {path} (run.world_model), not with the model this run pre-trained")
-        return path, resolve_skeleton(path, load_softgpt(path)[1], None)
+        """(SoftGPT, skeleton model) the finetune stages think with (``run.world_model``, else the run's own
+        ``own``), kept as ``self.think`` with its sha256, which is in every part's key."""
+        path, skeleton = own, own_skeleton
+        if self.recipe.run.world_model:
+            from softgpt_cli.worldmodel.model import load_softgpt, resolve_skeleton
+            from softgpt_cli.worldmodel.shipped import world_model_path
+            path = world_model_path(self.recipe.run.world_model)
+            if not path.is_file():
+                raise UserError(f"run.world_model {str(path)!r} does not exist; give \"shipped\", \"\" (the run's "
+                                f"own pretrain) or the path of a SoftGPT checkpoint")
+            if self.recipe.run.data:
+                log(f"finetune thinks with {path} (run.world_model), not with the model this run pre-trained")
+            skeleton = resolve_skeleton(path, load_softgpt(path)[1], None)
+        self.think, self.think_sha = path, fmt.file_sha256(path) if path.is_file() else None
+        return path, skeleton
 
     def explore_jobs(self):
         from softgpt_cli.explore.run import Job, table1_jobs

@@ -38,12 +38,12 @@ def resolved(recipe, bank):
     if recipe.solve.init != "auto":
         return recipe
     from softgpt_cli.common import log
-    from softgpt_cli.finetune.reader import FOLDS
+    from softgpt_cli.finetune.reader import MIN_GOALS
     n = len(bank.split("train"))
-    init = "reader" if n >= 2 * FOLDS else "default"
+    init = "reader" if n >= MIN_GOALS else "default"
     if init == "default":
         log(f"solve.init = 'auto': {str(bank.path)!r} holds {n} training goals, fewer than the goal reader needs "
-            f"({2 * FOLDS}), so the solver starts from the default program")
+            f"({MIN_GOALS}), so the solver starts from the default program")
     return dataclasses.replace(recipe, solve=dataclasses.replace(recipe.solve, init=init))
 
 
