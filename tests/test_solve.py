@@ -73,6 +73,37 @@ def test_auto_init_starts_from_the_reader_where_the_bank_can_fit_it():
     assert resolved(chosen, Bank(0)) is chosen  # an init given is kept
 
 
+def test_a_measured_spread_is_the_starts_error_on_the_training_goals(tmp_path):
+    """solve.spread = "measured": CEM's first spread per action entry is the RMS of the start's error against the
+    training goals' own actions; the default program's exactly, the goal reader's held out fold by fold, and
+    on program goals (which the reader reads) narrower than the default program's."""
+    from softgpt_cli.config import load_recipe
+    from softgpt_cli.sim.goals import read_bank
+    from softgpt_cli.sim.programs import program_table
+    from softgpt_cli.solve.solutions import first_spread
+    sets = [*SETS[:4], "goals.train=13", "goals.test=1"]  # 13: each fold's reader is fitted on 10
+    res = run_cli("make-goals", "--task", "cutting", "--source", "program", "-o", tmp_path, "--quiet",
+                  *set_options(sets))
+    assert res.exit_code == 0, res.output
+
+    def spread(init, how="measured"):
+        recipe = load_recipe(None, [*sets, f"solve.init={init}", f"solve.spread={how}"])
+        return recipe, first_spread("cutting", recipe, read_bank(tmp_path / "cutting.h5", "cutting", recipe.sim), 0)
+    recipe, default = spread("default")
+    bank = read_bank(tmp_path / "cutting.h5", "cutting", recipe.sim)
+    truth = []
+    for g in bank.split("train"):
+        acts = np.asarray(g.oracle_actions("cutting", recipe.sim), np.float32)
+        truth.append(np.concatenate([acts, np.zeros((8 - len(acts), 3), np.float32)]))
+    error = program_table("cutting", recipe.sim) - np.stack(truth)
+    np.testing.assert_allclose(default, np.maximum(np.sqrt((error ** 2).mean(0)), recipe.solve.min_noise), atol=1e-6)
+    assert default.max() > 0.2  # the goals' programs differ from the default one
+    _, read = spread("reader")
+    assert read.shape == (8, 3) and read.min() >= recipe.solve.min_noise
+    assert read.mean() < default.mean() and read.max() < default.max()
+    assert spread("reader", "fixed")[1] == recipe.solve.noise
+
+
 def test_a_rerun_continues_from_the_goals_already_solved(solved, bank):
     out, summary = solved
     files = sorted((out / "solve").glob("*.json"))
@@ -90,6 +121,7 @@ def test_a_rerun_continues_from_the_goals_already_solved(solved, bank):
     (("--set", "solve.elites=9"), "solve.elites = 9 is more than solve.samples = 4"),
     (("--set", "solve.lr=0"), "solve.lr"),
     (("--episodes", "0"), "--episodes must be at least 1"),
+    (("--set", "solve.spread=wide"), "solve.spread must be one of fixed, measured"),
 ])
 def test_bad_settings_are_one_line_and_exit_2(bank, tmp_path, args, match):
     res = run_cli("solve", "--task", "cutting", "--goals", bank, "-o", tmp_path / "out", *set_options(SETS), *args)

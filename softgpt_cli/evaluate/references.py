@@ -63,10 +63,11 @@ PRIOR_SETTINGS = ("prior", "residual", "goal_input", "reader_input", "goal_cells
 references stage is made again on (pipeline.run.references_settings)."""
 
 
-def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
+def recipe_prior(task: str, recipe: Recipe, bank, seed: int, train: list | None = None):
     """(ActionPrior, goal_vector or None) of the recipe's policy, for references with no policy: on the
     goal reader's program (finetune.prior = "reader") the reader is fitted on the bank's training
-    goals as finetune fits it, so the ceiling and "prior" are those of the policies the recipe trains."""
+    goals (or on ``train``, some of them) as finetune fits it, so the ceiling and "prior" are those of the
+    policies the recipe trains."""
     from softgpt_cli.errors import UserError
     from softgpt_cli.finetune.goal_input import check_training_goals, make_goal_input
     from softgpt_cli.finetune.prior import ActionPrior
@@ -76,7 +77,7 @@ def recipe_prior(task: str, recipe: Recipe, bank, seed: int):
         return ActionPrior(task, recipe.sim, ft.residual), None
     if prior.J is None:
         return prior, None
-    train = bank.split("train")
+    train = bank.split("train") if train is None else train
     try:
         check_training_goals(ft, len(train))
     except UserError as e:  # too few training goals to read: the references need no reader

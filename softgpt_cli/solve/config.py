@@ -5,6 +5,7 @@ from dataclasses import dataclass
 
 METHODS = ("adam", "cem")
 INITS = ("auto", "default", "reader", "plan")
+SPREADS = ("fixed", "measured")
 
 
 @dataclass(frozen=True)
@@ -51,7 +52,14 @@ class SolveConfig:
     """CEM: the first generation's spread around the default program, which is the same for every goal and
     so far from most of them (0.3: docs/results/solve/)."""
     min_noise: float = 0.05
-    """CEM: the floor of the refitted spread."""
+    """CEM: the floor of the refitted spread (and of a measured first spread)."""
+    spread: str = "fixed"
+    """CEM's first spread: "fixed" (``noise`` around a goal's own start, ``default_noise`` around the default
+    program, the same on every action entry) or "measured" (per action entry (T, A), the root mean square
+    of the start's error against the goal's own actions over the bank's training goals: the goal reader's
+    held out by K-fold cross-validation, the default program's directly; floored at ``min_noise``). A
+    measured spread is narrow where the start reads the goal well (program goals) and wide where it
+    cannot (goals made by perturbed actions). The planner's start has no measured error: ``noise``."""
 
     def __post_init__(self):
         from softgpt_cli.errors import UserError
@@ -59,6 +67,8 @@ class SolveConfig:
             raise UserError(f"solve.method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if self.init not in INITS:
             raise UserError(f"solve.init must be one of {', '.join(INITS)}, got {self.init!r}")
+        if self.spread not in SPREADS:
+            raise UserError(f"solve.spread must be one of {', '.join(SPREADS)}, got {self.spread!r}")
         if self.elites > self.samples:
             raise UserError(f"solve.elites = {self.elites} is more than solve.samples = {self.samples}")
 

@@ -22,12 +22,19 @@ import numpy as np
 from softgpt_cli.errors import UserError
 
 
-def solve_key(task: str, recipe, goal, init: np.ndarray) -> str:
-    """What a goal's solution depends on: the solver's and sim's settings, the goal and the start."""
-    blob = json.dumps({"task": task, "solve": dataclasses.asdict(recipe.solve), "sim": recipe.section_hash("sim"),
-                       "goal": hashlib.sha256(np.ascontiguousarray(goal.particles)).hexdigest(),
-                       "start": hashlib.sha256(np.ascontiguousarray(goal.initial_particles)).hexdigest(),
-                       "init": hashlib.sha256(np.ascontiguousarray(init, np.float32)).hexdigest()}, sort_keys=True)
+def solve_key(task: str, recipe, goal, init: np.ndarray, spread=None) -> str:
+    """What a goal's solution depends on: the solver's and sim's settings, the goal, the start and (when
+    measured) CEM's first spread."""
+    settings = dataclasses.asdict(recipe.solve)
+    if settings["spread"] == "fixed":  # as before solve.spread was added: the solutions found then are kept
+        del settings["spread"]
+    d = {"task": task, "solve": settings,
+         "sim": recipe.section_hash("sim"), "goal": hashlib.sha256(np.ascontiguousarray(goal.particles)).hexdigest(),
+         "start": hashlib.sha256(np.ascontiguousarray(goal.initial_particles)).hexdigest(),
+         "init": hashlib.sha256(np.ascontiguousarray(init, np.float32)).hexdigest()}
+    if isinstance(spread, np.ndarray):
+        d["spread"] = hashlib.sha256(np.ascontiguousarray(spread, np.float32)).hexdigest()
+    blob = json.dumps(d, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -49,23 +56,62 @@ def resolved(recipe, bank):
 
 def start_actions(task: str, recipe, bank, goals: list, seed: int, device: str) -> dict[str, np.ndarray]:
     """The sequence (T, A) each goal's optimisation starts from (``solve.init``), by goal label."""
-    from softgpt_cli.sim.programs import program_table
-    sim = recipe.sim
     init = recipe.solve.init
     if init == "default":
-        table = program_table(task, sim)
-        return {g.label: table.copy() for g in goals}
+        return _default_tables(task, recipe, goals)
     if init == "reader":
-        from softgpt_cli.evaluate.references import recipe_prior
-        ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader", relabel=0.0,
-                                 residual=recipe.finetune.residual or 0.1)
-        prior, goal_vector = recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed)
-        if goal_vector is None:
-            raise UserError(f"solve.init = 'reader' fits the goal reader on the bank's training goals, and "
-                            f"{str(bank.path)!r} has too few; use solve.init = 'default'")
-        return {g.label: np.clip(prior.table_for(goal_vector(g))[:sim.horizon], -1, 1).astype(np.float32)
-                for g in goals}
+        return _read_tables(task, recipe, bank, None, goals, seed)
     return _planned(task, recipe, bank, goals, seed, device)
+
+
+def _default_tables(task, recipe, goals) -> dict[str, np.ndarray]:
+    from softgpt_cli.sim.programs import program_table
+    table = program_table(task, recipe.sim)
+    return {g.label: table.copy() for g in goals}
+
+
+def _read_tables(task, recipe, bank, train, goals, seed) -> dict[str, np.ndarray]:
+    """Each goal's program as the goal reader reads it, the reader fitted on ``train`` (None: the bank's
+    training goals) with the finetune settings of cpu-study-2's read programs."""
+    from softgpt_cli.evaluate.references import recipe_prior
+    ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader", relabel=0.0,
+                             residual=recipe.finetune.residual or 0.1)
+    prior, goal_vector = recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed, train)
+    if goal_vector is None:
+        raise UserError(f"solve.init = 'reader' fits the goal reader on the bank's training goals, and "
+                        f"{str(bank.path)!r} has too few; use solve.init = 'default'")
+    return {g.label: np.clip(prior.table_for(goal_vector(g))[:recipe.sim.horizon], -1, 1).astype(np.float32)
+            for g in goals}
+
+
+def first_spread(task: str, recipe, bank, seed: int) -> np.ndarray | float:
+    """CEM's first spread around the start (``solve.spread``): a number on every entry ("fixed", or a
+    start with no measured error), or (T, A), the RMS of the start's error against the goal's own actions
+    over the bank's training goals, the reader's held out fold by fold (finetune/reader.py's FOLDS)."""
+    cfg = recipe.solve
+    if cfg.spread == "fixed" or cfg.init == "plan":
+        return cfg.first_spread()
+    from softgpt_cli.finetune.reader import FOLDS
+    T = recipe.sim.horizon
+    train = [g for g in bank.split("train") if not g.imported and g.oracle_actions(task, recipe.sim) is not None]
+    truth = {}
+    for g in train:
+        acts = np.asarray(g.oracle_actions(task, recipe.sim), np.float32)[:T]
+        truth[g.label] = np.concatenate([acts, np.zeros((T - len(acts), acts.shape[1]), np.float32)])
+    if cfg.init == "default":
+        start = _default_tables(task, recipe, train)
+    else:
+        from softgpt_cli.finetune.reader import MIN_GOALS
+        if len(train) - -(-len(train) // FOLDS) < MIN_GOALS:  # each fold's reader is fitted on the others
+            raise UserError(f"solve.spread = 'measured' fits the goal reader on {FOLDS - 1} of {FOLDS} folds of the "
+                            f"bank's training goals, which needs {MIN_GOALS} a fit, and {str(bank.path)!r} holds "
+                            f"{len(train)}; use solve.spread = 'fixed'")
+        start = {}
+        for fold in np.array_split(np.random.default_rng(seed).permutation(len(train)), FOLDS):
+            rest = [g for i, g in enumerate(train) if i not in set(fold.tolist())]
+            start.update(_read_tables(task, recipe, bank, rest, [train[i] for i in fold], seed))
+    err = np.stack([start[k] - truth[k] for k in truth])
+    return np.maximum(np.sqrt((err ** 2).mean(0)), cfg.min_noise)
 
 
 def _planned(task, recipe, bank, goals, seed, device) -> dict[str, np.ndarray]:
@@ -110,13 +156,14 @@ def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs
     name = get_task(task).name
     recipe = resolved(recipe, bank)
     starts = start_actions(task, recipe, bank, goals, seed, device)
+    spread = first_spread(task, recipe, bank, seed) if recipe.solve.method == "cem" else None
     folder.mkdir(parents=True, exist_ok=True)
     found: dict[str, dict] = {}
     cfg = recipe.solve
     with Console.progress() as progress:
         bar = progress.add_task(f"solve {task}", total=len(goals) * cfg.iterations)
         for g in goals:
-            key = solve_key(task, recipe, g, starts[g.label])
+            key = solve_key(task, recipe, g, starts[g.label], spread)
             path = folder / f"{name}_{g.split}_{g.index:06d}.json"
             if path.is_file():
                 old = json.loads(path.read_text())
@@ -129,8 +176,9 @@ def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs
             def report(row, g=g):
                 what = f"loss {row['loss']:.4f}" if "loss" in row else f"best {row['best']:.3f}"
                 progress.update(bar, advance=1, description=f"solve {task} {g.label}: {what}")
-            res = optimise(task, recipe, bank, g, starts[g.label], seed, device, envs, report)
+            res = optimise(task, recipe, bank, g, starts[g.label], seed, device, envs, report, spread)
             res = {"key": key, "goal": g.label, "method": cfg.method, "init": cfg.init,
+                   **({"first_spread": np.asarray(spread).round(4).tolist()} if spread is not None else {}),
                    "actions": np.asarray(res.pop("actions"), np.float32).round(6).tolist(),
                    "seconds": round(time.perf_counter() - t0, 2), **res}
             res["seconds_per_iteration"] = round(res["seconds"] / cfg.iterations, 3)
@@ -139,16 +187,20 @@ def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs
     return found
 
 
-def optimise(task: str, recipe, bank, goal, start: np.ndarray, seed: int, device: str, envs: int, report) -> dict:
-    """One goal's optimisation by ``recipe.solve.method``: {actions, history, ...}."""
+def optimise(task: str, recipe, bank, goal, start: np.ndarray, seed: int, device: str, envs: int, report,
+             spread=None) -> dict:
+    """One goal's optimisation by ``recipe.solve.method``: {actions, history, ...}; CEM's first spread is
+    ``spread`` (a number or (T, A); None: :func:`first_spread`)."""
     from softgpt_cli import seeds
     cfg = recipe.solve
     if cfg.method == "cem":
         from softgpt_cli.sim.vec import Scenes
         from softgpt_cli.solve.cem import cem
         with Scenes(task, envs, recipe.sim, device, goals=bank.path, split="test") as scenes:
+            if spread is None:
+                spread = first_spread(task, recipe, bank, seed)
             return cem(scenes, goal, start, cfg, seeds.child(seeds.seed("solve", seed=seed, index=goal.index), "solve"),
-                       report)
+                       report, spread)
     from softgpt_cli.solve.grad import adam
     return adam(task, recipe, goal, start, report)
 
