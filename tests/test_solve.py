@@ -160,6 +160,27 @@ def test_adam_through_the_twin_improves_on_its_start_and_its_score_is_the_replay
     assert replayed >= summary["results"]["default"]["per_episode"]["norm_inc_iou"][0] - 5e-3
 
 
+def test_a_polish_refines_cems_best_by_adam_and_keeps_the_better(bank, tmp_path):
+    """solve.polish: Adam steps through the twin after CEM's generations, from CEM's best; the result is never
+    below CEM's, its replay scores what was found, and the curve holds both stages by simulated episodes."""
+    out = tmp_path / "polish"
+    res = run_cli("solve", "--task", "cutting", "--goals", bank, "--episodes", "1", "-o", out, "--quiet",
+                  *set_options(SETS), "--set", "solve.polish=3")
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "cutting.json").read_text())
+    assert summary["solve"]["episodes_per_goal"] == 2 * 4 + 3
+    (goal,) = summary["solve"]["goals"].values()
+    history = goal["history"]
+    assert [h["episodes"] for h in history] == [4, 8, 9, 10, 11]
+    assert [h.get("stage") for h in history] == [None, None, "polish", "polish", "polish"]
+    assert all(h["grad_norm"] > 0 for h in history[2:])
+    cem_best = history[1]["best"]
+    assert history[2]["score"] == pytest.approx(cem_best, abs=5e-3)  # Adam starts where CEM ended (in the twin)
+    assert goal["score"] >= cem_best and goal["polish_gain"] == pytest.approx(history[-1]["best"] - cem_best, abs=1e-5)
+    replayed = summary["results"]["solver"]["per_episode"]["norm_inc_iou"][0]
+    assert replayed == pytest.approx(goal["score"], abs=5e-3)
+
+
 @pytest.mark.parametrize("args, match", [
     (("--goals", "BANK"), "--goals goes with --source solver"),
     (("--source", "solver", "--goals", "BANK", "-n", "2"), "holds 1 training goals, fewer than -n 2"),

@@ -38,6 +38,8 @@ def _make_scene(task_or_cell, sim: SimConfig, device: str, threads: int, env_kw=
 
     if multiprocessing.parent_process() is not None:  # a worker: Ctrl-C is the stage's to handle
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # (blocked until here: sigint_blocked)
+    else:  # this process's own scene, or the one gymnasium's AsyncVectorEnv makes here to read the spaces from:
+        threads = sim.threads  # on this process's Taichi as it is (a restart would kill its twins: solve.polish)
 
     sim = dataclasses.replace(sim, threads=threads)
     if isinstance(task_or_cell, str):

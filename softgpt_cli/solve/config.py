@@ -12,7 +12,7 @@ SPREADS = ("fixed", "measured")
 class SolveConfig:
     RANGES = {"iterations": "[1, 10000]", "lr": "(0, 10]", "density_weight": "[0, inf)", "sdf_weight": "[0, inf)",
               "contact_weight": "[0, inf)", "samples": "[2, 65536]", "elites": "[1, 65536]", "noise": "(0, 2]",
-              "default_noise": "(0, 2]", "min_noise": "[0, 2]"}
+              "default_noise": "(0, 2]", "min_noise": "[0, 2]", "polish": "[0, 10000]"}
     method: str = "cem"
     """How the action sequence is optimised: "adam" (gradients through the differentiable twin of the
     simulator, sim/diff.py, PlasticineLab's solver) or "cem" (the cross-entropy method on the simulator
@@ -61,6 +61,11 @@ class SolveConfig:
     measured spread is narrow where the start reads the goal well (program goals) and wide where it
     cannot (goals made by perturbed actions). The planner's start has no measured error: ``noise``."""
 
+    polish: int = 0
+    """CEM: Adam iterations through the differentiable twin after the last generation, from CEM's best
+    sequence (0: none). Sampling finds the basin, the gradient refines it where 7 action dimensions over 8
+    steps gain slowly per sample; the sequence kept is the better of the two by the score."""
+
     def __post_init__(self):
         from softgpt_cli.errors import UserError
         if self.method not in METHODS:
@@ -76,7 +81,11 @@ class SolveConfig:
         """CEM's first spread around the start: ``default_noise`` from the default program, else ``noise``."""
         return self.default_noise if self.init == "default" else self.noise
 
+    def steps(self) -> int:
+        """Iterations one goal's optimisation takes: Adam steps, or CEM generations and the polish's Adam steps."""
+        return self.iterations + (self.polish if self.method == "cem" else 0)
+
     def episodes_per_goal(self) -> int:
         """Simulated episodes one goal's optimisation costs (the unit gradients and sampling are compared
         in): an Adam iteration simulates one (forward, then back), a CEM generation ``samples``."""
-        return self.iterations if self.method == "adam" else self.iterations * self.samples
+        return self.iterations if self.method == "adam" else self.iterations * self.samples + self.polish

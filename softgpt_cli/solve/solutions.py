@@ -26,8 +26,9 @@ def solve_key(task: str, recipe, goal, init: np.ndarray, spread=None) -> str:
     """What a goal's solution depends on: the solver's and sim's settings, the goal, the start and (when
     measured) CEM's first spread."""
     settings = dataclasses.asdict(recipe.solve)
-    if settings["spread"] == "fixed":  # as before solve.spread was added: the solutions found then are kept
-        del settings["spread"]
+    for k, before in (("spread", "fixed"), ("polish", 0)):  # as before they were added: solutions then are kept
+        if settings[k] == before:
+            del settings[k]
     d = {"task": task, "solve": settings,
          "sim": recipe.section_hash("sim"), "goal": hashlib.sha256(np.ascontiguousarray(goal.particles)).hexdigest(),
          "start": hashlib.sha256(np.ascontiguousarray(goal.initial_particles)).hexdigest(),
@@ -161,7 +162,7 @@ def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs
     found: dict[str, dict] = {}
     cfg = recipe.solve
     with Console.progress() as progress:
-        bar = progress.add_task(f"solve {task}", total=len(goals) * cfg.iterations)
+        bar = progress.add_task(f"solve {task}", total=len(goals) * cfg.steps())
         for g in goals:
             key = solve_key(task, recipe, g, starts[g.label], spread)
             path = folder / f"{name}_{g.split}_{g.index:06d}.json"
@@ -169,7 +170,7 @@ def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs
                 old = json.loads(path.read_text())
                 if old.get("key") == key:  # found before with these settings: kept
                     found[g.label] = old
-                    progress.advance(bar, cfg.iterations)
+                    progress.advance(bar, cfg.steps())
                     continue
             t0 = time.perf_counter()
 
@@ -181,7 +182,7 @@ def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs
                    **({"first_spread": np.asarray(spread).round(4).tolist()} if spread is not None else {}),
                    "actions": np.asarray(res.pop("actions"), np.float32).round(6).tolist(),
                    "seconds": round(time.perf_counter() - t0, 2), **res}
-            res["seconds_per_iteration"] = round(res["seconds"] / cfg.iterations, 3)
+            res["seconds_per_iteration"] = round(res["seconds"] / cfg.steps(), 3)
             atomic_write(path, json.dumps(res))
             found[g.label] = res
     return found
@@ -199,10 +200,26 @@ def optimise(task: str, recipe, bank, goal, start: np.ndarray, seed: int, device
         with Scenes(task, envs, recipe.sim, device, goals=bank.path, split="test") as scenes:
             if spread is None:
                 spread = first_spread(task, recipe, bank, seed)
-            return cem(scenes, goal, start, cfg, seeds.child(seeds.seed("solve", seed=seed, index=goal.index), "solve"),
-                       report, spread)
+            found = cem(scenes, goal, start, cfg, seeds.child(seeds.seed("solve", seed=seed, index=goal.index),
+                                                              "solve"), report, spread)
+        return polished(task, recipe, goal, found, report) if cfg.polish else found
     from softgpt_cli.solve.grad import adam
     return adam(task, recipe, goal, start, report)
+
+
+def polished(task: str, recipe, goal, found: dict, report) -> dict:
+    """CEM's result ``found`` refined by ``solve.polish`` Adam steps through the twin from its best sequence:
+    the better of the two by the score, with both curves (Adam's rows after CEM's, by simulated episodes)."""
+    from softgpt_cli.solve.grad import adam
+    cfg = recipe.solve
+    steps = adam(task, dataclasses.replace(recipe, solve=dataclasses.replace(cfg, iterations=cfg.polish)), goal,
+                 found["actions"], report)
+    rows = [{**r, "iteration": cfg.iterations + r["iteration"], "episodes": found["episodes"] + r["episodes"],
+             "stage": "polish"} for r in steps["history"]]
+    better = steps["score"] > found["score"]
+    return {"actions": steps["actions"] if better else found["actions"], "score": max(steps["score"], found["score"]),
+            "history": found["history"] + rows, "episodes": found["episodes"] + steps["episodes"],
+            "polish_gain": round(steps["score"] - found["score"], 6)}
 
 
 def solve_section(cfg, found: dict[str, dict]) -> dict:
