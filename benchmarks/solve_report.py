@@ -20,6 +20,16 @@ REFS = ("oracle", "ceiling", "default", "random")
 NAMES = {"program": "read program", "prior": "prior (each policy's action reader alone)"}
 
 
+def how(cfg: dict) -> str:
+    """A setting in words: the method and start, with a measured first spread and a polish where used."""
+    words = f"{cfg['method']} from {cfg['init']}"
+    if cfg.get("spread") == "measured":
+        words += ", measured spread"
+    if cfg.get("polish"):
+        words += f", {cfg['polish']} Adam steps after"
+    return words
+
+
 def rows(folder: Path) -> list[str]:
     out = ["| setting | goals | solver | " + " | ".join(REFS) + " | episodes per goal | s per goal | s per iteration "
            "| load |", "|---|---|---|" + "---|" * len(REFS) + "---|---|---|---|"]
@@ -29,7 +39,7 @@ def rows(folder: Path) -> list[str]:
         sol = res["solver"]["per_episode"]["norm_inc_iou"]
         per_it = np.mean([g["seconds_per_iteration"] for g in s["goals"].values()])
         refs = [f"{res[k]['mean']['norm_inc_iou']:.3f}" if k in res else "absent" for k in REFS]
-        out.append(f"| {f.parent.name} ({s['config']['method']} from {s['config']['init']}) | {f.stem}: "
+        out.append(f"| {f.parent.name} ({how(s['config'])}) | {f.stem}: "
                    f"{len(sol)} | **{np.mean(sol):.3f}** ({', '.join(f'{x:.2f}' for x in sol)}) | "
                    + " | ".join(refs) + f" | {s['episodes_per_goal']} | {s['seconds_per_goal']:.0f} | {per_it:.2f} | "
                    f"{s['load'][0]:.1f} |")
