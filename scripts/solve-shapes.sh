@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The solver on imported shapes (issue #46 item 5): datasets/shapes/{star,cross,column}.obj as rolling
 # goals of cpu-study-3's bank (seed 0): Adam and CEM at the same simulated episodes, CEM at 32 x 4 from the
-# default program and from the zero-shot planner's actions (--init plan; then with 8 Adam steps after it, and at 8 generations), beside the default program and
-# random actions; results copied to docs/results/solve/shapes/. Then what the solver must beat on the same
+# default program and from the zero-shot planner's actions (--init plan; then with 8 Adam steps after it,
+# and at 8 generations), beside the default program and random actions; results copied to docs/results/solve/shapes/. Then what the solver must beat on the same
 # shapes (BESIDE=1): the zero-shot planner and cpu-study-3's rolling policies (those runs/cpu-study-3 keeps),
 # into docs/results/solve/shapes-beside/. Resumable. Usage:
-#   [RUNS="adam24 cem24 cem128 cem128-plan cem128-plan-polish8 cem256-plan" (RUNS="" runs none)] [SHAPES="star cross column"] [BESIDE=1] bash scripts/solve-shapes.sh
+#   [RUNS="adam24 cem24 cem128 cem128-plan cem128-plan-polish8 cem256-plan" (RUNS="" runs none)]
+#   [SHAPES="star cross column"] [BESIDE=1] bash scripts/solve-shapes.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 S=.venv/bin/softgpt

@@ -3,10 +3,11 @@
 # seed 0, the first N test goals per task): Adam through the twin and CEM on the simulator at the
 # same simulated episodes per goal, and CEM at the issue's 32 x 4, all from the default program; last,
 # CEM 32 x 4 from the goal reader's program at the narrower spread (solve.noise 0.1) that won on program
-# goals, and at the spread measured on the bank's training goals (solve.spread = "measured"), then with 8 steps of
-# Adam through the twin after it (solve.polish = 8). Resumable (softgpt solve keeps each goal's solution); results copied to
-# docs/results/solve/perturbed/. Usage (RUNS="" runs none):
-#   [RUNS="adam24 cem24 cem128 cem128-reader-noise0.1 cem128-reader-measured cem128-reader-measured-polish8"] bash scripts/solve-study.sh [N=4] [TASKS="rolling ..."]
+# goals, and at the spread measured on the bank's training goals (solve.spread = "measured"), then with 8
+# steps of Adam through the twin after it (solve.polish = 8). Resumable (softgpt solve keeps each goal's
+# solution); results copied to docs/results/solve/perturbed/. Usage (RUNS="" runs none):
+#   [RUNS="adam24 cem24 cem128 cem128-reader-noise0.1 cem128-reader-measured cem128-reader-measured-polish8"]
+#   bash scripts/solve-study.sh [N=4] [TASKS="rolling ..."]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 N=${1:-4}

@@ -93,8 +93,13 @@ def program_table(task: str, sim_cfg: SimConfig, params: dict | None = None, row
     """The task's program (:func:`scripted_actions`) as a (rows, A) table, no-ops after its end
     (rows: default ``sim_cfg.horizon``)."""
     acts = scripted_actions(task, sim_cfg, params)
-    table = np.zeros((sim_cfg.horizon if rows is None else rows, world.get_tool(world.get_task(task).tool).action_dim),
-                     np.float32)
+    return padded(acts, sim_cfg.horizon if rows is None else rows, world.get_tool(world.get_task(task).tool).action_dim)
+
+
+def padded(actions, rows: int, action_dim: int) -> np.ndarray:
+    """A list of actions as a (rows, action_dim) float32 table: cut at ``rows``, no-ops after its end."""
+    table = np.zeros((rows, action_dim), np.float32)
+    acts = np.asarray(actions, np.float32).reshape(-1, action_dim)[:rows]
     table[:len(acts)] = acts
     return table
 

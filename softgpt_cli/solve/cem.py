@@ -12,17 +12,16 @@ from __future__ import annotations
 import numpy as np
 
 
-def cem(scenes, goal, start: np.ndarray, cfg, rng: np.random.Generator, on_generation=None, spread=None) -> dict:
+def cem(scenes, goal, start: np.ndarray, cfg, rng: np.random.Generator, spread, on_generation=None) -> dict:
     """Optimise ``start`` (T, A) toward ``goal`` on ``scenes`` (a task's Scenes on the goal's bank), the first
-    generation's spread ``spread`` (a number or per entry (T, A); None: ``cfg.first_spread()``).
+    generation's spread ``spread`` (a number, or per entry (T, A): solutions.first_spread).
     Returns {actions (T, A) of the best sequence, score, history: per generation best/mean score and
     the episodes simulated so far}."""
     from softgpt_cli.evaluate.episodes import TestEpisode
     from softgpt_cli.sim.programs import ActionPolicy
 
     T, A = start.shape
-    mean, sd = start.astype(np.float64), np.broadcast_to(np.asarray(
-        cfg.first_spread() if spread is None else spread, np.float64), (T, A)).copy()
+    mean, sd = start.astype(np.float64), np.broadcast_to(np.asarray(spread, np.float64), (T, A)).copy()
     best, best_score, history, simulated = start.astype(np.float32), -np.inf, [], 0
     for it in range(cfg.iterations):
         draws = np.clip(mean + sd * rng.standard_normal((cfg.samples, T, A)), -1, 1).astype(np.float32)

@@ -25,12 +25,8 @@ from softgpt_cli.errors import UserError
 def solve_key(task: str, recipe, goal, init: np.ndarray, spread=None) -> str:
     """What a goal's solution depends on: the solver's and sim's settings, the goal, the start and (when
     measured) CEM's first spread."""
-    settings = dataclasses.asdict(recipe.solve)
-    for k, before in (("spread", "fixed"), ("polish", 0)):  # as before they were added: solutions then are kept
-        if settings[k] == before:
-            del settings[k]
-    d = {"task": task, "solve": settings,
-         "sim": recipe.section_hash("sim"), "goal": hashlib.sha256(np.ascontiguousarray(goal.particles)).hexdigest(),
+    d = {"task": task, "solve": recipe.section_hash("solve"), "sim": recipe.section_hash("sim"),
+         "goal": hashlib.sha256(np.ascontiguousarray(goal.particles)).hexdigest(),
          "start": hashlib.sha256(np.ascontiguousarray(goal.initial_particles)).hexdigest(),
          "init": hashlib.sha256(np.ascontiguousarray(init, np.float32)).hexdigest()}
     if isinstance(spread, np.ndarray):
@@ -93,12 +89,15 @@ def first_spread(task: str, recipe, bank, seed: int) -> np.ndarray | float:
     if cfg.spread == "fixed" or cfg.init == "plan":
         return cfg.first_spread()
     from softgpt_cli.finetune.reader import FOLDS
-    T = recipe.sim.horizon
-    train = [g for g in bank.split("train") if not g.imported and g.oracle_actions(task, recipe.sim) is not None]
-    truth = {}
-    for g in train:
-        acts = np.asarray(g.oracle_actions(task, recipe.sim), np.float32)[:T]
-        truth[g.label] = np.concatenate([acts, np.zeros((T - len(acts), acts.shape[1]), np.float32)])
+    from softgpt_cli.sim.programs import padded
+    from softgpt_cli.world import get_task, get_tool
+    A = get_tool(get_task(task).tool).action_dim
+    train, truth = [], {}
+    for g in bank.split("train"):
+        acts = None if g.imported else g.oracle_actions(task, recipe.sim)
+        if acts is not None:
+            train.append(g)
+            truth[g.label] = padded(acts, recipe.sim.horizon, A)
     if cfg.init == "default":
         start = _default_tables(task, recipe, train)
     else:
@@ -109,7 +108,8 @@ def first_spread(task: str, recipe, bank, seed: int) -> np.ndarray | float:
                             f"{len(train)}; use solve.spread = 'fixed'")
         start = {}
         for fold in np.array_split(np.random.default_rng(seed).permutation(len(train)), FOLDS):
-            rest = [g for i, g in enumerate(train) if i not in set(fold.tolist())]
+            held = set(fold.tolist())
+            rest = [g for i, g in enumerate(train) if i not in held]
             start.update(_read_tables(task, recipe, bank, rest, [train[i] for i in fold], seed))
     err = np.stack([start[k] - truth[k] for k in truth])
     return np.maximum(np.sqrt((err ** 2).mean(0)), cfg.min_noise)
@@ -120,7 +120,9 @@ def _planned(task, recipe, bank, goals, seed, device) -> dict[str, np.ndarray]:
     from softgpt_cli import seeds
     from softgpt_cli.evaluate.episodes import TestEpisode
     from softgpt_cli.plan.mppi import make_planner
+    from softgpt_cli.sim.programs import padded
     from softgpt_cli.sim.vec import Scenes
+    from softgpt_cli.world import get_task, get_tool
     planner = make_planner(task, recipe, None, device)(None)
     taken: dict[str, list] = {g.label: [] for g in goals}
 
@@ -135,8 +137,8 @@ def _planned(task, recipe, bank, goals, seed, device) -> dict[str, np.ndarray]:
     runs = [TestEpisode("plan", recorder(g), g.seed, g, False) for g in goals]
     with Scenes(task, 1, recipe.sim, device, goals=bank.path, split="test") as scenes:  # the model: this process
         scenes.run(runs)
-    T = recipe.sim.horizon
-    return {k: np.stack(v + [np.zeros_like(v[0])] * (T - len(v)))[:T] for k, v in taken.items()}
+    A = get_tool(get_task(task).tool).action_dim
+    return {k: padded(v, recipe.sim.horizon, A) for k, v in taken.items()}
 
 
 def solver_actor(task: str, found: dict[str, dict]):
@@ -189,19 +191,17 @@ def solutions(task: str, recipe, bank, goals: list, seed: int, device: str, envs
 
 
 def optimise(task: str, recipe, bank, goal, start: np.ndarray, seed: int, device: str, envs: int, report,
-             spread=None) -> dict:
+             spread) -> dict:
     """One goal's optimisation by ``recipe.solve.method``: {actions, history, ...}; CEM's first spread is
-    ``spread`` (a number or (T, A); None: :func:`first_spread`)."""
+    ``spread`` (:func:`first_spread`: a number or (T, A))."""
     from softgpt_cli import seeds
     cfg = recipe.solve
     if cfg.method == "cem":
         from softgpt_cli.sim.vec import Scenes
         from softgpt_cli.solve.cem import cem
         with Scenes(task, envs, recipe.sim, device, goals=bank.path, split="test") as scenes:
-            if spread is None:
-                spread = first_spread(task, recipe, bank, seed)
             found = cem(scenes, goal, start, cfg, seeds.child(seeds.seed("solve", seed=seed, index=goal.index),
-                                                              "solve"), report, spread)
+                                                              "solve"), spread, report)
         return polished(task, recipe, goal, found, report) if cfg.polish else found
     from softgpt_cli.solve.grad import adam
     return adam(task, recipe, goal, start, report)
@@ -216,10 +216,9 @@ def polished(task: str, recipe, goal, found: dict, report) -> dict:
                  found["actions"], report)
     rows = [{**r, "iteration": cfg.iterations + r["iteration"], "episodes": found["episodes"] + r["episodes"],
              "stage": "polish"} for r in steps["history"]]
-    better = steps["score"] > found["score"]
-    return {"actions": steps["actions"] if better else found["actions"], "score": max(steps["score"], found["score"]),
-            "history": found["history"] + rows, "episodes": found["episodes"] + steps["episodes"],
-            "polish_gain": round(steps["score"] - found["score"], 6)}
+    best = steps if steps["score"] > found["score"] else found
+    return {"actions": best["actions"], "score": best["score"], "history": found["history"] + rows,
+            "episodes": found["episodes"] + steps["episodes"], "polish_gain": round(steps["score"] - found["score"], 6)}
 
 
 def solve_section(cfg, found: dict[str, dict]) -> dict:
