@@ -87,13 +87,14 @@ def recipe_prior(task: str, recipe: Recipe, bank, seed: int, train: list | None 
     return prior, lambda goal: reader(goal.particles, goal.initial_particles)
 
 
-def reader_prior(task: str, recipe: Recipe, bank, seed: int):
+def reader_prior(task: str, recipe: Recipe, bank, seed: int, train: list | None = None):
     """(ActionPrior, goal_vector or None) of the goal reader's program (finetune.prior = "reader"),
-    fitted on the bank's training goals as cpu-study-2's policies fit it: prior.table_for(goal_vector(g))
-    is goal g's read program."""
+    fitted on the bank's training goals (or on ``train``, some of them) as cpu-study-2's policies fit it,
+    whatever the recipe's own policy: prior.table_for(goal_vector(g)) is goal g's read program."""
     import dataclasses
-    ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader", action_input="embedding")
-    return recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed)
+    ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader", action_input="embedding",
+                             relabel=0.0, residual=recipe.finetune.residual or 0.1)  # any scale > 0: same table
+    return recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed, train)
 
 
 def read_program(task: str, recipe: Recipe, bank, seed: int, action_dim: int) -> Callable | None:

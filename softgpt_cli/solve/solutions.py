@@ -68,12 +68,10 @@ def _default_tables(task, recipe, goals) -> dict[str, np.ndarray]:
 
 
 def _read_tables(task, recipe, bank, train, goals, seed) -> dict[str, np.ndarray]:
-    """Each goal's program as the goal reader reads it, the reader fitted on ``train`` (None: the bank's
-    training goals) with the finetune settings of cpu-study-2's read programs."""
-    from softgpt_cli.evaluate.references import recipe_prior
-    ft = dataclasses.replace(recipe.finetune, prior="reader", goal_input="reader", relabel=0.0,
-                             residual=recipe.finetune.residual or 0.1)
-    prior, goal_vector = recipe_prior(task, dataclasses.replace(recipe, finetune=ft), bank, seed, train)
+    """Each goal's program as the goal reader reads it (evaluate.references.reader_prior), the reader fitted
+    on ``train`` (None: the bank's training goals)."""
+    from softgpt_cli.evaluate.references import reader_prior
+    prior, goal_vector = reader_prior(task, recipe, bank, seed, train)
     if goal_vector is None:
         raise UserError(f"solve.init = 'reader' fits the goal reader on the bank's training goals, and "
                         f"{str(bank.path)!r} has too few; use solve.init = 'default'")
