@@ -25,6 +25,8 @@ def how(cfg: dict) -> str:
     words = f"{cfg['method']} from {cfg['init']}"
     if cfg.get("spread") == "measured":
         words += ", measured spread"
+    if cfg.get("keep"):
+        words += f", {cfg['keep']} elites kept"
     if cfg.get("polish"):
         words += f", {cfg['polish']} Adam steps after"
     return words

@@ -23,7 +23,7 @@ ADDED_FIELDS: dict[str, object] = {"finetune.think_dropout": True, "evaluate.vid
                                          ("backtrack", True),
                                          ("density_weight", 10.0), ("sdf_weight", 10.0), ("contact_weight", 1.0),
                                          ("samples", 32), ("elites", 8), ("noise", 0.3), ("min_noise", 0.05),
-                                         ("default_noise", 0.3), ("spread", "fixed"), ("polish", 0))},
+                                         ("default_noise", 0.3), ("spread", "fixed"), ("polish", 0), ("keep", 0))},
                                      **{f"head.{k}": v for k, v in (
                                          ("episodes", 160), ("noises", (0.0, 0.3, 0.6, 1.0)), ("cells", 8),
                                          ("hidden", 256), ("steps", 4000), ("lr", 1e-3), ("batch_size", 256),

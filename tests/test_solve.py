@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -104,6 +105,41 @@ def test_a_measured_spread_is_the_starts_error_on_the_training_goals(tmp_path):
     assert spread("reader", "fixed")[1] == recipe.solve.noise
 
 
+class _Quadratic:
+    """Scenes stand-in: an episode's final score is minus the mean squared distance of its actions to
+    ``target``; ``scores`` holds each generation's."""
+
+    def __init__(self, target: np.ndarray):
+        self.target, self.scores = target, []
+
+    def run(self, runs) -> None:
+        T = len(self.target)
+        self.scores.append([])
+        for r in runs:
+            acts = np.stack([r.policy(None, t) for t in range(T)])
+            score = -float(np.mean((acts - self.target) ** 2))
+            r.rows, r.result = [None] * (T + 1), (lambda s=score: {"norm_inc_iou": np.array([0.0, s])})
+            self.scores[-1].append(score)
+
+
+@pytest.mark.parametrize("keep", [0, 4])
+def test_cem_keeps_the_best_so_far_in_the_elites_at_no_extra_episode(keep):
+    from softgpt_cli.solve.cem import cem
+    from softgpt_cli.solve.config import SolveConfig
+    cfg = SolveConfig(iterations=6, samples=8, elites=4, keep=keep, min_noise=0.01)
+    target, start = np.full((8, 3), 0.5), np.zeros((8, 3), np.float32)
+    scenes = _Quadratic(target)
+    found = cem(scenes, SimpleNamespace(seed=0), start, cfg, np.random.default_rng(0), 0.3)
+    hist = found["history"]
+    assert found["episodes"] == hist[-1]["episodes"] == 6 * 8  # kept sequences are not simulated again
+    assert len(scenes.scores) == 6 and all(len(g) == 8 for g in scenes.scores)
+    assert found["score"] == max(map(max, scenes.scores)) >= -0.25  # the best draw; never below the start
+    assert np.isclose(found["score"], -np.mean((found["actions"] - target) ** 2), atol=1e-6)
+    for i, h in enumerate(hist):  # the elites: the generation's own best, or with keep = elites the best so far
+        pool = scenes.scores[i] if keep == 0 else sum(scenes.scores[:i + 1], [])
+        assert np.isclose(h["elites"], np.mean(sorted(pool)[-cfg.elites:])), (i, h)
+
+
 def test_a_rerun_continues_from_the_goals_already_solved(solved, bank):
     out, summary = solved
     files = sorted((out / "solve").glob("*.json"))
@@ -122,6 +158,7 @@ def test_a_rerun_continues_from_the_goals_already_solved(solved, bank):
     (("--set", "solve.lr=0"), "solve.lr"),
     (("--episodes", "0"), "--episodes must be at least 1"),
     (("--set", "solve.spread=wide"), "solve.spread must be one of fixed, measured"),
+    (("--set", "solve.keep=3"), "solve.keep = 3 is more than solve.elites = 2"),
 ])
 def test_bad_settings_are_one_line_and_exit_2(bank, tmp_path, args, match):
     res = run_cli("solve", "--task", "cutting", "--goals", bank, "-o", tmp_path / "out", *set_options(SETS), *args)

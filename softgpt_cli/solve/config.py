@@ -12,7 +12,8 @@ SPREADS = ("fixed", "measured")
 class SolveConfig:
     RANGES = {"iterations": "[1, 10000]", "lr": "(0, 10]", "density_weight": "[0, inf)", "sdf_weight": "[0, inf)",
               "contact_weight": "[0, inf)", "samples": "[2, 65536]", "elites": "[1, 65536]", "noise": "(0, 2]",
-              "default_noise": "(0, 2]", "min_noise": "[0, 2]", "polish": "[0, 10000]"}
+              "default_noise": "(0, 2]", "min_noise": "[0, 2]", "polish": "[0, 10000]",
+              "keep": "[0, 65536]"}
     method: str = "cem"
     """How the action sequence is optimised: "adam" (gradients through the differentiable twin of the
     simulator, sim/diff.py, PlasticineLab's solver) or "cem" (the cross-entropy method on the simulator
@@ -53,6 +54,10 @@ class SolveConfig:
     so far from most of them (0.3: docs/results/solve/)."""
     min_noise: float = 0.05
     """CEM: the floor of the refitted spread (and of a measured first spread)."""
+    keep: int = 0
+    """CEM: the best sequences of the generations so far carried into the next generation's elite choice
+    (iCEM's kept elites, Pinneri et al. 2020): their scores are known, so they cost no episode, and a good
+    sequence found early is not lost to the next draw (0: each generation's elites are its own draws)."""
     spread: str = "fixed"
     """CEM's first spread: "fixed" (``noise`` around a goal's own start, ``default_noise`` around the default
     program, the same on every action entry) or "measured" (per action entry (T, A), the root mean square
@@ -74,6 +79,8 @@ class SolveConfig:
             raise UserError(f"solve.init must be one of {', '.join(INITS)}, got {self.init!r}")
         if self.spread not in SPREADS:
             raise UserError(f"solve.spread must be one of {', '.join(SPREADS)}, got {self.spread!r}")
+        if self.keep > self.elites:
+            raise UserError(f"solve.keep = {self.keep} is more than solve.elites = {self.elites}")
         if self.elites > self.samples:
             raise UserError(f"solve.elites = {self.elites} is more than solve.samples = {self.samples}")
 
