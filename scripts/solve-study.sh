@@ -4,11 +4,12 @@
 # same simulated episodes per goal, and CEM at the issue's 32 x 4, all from the default program; last,
 # CEM 32 x 4 from the goal reader's program at the narrower spread (solve.noise 0.1) that won on program
 # goals, and at the spread measured on the bank's training goals (solve.spread = "measured"), then with 8
-# steps of Adam through the twin after it (solve.polish = 8), and the same at 8 generations (256 episodes).
+# steps of Adam through the twin after it (solve.polish = 8), and the same at 8 generations (256 episodes);
+# and CEM 32 x 4 at the measured spread with the 8 best so far kept in each generation's elites (solve.keep).
 # Resumable (softgpt solve keeps each goal's solution); results copied to docs/results/solve/perturbed/.
-# Usage (RUNS="" runs none; the default runs all but the last):
+# Usage (RUNS="" runs none; the default runs all but the last two):
 #   [RUNS="adam24 cem24 cem128 cem128-reader-noise0.1 cem128-reader-measured cem128-reader-measured-polish8
-#          cem256-reader-measured-polish8"]
+#          cem256-reader-measured-polish8 cem128-reader-measured-keep8"]
 #   bash scripts/solve-study.sh [N=4] [TASKS="rolling ..."]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -39,3 +40,5 @@ run cem128-reader-measured-polish8 --set solve.method=cem --set solve.iterations
   --set solve.elites=8 --init reader --set solve.spread=measured --set solve.polish=8
 run cem256-reader-measured-polish8 --set solve.method=cem --set solve.iterations=8 --set solve.samples=32 \
   --set solve.elites=8 --init reader --set solve.spread=measured --set solve.polish=8
+run cem128-reader-measured-keep8 --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 \
+  --set solve.elites=8 --init reader --set solve.spread=measured --set solve.keep=8

@@ -72,6 +72,10 @@ def test_auto_init_starts_from_the_reader_where_the_bank_can_fit_it():
     assert recipe.solve.noise < recipe.solve.default_noise
     chosen = load_recipe(None, ["solve.init=plan"])
     assert resolved(chosen, Bank(0)) is chosen  # an init given is kept
+    auto = load_recipe(None, ["solve.spread=auto"])  # measured where every held-out fold leaves a reader a fit
+    assert resolved(auto, Bank(13)).solve.spread == "measured"  # 13 - 3 held out = MIN_GOALS
+    assert [resolved(auto, Bank(n)).solve.spread for n in (12, MIN_GOALS, 0)] == ["fixed"] * 3
+    assert resolved(load_recipe(None, ["solve.spread=auto", "solve.init=plan"]), Bank(96)).solve.spread == "fixed"
 
 
 def test_a_measured_spread_is_the_starts_error_on_the_training_goals(tmp_path):
@@ -157,7 +161,7 @@ def test_a_rerun_continues_from_the_goals_already_solved(solved, bank):
     (("--set", "solve.elites=9"), "solve.elites = 9 is more than solve.samples = 4"),
     (("--set", "solve.lr=0"), "solve.lr"),
     (("--episodes", "0"), "--episodes must be at least 1"),
-    (("--set", "solve.spread=wide"), "solve.spread must be one of fixed, measured"),
+    (("--set", "solve.spread=wide"), "solve.spread must be one of auto, fixed, measured"),
     (("--set", "solve.keep=3"), "solve.keep = 3 is more than solve.elites = 2"),
 ])
 def test_bad_settings_are_one_line_and_exit_2(bank, tmp_path, args, match):

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 METHODS = ("adam", "cem")
 INITS = ("auto", "default", "reader", "plan")
-SPREADS = ("fixed", "measured")
+SPREADS = ("auto", "fixed", "measured")
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,9 @@ class SolveConfig:
     of the start's error against the goal's own actions over the bank's training goals: the goal reader's
     held out by K-fold cross-validation, the default program's directly; floored at ``min_noise``). A
     measured spread is narrow where the start reads the goal well (program goals) and wide where it
-    cannot (goals made by perturbed actions). The planner's start has no measured error: ``noise``."""
+    cannot (goals made by perturbed actions). The planner's start has no measured error: ``noise``. "auto":
+    "measured" from the goal reader's program where the bank holds the training goals its held-out folds
+    need, else "fixed" (solutions.resolved)."""
 
     polish: int = 0
     """CEM: Adam iterations through the differentiable twin after the last generation, from CEM's best

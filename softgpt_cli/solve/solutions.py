@@ -36,19 +36,31 @@ def solve_key(task: str, recipe, goal, init: np.ndarray, spread=None) -> str:
 
 
 def resolved(recipe, bank):
-    """The recipe with ``solve.init = "auto"`` made concrete for ``bank``: "reader" where the bank holds
-    enough training goals to fit the goal reader (its cross-validation's), else "default", with a log line.
-    Any other init is kept as it is."""
-    if recipe.solve.init != "auto":
+    """The recipe with ``solve.init = "auto"`` and ``solve.spread = "auto"`` made concrete for ``bank``, with a
+    log line where the bank is too small: init "reader" where the bank holds enough training goals to fit the
+    goal reader (its cross-validation's), else "default"; spread "measured" where the start is the reader's
+    and each of its held-out folds leaves a reader enough goals (first_spread), else "fixed". Any other value
+    is kept as it is."""
+    cfg = recipe.solve
+    if "auto" not in (cfg.init, cfg.spread):
         return recipe
     from softgpt_cli.common import log
-    from softgpt_cli.finetune.reader import MIN_GOALS
+    from softgpt_cli.finetune.reader import FOLDS, MIN_GOALS
     n = len(bank.split("train"))
-    init = "reader" if n >= MIN_GOALS else "default"
-    if init == "default":
-        log(f"solve.init = 'auto': {str(bank.path)!r} holds {n} training goals, fewer than the goal reader needs "
-            f"({MIN_GOALS}), so the solver starts from the default program")
-    return dataclasses.replace(recipe, solve=dataclasses.replace(recipe.solve, init=init))
+    init = cfg.init
+    if init == "auto":
+        init = "reader" if n >= MIN_GOALS else "default"
+        if init == "default":
+            log(f"solve.init = 'auto': {str(bank.path)!r} holds {n} training goals, fewer than the goal reader "
+                f"needs ({MIN_GOALS}), so the solver starts from the default program")
+    spread = cfg.spread
+    if spread == "auto":
+        spread = "measured" if init == "reader" and n - -(-n // FOLDS) >= MIN_GOALS else "fixed"
+        if spread == "fixed" and init == "reader":
+            log(f"solve.spread = 'auto': {str(bank.path)!r} holds {n} training goals, too few to hold some out "
+                f"of the goal reader's fit ({MIN_GOALS} a fit over {FOLDS} folds), so CEM's first spread is "
+                f"solve.noise")
+    return dataclasses.replace(recipe, solve=dataclasses.replace(cfg, init=init, spread=spread))
 
 
 def start_actions(task: str, recipe, bank, goals: list, seed: int, device: str) -> dict[str, np.ndarray]:
