@@ -5,11 +5,12 @@
 # CEM 32 x 4 from the goal reader's program at the narrower spread (solve.noise 0.1) that won on program
 # goals, and at the spread measured on the bank's training goals (solve.spread = "measured"), then with 8
 # steps of Adam through the twin after it (solve.polish = 8), and the same at 8 generations (256 episodes);
-# and CEM 32 x 4 at the measured spread with the 8 best so far kept in each generation's elites (solve.keep).
+# and CEM 32 x 4 at the measured spread, and from the default program, with the 8 best so far kept in each
+# generation's elites (solve.keep).
 # Resumable (softgpt solve keeps each goal's solution); results copied to docs/results/solve/perturbed/.
-# Usage (RUNS="" runs none; the default runs all but the last two):
+# Usage (RUNS="" runs none; the default runs all but the last three):
 #   [RUNS="adam24 cem24 cem128 cem128-reader-noise0.1 cem128-reader-measured cem128-reader-measured-polish8
-#          cem256-reader-measured-polish8 cem128-reader-measured-keep8"]
+#          cem256-reader-measured-polish8 cem128-reader-measured-keep8 cem128-keep8"]
 #   bash scripts/solve-study.sh [N=4] [TASKS="rolling ..."]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -42,3 +43,5 @@ run cem256-reader-measured-polish8 --set solve.method=cem --set solve.iterations
   --set solve.elites=8 --init reader --set solve.spread=measured --set solve.polish=8
 run cem128-reader-measured-keep8 --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 \
   --set solve.elites=8 --init reader --set solve.spread=measured --set solve.keep=8
+run cem128-keep8 --init default --set solve.method=cem --set solve.iterations=4 --set solve.samples=32 \
+  --set solve.elites=8 --set solve.keep=8
