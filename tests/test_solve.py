@@ -70,9 +70,10 @@ def test_auto_init_starts_from_the_reader_where_the_bank_can_fit_it():
     assert (fits.init, fits.first_spread()) == ("reader", recipe.solve.noise)
     assert (short.init, short.first_spread()) == ("default", recipe.solve.default_noise)
     assert recipe.solve.noise < recipe.solve.default_noise
-    chosen = load_recipe(None, ["solve.init=plan"])
-    assert resolved(chosen, Bank(0)) is chosen  # an init given is kept
-    auto = load_recipe(None, ["solve.spread=auto"])  # measured where every held-out fold leaves a reader a fit
+    chosen = load_recipe(None, ["solve.init=plan", "solve.spread=fixed"])
+    assert resolved(chosen, Bank(0)) is chosen  # an init and spread given are kept
+    auto = load_recipe(None)  # spread "auto": measured where every held-out fold leaves a reader a fit
+    assert auto.solve.spread == "auto"
     assert resolved(auto, Bank(13)).solve.spread == "measured"  # 13 - 3 held out = MIN_GOALS
     assert [resolved(auto, Bank(n)).solve.spread for n in (12, MIN_GOALS, 0)] == ["fixed"] * 3
     assert resolved(load_recipe(None, ["solve.spread=auto", "solve.init=plan"]), Bank(96)).solve.spread == "fixed"

@@ -58,7 +58,7 @@ class SolveConfig:
     """CEM: the best sequences of the generations so far carried into the next generation's elite choice
     (iCEM's kept elites, Pinneri et al. 2020): their scores are known, so they cost no episode, and a good
     sequence found early is not lost to the next draw (0: each generation's elites are its own draws)."""
-    spread: str = "fixed"
+    spread: str = "auto"
     """CEM's first spread: "fixed" (``noise`` around a goal's own start, ``default_noise`` around the default
     program, the same on every action entry) or "measured" (per action entry (T, A), the root mean square
     of the start's error against the goal's own actions over the bank's training goals: the goal reader's
@@ -66,7 +66,11 @@ class SolveConfig:
     measured spread is narrow where the start reads the goal well (program goals) and wide where it
     cannot (goals made by perturbed actions). The planner's start has no measured error: ``noise``. "auto":
     "measured" from the goal reader's program where the bank holds the training goals its held-out folds
-    need, else "fixed" (solutions.resolved)."""
+    need, else "fixed" (solutions.resolved). Measured against fixed from the reader (CEM 32 x 4): level on
+    program goals (test bank seeds 0 and 2: rolling 1.000 / 0.996 against 0.998 / 0.996, cutting 0.961 / 0.944
+    against 0.967 / 0.938, gathering 0.901 / 0.933 against 0.904 / 0.942), above on perturbed shaping and
+    gathering (0.941 against 0.880, 0.620 against 0.557), below on perturbed cutting (0.820 against 0.835):
+    the default, for goals no program made (docs/results/solve/)."""
 
     polish: int = 0
     """CEM: Adam iterations through the differentiable twin after the last generation, from CEM's best
