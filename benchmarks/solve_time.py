@@ -62,7 +62,8 @@ def main() -> None:
             solve = json.loads((Path(out) / f"{task}.json").read_text())["solve"]
         line["tasks"][task] = {"wall_s_per_goal": round(wall / args.goals, 1),
                                "solver_s_per_goal": solve["seconds_per_goal"],
-                               "episodes_per_goal": solve["episodes_per_goal"], "init": solve["config"]["init"]}
+                               "episodes_per_goal": solve["episodes_per_goal"], "init": solve["config"]["init"],
+                               "spread": solve["config"]["spread"]}
     emit({**line, **stamp()}, args.out)
 
 
