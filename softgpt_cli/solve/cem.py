@@ -39,12 +39,13 @@ def cem(scenes, goal, start: np.ndarray, cfg, rng: np.random.Generator, spread, 
         order = np.argsort(-pool_scores)
         if pool_scores[order[0]] > best_score:
             best, best_score = pool[order[0]].copy(), float(pool_scores[order[0]])
-        elite = pool[order[:cfg.elites]].astype(np.float64)
+        top = order[:cfg.elites]
+        elite = pool[top].astype(np.float64)
         kept, kept_scores = pool[order[:cfg.keep]], pool_scores[order[:cfg.keep]]
         mean, sd = elite.mean(0), np.maximum(elite.std(0), cfg.min_noise)
         finite = scores[np.isfinite(scores)]
         history.append({"iteration": it + 1, "best": best_score, "mean": float(finite.mean()) if len(finite) else None,
-                        "elites": float(pool_scores[order[:cfg.elites]].mean()), "episodes": simulated})
+                        "elites": float(pool_scores[top].mean()), "episodes": simulated})
         if on_generation is not None:
             on_generation(history[-1])
     return {"actions": best, "score": best_score, "history": history, "episodes": simulated}

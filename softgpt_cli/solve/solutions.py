@@ -3,7 +3,7 @@
 
 Per goal, from the goal's own start, the start sequence (``solve.init``: the default program, the
 goal reader's program, or the zero-shot planner's actions; "auto" is made one of the first two for the
-bank by :func:`resolved`) is optimised by ``solve.method`` (Adam
+bank by :func:`resolved`, as is the "auto" first spread) is optimised by ``solve.method`` (Adam
 through the differentiable twin, solve/grad.py, or CEM on the simulator, solve/cem.py). Each goal's
 result (actions, loss or score curve, seconds) is written to one JSON per goal as soon as it is
 found, so a killed solve continues with the next goal.
@@ -35,6 +35,13 @@ def solve_key(task: str, recipe, goal, init: np.ndarray, spread=None) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
+def _folds_can_fit(n: int) -> bool:
+    """Whether ``n`` training goals leave each of the measured spread's held-out folds (finetune/reader.py's
+    FOLDS, the largest held out) a goal reader's fit (MIN_GOALS)."""
+    from softgpt_cli.finetune.reader import FOLDS, MIN_GOALS
+    return n - -(-n // FOLDS) >= MIN_GOALS
+
+
 def resolved(recipe, bank):
     """The recipe with ``solve.init = "auto"`` and ``solve.spread = "auto"`` made concrete for ``bank``, with a
     log line where the bank is too small: init "reader" where the bank holds enough training goals to fit the
@@ -55,7 +62,7 @@ def resolved(recipe, bank):
                 f"needs ({MIN_GOALS}), so the solver starts from the default program")
     spread = cfg.spread
     if spread == "auto":
-        spread = "measured" if init == "reader" and n - -(-n // FOLDS) >= MIN_GOALS else "fixed"
+        spread = "measured" if init == "reader" and _folds_can_fit(n) else "fixed"
         if spread == "fixed" and init == "reader":
             log(f"solve.spread = 'auto': {str(bank.path)!r} holds {n} training goals, too few to hold some out "
                 f"of the goal reader's fit ({MIN_GOALS} a fit over {FOLDS} folds), so CEM's first spread is "
@@ -112,7 +119,7 @@ def first_spread(task: str, recipe, bank, seed: int) -> np.ndarray | float:
         start = _default_tables(task, recipe, train)
     else:
         from softgpt_cli.finetune.reader import MIN_GOALS
-        if len(train) - -(-len(train) // FOLDS) < MIN_GOALS:  # each fold's reader is fitted on the others
+        if not _folds_can_fit(len(train)):  # each fold's reader is fitted on the others
             raise UserError(f"solve.spread = 'measured' fits the goal reader on {FOLDS - 1} of {FOLDS} folds of the "
                             f"bank's training goals, which needs {MIN_GOALS} a fit, and {str(bank.path)!r} holds "
                             f"{len(train)}; use solve.spread = 'fixed'")
